@@ -1,0 +1,112 @@
+"""The `gp3` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def _viewpoints(setting: str):
+    from gp3jax import sensing
+
+    return sensing.REAL_VIEWPOINTS if setting == "real" else sensing.PAPER_VIEWPOINTS
+
+
+def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", noise: bool = False,
+                  num_points: int = 2048) -> dict:
+    """Sample a scene, observe it from every viewpoint, merge the cloud and write pictures and arrays to `out`."""
+    from gp3jax import pointcloud, scenes, sensing, viz
+
+    os.makedirs(out, exist_ok=True)
+    t0 = time.perf_counter()
+    scene = scenes.real_setting(scenario, seed) if setting == "real" else scenes.sample(scenario, seed)
+    t1 = time.perf_counter()
+    obs = sensing.observe(scene, _viewpoints(setting), noise=sensing.DepthNoise() if noise else None, seed=seed)
+    t2 = time.perf_counter()
+    cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed,
+                                              num_slots=max(pointcloud.DEFAULT_NUM_SLOTS, scene.num_objects))
+    cloud.xyz.block_until_ready()
+    t3 = time.perf_counter()
+    with open(os.path.join(out, "scene.json"), "w") as f:
+        f.write(scene.to_json())
+    np.savez_compressed(
+        os.path.join(out, "observation.npz"),
+        depth=obs.depth, ids=obs.ids, cam_pos=obs.cam_pos, cam_quat=obs.cam_quat, angles=obs.angles,
+        intrinsics=np.array([obs.intrinsics.width, obs.intrinsics.height, obs.intrinsics.fx, obs.intrinsics.fy,
+                             obs.intrinsics.cx, obs.intrinsics.cy]),
+        cloud_xyz=np.asarray(cloud.xyz), cloud_obj=np.asarray(cloud.obj), cloud_valid=np.asarray(cloud.valid),
+    )
+    pictures = viz.save_views(obs, out) + [viz.save_cloud(cloud, scene, out)]
+    obj = np.asarray(cloud.obj)[np.asarray(cloud.valid)]
+    return {
+        "scenario": scenario,
+        "seed": seed,
+        "setting": setting,
+        "objects": [o.kind for o in scene.objects],
+        "target": scene.target,
+        "target_pixels_per_view": [int((obs.ids[k] == scene.target).sum()) for k in range(len(obs.angles))],
+        "cloud_points": int(len(obj)),
+        "points_per_object": [int((obj == k).sum()) for k in range(scene.num_objects)],
+        "background_points": int((obj < 0).sum()),
+        "seconds": {"scene": round(t1 - t0, 3), "observe": round(t2 - t1, 3), "cloud": round(t3 - t2, 3)},
+        "files": sorted(os.path.join(out, f) for f in ("scene.json", "observation.npz")) + pictures,
+    }
+
+
+def cmd_observe(args: argparse.Namespace) -> int:
+    summary = observe_scene(args.scenario, args.seed, args.out, args.setting, args.noise, args.num_points)
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    summary = observe_scene(2, 0, args.out)
+    print(f"gp3 demo: scenario 2, seed 0 ({len(summary['objects'])} objects, target = object {summary['target']})")
+    print(f"  observed from 7 viewpoints, target pixels per view: {summary['target_pixels_per_view']}")
+    print(f"  merged cloud: {summary['cloud_points']} points, {summary['points_per_object']} per object, "
+          f"{summary['background_points']} background")
+    print(f"  timings (s): {summary['seconds']}")
+    print("  wrote: " + ", ".join(summary["files"]))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gp3", description="GP3 grasp planning on a lateral-access shelf")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="observe a scenario-2 scene and write its pictures (shipped defaults)")
+    p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("observe", help="sample a scene, render its depth views and merged cloud to a folder")
+    p.add_argument("--scenario", type=int, default=2, choices=(1, 2, 3))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--setting", choices=("paper", "real"), default="paper",
+                   help="paper: 60 x 35 cm, 12 objects, 7 views; real: 40 x 28 cm, 8 objects, 5 views")
+    p.add_argument("--noise", action="store_true", help="add depth noise")
+    p.add_argument("--num-points", type=int, default=2048, help="points in the merged cloud")
+    p.set_defaults(func=cmd_observe)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except ValueError as e:
+        print(f"gp3 {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

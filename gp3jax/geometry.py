@@ -1,0 +1,134 @@
+"""Top-view (2-D) geometry of the shelf: object footprints, the gripper's straight approach corridor, and
+the tests built on them. numpy, broadcasting over leading axes.
+
+Every object is an upright prism taller than the gripper's fingers are high, so in the top view a collision
+between the gripper (or a carried object) and an object is an overlap of 2-D convex polygons. Polygons are
+[..., V, 2] arrays of vertices in counter-clockwise order; shorter polygons are padded by repeating their last
+vertex, which leaves the separating-axis test unchanged (a zero-length edge contributes no axis).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gp3jax.types import ObjectSpec, ShelfSpec
+
+
+@dataclass(frozen=True)
+class GripperSpec:
+    """Robotiq 2F-85 in the top view. Metres.
+
+    opening:      maximum distance between the finger pads.
+    half_width:   half the outer width of the open fingers, across the approach direction: the half-width of
+                  the swept corridor.
+    overshoot:    how far the finger tips reach past the grasp point (the object's centre) along the approach.
+    grip_margin:  clearance the object needs inside the opening (opening - width must exceed it).
+    clearance:    distance below which a passing finger counts as touching an object.
+    """
+
+    opening: float = 0.085
+    half_width: float = 0.055
+    overshoot: float = 0.02
+    grip_margin: float = 0.005
+    clearance: float = 0.003
+
+
+ROBOTIQ_2F85 = GripperSpec()
+
+
+def footprint(obj: ObjectSpec, sides: int = 20, pad_to: int | None = None) -> np.ndarray:
+    """Convex footprint polygon [V, 2] of an object in the world frame, counter-clockwise.
+
+    Round objects are regular `sides`-gons with the radius as circumradius (the same vertices as the simulated
+    convex mesh); other objects are their rectangle. `pad_to` repeats the last vertex up to that many vertices.
+    """
+    if obj.round:
+        ang = 2 * np.pi * np.arange(sides) / sides
+        local = np.stack([obj.size[0] * np.cos(ang), obj.size[1] * np.sin(ang)], -1)
+    else:
+        a, b = obj.size[0] / 2, obj.size[1] / 2
+        local = np.array([[a, b], [-a, b], [-a, -b], [a, -b]])
+    c, s = np.cos(obj.yaw), np.sin(obj.yaw)
+    poly = local @ np.array([[c, s], [-s, c]]) + np.array([obj.x, obj.y])
+    if pad_to is not None:
+        if pad_to < len(poly):
+            raise ValueError(f"cannot pad a {len(poly)}-gon to {pad_to} vertices")
+        poly = np.concatenate([poly, np.repeat(poly[-1:], pad_to - len(poly), 0)])
+    return poly
+
+
+def footprints(objects: tuple[ObjectSpec, ...] | list[ObjectSpec], sides: int = 20) -> np.ndarray:
+    """All footprints stacked [N, max(sides, 4), 2]."""
+    v = max(sides, 4)
+    return np.stack([footprint(o, sides, pad_to=v) for o in objects]) if objects else np.zeros((0, v, 2))
+
+
+def _edge_normals(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit outward normals [..., V, 2] of the edges v_k -> v_{k+1} of CCW polygons, and which edges exist."""
+    edge = np.roll(poly, -1, axis=-2) - poly
+    length = np.linalg.norm(edge, axis=-1, keepdims=True)
+    normal = np.stack([edge[..., 1], -edge[..., 0]], -1) / np.maximum(length, 1e-12)
+    return normal, length[..., 0] > 1e-9
+
+
+def separation(poly_a: np.ndarray, poly_b: np.ndarray) -> np.ndarray:
+    """Largest gap between two convex polygons over the edge normals of both (separating-axis theorem).
+
+    poly_a: [..., Va, 2], poly_b: [..., Vb, 2] (broadcast). Returns [...]: > 0 means disjoint, and the true
+    Euclidean distance is at least this value; <= 0 means the polygons overlap (or touch).
+    """
+    lead = np.broadcast_shapes(poly_a.shape[:-2], poly_b.shape[:-2])
+    poly_a = np.broadcast_to(poly_a, lead + poly_a.shape[-2:])
+    poly_b = np.broadcast_to(poly_b, lead + poly_b.shape[-2:])
+    gaps = []
+    for p, q in ((poly_a, poly_b), (poly_b, poly_a)):
+        normal, exists = _edge_normals(p)
+        pa = np.einsum("...vd,...ed->...ev", p, normal).max(-1)
+        qa = np.einsum("...vd,...ed->...ev", q, normal).min(-1)
+        gaps.append(np.where(exists, qa - pa, -np.inf))
+    return np.concatenate(gaps, axis=-1).max(-1)
+
+
+def corridor(start: np.ndarray, end: np.ndarray, half_width: float) -> np.ndarray:
+    """The rectangle [..., 4, 2] swept by a gripper of half-width `half_width` moving from `start` to `end`
+    ([..., 2] each), counter-clockwise."""
+    d = end - start
+    d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    n = np.stack([-d[..., 1], d[..., 0]], -1) * half_width
+    return np.stack([start - n, end - n, end + n, start + n], axis=-2)
+
+
+def approach_corridor(
+    viewpoint_xy: np.ndarray, target_xy: np.ndarray, gripper: GripperSpec = ROBOTIQ_2F85
+) -> np.ndarray:
+    """Corridor [..., 4, 2] of a straight approach from a viewpoint to an object's centre, finger tips included."""
+    d = target_xy - viewpoint_xy
+    d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    return corridor(viewpoint_xy, target_xy + gripper.overshoot * d, gripper.half_width)
+
+
+def grip_width(poly: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Width [...] of polygons [..., V, 2] across the approach `direction` [..., 2]: what the fingers must span."""
+    d = direction / np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), 1e-12)
+    n = np.stack([-d[..., 1], d[..., 0]], -1)
+    proj = np.einsum("...vd,...d->...v", poly, n)
+    return proj.max(-1) - proj.min(-1)
+
+
+def wall_polygons(shelf: ShelfSpec) -> np.ndarray:
+    """The left, right and back walls as rectangles [3, 4, 2] (they extend well past the walls' thickness, so a
+    corridor cannot slip through a thin wall)."""
+    w, d, t = shelf.width / 2, shelf.depth, max(shelf.wall, 0.05)
+
+    def box(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+        return np.array([[x1, y1], [x0, y1], [x0, y0], [x1, y0]])
+
+    return np.stack([box(-w - t, 0.0, -w, d + t), box(w, 0.0, w + t, d + t), box(-w - t, d, w + t, d + t)])
+
+
+def segment_blocked(p: np.ndarray, q: np.ndarray, polys: np.ndarray) -> np.ndarray:
+    """Whether the segment p -> q ([2] each) crosses each polygon of polys [N, V, 2]. Returns [N] bool."""
+    seg = np.stack([p, q, q, p])
+    return separation(seg[None], polys) <= 0.0
