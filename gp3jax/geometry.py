@@ -37,6 +37,17 @@ class GripperSpec:
 
 ROBOTIQ_2F85 = GripperSpec()
 
+PAPER_ANGLES = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
+REAL_ANGLES = (-20.0, -10.0, 0.0, 10.0, 20.0)
+VIEW_RADIUS = 0.50
+"""Viewpoints lie on an arc of this radius (metres) about the shelf's floor centre, in the top view."""
+
+
+def viewpoint_xy(shelf: ShelfSpec, angles_deg: Sequence[float], radius: float = VIEW_RADIUS) -> np.ndarray:
+    """Top-view positions [K, 2] of viewpoints at the given angles (0 = straight in front, positive to the right)."""
+    a = np.deg2rad(np.asarray(angles_deg, dtype=np.float64))
+    return np.stack([radius * np.sin(a), shelf.depth / 2 - radius * np.cos(a)], -1)
+
 
 def footprint(obj: ObjectSpec, sides: int = 20, pad_to: int | None = None) -> np.ndarray:
     """Convex footprint polygon [V, 2] of an object in the world frame, counter-clockwise.

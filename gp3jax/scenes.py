@@ -16,23 +16,20 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from gp3jax import oracle
 from gp3jax.geometry import (
+    PAPER_ANGLES,
+    REAL_ANGLES,
     ROBOTIQ_2F85,
     GripperSpec,
-    approach_corridor,
     footprint,
-    footprints,
-    grip_width,
     separation,
+    viewpoint_xy,
     wall_polygons,
 )
 from gp3jax.types import OBJECT_KINDS, ObjectSpec, SceneSpec, ShelfSpec
 
 SCENARIOS = (1, 2, 3)
-PAPER_ANGLES = (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
-REAL_ANGLES = (-20.0, -10.0, 0.0, 10.0, 20.0)
-VIEW_RADIUS = 0.50
-"""Viewpoints lie on an arc of this radius (metres) about the shelf's floor centre, in the top view."""
 
 
 @dataclass(frozen=True)
@@ -50,12 +47,6 @@ class SizeRanges:
 
 
 SIZES = SizeRanges()
-
-
-def viewpoint_xy(shelf: ShelfSpec, angles_deg: Sequence[float], radius: float = VIEW_RADIUS) -> np.ndarray:
-    """Top-view positions [K, 2] of viewpoints at the given angles (0 = straight in front, positive to the right)."""
-    a = np.deg2rad(np.asarray(angles_deg, dtype=np.float64))
-    return np.stack([radius * np.sin(a), shelf.depth / 2 - radius * np.cos(a)], -1)
 
 
 def default_kinds(scenario: int, num_objects: int, rng: np.random.Generator) -> list[str]:
@@ -106,31 +97,6 @@ def footprint_area(obj: ObjectSpec, gap: float = 0.0) -> float:
     if obj.round:
         return float(np.pi * (obj.size[0] + gap / 2) ** 2)
     return float((obj.size[0] + gap) * (obj.size[1] + gap))
-
-
-def approach_clear(
-    spec_objects: Sequence[ObjectSpec],
-    shelf: ShelfSpec,
-    j: int,
-    view_xy: np.ndarray,
-    gripper: GripperSpec = ROBOTIQ_2F85,
-    sides: int = 20,
-    present: np.ndarray | None = None,
-) -> np.ndarray:
-    """Whether object j can be grasped from each viewpoint [K] with every present object in place: the
-    corridor misses all other objects and the walls, and j fits in the opening across the approach.
-
-    This is the scene-level form of the oracle's per-pair answers, used here to pick the target."""
-    polys = footprints(list(spec_objects), sides)
-    target = polys[j]
-    tx = np.array([spec_objects[j].x, spec_objects[j].y])
-    cor = approach_corridor(view_xy, tx[None], gripper)  # [K, 4, 2]
-    fits = grip_width(target[None], tx[None] - view_xy) <= gripper.opening - gripper.grip_margin
-    others = np.ones(len(spec_objects), bool) if present is None else present.copy()
-    others[j] = False
-    hit = separation(cor[:, None], polys[None, others]) < gripper.clearance  # [K, N']
-    wall = separation(cor[:, None], wall_polygons(shelf)[None]) < gripper.clearance
-    return fits & ~hit.any(-1) & ~wall.any(-1)
 
 
 def visible_fraction(
@@ -234,7 +200,6 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
     if not any(k in ("cylinder", "square") for k in kinds):
         raise ValueError("a scene needs at least one cylinder or square pillar to serve as the target")
 
-    views = viewpoint_xy(shelf, angles)
     front = viewpoint_xy(shelf, [0.0])[0]
     for attempt in range(max_attempts):
         protos = [random_object(k, rng, sizes) for k in kinds]
@@ -250,10 +215,12 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
         placed = _place([protos[i] for i in order], shelf, rng, min_gap, sides, tries=300)
         if placed is None:
             continue
+        layout = SceneSpec(shelf=shelf, objects=tuple(placed), target=0, sides=sides)
+        graspable = oracle.prehensile_views(
+            oracle.pair_table(layout, angles, gripper), np.ones(len(placed), bool)).any(-1)
         candidates = [
             j for j, o in enumerate(placed)
-            if o.kind in ("cylinder", "square")
-            and not approach_clear(placed, shelf, j, views, gripper, sides).any()
+            if o.kind in ("cylinder", "square") and not graspable[j]
             and visible_fraction(placed, j, front, sides) >= min_visible
         ]
         if not candidates:

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from gp3jax import geometry, scenes, sensing
+from gp3jax import geometry, oracle, scenes, sensing
 from gp3jax.types import SceneSpec, ShelfSpec
 
 SEEDS = range(12)
@@ -58,8 +58,8 @@ def test_target_visible_and_not_graspable(sampled):
         for spec in specs:
             obs = sensing.observe(spec, sensing.Viewpoints((0.0,)), width=64, height=64)
             visible = (obs.ids[0] == spec.target).sum() >= 5
-            views = scenes.viewpoint_xy(spec.shelf, scenes.PAPER_ANGLES)
-            blocked = not scenes.approach_clear(spec.objects, spec.shelf, spec.target, views).any()
+            table = oracle.pair_table(spec)
+            blocked = not oracle.prehensile_views(table, np.ones(spec.num_objects, bool))[spec.target].any()
             total += 1
             ok += bool(visible and blocked)
     assert ok / total >= 0.95
