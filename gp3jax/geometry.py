@@ -21,15 +21,17 @@ class GripperSpec:
     """Robotiq 2F-85 in the top view. Metres.
 
     opening:      maximum distance between the finger pads.
-    half_width:   half the outer width of the open fingers, across the approach direction: the half-width of
-                  the swept corridor.
+    preshape:     the fingers open this much wider than the object they approach (never past `opening`).
+    finger:       thickness of a finger outside its pad: the swept corridor is the pre-shaped opening plus a
+                  finger on each side.
     overshoot:    how far the finger tips reach past the grasp point (the object's centre) along the approach.
     grip_margin:  clearance the object needs inside the opening (opening - width must exceed it).
     clearance:    distance below which a passing finger counts as touching an object.
     """
 
     opening: float = 0.085
-    half_width: float = 0.055
+    preshape: float = 0.02
+    finger: float = 0.012
     overshoot: float = 0.02
     grip_margin: float = 0.005
     clearance: float = 0.003
@@ -102,22 +104,29 @@ def separation(poly_a: np.ndarray, poly_b: np.ndarray) -> np.ndarray:
     return np.concatenate(gaps, axis=-1).max(-1)
 
 
-def corridor(start: np.ndarray, end: np.ndarray, half_width: float) -> np.ndarray:
-    """The rectangle [..., 4, 2] swept by a gripper of half-width `half_width` moving from `start` to `end`
-    ([..., 2] each), counter-clockwise."""
+def corridor(start: np.ndarray, end: np.ndarray, half_width: np.ndarray | float) -> np.ndarray:
+    """The rectangle [..., 4, 2] swept by a gripper of half-width `half_width` (scalar or [...]) moving from
+    `start` to `end` ([..., 2] each), counter-clockwise."""
     d = end - start
     d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
-    n = np.stack([-d[..., 1], d[..., 0]], -1) * half_width
+    n = np.stack([-d[..., 1], d[..., 0]], -1) * np.asarray(half_width)[..., None]
     return np.stack([start - n, end - n, end + n, start + n], axis=-2)
 
 
+def corridor_half_width(width: np.ndarray, gripper: GripperSpec = ROBOTIQ_2F85) -> np.ndarray:
+    """Half-width of the corridor swept by fingers pre-shaped around an object `width` wide (metres)."""
+    return np.minimum(width + gripper.preshape, gripper.opening) / 2 + gripper.finger
+
+
 def approach_corridor(
-    viewpoint_xy: np.ndarray, target_xy: np.ndarray, gripper: GripperSpec = ROBOTIQ_2F85
+    viewpoint_xy: np.ndarray, target_xy: np.ndarray, half_width: np.ndarray | float,
+    gripper: GripperSpec = ROBOTIQ_2F85,
 ) -> np.ndarray:
-    """Corridor [..., 4, 2] of a straight approach from a viewpoint to an object's centre, finger tips included."""
+    """Corridor [..., 4, 2] of a straight approach from a viewpoint to an object's centre, finger tips included.
+    half_width: scalar or [...] (see `corridor_half_width`)."""
     d = target_xy - viewpoint_xy
     d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
-    return corridor(viewpoint_xy, target_xy + gripper.overshoot * d, gripper.half_width)
+    return corridor(viewpoint_xy, target_xy + gripper.overshoot * d, half_width)
 
 
 def grip_width(poly: np.ndarray, direction: np.ndarray) -> np.ndarray:

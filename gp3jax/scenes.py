@@ -47,6 +47,7 @@ class SizeRanges:
 
 
 SIZES = SizeRanges()
+RECT_YAW = np.deg2rad(55.0)
 
 
 def default_kinds(scenario: int, num_objects: int, rng: np.random.Generator) -> list[str]:
@@ -75,6 +76,9 @@ def random_object(kind: str, rng: np.random.Generator, sizes: SizeRanges = SIZES
         s = float(rng.uniform(*sizes.square_side))
         return ObjectSpec(kind, 0.0, 0.0, yaw, (s, s), h)
     if kind == "rect":
+        # Long side (local y) within RECT_YAW of the depth axis: graspable from some of the front viewpoints,
+        # or, past about 40 degrees, from none.
+        yaw = float(rng.uniform(-RECT_YAW, RECT_YAW))
         return ObjectSpec(kind, 0.0, 0.0, yaw, (float(rng.uniform(*sizes.rect_short)),
                                                float(rng.uniform(*sizes.rect_long))), h)
     if kind == "large":
@@ -162,13 +166,15 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
       sizes:        SizeRanges.
       sides:        polygon sides of round objects (default 20).
       max_attempts: layouts to try before giving up (default 200).
+      max_plan:     the target must be retrievable (by the geometric oracle) after at most this many
+                    relocations (default 6; 0 accepts unsolvable scenes).
 
     Raises ValueError for an unknown scenario or override, or when no valid scene can be made.
     """
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}: expected one of {SCENARIOS}")
     known = {"shelf", "width", "depth", "height", "num_objects", "kinds", "angles", "min_gap", "min_visible",
-             "sizes", "sides", "max_attempts", "gripper"}
+             "sizes", "sides", "max_attempts", "max_plan", "gripper"}
     unknown = set(overrides) - known
     if unknown:
         raise ValueError(f"unknown scene overrides {sorted(unknown)}: expected some of {sorted(known)}")
@@ -181,6 +187,7 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
     min_gap = float(overrides.get("min_gap", 0.01))
     min_visible = float(overrides.get("min_visible", 0.25))
     max_attempts = int(overrides.get("max_attempts", 200))
+    max_plan = int(overrides.get("max_plan", 6))
     gripper: GripperSpec = overrides.get("gripper", ROBOTIQ_2F85)
     angles = tuple(overrides.get("angles", PAPER_ANGLES))
     rng = np.random.default_rng([int(scenario), int(seed)])
@@ -216,22 +223,27 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
         if placed is None:
             continue
         layout = SceneSpec(shelf=shelf, objects=tuple(placed), target=0, sides=sides)
-        graspable = oracle.prehensile_views(
-            oracle.pair_table(layout, angles, gripper), np.ones(len(placed), bool)).any(-1)
+        table = oracle.pair_table(layout, angles, gripper)
+        graspable = oracle.prehensile_views(table, np.ones(len(placed), bool)).any(-1)
         candidates = [
             j for j, o in enumerate(placed)
             if o.kind in ("cylinder", "square") and not graspable[j]
             and visible_fraction(placed, j, front, sides) >= min_visible
         ]
-        if not candidates:
+        # The hardest retrievable candidate: the paper's targets sit deep behind several objects.
+        depths = {j: (oracle.min_relocations(table, j, max_depth=max_plan)[0] if max_plan else 0) for j in candidates}
+        solvable = [j for j, dep in depths.items() if dep is not None]
+        if not solvable:
             continue
-        target = int(rng.choice(candidates))
+        deepest = max(depths[j] for j in solvable)
+        target = int(rng.choice([j for j in solvable if depths[j] == deepest]))
         return SceneSpec(shelf=shelf, objects=tuple(placed), target=target, scenario=scenario, seed=int(seed),
-                         sides=sides, meta={"attempts": attempt + 1, "angles": list(angles)})
+                         sides=sides, meta={"attempts": attempt + 1, "angles": list(angles),
+                                            "min_relocations": deepest})
     raise ValueError(
         f"could not sample a valid scene for scenario {scenario}, seed {seed} with {len(kinds)} objects on a "
         f"{shelf.width:.2f} x {shelf.depth:.2f} m shelf in {max_attempts} attempts (too many objects to place, "
-        "or no occluded yet visible target)"
+        "or no occluded, visible and retrievable target)"
     )
 
 

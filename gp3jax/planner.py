@@ -1,0 +1,200 @@
+"""The planner API: GP3 search on ψ/φ networks or on the geometric oracle, for one scene or a batch, and the
+closed loop that relocates the first planned object, re-observes and re-plans.
+
+    planner = Planner.with_oracle()                     # perfect ψ, heuristic φ, from ground truth
+    plan = planner.plan(cloud, target, scene=spec)      # -> PlanResult
+    plans = planner.plan_batch(clouds, targets, scenes=specs)
+
+Objects are identified by their slot (the index in `SceneSpec.objects`, which is also `Cloud.obj`).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gp3jax import mcts, oracle
+from gp3jax.decision import decide_all
+from gp3jax.geometry import PAPER_ANGLES
+from gp3jax.types import Cloud, SceneSpec
+
+
+def oracle_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
+                    target: jax.Array, step: float = 0.1, penalty: float = 0.1) -> jax.Array:
+    """A φ stand-in computed from exact pair answers: -p for a non-prehensile object; otherwise
+    1 - step * (fewest blockers the target would still have at any of its graspable viewpoints once the object
+    is relocated). It is 1 exactly when relocating the object makes the target prehensile, as φ would be."""
+    s = present.shape[0]
+    slots = jnp.arange(s)
+    ok, _, _ = decide_all(scores, present)
+    blocks = scores[target] <= 0.5  # [S, K]: i blocks the target at k (row t: t cannot be grasped at k)
+    others = (present & (slots != target))[:, None] & blocks
+    left = others.sum(0)[None, :] - others  # [S(i), K]: blockers left at k once i is gone
+    graspable = ~blocks[target]
+    fewest = jnp.where(graspable[None, :], left, s + 1).min(axis=1)
+    value = jnp.maximum(1.0 - step * fewest, 0.0)
+    return jnp.where(ok, value, -penalty)
+
+
+def _oracle_table(params: Any, data: Any, removed: jax.Array) -> jax.Array:
+    return data["table"]
+
+
+ORACLE_EVALUATOR = mcts.Evaluator(prehensile=_oracle_table, priority=oracle_priority, reuse_prehensile=True)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """search: the MCTS parameters; num_slots: object capacity (scenes with more objects are refused);
+    min_points: an object needs this many cloud points to be a candidate for a network planner."""
+
+    search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
+    num_slots: int = 12
+    min_points: int = 8
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A plan in plain Python. objects: relocation order (slots); views: the viewpoint index of each relocation;
+    target_view: viewpoint to grasp the target from at the end; found: False when the search found no valid
+    sequence (the scene is reported unsolved); value: F(root); stats: search statistics."""
+
+    objects: list[int]
+    views: list[int]
+    target_view: int
+    found: bool
+    value: float
+    stats: dict[str, int]
+
+    @property
+    def length(self) -> int:
+        return len(self.objects)
+
+    def to_dict(self, angles: Sequence[float] | None = None) -> dict[str, Any]:
+        d = {"objects": self.objects, "views": self.views, "target_view": self.target_view, "found": self.found,
+             "value": round(self.value, 4), "stats": self.stats}
+        if angles is not None:
+            d["view_angles"] = [float(angles[v]) for v in self.views]
+            d["target_angle"] = float(angles[self.target_view]) if self.target_view >= 0 else None
+        return d
+
+
+def _to_results(plan: mcts.Plan, states_per_eval: int, root_states: int) -> list[PlanResult]:
+    p = jax.tree.map(np.asarray, plan)
+    out = []
+    for b in range(p.found.shape[0]):
+        n = int(p.length[b])
+        evals = int(p.num_evaluations[b])
+        out.append(PlanResult(
+            objects=[int(x) for x in p.objects[b, :n]], views=[int(x) for x in p.views[b, :n]],
+            target_view=int(p.target_view[b]), found=bool(p.found[b]), value=float(p.value[b]),
+            stats={"nodes": int(p.num_nodes[b]), "evaluations": evals,
+                   "states": root_states + evals * states_per_eval},
+        ))
+    return out
+
+
+class Planner:
+    """GP3 planning. Build with `Planner.with_oracle()` or `Planner(prehensile=..., priority=...)` (networks)."""
+
+    def __init__(self, evaluator: mcts.Evaluator, params: Any = None, config: PlannerConfig = PlannerConfig(),
+                 data_fn: Callable[..., dict] | None = None, angles: Sequence[float] = PAPER_ANGLES,
+                 needs_scene: bool = False) -> None:
+        self.evaluator = evaluator
+        self.params = params
+        self.config = config
+        self.angles = tuple(float(a) for a in angles)
+        self._data_fn = data_fn
+        self.needs_scene = needs_scene
+        self._search = jax.jit(functools.partial(mcts.search_batch, evaluator, config.search))
+
+    @classmethod
+    def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES
+                    ) -> "Planner":
+        """The same search on exact geometric answers (a perfect ψ) and `oracle_priority` (a φ stand-in)."""
+        return cls(ORACLE_EVALUATOR, None, config, angles=angles, needs_scene=True)
+
+    # -- input checks -------------------------------------------------------------------------------------------
+
+    def _check(self, cloud: Cloud | None, target: int, scene: SceneSpec | None, removed: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        s = self.config.num_slots
+        if target is None:
+            raise ValueError("a target object slot is needed")
+        if self.needs_scene and scene is None:
+            raise ValueError("the oracle planner needs the scene's ground truth: pass scene=SceneSpec")
+        n = scene.num_objects if scene is not None else s
+        if scene is not None and n > s:
+            raise ValueError(f"the scene has {n} objects but the planner has {s} object slots "
+                             f"(PlannerConfig(num_slots=...))")
+        if not 0 <= int(target) < n:
+            raise ValueError(f"target {target} is not an object slot (0..{n - 1})")
+        rem = np.zeros(s, bool)
+        if removed is not None:
+            removed = np.asarray(removed, bool)
+            if removed.shape[0] > s:
+                raise ValueError(f"removed mask has {removed.shape[0]} slots, more than the planner's {s}")
+            rem[: removed.shape[0]] = removed
+        if rem[int(target)]:
+            raise ValueError(f"the target {target} is marked as removed")
+        if scene is not None:
+            valid = np.arange(s) < n
+        else:
+            if cloud is None:
+                raise ValueError("a network planner needs the merged cloud")
+            obj = np.asarray(cloud.obj)[np.asarray(cloud.valid)]
+            if obj.size == 0:
+                raise ValueError("the cloud is empty: no valid points")
+            if obj.max(initial=-1) >= s:
+                raise ValueError(f"the cloud has object slot {int(obj.max())} but the planner has {s} slots")
+            counts = np.bincount(obj[obj >= 0], minlength=s)[:s]
+            if counts[int(target)] == 0:
+                raise ValueError(f"the target {target} has no points in the cloud")
+            valid = counts >= self.config.min_points
+        valid = (valid & ~rem) | (np.arange(s) == int(target))
+        return valid, rem
+
+    def _data(self, cloud: Cloud | None, scene: SceneSpec | None) -> dict:
+        s = self.config.num_slots
+        if self.evaluator is ORACLE_EVALUATOR:
+            table = oracle.pair_table(scene, self.angles)
+            full = np.ones((s, s, len(self.angles)), np.float32)
+            full[: table.shape[0], : table.shape[1]] = table
+            return {"table": jnp.asarray(full)}
+        return self._data_fn(cloud)
+
+    # -- planning -----------------------------------------------------------------------------------------------
+
+    def plan(self, cloud: Cloud | None, target: int, scene: SceneSpec | None = None,
+             removed: np.ndarray | None = None, seed: int = 0) -> PlanResult:
+        """Plan one scene. cloud: merged Cloud (may be None for the oracle); target: slot; removed: [N] bool
+        slots already relocated."""
+        return self.plan_batch([cloud], [target], None if scene is None else [scene],
+                               None if removed is None else [removed], seed=seed)[0]
+
+    def plan_batch(self, clouds: Sequence[Cloud | None], targets: Sequence[int],
+                   scenes: Sequence[SceneSpec] | None = None, removed: Sequence[np.ndarray] | None = None,
+                   seed: int = 0) -> list[PlanResult]:
+        """Plan many scenes in one jit-compiled, vmapped search. Same inputs and seed -> same plans."""
+        b = len(targets)
+        if b == 0:
+            raise ValueError("plan_batch needs at least one scene")
+        if len(clouds) != b or (scenes is not None and len(scenes) != b):
+            raise ValueError("clouds, targets and scenes must have the same length")
+        inputs = []
+        for k in range(b):
+            scene = None if scenes is None else scenes[k]
+            valid, rem = self._check(clouds[k], targets[k], scene, None if removed is None else removed[k])
+            inputs.append(mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(targets[k]),
+                                           removed=jnp.asarray(rem), data=self._data(clouds[k], scene)))
+        batch = jax.tree.map(lambda *x: jnp.stack(x), *inputs)
+        keys = jax.random.split(jax.random.key(seed), b)
+        plan = self._search(self.params, batch, keys)
+        ev = self.evaluator
+        per_eval = ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states)
+        return _to_results(plan, per_eval, ev.prehensile_states)
