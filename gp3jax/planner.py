@@ -99,6 +99,12 @@ def _to_results(plan: mcts.Plan, states_per_eval: int, root_states: int) -> list
     return out
 
 
+@functools.lru_cache(maxsize=32)
+def _compiled_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig) -> Callable:
+    """One jit-compiled batched search per (evaluator, config), shared by every Planner that uses them."""
+    return jax.jit(functools.partial(mcts.search_batch, evaluator, cfg))
+
+
 class Planner:
     """GP3 planning. Build with `Planner.with_oracle()` or `Planner(prehensile=..., priority=...)` (networks)."""
 
@@ -111,7 +117,7 @@ class Planner:
         self.angles = tuple(float(a) for a in angles)
         self._data_fn = data_fn
         self.needs_scene = needs_scene
-        self._search = jax.jit(functools.partial(mcts.search_batch, evaluator, config.search))
+        self._search = _compiled_search(evaluator, config.search)
 
     @classmethod
     def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES

@@ -1,0 +1,159 @@
+"""GP3 search on the geometric oracle: hand-built scenes with known answers, optimality against exhaustive search,
+validity of every move, batch/single equivalence and determinism."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gp3jax import decision, mcts, oracle, planner, scenes
+from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+
+PLANNER = planner.Planner.with_oracle()
+
+
+def cyl(x, y, r=0.03):
+    return ObjectSpec("cylinder", x, y, 0.0, (r, r), 0.15, round=True)
+
+
+def box(x, y, a, b, kind="square", yaw=0.0):
+    return ObjectSpec(kind, x, y, yaw, (a, b), 0.15)
+
+
+def scene(objects, target=0):
+    return SceneSpec(shelf=ShelfSpec(), objects=tuple(objects), target=target)
+
+
+def plan_valid(spec, plan, mode="physical"):
+    """Every relocation is prehensile when made, and the target is prehensile at the end (oracle answers)."""
+    table = oracle.pair_table(spec)
+    present = np.ones(spec.num_objects, bool)
+    for a, v in zip(plan.objects, plan.views):
+        if a == spec.target or not present[a] or not oracle.prehensile_views(table, present)[a, v]:
+            return False
+        present[a] = False
+    return plan.target_view >= 0 and bool(oracle.prehensile_views(table, present)[spec.target, plan.target_view])
+
+
+def test_directly_graspable_target_gives_an_empty_plan():
+    spec = scene([cyl(0.0, 0.2), cyl(-0.2, 0.25), cyl(0.22, 0.1)])
+    plan = PLANNER.plan(None, 0, scene=spec)
+    assert plan.found and plan.objects == [] and plan.value == 1.0
+    assert plan_valid(spec, plan)
+
+
+def test_one_blocker_is_chosen():
+    spec = scene([cyl(0.0, 0.28), box(0.0, 0.15, 0.05, 0.05), cyl(-0.22, 0.08), cyl(0.22, 0.08)])
+    table = oracle.pair_table(spec)
+    assert not table[0, 1].any(), "the blocker must block the target from every viewpoint"
+    plan = PLANNER.plan(None, 0, scene=spec)
+    assert plan.found and plan.objects == [1]
+    assert plan_valid(spec, plan)
+
+
+def test_two_deep_chain_in_order():
+    spec = scene([cyl(0.0, 0.30), box(0.0, 0.19, 0.05, 0.05), box(0.0, 0.07, 0.05, 0.05), cyl(-0.24, 0.3)])
+    assert oracle.min_relocations(oracle.pair_table(spec), 0)[0] == 2
+    plan = PLANNER.plan(None, 0, scene=spec)
+    assert plan.objects == [2, 1] and plan_valid(spec, plan)
+    assert plan.value == pytest.approx(0.9)
+
+
+def test_large_object_is_never_chosen():
+    # The large box shields the target from the left and centre views; a cylinder blocks the right ones.
+    spec = scene([cyl(0.05, 0.29), box(-0.08, 0.15, 0.12, 0.12, kind="large"), cyl(0.14, 0.15, 0.035)])
+    table = oracle.pair_table(spec)
+    assert not table[1, 1].any(), "the large object cannot be grasped"
+    assert oracle.min_relocations(table, 0)[0] == 1
+    plan = PLANNER.plan(None, 0, scene=spec)
+    assert plan.objects == [2] and 1 not in plan.objects and plan_valid(spec, plan)
+
+
+def test_unsolvable_scene_is_reported_not_planned():
+    walled = scene([cyl(0.0, 0.3), box(0.0, 0.15, 0.14, 0.14, kind="large"),
+                    box(-0.19, 0.2, 0.12, 0.12, kind="large"), box(0.19, 0.2, 0.12, 0.12, kind="large")])
+    assert oracle.min_relocations(oracle.pair_table(walled), 0)[0] is None
+    for spec in (walled, scene([box(0.0, 0.2, 0.13, 0.13, kind="large"), cyl(0.2, 0.1)])):
+        plan = PLANNER.plan(None, 0, scene=spec)
+        assert not plan.found and plan.objects == [] and plan.target_view == -1
+
+
+@pytest.fixture(scope="module")
+def random_scenes():
+    return [scenes.sample(sc, s) for sc in scenes.SCENARIOS for s in range(8)]
+
+
+def test_plan_length_is_minimal_on_random_scenes(random_scenes):
+    plans = PLANNER.plan_batch([None] * len(random_scenes), [s.target for s in random_scenes], scenes=random_scenes)
+    optimal = 0
+    for spec, plan in zip(random_scenes, plans):
+        assert plan.found and plan_valid(spec, plan)
+        optimal += plan.length == oracle.min_relocations(oracle.pair_table(spec), spec.target)[0]
+    assert optimal / len(random_scenes) >= 0.95
+
+
+def test_batched_equals_single_and_same_key_same_plan(random_scenes):
+    specs = random_scenes[:5]
+    batch = PLANNER.plan_batch([None] * 5, [s.target for s in specs], scenes=specs, seed=3)
+    again = PLANNER.plan_batch([None] * 5, [s.target for s in specs], scenes=specs, seed=3)
+    assert batch == again
+    for k, spec in enumerate(specs):
+        single = PLANNER.plan_batch([None], [spec.target], scenes=[spec], seed=3)[0]
+        assert (single.objects, single.views, single.target_view) == (batch[k].objects, batch[k].views,
+                                                                       batch[k].target_view)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenario=st.sampled_from(scenes.SCENARIOS), seed=st.integers(100, 10_000), sims=st.sampled_from([4, 16]))
+def test_every_move_is_prehensile(scenario, seed, sims):
+    spec = scenes.sample(scenario, seed)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims))
+    plan = planner.Planner.with_oracle(cfg).plan(None, spec.target, scene=spec)
+    if plan.found:
+        assert plan_valid(spec, plan)
+    else:
+        assert plan.objects == []
+
+
+def test_decision_readings_differ_as_documented():
+    # other object 1 passes only from view 0, other object 2 only from view 1; the target itself from both
+    scores = jnp.array([[0.9, 0.9], [0.9, 0.1], [0.1, 0.9]])
+    present = jnp.array([True, True, True])
+    ok_phys, views, _ = decision.decide(scores, present, 0, "physical")
+    ok_lit, _, _ = decision.decide(scores, present, 0, "literal")
+    assert not bool(ok_phys) and bool(ok_lit) and not bool(views.any())
+    # once object 2 is gone, view 0 is free for the physical reading
+    ok, views, best = decision.decide(scores, present.at[2].set(False), 0, "physical")
+    assert bool(ok) and views.tolist() == [True, False] and int(best) == 0
+    with pytest.raises(ValueError, match="unknown decision mode"):
+        decision.decide(scores, present, 0, "sometimes")
+
+
+def test_literal_mode_plans_are_literal_valid(random_scenes):
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(decision="literal", num_simulations=8))
+    spec = random_scenes[3]
+    plan = planner.Planner.with_oracle(cfg).plan(None, spec.target, scene=spec)
+    table = jnp.asarray(oracle.pair_table(spec), jnp.float32)
+    present = jnp.ones(spec.num_objects, bool)
+    for a in plan.objects:
+        assert bool(decision.decide(table[a], present, a, "literal")[0])
+        present = present.at[a].set(False)
+    assert plan.found and bool(decision.decide(table[spec.target], present, spec.target, "literal")[0])
+
+
+def test_bad_input(random_scenes):
+    spec = random_scenes[0]
+    with pytest.raises(ValueError, match="target object slot is needed"):
+        PLANNER.plan(None, None, scene=spec)
+    with pytest.raises(ValueError, match="not an object slot"):
+        PLANNER.plan(None, 12, scene=spec)
+    with pytest.raises(ValueError, match="needs the scene"):
+        PLANNER.plan(None, 0)
+    small = planner.Planner.with_oracle(planner.PlannerConfig(num_slots=8))
+    with pytest.raises(ValueError, match="object slots"):
+        small.plan(None, spec.target, scene=spec)
+    with pytest.raises(ValueError, match="at least one scene"):
+        PLANNER.plan_batch([], [], scenes=[])
+    with pytest.raises(ValueError, match="num_simulations"):
+        mcts.SearchConfig(num_simulations=-1)
