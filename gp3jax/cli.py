@@ -64,14 +64,57 @@ def cmd_observe(args: argparse.Namespace) -> int:
     return 0
 
 
+def _planner(oracle: bool, sims: int):
+    from gp3jax import mcts, planner
+
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims))
+    if not oracle:
+        raise ValueError("no trained ψ/φ weights ship with this version yet: use --oracle")
+    return planner.Planner.with_oracle(cfg)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from gp3jax import scenes
+
+    scene = scenes.real_setting(args.scenario, args.seed) if args.setting == "real" else scenes.sample(
+        args.scenario, args.seed)
+    p = _planner(args.oracle, args.simulations)
+    t0 = time.perf_counter()
+    plan = p.plan(None, scene.target, scene=scene, seed=args.seed)
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    plan = p.plan(None, scene.target, scene=scene, seed=args.seed)
+    again = time.perf_counter() - t0
+    out = {"scenario": args.scenario, "seed": args.seed, "target": scene.target,
+           "planner": "oracle" if args.oracle else "gp3", **plan.to_dict(p.angles),
+           "seconds": {"first_call": round(first, 3), "plan": round(again, 4)}}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        moves = ", ".join(f"{o} from {a:+.0f}°" for o, a in zip(plan.objects, out.get("view_angles", [])))
+        print(f"scenario {args.scenario}, seed {args.seed}: target {scene.target}; "
+              + (f"relocate [{moves}] then grasp the target from {out['target_angle']:+.0f}°" if plan.found
+                 else "no valid plan found"))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
+    from gp3jax import planner, scenes
+
     summary = observe_scene(2, 0, args.out)
     print(f"gp3 demo: scenario 2, seed 0 ({len(summary['objects'])} objects, target = object {summary['target']})")
     print(f"  observed from 7 viewpoints, target pixels per view: {summary['target_pixels_per_view']}")
     print(f"  merged cloud: {summary['cloud_points']} points, {summary['points_per_object']} per object, "
           f"{summary['background_points']} background")
-    print(f"  timings (s): {summary['seconds']}")
     print("  wrote: " + ", ".join(summary["files"]))
+    scene = scenes.sample(2, 0)
+    print("  planned episode (GP3 search on the geometric oracle, kinematic execution):")
+    result = planner.run_episode(scene, _planner(True, 32), log=lambda m: print("    " + m))
+    print(f"  {'success' if result.success else 'failure'} ({result.reason}): {result.pick_and_places} "
+          f"pick-and-places, {result.collisions} collisions, plan times (s) "
+          f"{[round(t, 3) for t in result.plan_seconds]}")
+    with open(os.path.join(args.out, "episode.json"), "w") as f:
+        json.dump(result.to_dict(), f, indent=1)
     return 0
 
 
@@ -79,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gp3", description="GP3 grasp planning on a lateral-access shelf")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("demo", help="observe a scenario-2 scene and write its pictures (shipped defaults)")
+    p = sub.add_parser("demo", help="observe a scenario-2 scene, write its pictures and run a planned episode")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.set_defaults(func=cmd_demo)
 
@@ -92,6 +135,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", action="store_true", help="add depth noise")
     p.add_argument("--num-points", type=int, default=2048, help="points in the merged cloud")
     p.set_defaults(func=cmd_observe)
+
+    p = sub.add_parser("plan", help="plan the relocations that free a scene's target")
+    p.add_argument("--scenario", type=int, default=2, choices=(1, 2, 3))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--setting", choices=("paper", "real"), default="paper")
+    p.add_argument("--oracle", action="store_true", help="search on exact geometric answers instead of ψ/φ")
+    p.add_argument("--simulations", type=int, default=32)
+    p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
+    p.set_defaults(func=cmd_plan)
     return parser
 
 

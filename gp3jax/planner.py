@@ -204,3 +204,103 @@ class Planner:
         ev = self.evaluator
         per_eval = ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states)
         return _to_results(plan, per_eval, ev.prehensile_states)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The closed loop
+
+
+@dataclass(frozen=True)
+class MoveOutcome:
+    """What executing one pick-and-place did. collided: objects the gripper or the carried object disturbed;
+    grasped: the object came out of the shelf."""
+
+    collided: tuple[int, ...]
+    grasped: bool
+
+
+def kinematic_executor(scene: SceneSpec, present: np.ndarray, obj: int, view: int,
+                       angles: Sequence[float] = PAPER_ANGLES) -> MoveOutcome:
+    """Execute a move by geometry alone: the straight approach from `view` touches every present object whose
+    footprint enters its corridor, and lifts `obj` out when it fits the gripper and the corridor misses the walls
+    (a failed grasp counts as a collision with the object itself). Nothing else moves."""
+    table = oracle.pair_table(scene, angles)
+    hit = [int(i) for i in np.flatnonzero(present & ~table[obj, :, view]) if i != obj]
+    grasped = bool(table[obj, obj, view])
+    return MoveOutcome(collided=tuple(hit) if grasped else tuple(hit) + (obj,), grasped=grasped)
+
+
+@dataclass
+class EpisodeResult:
+    """success: the target came out; moves: (object, viewpoint) of every pick-and-place, the target's last;
+    collisions: disturbed objects summed over moves; reason: why the episode ended."""
+
+    success: bool
+    moves: list[tuple[int, int]]
+    collisions: int
+    reason: str
+    plans: list[PlanResult]
+    plan_seconds: list[float]
+
+    @property
+    def pick_and_places(self) -> int:
+        return len(self.moves)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"success": self.success, "moves": [list(m) for m in self.moves], "collisions": self.collisions,
+                "pick_and_places": self.pick_and_places, "reason": self.reason,
+                "plan_seconds": [round(t, 4) for t in self.plan_seconds],
+                "plans": [p.to_dict() for p in self.plans]}
+
+
+def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., MoveOutcome] | None = None,
+                max_moves: int = 12, max_collisions: int = 3, num_points: int = 1024, seed: int = 0,
+                log: Callable[[str], None] | None = None) -> EpisodeResult:
+    """Plan, relocate the first planned object, re-observe and re-plan until the target is retrieved, more than
+    `max_collisions` collisions happened, the planner finds no plan, or `max_moves` pick-and-places were made.
+
+    executor(scene, present [N] bool, obj, view, angles) -> MoveOutcome; default `kinematic_executor`.
+    Network planners observe the shelf (relocated objects are gone from it) and plan on the merged cloud."""
+    import time
+
+    from gp3jax import pointcloud, sensing, world as world_mod
+
+    executor = executor or kinematic_executor
+    present = np.ones(scene.num_objects, bool)
+    moves: list[tuple[int, int]] = []
+    plans: list[PlanResult] = []
+    times: list[float] = []
+    collisions = 0
+    w = None if planner.needs_scene else world_mod.build(scene)
+    viewpoints = sensing.Viewpoints(planner.angles)
+    say = log or (lambda _: None)
+    while True:
+        if len(moves) >= max_moves:
+            return EpisodeResult(False, moves, collisions, "move budget spent", plans, times)
+        cloud = None
+        if w is not None:
+            world_mod.set_relocated(w, ~present)
+            obs = sensing.observe(w, viewpoints)
+            cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed + len(moves),
+                                                      num_slots=planner.config.num_slots)
+        t0 = time.perf_counter()
+        plan = planner.plan(cloud, scene.target, scene=scene if planner.needs_scene else None, removed=~present,
+                            seed=seed + len(moves))
+        times.append(time.perf_counter() - t0)
+        plans.append(plan)
+        if not plan.found:
+            say("no valid plan: the episode ends unsolved")
+            return EpisodeResult(False, moves, collisions, "no plan", plans, times)
+        obj, view = (plan.objects[0], plan.views[0]) if plan.objects else (scene.target, plan.target_view)
+        outcome = executor(scene, present, obj, view, planner.angles)
+        moves.append((obj, view))
+        collisions += len(outcome.collided)
+        say(f"move {len(moves)}: {'target' if obj == scene.target else 'object'} {obj} from viewpoint "
+            f"{planner.angles[view]:+.0f} deg, plan {plan.objects} -> "
+            f"{'grasped' if outcome.grasped else 'not grasped'}, collided with {list(outcome.collided)}")
+        if outcome.grasped:
+            present[obj] = False
+        if collisions > max_collisions:
+            return EpisodeResult(False, moves, collisions, "too many collisions", plans, times)
+        if obj == scene.target and outcome.grasped:
+            return EpisodeResult(True, moves, collisions, "target retrieved", plans, times)

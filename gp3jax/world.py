@@ -163,3 +163,20 @@ def build(scene: SceneSpec, gripper: bool = False, timestep: float = 0.002) -> W
         object_body[k] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"object_{k}")
     return World(scene=scene, model=model, data=data, geom_object=geom_object, object_body=object_body,
                  has_gripper=gripper)
+
+
+RELOCATED_AT = np.array([10.0, 10.0, -5.0])
+"""Where relocated objects are put: far outside the shelf and below every camera's range (world frame, metres)."""
+
+
+def set_relocated(w: World, relocated: np.ndarray) -> None:
+    """Teleport the objects marked in `relocated` [N] bool out of the scene (the paper's placement in free space)
+    and put the others back at their SceneSpec poses; updates kinematics."""
+    for k, obj in enumerate(w.scene.objects):
+        adr = w.model.jnt_qposadr[w.model.body_jntadr[w.object_body[k]]]
+        pos = RELOCATED_AT + np.array([0.5 * k, 0.0, 0.0]) if relocated[k] else np.array(
+            [obj.x, obj.y, obj.height / 2])
+        w.data.qpos[adr:adr + 3] = pos
+        w.data.qpos[adr + 3:adr + 7] = yaw_quat(obj.yaw)
+    w.data.qvel[:] = 0
+    mujoco.mj_kinematics(w.model, w.data)

@@ -36,3 +36,15 @@ def test_observe_real_setting(tmp_path, capsys):
 def test_bad_input_is_an_error_message(capsys):
     assert cli.main(["observe", "--out", "/tmp/x", "--num-points", "0"]) == 2
     assert "num_points must be positive" in capsys.readouterr().err
+
+
+def test_plan_json(capsys):
+    assert cli.main(["plan", "--oracle", "--scenario", "1", "--seed", "2", "--json", "--simulations", "8"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["found"] and len(out["objects"]) == len(out["view_angles"])
+    assert out["target_angle"] in (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
+
+
+def test_plan_without_weights_is_a_clear_error(capsys):
+    assert cli.main(["plan", "--scenario", "1"]) == 2
+    assert "--oracle" in capsys.readouterr().err

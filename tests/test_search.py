@@ -157,3 +157,33 @@ def test_bad_input(random_scenes):
         PLANNER.plan_batch([], [], scenes=[])
     with pytest.raises(ValueError, match="num_simulations"):
         mcts.SearchConfig(num_simulations=-1)
+
+
+def test_closed_loop_episode_retrieves_the_target(random_scenes):
+    spec = random_scenes[9]
+    result = planner.run_episode(spec, PLANNER)
+    assert result.success and result.reason == "target retrieved"
+    assert result.collisions == 0
+    assert result.moves[-1][0] == spec.target
+    assert result.pick_and_places == oracle.min_relocations(oracle.pair_table(spec), spec.target)[0] + 1
+    objs = [m[0] for m in result.moves]
+    assert len(set(objs)) == len(objs)
+
+
+def test_episode_counts_collisions_of_a_careless_executor(random_scenes):
+    spec = random_scenes[9]
+
+    def front_only(scene, present, obj, view, angles):
+        return planner.kinematic_executor(scene, present, obj, 3, angles)
+
+    result = planner.run_episode(spec, PLANNER, executor=front_only, max_collisions=100, max_moves=30)
+    table = oracle.pair_table(spec)
+    present = np.ones(spec.num_objects, bool)
+    expected = 0
+    for obj, _ in result.moves:
+        grasped = bool(table[obj, obj, 3])
+        expected += sum(present[i] and not table[obj, i, 3] for i in range(spec.num_objects) if i != obj)
+        expected += 0 if grasped else 1
+        if grasped:
+            present[obj] = False
+    assert result.collisions == expected
