@@ -1,0 +1,150 @@
+"""Leaf-evaluation throughput of ψ and φ: states per second for batches of [M, 4] states.
+
+    python benchmarks/leaf_eval.py                                   # everything (meant for a GPU)
+    python benchmarks/leaf_eval.py --configs small --points 512 --batches 84
+
+Each (config, net, M, batch) is compiled and run once before timing; the reported time is the median of
+`--repeats` timed calls, each ended by `block_until_ready`. FLOPs per state are counted analytically from the
+layer sizes (2 per multiply-add of every dense layer; FPS, ball query and pooling are not counted). Results go
+to `--out` (JSON): runs measured on another device are kept, runs of this device with the same key are
+replaced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import jaxlib
+import numpy as np
+
+# Runnable from a bare checkout (e.g. a GPU machine with only JAX installed), not just an installed package.
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from gp3jax.nets import NETS, NetConfig, get_config  # noqa: E402
+
+DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "leaf_eval.json")
+
+
+def dense_flops(din: int, widths: tuple[int, ...]) -> int:
+    total = 0
+    for dout in widths:
+        total += 2 * din * dout
+        din = dout
+    return total
+
+
+def flops_per_state(cfg: NetConfig, net: str, num_points: int) -> int:
+    """Dense-layer FLOPs of one forward pass on one state of `num_points` points."""
+    p1, p2 = min(cfg.sa1.npoint, num_points), min(cfg.sa2.npoint, cfg.sa1.npoint, num_points)
+    fc = cfg.prehensile_fc if net == "prehensile" else cfg.priority_fc
+    return (
+        p1 * cfg.sa1.nsample * dense_flops(cfg.point_dim, cfg.sa1.mlp)
+        + p2 * cfg.sa2.nsample * dense_flops(3 + cfg.sa1.mlp[-1], cfg.sa2.mlp)
+        + p2 * dense_flops(3 + cfg.sa2.mlp[-1], cfg.global_mlp)
+        + dense_flops(cfg.global_mlp[-1], fc)
+    )
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{d.device_kind}"
+
+
+def random_states(key: jax.Array, batch: int, num_points: int) -> tuple[jax.Array, jax.Array]:
+    """States like a shelf scene's: xyz in a 0.6 x 0.35 x 0.5 m box, 1 / 0 / -1 features, 10 % padding."""
+    kx, kf, kv = jax.random.split(key, 3)
+    xyz = jax.random.uniform(kx, (batch, num_points, 3), minval=jnp.array([-0.3, -0.2, 0.4]),
+                             maxval=jnp.array([0.3, 0.15, 0.9]))
+    feat = jax.random.choice(kf, jnp.array([-1.0, 0.0, 1.0]), (batch, num_points, 1), p=jnp.array([0.8, 0.1, 0.1]))
+    valid = jax.random.uniform(kv, (batch, num_points)) < 0.9
+    return jnp.concatenate([xyz, feat], -1), valid
+
+
+def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int, chunk: int | None) -> dict[str, Any]:
+    module = NETS[net]
+    params = module.init(jax.random.key(0), cfg)
+    points, valid = random_states(jax.random.key(1), batch, num_points)
+    module.apply(params, points, valid, cfg, chunk).block_until_ready()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        module.apply(params, points, valid, cfg, chunk).block_until_ready()
+        times.append(time.perf_counter() - start)
+    sec = statistics.median(times)
+    return {
+        "device": device_name(),
+        "config": cfg.name,
+        "net": net,
+        "num_points": num_points,
+        "batch": batch,
+        "states_per_s": batch / sec,
+        "flops_per_state": flops_per_state(cfg, net, num_points),
+        "ms_per_batch": 1e3 * sec,
+    }
+
+
+def merge(path: str, runs: list[dict[str, Any]], command: str) -> dict[str, Any]:
+    """Read `path` (if any), replace runs with the same (device, config, net, M, batch), keep all others."""
+    doc: dict[str, Any] = {}
+    if os.path.exists(path):
+        with open(path) as f:
+            doc = json.load(f)
+    key = lambda r: (r["device"], r["config"], r["net"], r["num_points"], r["batch"])
+    new_keys = {key(r) for r in runs}
+    kept = [r for r in doc.get("runs", []) if key(r) not in new_keys]
+    doc.update(
+        device=device_name(),
+        versions={"jax": jax.__version__, "jaxlib": jaxlib.__version__, "numpy": np.__version__,
+                  "python": platform.python_version()},
+        command=command,
+        date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        runs=sorted(kept + runs, key=lambda r: (r["device"], r["config"], r["net"], r["num_points"], r["batch"])),
+    )
+    return doc
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--configs", nargs="+", default=["small", "paper"])
+    ap.add_argument("--nets", nargs="+", default=["prehensile", "priority"], choices=sorted(NETS))
+    ap.add_argument("--points", nargs="+", type=int, default=[512, 1024, 2048])
+    ap.add_argument("--batches", nargs="+", type=int, default=[84, 1008, 4096])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--chunk", type=int, default=None, help="states per lax.map chunk (bounds memory)")
+    ap.add_argument("--out", default=DEFAULT_OUT)
+    args = ap.parse_args(argv)
+    cfgs = [get_config(name) for name in args.configs]
+    runs = []
+    for cfg in cfgs:
+        for net in args.nets:
+            for m in args.points:
+                for b in args.batches:
+                    try:
+                        run = time_one(cfg, net, m, b, args.repeats, args.chunk)
+                    except Exception as e:  # an out-of-memory size should not lose the other results
+                        print(f"{cfg.name} {net} M={m} B={b}: failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
+                        continue
+                    runs.append(run)
+                    print(f"{cfg.name:6s} {net:10s} M={m:5d} B={b:5d}  {run['states_per_s']:12.1f} states/s  "
+                          f"{run['ms_per_batch']:10.2f} ms/batch  {run['flops_per_state'] / 1e6:9.1f} MFLOP/state",
+                          flush=True)
+    command = "python benchmarks/leaf_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    doc = merge(args.out, runs, command.strip())
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(doc, f, indent=1)
+    print(f"wrote {len(runs)} runs to {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,320 @@
+"""PointNet++ (single-scale grouping) building blocks in pure JAX, for one cloud at a time.
+
+Every function here takes one cloud: `xyz: [M, 3]` metres, `feat: [M, C]` point features and `valid: [M]` bool,
+and is vmapped over a leading batch axis by its callers (`apply_batched`). Padded / removed points are carried
+along with `valid = False` and never influence an output:
+
+* farthest point sampling only picks valid points while any remain unpicked;
+* ball query only returns valid points;
+* max pooling masks invalid group members with -inf, and a group without a valid member pools to 0.
+
+The networks are plain ReLU MLPs without batch norm: batch statistics would couple the states of one vmapped
+tree-search batch (the value of a leaf would depend on its siblings) and need running averages in the params.
+
+Parameters are nested dicts of float32 arrays: `{"sa1": {"mlp0": {"w": [Cin, Cout], "b": [Cout]}, ...}, "sa2":
+..., "sa3": ..., "head": {"fc0": ..., ...}}`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+Params = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class SAConfig:
+    """One sampled set-abstraction level: `npoint` FPS centroids, ball radius in metres, group size, MLP widths."""
+
+    npoint: int
+    radius: float
+    nsample: int
+    mlp: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Sizes of ψ and φ: two sampled SA levels, a group-all SA level, and one FC head per network.
+
+    Hashable, so it can be a static argument of `jax.jit`.
+
+    in_features:   per-point features after xyz (1: the paper's 1 / 0 / -1 object feature).
+    normalize_xyz: divide the relative xyz of a group by the ball radius, so the first layer sees O(1) inputs
+                   whatever the scene scale (metres here, a unit sphere in the reference).
+    """
+
+    name: str
+    sa1: SAConfig
+    sa2: SAConfig
+    global_mlp: tuple[int, ...]
+    prehensile_fc: tuple[int, ...]
+    priority_fc: tuple[int, ...]
+    in_features: int = 1
+    normalize_xyz: bool = True
+
+    def __post_init__(self) -> None:
+        for sa in (self.sa1, self.sa2):
+            if sa.npoint <= 0 or sa.nsample <= 0 or not sa.mlp or min(sa.mlp) <= 0:
+                raise ValueError(f"bad set-abstraction sizes {sa}")
+            if not sa.radius > 0:
+                raise ValueError(f"ball radius must be positive, got {sa.radius}")
+        for name in ("global_mlp", "prehensile_fc", "priority_fc"):
+            sizes = getattr(self, name)
+            if not sizes or min(sizes) <= 0:
+                raise ValueError(f"{name} must be non-empty positive widths, got {sizes}")
+        if self.prehensile_fc[-1] != 1 or self.priority_fc[-1] != 1:
+            raise ValueError("the last FC layer of each head must have width 1")
+        if self.in_features < 0:
+            raise ValueError(f"in_features must be >= 0, got {self.in_features}")
+
+    @property
+    def point_dim(self) -> int:
+        """Last dimension of the input points: xyz + features."""
+        return 3 + self.in_features
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @staticmethod
+    def from_json(text: str) -> "NetConfig":
+        d = json.loads(text)
+        sa = lambda s: SAConfig(int(s["npoint"]), float(s["radius"]), int(s["nsample"]), tuple(int(c) for c in s["mlp"]))
+        return NetConfig(
+            name=str(d["name"]),
+            sa1=sa(d["sa1"]),
+            sa2=sa(d["sa2"]),
+            global_mlp=tuple(int(c) for c in d["global_mlp"]),
+            prehensile_fc=tuple(int(c) for c in d["prehensile_fc"]),
+            priority_fc=tuple(int(c) for c in d["priority_fc"]),
+            in_features=int(d.get("in_features", 1)),
+            normalize_xyz=bool(d.get("normalize_xyz", True)),
+        )
+
+
+PAPER = NetConfig(
+    name="paper",
+    # PointNet++ SSG classification sizes; radii 0.2 / 0.4 of a unit sphere scaled to a ~0.6 m shelf scene.
+    sa1=SAConfig(npoint=512, radius=0.04, nsample=32, mlp=(64, 64, 128)),
+    sa2=SAConfig(npoint=128, radius=0.08, nsample=64, mlp=(128, 128, 256)),
+    global_mlp=(256, 512, 1024),
+    prehensile_fc=(512, 256, 1),
+    priority_fc=(512, 256, 128, 1),
+)
+
+SMALL = NetConfig(
+    name="small",
+    # Fewer, wider balls than PAPER so 128 / 32 centroids still cover the scene.
+    sa1=SAConfig(npoint=128, radius=0.05, nsample=16, mlp=(32, 32, 64)),
+    sa2=SAConfig(npoint=32, radius=0.10, nsample=16, mlp=(64, 64, 128)),
+    global_mlp=(128, 256),
+    prehensile_fc=(128, 64, 1),
+    priority_fc=(128, 64, 32, 1),
+)
+
+CONFIGS = {"paper": PAPER, "small": SMALL}
+
+
+def get_config(name: str) -> NetConfig:
+    """The named config ("paper" or "small")."""
+    if name not in CONFIGS:
+        raise ValueError(f"unknown network config {name!r}; known: {sorted(CONFIGS)}")
+    return CONFIGS[name]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Sampling and grouping
+
+
+def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tuple[jax.Array, jax.Array]:
+    """Farthest point sampling of `npoint` centroid indices among the valid points.
+
+    xyz: [M, 3] metres; valid: [M] bool. Starts from the first valid point, then repeatedly takes the valid,
+    not yet chosen point farthest from the chosen set (ties: lowest index). Once every valid point is chosen
+    the remaining slots repeat the first chosen index and are marked invalid.
+
+    Returns idx [npoint] int32 and centroid validity [npoint] bool.
+    """
+    num_valid = jnp.sum(valid, dtype=jnp.int32)
+    first = jnp.argmax(valid).astype(jnp.int32)
+    # Chosen and invalid points hold -1: min(-1, d >= 0) keeps them below every candidate.
+    dist = jnp.where(valid, jnp.inf, -1.0).astype(jnp.float32).at[first].set(-1.0)
+    idx = jnp.full((npoint,), first, jnp.int32)
+
+    def body(k, carry):
+        idx, dist = carry
+        d = jnp.sum((xyz - xyz[idx[k - 1]]) ** 2, axis=-1)
+        dist = jnp.minimum(dist, d)
+        nxt = jnp.where(k < num_valid, jnp.argmax(dist).astype(jnp.int32), first)
+        return idx.at[k].set(nxt), dist.at[nxt].set(-1.0)
+
+    idx, _ = jax.lax.fori_loop(1, npoint, body, (idx, dist))
+    return idx, jnp.arange(npoint) < num_valid
+
+
+def ball_query(
+    xyz: jax.Array, valid: jax.Array, centroids: jax.Array, cvalid: jax.Array, radius: float, nsample: int
+) -> tuple[jax.Array, jax.Array]:
+    """The first `nsample` valid points (index order) strictly within `radius` of each centroid.
+
+    xyz: [M, 3] metres; valid: [M] bool; centroids: [P, 3] metres; cvalid: [P] bool. Groups with fewer hits are
+    padded with their first hit (as the reference PointNet++). A centroid with no hit, or an invalid centroid,
+    gives an all-invalid group of index 0. A valid centroid taken from `xyz` always hits itself.
+
+    Returns idx [P, nsample] int32 and group-member validity [P, nsample] bool.
+    """
+    d2 = jnp.sum((centroids[:, None, :] - xyz[None, :, :]) ** 2, axis=-1)  # [P, M]
+    hit = (d2 < radius * radius) & valid[None, :] & cvalid[:, None]
+    count = jnp.cumsum(hit, axis=-1, dtype=jnp.int32)  # non-decreasing per row: the k-th hit is where it reaches k
+    rank = jnp.arange(1, nsample + 1, dtype=jnp.int32)
+    idx = jax.vmap(lambda c: jnp.searchsorted(c, rank, side="left"))(count).astype(jnp.int32)
+    total = count[:, -1:]
+    idx = jnp.where(rank[None, :] <= total, idx, idx[:, :1])
+    has_hit = total > 0
+    return jnp.where(has_hit, idx, 0), jnp.broadcast_to(has_hit, idx.shape)
+
+
+def group_points(
+    xyz: jax.Array, feat: jax.Array, centroids: jax.Array, idx: jax.Array, scale: float = 1.0
+) -> jax.Array:
+    """Grouped inputs [P, nsample, 3 + C]: member xyz relative to its centroid (times `scale`), then features.
+
+    xyz: [M, 3]; feat: [M, C]; centroids: [P, 3]; idx: [P, nsample] from `ball_query`.
+    """
+    rel = (xyz[idx] - centroids[:, None, :]) * scale
+    return jnp.concatenate([rel, feat[idx]], axis=-1)
+
+
+def sample_and_group(
+    xyz: jax.Array, feat: jax.Array, valid: jax.Array, sa: SAConfig, normalize_xyz: bool = True
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """FPS centroids, ball query and grouping of one SA level.
+
+    Returns new_xyz [P, 3] metres, new_valid [P], grouped [P, nsample, 3 + C] and group validity [P, nsample].
+    """
+    cidx, new_valid = farthest_point_sample(xyz, valid, sa.npoint)
+    new_xyz = xyz[cidx]
+    idx, gvalid = ball_query(xyz, valid, new_xyz, new_valid, sa.radius, sa.nsample)
+    grouped = group_points(xyz, feat, new_xyz, idx, 1.0 / sa.radius if normalize_xyz else 1.0)
+    return new_xyz, new_valid, grouped, gvalid
+
+
+def sample_and_group_all(
+    xyz: jax.Array, feat: jax.Array, valid: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The whole cloud as one group around the origin: new_xyz [1, 3] zeros, new_valid [1] (any valid point),
+    grouped [1, M, 3 + C] (absolute xyz then features) and group validity [1, M]."""
+    grouped = jnp.concatenate([xyz, feat], axis=-1)[None]
+    return jnp.zeros((1, 3), xyz.dtype), jnp.any(valid)[None], grouped, valid[None]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Layers
+
+
+def init_dense(key: jax.Array, din: int, dout: int, gain: float = 2.0) -> Params:
+    """A dense layer {"w": [din, dout], "b": [dout]}, w ~ N(0, gain / din) (He init for ReLU at gain 2)."""
+    w = jax.random.normal(key, (din, dout), jnp.float32) * jnp.sqrt(gain / din)
+    return {"w": w, "b": jnp.zeros((dout,), jnp.float32)}
+
+
+def init_mlp(key: jax.Array, din: int, widths: tuple[int, ...], prefix: str, last_gain: float = 2.0) -> Params:
+    """Layers {prefix0: ..., prefix1: ...} of the given widths; the last one uses `last_gain`."""
+    keys = jax.random.split(key, len(widths))
+    layers = {}
+    for n, (k, dout) in enumerate(zip(keys, widths)):
+        layers[f"{prefix}{n}"] = init_dense(k, din, dout, last_gain if n == len(widths) - 1 else 2.0)
+        din = dout
+    return layers
+
+
+def mlp(layers: Params, x: jax.Array, prefix: str, relu_last: bool = True) -> jax.Array:
+    """Apply `layers` (from `init_mlp`) to the last axis of x; ReLU after each layer (and the last if relu_last)."""
+    n = len(layers)
+    for i in range(n):
+        layer = layers[f"{prefix}{i}"]
+        x = x @ layer["w"] + layer["b"]
+        if i < n - 1 or relu_last:
+            x = jax.nn.relu(x)
+    return x
+
+
+def masked_max_pool(h: jax.Array, gvalid: jax.Array) -> jax.Array:
+    """Max over the group axis of h [P, nsample, C] among valid members [P, nsample]; empty groups give 0."""
+    pooled = jnp.max(jnp.where(gvalid[..., None], h, -jnp.inf), axis=-2)
+    return jnp.where(jnp.any(gvalid, axis=-1)[..., None], pooled, 0.0)
+
+
+def set_abstraction(
+    layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array, sa: SAConfig, normalize_xyz: bool = True
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """One SA level: sample and group, shared MLP on every member, masked max pool per group.
+
+    Returns new_xyz [P, 3] metres, new_feat [P, mlp[-1]] (0 at invalid centroids) and new_valid [P].
+    """
+    new_xyz, new_valid, grouped, gvalid = sample_and_group(xyz, feat, valid, sa, normalize_xyz)
+    return new_xyz, masked_max_pool(mlp(layers, grouped, "mlp"), gvalid), new_valid
+
+
+def set_abstraction_all(layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array) -> jax.Array:
+    """The group-all SA level: shared MLP on [xyz, feat] of every point, masked max pool -> [mlp[-1]]."""
+    _, _, grouped, gvalid = sample_and_group_all(xyz, feat, valid)
+    return masked_max_pool(mlp(layers, grouped, "mlp"), gvalid)[0]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Backbone shared by ψ and φ
+
+
+def init_backbone(key: jax.Array, cfg: NetConfig) -> Params:
+    """Params {"sa1", "sa2", "sa3"} of the three SA levels."""
+    k1, k2, k3 = jax.random.split(key, 3)
+    return {
+        "sa1": init_mlp(k1, 3 + cfg.in_features, cfg.sa1.mlp, "mlp"),
+        "sa2": init_mlp(k2, 3 + cfg.sa1.mlp[-1], cfg.sa2.mlp, "mlp"),
+        "sa3": init_mlp(k3, 3 + cfg.sa2.mlp[-1], cfg.global_mlp, "mlp"),
+    }
+
+
+def backbone(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig) -> jax.Array:
+    """Global feature [global_mlp[-1]] of one cloud: points [M, 3 + in_features] (xyz metres, features), valid [M]."""
+    xyz, feat = points[:, :3], points[:, 3:]
+    xyz, feat, valid = set_abstraction(params["sa1"], xyz, feat, valid, cfg.sa1, cfg.normalize_xyz)
+    xyz, feat, valid = set_abstraction(params["sa2"], xyz, feat, valid, cfg.sa2, cfg.normalize_xyz)
+    return set_abstraction_all(params["sa3"], xyz, feat, valid)
+
+
+def check_inputs(points: Any, valid: Any, cfg: NetConfig) -> None:
+    """Raise ValueError unless points is [..., M, 3 + in_features] and valid is [..., M] (same leading dims)."""
+    pshape, vshape = tuple(jnp.shape(points)), tuple(jnp.shape(valid))
+    if len(pshape) < 2 or pshape[-1] != cfg.point_dim:
+        raise ValueError(f"points must be [..., M, {cfg.point_dim}] (xyz + {cfg.in_features} features), got {pshape}")
+    if vshape != pshape[:-1]:
+        raise ValueError(f"valid must be [..., M] = {pshape[:-1]} to match points {pshape}, got {vshape}")
+
+
+def apply_batched(
+    fn: Callable[[Params, jax.Array, jax.Array], jax.Array],
+    params: Params,
+    points: jax.Array,
+    valid: jax.Array,
+    chunk: int | None = None,
+) -> jax.Array:
+    """Map a one-cloud function fn(params, [M, D], [M]) -> [...] over any leading dims of points [..., M, D].
+
+    chunk: evaluate that many clouds at a time (lax.map) to bound memory for large batches; None vmaps all.
+    """
+    lead = points.shape[:-2]
+    flat_p = points.reshape((-1,) + points.shape[-2:]).astype(jnp.float32)
+    flat_v = valid.reshape((-1, valid.shape[-1])).astype(bool)
+    one = lambda pv: fn(params, pv[0], pv[1])
+    if chunk is None or chunk >= flat_p.shape[0]:
+        out = jax.vmap(one)((flat_p, flat_v))
+    else:
+        out = jax.lax.map(one, (flat_p, flat_v), batch_size=chunk)
+    return out.reshape(lead + out.shape[1:])

@@ -1,0 +1,224 @@
+"""PointNet++ blocks against plain-numpy references; masking and ordering properties."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gp3jax.nets import pointnet2 as pn
+
+SA = pn.SAConfig(npoint=16, radius=0.25, nsample=8, mlp=(8, 16))
+M = 64
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# numpy references
+
+
+def np_fps(xyz, valid, npoint):
+    vid = np.flatnonzero(valid)
+    if len(vid) == 0:
+        return np.zeros(npoint, np.int32), np.zeros(npoint, bool)
+    chosen = [int(vid[0])]
+    dist = np.full(len(xyz), np.inf, np.float32)
+    while len(chosen) < min(npoint, len(vid)):
+        dist = np.minimum(dist, ((xyz - xyz[chosen[-1]]) ** 2).sum(-1))
+        cand = np.where(valid, dist, -1.0)
+        cand[chosen] = -1.0
+        chosen.append(int(np.argmax(cand)))
+    idx = chosen + [chosen[0]] * (npoint - len(chosen))
+    return np.array(idx, np.int32), np.arange(npoint) < len(vid)
+
+
+def np_ball_query(xyz, valid, centroids, cvalid, radius, nsample):
+    idx = np.zeros((len(centroids), nsample), np.int32)
+    ok = np.zeros((len(centroids), nsample), bool)
+    for p, c in enumerate(centroids):
+        hits = np.flatnonzero(valid & (((xyz - c) ** 2).sum(-1) < radius * radius))
+        if not cvalid[p] or len(hits) == 0:
+            continue
+        sel = list(hits[:nsample]) + [hits[0]] * max(0, nsample - len(hits))
+        idx[p], ok[p] = sel, True
+    return idx, ok
+
+
+def np_mlp(layers, x):
+    for n in range(len(layers)):
+        x = np.maximum(x @ np.asarray(layers[f"mlp{n}"]["w"]) + np.asarray(layers[f"mlp{n}"]["b"]), 0.0)
+    return x
+
+
+def np_set_abstraction(layers, xyz, feat, valid, sa):
+    cidx, cvalid = np_fps(xyz, valid, sa.npoint)
+    cxyz = xyz[cidx]
+    idx, ok = np_ball_query(xyz, valid, cxyz, cvalid, sa.radius, sa.nsample)
+    grouped = np.concatenate([(xyz[idx] - cxyz[:, None]) / sa.radius, feat[idx]], -1)
+    h = np_mlp(layers, grouped)
+    out = np.zeros((sa.npoint, h.shape[-1]), np.float32)
+    for p in range(sa.npoint):
+        if ok[p].any():
+            out[p] = h[p][ok[p]].max(0)
+    return cxyz, out, cvalid
+
+
+def random_cloud(seed, m=M, frac_valid=0.7, c=2):
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-0.5, 0.5, (m, 3)).astype(np.float32)
+    feat = rng.normal(size=(m, c)).astype(np.float32)
+    valid = rng.random(m) < frac_valid
+    valid[0] = False  # the first valid point is not index 0
+    return xyz, feat, valid
+
+
+@pytest.fixture(scope="module")
+def jitted():
+    return {
+        "fps": jax.jit(pn.farthest_point_sample, static_argnums=2),
+        "bq": jax.jit(pn.ball_query, static_argnums=(4, 5)),
+        "sa": jax.jit(pn.set_abstraction, static_argnums=(4, 5)),
+        "sa_all": jax.jit(pn.set_abstraction_all),
+    }
+
+
+@pytest.fixture(scope="module")
+def sa_params():
+    return pn.init_mlp(jax.random.key(0), 3 + 2, SA.mlp, "mlp")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# FPS and ball query
+
+
+@pytest.mark.parametrize("seed,frac,npoint", [(0, 0.7, 16), (1, 1.0, 16), (2, 0.2, 24), (3, 0.05, 8)])
+def test_fps_matches_numpy(jitted, seed, frac, npoint):
+    xyz, _, valid = random_cloud(seed, frac_valid=frac)
+    idx, cvalid = jitted["fps"](xyz, valid, npoint)
+    ref_idx, ref_valid = np_fps(xyz, valid, npoint)
+    np.testing.assert_array_equal(np.asarray(idx), ref_idx)
+    np.testing.assert_array_equal(np.asarray(cvalid), ref_valid)
+    assert valid[np.asarray(idx)].all(), "a padded point was chosen"
+
+
+def test_fps_exhausted_repeats_first_and_marks_invalid(jitted):
+    xyz, _, _ = random_cloud(4)
+    valid = np.zeros(M, bool)
+    valid[[5, 9, 30]] = True
+    idx, cvalid = map(np.asarray, jitted["fps"](xyz, valid, 8))
+    assert sorted(idx[:3]) == [5, 9, 30] and idx[0] == 5
+    assert (idx[3:] == 5).all()
+    np.testing.assert_array_equal(cvalid, np.arange(8) < 3)
+    idx, cvalid = map(np.asarray, jitted["fps"](xyz, np.zeros(M, bool), 8))
+    assert not cvalid.any()
+
+
+def test_fps_duplicate_points_are_distinct_indices(jitted):
+    xyz = np.zeros((M, 3), np.float32)
+    xyz[:4] = [[0, 0, 0], [0, 0, 0], [1, 0, 0], [1, 0, 0]]
+    valid = np.arange(M) < 4
+    idx, cvalid = map(np.asarray, jitted["fps"](xyz, valid, 4))
+    assert sorted(idx) == [0, 1, 2, 3] and cvalid.all()
+
+
+@pytest.mark.parametrize("seed,frac,radius,nsample", [(0, 0.7, 0.25, 8), (1, 1.0, 0.4, 16), (2, 0.3, 0.1, 4)])
+def test_ball_query_matches_numpy(jitted, seed, frac, radius, nsample):
+    xyz, _, valid = random_cloud(seed, frac_valid=frac)
+    rng = np.random.default_rng(seed + 100)
+    centroids = np.concatenate([xyz[rng.choice(M, 10)], [[5.0, 5.0, 5.0], [0.0, 0.0, 0.0]]]).astype(np.float32)
+    cvalid = np.ones(len(centroids), bool)
+    cvalid[3] = False
+    idx, ok = map(np.asarray, jitted["bq"](xyz, valid, centroids, cvalid, radius, nsample))
+    ref_idx, ref_ok = np_ball_query(xyz, valid, centroids, cvalid, radius, nsample)
+    np.testing.assert_array_equal(ok, ref_ok)
+    np.testing.assert_array_equal(np.where(ok, idx, 0), ref_idx)
+    assert not ok[10].any(), "a centroid far from every point must give an empty group"
+    assert not ok[3].any(), "an invalid centroid must give an empty group"
+    assert valid[idx[ok]].all(), "a padded point entered a group"
+
+
+def test_ball_query_pads_with_first_hit(jitted):
+    xyz = np.full((M, 3), 9.0, np.float32)
+    xyz[[3, 7, 20]] = [[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0]]
+    valid = np.ones(M, bool)
+    valid[7] = False
+    idx, ok = map(np.asarray, jitted["bq"](xyz, valid, xyz[[20]], np.ones(1, bool), 0.1, 5))
+    np.testing.assert_array_equal(idx[0], [3, 20, 3, 3, 3])
+    assert ok.all()
+
+
+def test_valid_centroid_always_hits_itself(jitted):
+    xyz, _, valid = random_cloud(5)
+    cidx, cvalid = jitted["fps"](xyz, valid, 16)
+    _, ok = jitted["bq"](xyz, valid, xyz[np.asarray(cidx)], cvalid, 1e-6, 4)
+    np.testing.assert_array_equal(np.asarray(ok).all(-1), np.asarray(cvalid))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Set abstraction
+
+
+@pytest.mark.parametrize("seed,frac", [(0, 0.7), (6, 0.15)])
+def test_set_abstraction_matches_numpy(jitted, sa_params, seed, frac):
+    xyz, feat, valid = random_cloud(seed, frac_valid=frac)
+    new_xyz, new_feat, new_valid = map(np.asarray, jitted["sa"](sa_params, xyz, feat, valid, SA, True))
+    ref_xyz, ref_feat, ref_valid = np_set_abstraction(sa_params, xyz, feat, valid, SA)
+    np.testing.assert_array_equal(new_valid, ref_valid)
+    np.testing.assert_allclose(new_xyz, ref_xyz, atol=1e-6)
+    np.testing.assert_allclose(new_feat, ref_feat, rtol=1e-5, atol=1e-5)
+    assert (new_feat[~new_valid] == 0).all()
+    assert np.abs(new_feat[new_valid]).sum() > 0
+
+
+def test_set_abstraction_all_matches_numpy_and_ignores_padding(jitted, sa_params):
+    xyz, feat, valid = random_cloud(7)
+    out = np.asarray(jitted["sa_all"](sa_params, xyz, feat, valid))
+    ref = np_mlp(sa_params, np.concatenate([xyz, feat], -1)[valid]).max(0)
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-6)
+    junk_xyz = np.where(valid[:, None], xyz, 1e3).astype(np.float32)
+    junk_feat = np.where(valid[:, None], feat, 1e3).astype(np.float32)
+    np.testing.assert_allclose(np.asarray(jitted["sa_all"](sa_params, junk_xyz, junk_feat, valid)), out, rtol=1e-6)
+    empty = np.asarray(jitted["sa_all"](sa_params, xyz, feat, np.zeros(M, bool)))
+    np.testing.assert_array_equal(empty, 0.0)
+
+
+def test_group_all_is_permutation_invariant(jitted, sa_params):
+    xyz, feat, valid = random_cloud(8)
+    perm = np.random.default_rng(0).permutation(M)
+    a = jitted["sa_all"](sa_params, xyz, feat, valid)
+    b = jitted["sa_all"](sa_params, xyz[perm], feat[perm], valid[perm])
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+
+
+def test_set_abstraction_invariant_to_padding_insertion(jitted, sa_params):
+    """Interleaving padded points (with junk values) keeps the relative order of the real points, so FPS and
+    the first-in-index-order ball query pick the same points: the outputs are identical."""
+    rng = np.random.default_rng(9)
+    xyz, feat, _ = random_cloud(9, m=40)
+    slots = np.sort(rng.choice(M, 40, replace=False))
+    big_xyz = rng.uniform(-0.5, 0.5, (M, 3)).astype(np.float32)
+    big_feat = rng.normal(size=(M, 2)).astype(np.float32) * 100
+    big_valid = np.zeros(M, bool)
+    big_xyz[slots], big_feat[slots], big_valid[slots] = xyz, feat, True
+    sa40 = jax.jit(pn.set_abstraction, static_argnums=(4, 5))
+    a = sa40(sa_params, xyz, feat, np.ones(40, bool), SA, True)
+    b = jitted["sa"](sa_params, big_xyz, big_feat, big_valid, SA, True)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
+
+
+def test_set_abstraction_invariant_to_order_with_fixed_start(jitted, sa_params):
+    """With the FPS start point kept first and nsample >= every ball's size, FPS's greedy choices depend only on
+    geometry and each group holds its whole ball, so permuting the other points changes nothing."""
+    xyz, feat, _ = random_cloud(10)
+    valid = np.ones(M, bool)
+    sa_full = pn.SAConfig(npoint=SA.npoint, radius=SA.radius, nsample=M, mlp=SA.mlp)
+    perm = np.r_[0, 1 + np.random.default_rng(1).permutation(M - 1)]
+    a = jitted["sa"](sa_params, xyz, feat, valid, sa_full, True)
+    b = jitted["sa"](sa_params, xyz[perm], feat[perm], valid[perm], sa_full, True)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_masked_max_pool_empty_and_negative():
+    h = jnp.array([[[-3.0, -1.0], [-2.0, -5.0]], [[1.0, 2.0], [3.0, 4.0]]])
+    ok = jnp.array([[True, True], [False, False]])
+    np.testing.assert_array_equal(np.asarray(pn.masked_max_pool(h, ok)), [[-2.0, -1.0], [0.0, 0.0]])
