@@ -93,22 +93,26 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
     }
 
 
-def merge(path: str, runs: list[dict[str, Any]], command: str) -> dict[str, Any]:
-    """Read `path` (if any), replace runs with the same (device, config, net, M, batch), keep all others."""
+RUN_KEY = ("device", "config", "net", "num_points", "batch")
+
+
+def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[str, ...] = RUN_KEY) -> dict[str, Any]:
+    """Read the results file `path` (if any), replace its runs that match a new run on every field of `key`, keep
+    all others (other devices' runs included), and stamp device, versions, command and date."""
     doc: dict[str, Any] = {}
     if os.path.exists(path):
         with open(path) as f:
             doc = json.load(f)
-    key = lambda r: (r["device"], r["config"], r["net"], r["num_points"], r["batch"])
-    new_keys = {key(r) for r in runs}
-    kept = [r for r in doc.get("runs", []) if key(r) not in new_keys]
+    k = lambda r: tuple(r.get(f) for f in key)
+    new_keys = {k(r) for r in runs}
+    kept = [r for r in doc.get("runs", []) if k(r) not in new_keys]
     doc.update(
         device=device_name(),
         versions={"jax": jax.__version__, "jaxlib": jaxlib.__version__, "numpy": np.__version__,
                   "python": platform.python_version()},
         command=command,
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        runs=sorted(kept + runs, key=lambda r: (r["device"], r["config"], r["net"], r["num_points"], r["batch"])),
+        runs=sorted(kept + runs, key=lambda r: tuple(str(x) for x in k(r))),
     )
     return doc
 
@@ -139,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
                           f"{run['ms_per_batch']:10.2f} ms/batch  {run['flops_per_state'] / 1e6:9.1f} MFLOP/state",
                           flush=True)
     command = "python benchmarks/leaf_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    doc = merge(args.out, runs, command.strip())
+    doc = merge_runs(args.out, runs, command.strip())
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(doc, f, indent=1)

@@ -138,10 +138,10 @@ class Plan:
 
 
 def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
-             root_scores: jax.Array | None) -> NodeEval:
-    """Score one node (removal mask [S]) with the evaluator."""
-    scores = root_scores if (ev.reuse_prehensile and root_scores is not None) else ev.prehensile(
-        params, inp.data, removed)
+             root_scores: jax.Array, is_root: bool = False) -> NodeEval:
+    """Score one node (removal mask [S]) with the evaluator; the root's pair scores serve the root itself and,
+    when the evaluator reuses them, every other node."""
+    scores = root_scores if (ev.reuse_prehensile or is_root) else ev.prehensile(params, inp.data, removed)
     present = inp.valid & ~removed
     ok, _, best = decide_all(scores, present, cfg.decision, cfg.threshold)
     prio = ev.priority(params, inp.data, removed, scores, present, inp.target)
@@ -204,9 +204,9 @@ def _set_node(tree: Tree, n, removed, parent, action, depth, node_eval, kind, va
     )
 
 
-def _make_node(ev, cfg, params, inp, tree, n, removed, parent, action, depth, root_scores):
+def _make_node(ev, cfg, params, inp, tree, n, removed, parent, action, depth, root_scores, is_root=False):
     """Evaluate a new node, classify it, roll out from it if it is inner, and store it at index n."""
-    e = evaluate(ev, cfg, params, inp, removed, root_scores)
+    e = evaluate(ev, cfg, params, inp, removed, root_scores, is_root)
     dead = ~e.target_ok & (~e.actions.any() | (depth >= cfg.max_depth))
     kind = jnp.where(e.target_ok, 1, jnp.where(dead, 2, 0)).astype(jnp.int32)
 
@@ -243,7 +243,7 @@ def init_tree(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -
         child_value=jnp.zeros((nn, s), jnp.float32), evals=empty_eval, num_nodes=jnp.int32(1),
         num_evaluations=jnp.int32(0),
     )
-    tree, n_eval = _make_node(ev, cfg, params, inp, tree, 0, inp.removed, -1, -1, 0, root_scores)
+    tree, n_eval = _make_node(ev, cfg, params, inp, tree, 0, inp.removed, -1, -1, 0, root_scores, is_root=True)
     return replace(tree, visits=tree.visits.at[0].set(1), num_evaluations=n_eval), root_scores
 
 

@@ -18,10 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gp3jax import mcts, oracle
+from gp3jax import mcts, oracle, pointcloud, sensing, states
 from gp3jax.decision import decide_all
 from gp3jax.geometry import PAPER_ANGLES
-from gp3jax.types import Cloud, SceneSpec
+from gp3jax.nets import prehensile as prehensile_net
+from gp3jax.nets import priority as priority_net
+from gp3jax.nets.pointnet2 import NetConfig, apply_batched
+from gp3jax.types import Cloud, SceneSpec, ShelfSpec
 
 
 def oracle_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
@@ -47,15 +50,70 @@ def _oracle_table(params: Any, data: Any, removed: jax.Array) -> jax.Array:
 
 ORACLE_EVALUATOR = mcts.Evaluator(prehensile=_oracle_table, priority=oracle_priority, reuse_prehensile=True)
 
+PREHENSILE_CONTEXTS = ("scene", "pair")
+
+
+def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
+                        chunk: int | None) -> jax.Array:
+    """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call.
+
+    context "scene": the paper's states, every other object of the node at feature -1; "pair": only j, i and the
+    background, so the answer does not depend on the node and is exactly reusable across the tree."""
+    cloud, vq = data["cloud"], data["vq"]
+    s = removed.shape[0]
+    slots = jnp.arange(s)
+
+    def pair_states(j, i):
+        keep = (slots == j) | (slots == i)
+        return jax.vmap(lambda q: states.prehensile_state(cloud, ~keep, j, i, q))(vq)
+
+    def for_target(j):
+        if context == "pair":
+            return jax.vmap(lambda i: pair_states(j, i))(slots)
+        return states.prehensile_states(cloud, removed, j, vq)
+
+    points, valid = jax.vmap(for_target)(slots)  # [S, S, K, M, 4], [S, S, K, M]
+    return jax.nn.sigmoid(apply_batched(functools.partial(prehensile_net.logit_one, cfg=cfg), params["psi"],
+                                        points, valid, chunk))
+
+
+def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
+                      target: jax.Array, cfg: NetConfig, chunk: int | None) -> jax.Array:
+    """φ(Q_{t,i}^X) [S] for every slot i of a node in one batched call."""
+    points, valid = states.priority_states(data["cloud"], removed, target)
+    return apply_batched(functools.partial(priority_net.value_one, cfg=cfg), params["phi"], points, valid, chunk)
+
+
+@functools.lru_cache(maxsize=32)
+def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, num_views: int,
+                      context: str = "scene", reuse: bool = False, chunk: int | None = None) -> mcts.Evaluator:
+    """The Evaluator of ψ and φ networks (cached, so equal settings share one compiled search).
+
+    reuse: score pairs once at the root. Exact with context "pair"; an approximation with "scene" (the other
+    objects a state shows change as the tree removes them)."""
+    if context not in PREHENSILE_CONTEXTS:
+        raise ValueError(f"unknown prehensile context {context!r}: expected one of {PREHENSILE_CONTEXTS}")
+    return mcts.Evaluator(
+        prehensile=functools.partial(_network_prehensile, cfg=psi_cfg, context=context, chunk=chunk),
+        priority=functools.partial(_network_priority, cfg=phi_cfg, chunk=chunk),
+        reuse_prehensile=reuse,
+        prehensile_states=num_slots * num_slots * num_views,
+        priority_states=num_slots,
+    )
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
     """search: the MCTS parameters; num_slots: object capacity (scenes with more objects are refused);
-    min_points: an object needs this many cloud points to be a candidate for a network planner."""
+    min_points: an object needs this many cloud points to be a candidate for a network planner;
+    prehensile_context / reuse_prehensile / chunk: how ψ states are built and evaluated (`network_evaluator`)."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
     min_points: int = 8
+    prehensile_context: str = "pair"
+    reuse_prehensile: bool = True
+    chunk: int | None = None
 
 
 @dataclass(frozen=True)
@@ -84,7 +142,9 @@ class PlanResult:
         return d
 
 
-def _to_results(plan: mcts.Plan, states_per_eval: int, root_states: int) -> list[PlanResult]:
+def _to_results(plan: mcts.Plan, ev: mcts.Evaluator) -> list[PlanResult]:
+    """Plain-Python plans; `states` counts ψ/φ network states: ψ once at the root (reused) or at every
+    evaluated node, φ at every evaluated node."""
     p = jax.tree.map(np.asarray, plan)
     out = []
     for b in range(p.found.shape[0]):
@@ -94,28 +154,52 @@ def _to_results(plan: mcts.Plan, states_per_eval: int, root_states: int) -> list
             objects=[int(x) for x in p.objects[b, :n]], views=[int(x) for x in p.views[b, :n]],
             target_view=int(p.target_view[b]), found=bool(p.found[b]), value=float(p.value[b]),
             stats={"nodes": int(p.num_nodes[b]), "evaluations": evals,
-                   "states": root_states + evals * states_per_eval},
+                   "states": ev.prehensile_states * (1 if ev.reuse_prehensile else evals)
+                   + ev.priority_states * evals},
         ))
     return out
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig) -> Callable:
-    """One jit-compiled batched search per (evaluator, config), shared by every Planner that uses them."""
-    return jax.jit(functools.partial(mcts.search_batch, evaluator, cfg))
+def _compiled_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig) -> tuple[Callable, Callable]:
+    """The jit-compiled batched and single-scene searches per (evaluator, config), shared by every Planner.
+
+    A single scene runs unvmapped: under vmap every `lax.cond` evaluates both branches, so a batch of one would
+    pay for expansions and rollouts that a finished search skips."""
+    single = jax.jit(lambda params, inp, key: jax.tree.map(
+        lambda x: x[None], mcts.search(evaluator, cfg, params, inp, key)[0]))
+    return jax.jit(functools.partial(mcts.search_batch, evaluator, cfg)), single
+
+
+Network = tuple[Any, NetConfig]
+"""Trained network weights: (params pytree, NetConfig), as `nets.io.load_params` returns them."""
 
 
 class Planner:
-    """GP3 planning. Build with `Planner.with_oracle()` or `Planner(prehensile=..., priority=...)` (networks)."""
+    """GP3 planning on ψ and φ networks, or on the geometric oracle (`Planner.with_oracle()`).
 
-    def __init__(self, evaluator: mcts.Evaluator, params: Any = None, config: PlannerConfig = PlannerConfig(),
-                 data_fn: Callable[..., dict] | None = None, angles: Sequence[float] = PAPER_ANGLES,
-                 needs_scene: bool = False) -> None:
+    prehensile / priority: (params, NetConfig) of ψ and φ. viewpoints: where the camera observes and the gripper
+    approaches from; shelf: the shelf the viewpoints are placed about."""
+
+    def __init__(self, prehensile: Network, priority: Network, config: PlannerConfig = PlannerConfig(),
+                 viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS, shelf: ShelfSpec = ShelfSpec()) -> None:
+        if prehensile is None or priority is None:
+            raise ValueError("a GP3 planner needs both ψ and φ weights; Planner.with_oracle() needs neither")
+        (psi, psi_cfg), (phi, phi_cfg) = prehensile, priority
+        ev = network_evaluator(psi_cfg, phi_cfg, config.num_slots, len(viewpoints.angles),
+                               config.prehensile_context, config.reuse_prehensile, config.chunk)
+        pos, quat = viewpoints.poses(shelf)
+        poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
+        vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
+        self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
+        self._vq = vq
+
+    def _setup(self, evaluator: mcts.Evaluator, params: Any, config: PlannerConfig, angles: Sequence[float],
+               needs_scene: bool) -> None:
         self.evaluator = evaluator
         self.params = params
         self.config = config
         self.angles = tuple(float(a) for a in angles)
-        self._data_fn = data_fn
         self.needs_scene = needs_scene
         self._search = _compiled_search(evaluator, config.search)
 
@@ -123,7 +207,9 @@ class Planner:
     def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES
                     ) -> "Planner":
         """The same search on exact geometric answers (a perfect ψ) and `oracle_priority` (a φ stand-in)."""
-        return cls(ORACLE_EVALUATOR, None, config, angles=angles, needs_scene=True)
+        planner = cls.__new__(cls)
+        planner._setup(ORACLE_EVALUATOR, None, config, angles, needs_scene=True)
+        return planner
 
     # -- input checks -------------------------------------------------------------------------------------------
 
@@ -172,7 +258,8 @@ class Planner:
             full = np.ones((s, s, len(self.angles)), np.float32)
             full[: table.shape[0], : table.shape[1]] = table
             return {"table": jnp.asarray(full)}
-        return self._data_fn(cloud)
+        return {"cloud": Cloud(xyz=jnp.asarray(cloud.xyz, jnp.float32), obj=jnp.asarray(cloud.obj, jnp.int32),
+                              valid=jnp.asarray(cloud.valid, bool)), "vq": self._vq}
 
     # -- planning -----------------------------------------------------------------------------------------------
 
@@ -198,12 +285,13 @@ class Planner:
             valid, rem = self._check(clouds[k], targets[k], scene, None if removed is None else removed[k])
             inputs.append(mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(targets[k]),
                                            removed=jnp.asarray(rem), data=self._data(clouds[k], scene)))
-        batch = jax.tree.map(lambda *x: jnp.stack(x), *inputs)
         keys = jax.random.split(jax.random.key(seed), b)
-        plan = self._search(self.params, batch, keys)
-        ev = self.evaluator
-        per_eval = ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states)
-        return _to_results(plan, per_eval, ev.prehensile_states)
+        batched, single = self._search
+        if b == 1:
+            plan = single(self.params, inputs[0], keys[0])
+        else:
+            plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
+        return _to_results(plan, self.evaluator)
 
 
 # ---------------------------------------------------------------------------------------------------------------

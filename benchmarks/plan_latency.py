@@ -1,0 +1,180 @@
+"""Plan latency and batched-plan throughput of the GP3 search, beside a sequential plain-Python reference.
+
+    python benchmarks/plan_latency.py                                    # everything (meant for a GPU)
+    python benchmarks/plan_latency.py --configs small --batches 1 --points 512 --reference-scenes 1   # CPU
+
+Scenes are scenario-2 shelves (12 objects, 7 viewpoints), observed and merged into clouds of `--points` points;
+`--scenes` distinct scenes are tiled to fill a batch. The networks have random weights, so to give the trees the
+shape they have with trained networks, decisions come from the geometric oracle while ψ and φ still run in full
+on every state (their outputs enter the scores with a weight of 1e-3, below any decision margin). The network
+work per plan is therefore exactly that of a trained planner.
+
+Modes: "reuse" scores ψ on pair states once at the root and reuses them (exact; the default planner), "per-node"
+scores ψ at every evaluated node, as the reference does. Each configuration is compiled and run once before
+timing; times are medians of `--repeats` calls ended by block_until_ready. The matmul throughput of the device
+is measured in the same run, to say what fraction of it the search's network work reaches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import reference_mcts  # noqa: E402
+from leaf_eval import device_name, flops_per_state, merge_runs  # noqa: E402
+
+from gp3jax import mcts, oracle, planner, pointcloud, scenes, sensing  # noqa: E402
+from gp3jax.nets import get_config, prehensile, priority  # noqa: E402
+
+DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "plan_latency.json")
+S, K = 12, 7
+
+
+def _bench_prehensile(params, data, removed, cfg, context):
+    psi = planner._network_prehensile(params, data, removed, cfg, context, None)
+    return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
+
+
+def _bench_priority(params, data, removed, scores, present, target, cfg):
+    phi = planner._network_priority(params, data, removed, scores, present, target, cfg, None)
+    return planner.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
+
+
+@functools.lru_cache(maxsize=8)
+def bench_evaluator(cfg_name: str, mode: str) -> mcts.Evaluator:
+    cfg = get_config(cfg_name)
+    reuse = mode == "reuse"
+    return mcts.Evaluator(
+        prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene"),
+        priority=functools.partial(_bench_priority, cfg=cfg),
+        reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
+    )
+
+
+def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
+    out = []
+    for seed in range(num_scenes):
+        spec = scenes.sample(2, seed)
+        obs = sensing.observe(spec)
+        cloud = pointcloud.cloud_from_observation(obs, spec.shelf, num_points=num_points, num_slots=S, seed=seed)
+        pos, quat = sensing.PAPER_VIEWPOINTS.poses(spec.shelf)
+        vq = pointcloud.viewpoint_transforms(jnp.asarray(np.c_[pos, quat], jnp.float32), 3)
+        table = np.ones((S, S, K), np.float32)
+        t = oracle.pair_table(spec)
+        table[: t.shape[0], : t.shape[1]] = t
+        out.append(mcts.SearchInput(valid=jnp.arange(S) < spec.num_objects, target=jnp.int32(spec.target),
+                                    removed=jnp.zeros(S, bool),
+                                    data={"cloud": cloud, "vq": vq, "table": jnp.asarray(table)}))
+    return out
+
+
+def timed(fn, repeats: int) -> float:
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def matmul_tflops(n: int = 8192) -> float:
+    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    return 2 * n ** 3 / timed(lambda: f(a), 5) / 1e12
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--configs", nargs="+", default=["small", "paper"])
+    ap.add_argument("--batches", nargs="+", type=int, default=[1, 64, 256, 1024])
+    ap.add_argument("--modes", nargs="+", default=["reuse", "per-node"])
+    ap.add_argument("--points", type=int, default=1024)
+    ap.add_argument("--simulations", type=int, default=32)
+    ap.add_argument("--scenes", type=int, default=8)
+    ap.add_argument("--reference-scenes", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--max-seconds", type=float, default=1e9, help="skip the remaining configurations after this")
+    ap.add_argument("--out", default=DEFAULT_OUT)
+    args = ap.parse_args(argv)
+    start = time.perf_counter()
+    cfg = mcts.SearchConfig(num_simulations=args.simulations)
+    inputs = make_inputs(args.scenes, args.points)
+    peak = matmul_tflops() if jax.devices()[0].platform == "gpu" else matmul_tflops(2048)
+    print(f"device {device_name()}: f32 matmul {peak:.1f} TFLOP/s", flush=True)
+    runs: list[dict[str, Any]] = []
+    for cfg_name in args.configs:
+        net_cfg = get_config(cfg_name)
+        params = {"psi": prehensile.init(jax.random.key(0), net_cfg), "phi": priority.init(jax.random.key(1), net_cfg)}
+        fps = flops_per_state(net_cfg, "prehensile", args.points)
+        # Sequential reference: per-node ψ and φ, Python tree, scenes one after another.
+        ref_eval = reference_mcts.make_node_eval(bench_evaluator(cfg_name, "per-node"), cfg)
+        jax.block_until_ready(ref_eval(params, inputs[0], jnp.zeros(S, bool)))
+        t0 = time.perf_counter()
+        ref_states = 0
+        for inp in inputs[: args.reference_scenes]:
+            _, evals = reference_mcts.plan(ref_eval, cfg, params, inp)
+            ref_states += evals * (S * S * K + S)
+        ref_s = (time.perf_counter() - t0) / args.reference_scenes
+        print(f"{cfg_name}: reference {ref_s * 1e3:.1f} ms/plan, {ref_states / args.reference_scenes:.0f} states/plan",
+              flush=True)
+        for mode in args.modes:
+            ev = bench_evaluator(cfg_name, mode)
+            batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
+            single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
+            for b in args.batches:
+                if time.perf_counter() - start > args.max_seconds:
+                    print("time budget spent: skipping the rest", flush=True)
+                    break
+                keys = jax.random.split(jax.random.key(0), b)
+                if b == 1:
+                    fn = lambda: single(params, inputs[0], keys[0])
+                else:
+                    batch = jax.tree.map(lambda *x: jnp.stack(x), *[inputs[i % len(inputs)] for i in range(b)])
+                    fn = lambda: batched(params, batch, keys)
+                try:
+                    sec = timed(fn, args.repeats)
+                except Exception as e:  # out of memory at the largest sizes: record and go on
+                    print(f"{cfg_name} {mode} batch {b}: failed ({type(e).__name__}: {str(e)[:200]})", flush=True)
+                    continue
+                plan = jax.device_get(fn())
+                evals = np.atleast_1d(plan.num_evaluations)
+                states = (S * S * K) * (1 if ev.reuse_prehensile else evals) + S * evals
+                states_per_plan = float(np.mean(states))
+                run = dict(device=device_name(), config=cfg_name, mode=mode, batch=b, num_objects=S, num_viewpoints=K,
+                           num_points=args.points, simulations=args.simulations,
+                           latency_ms=round(sec * 1e3, 3),
+                           batch_seconds=round(sec, 5), scenes_per_s=round(b / sec, 3),
+                           states_per_plan=round(states_per_plan, 1), flops_per_state=fps,
+                           network_tflops=round(b * states_per_plan * fps / sec / 1e12, 4),
+                           fraction_of_matmul=round(b * states_per_plan * fps / sec / 1e12 / peak, 4),
+                           reference_ms_per_plan=round(ref_s * 1e3, 2),
+                           speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2))
+                runs.append(run)
+                print(json.dumps(run), flush=True)
+    doc = merge_runs(args.out, runs, " ".join(["python"] + sys.argv), key=(
+        "device", "config", "mode", "batch", "num_points", "simulations"))
+    doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(doc, f, indent=1)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
