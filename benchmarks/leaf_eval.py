@@ -117,6 +117,15 @@ def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[s
     return doc
 
 
+def save(path: str, runs: list[dict[str, Any]], argv: list[str] | None) -> None:
+    """Merge runs into the results file now, so that a run cut short keeps what it measured."""
+    command = "python benchmarks/leaf_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    doc = merge_runs(path, runs, command.strip())
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(doc, f, indent=1)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--configs", nargs="+", default=["small", "paper"])
@@ -139,14 +148,10 @@ def main(argv: list[str] | None = None) -> None:
                         print(f"{cfg.name} {net} M={m} B={b}: failed: {type(e).__name__}: {str(e)[:200]}", flush=True)
                         continue
                     runs.append(run)
+                    save(args.out, [run], argv)
                     print(f"{cfg.name:6s} {net:10s} M={m:5d} B={b:5d}  {run['states_per_s']:12.1f} states/s  "
                           f"{run['ms_per_batch']:10.2f} ms/batch  {run['flops_per_state'] / 1e6:9.1f} MFLOP/state",
                           flush=True)
-    command = "python benchmarks/leaf_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    doc = merge_runs(args.out, runs, command.strip())
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(doc, f, indent=1)
     print(f"wrote {len(runs)} runs to {args.out}")
 
 

@@ -45,8 +45,8 @@ DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"
 S, K = 12, 7
 
 
-def _bench_prehensile(params, data, removed, cfg, context):
-    psi = planner._network_prehensile(params, data, removed, cfg, context, None)
+def _bench_prehensile(params, data, removed, cfg, context, chunk):
+    psi = planner._network_prehensile(params, data, removed, cfg, context, chunk)
     return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
 
 
@@ -55,12 +55,14 @@ def _bench_priority(params, data, removed, scores, present, target, cfg):
     return planner.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
 
 
-@functools.lru_cache(maxsize=8)
-def bench_evaluator(cfg_name: str, mode: str) -> mcts.Evaluator:
+@functools.lru_cache(maxsize=32)
+def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None) -> mcts.Evaluator:
+    """chunk: ψ states of one scene evaluated at once (under the batch vmap, chunk x batch states run together),
+    which bounds memory: the paper network holds about 16 MB of activations per state."""
     cfg = get_config(cfg_name)
     reuse = mode == "reuse"
     return mcts.Evaluator(
-        prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene"),
+        prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk),
         priority=functools.partial(_bench_priority, cfg=cfg),
         reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
     )
@@ -99,11 +101,25 @@ def matmul_tflops(n: int = 8192) -> float:
     return 2 * n ** 3 / timed(lambda: f(a), 5) / 1e12
 
 
+def save(path: str, runs: list[dict[str, Any]], peak: float) -> None:
+    """Merge runs into the results file now, so that a run cut short keeps what it measured."""
+    doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
+                     key=("device", "config", "mode", "batch", "num_points", "simulations"))
+    doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(doc, f, indent=1)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--configs", nargs="+", default=["small", "paper"])
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 64, 256, 1024])
     ap.add_argument("--modes", nargs="+", default=["reuse", "per-node"])
+    ap.add_argument("--per-node-batches", nargs="+", type=int, default=[1, 16],
+                    help="batches for the per-node mode (it scores every node: far more work)")
+    ap.add_argument("--max-states", type=int, default=0,
+                    help="ψ states in flight at once (0: no chunking); sets the per-scene chunk as max-states / batch")
     ap.add_argument("--points", type=int, default=1024)
     ap.add_argument("--simulations", type=int, default=32)
     ap.add_argument("--scenes", type=int, default=8)
@@ -123,7 +139,8 @@ def main(argv: list[str] | None = None) -> None:
         params = {"psi": prehensile.init(jax.random.key(0), net_cfg), "phi": priority.init(jax.random.key(1), net_cfg)}
         fps = flops_per_state(net_cfg, "prehensile", args.points)
         # Sequential reference: per-node ψ and φ, Python tree, scenes one after another.
-        ref_eval = reference_mcts.make_node_eval(bench_evaluator(cfg_name, "per-node"), cfg)
+        ref_chunk = None if not args.max_states or args.max_states >= S * S * K else args.max_states
+        ref_eval = reference_mcts.make_node_eval(bench_evaluator(cfg_name, "per-node", ref_chunk), cfg)
         jax.block_until_ready(ref_eval(params, inputs[0], jnp.zeros(S, bool)))
         t0 = time.perf_counter()
         ref_states = 0
@@ -134,13 +151,15 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{cfg_name}: reference {ref_s * 1e3:.1f} ms/plan, {ref_states / args.reference_scenes:.0f} states/plan",
               flush=True)
         for mode in args.modes:
-            ev = bench_evaluator(cfg_name, mode)
-            batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
-            single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
-            for b in args.batches:
+            for b in (args.batches if mode == "reuse" else args.per_node_batches):
                 if time.perf_counter() - start > args.max_seconds:
                     print("time budget spent: skipping the rest", flush=True)
                     break
+                chunk = max(1, args.max_states // b) if args.max_states else None
+                chunk = None if chunk is not None and chunk >= S * S * K else chunk
+                ev = bench_evaluator(cfg_name, mode, chunk)
+                batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
+                single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
                 keys = jax.random.split(jax.random.key(0), b)
                 if b == 1:
                     fn = lambda: single(params, inputs[0], keys[0])
@@ -156,7 +175,8 @@ def main(argv: list[str] | None = None) -> None:
                 evals = np.atleast_1d(plan.num_evaluations)
                 states = (S * S * K) * (1 if ev.reuse_prehensile else evals) + S * evals
                 states_per_plan = float(np.mean(states))
-                run = dict(device=device_name(), config=cfg_name, mode=mode, batch=b, num_objects=S, num_viewpoints=K,
+                run = dict(device=device_name(), config=cfg_name, mode=mode, batch=b, chunk=chunk, num_objects=S,
+                           num_viewpoints=K,
                            num_points=args.points, simulations=args.simulations,
                            latency_ms=round(sec * 1e3, 3),
                            batch_seconds=round(sec, 5), scenes_per_s=round(b / sec, 3),
@@ -167,13 +187,8 @@ def main(argv: list[str] | None = None) -> None:
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2))
                 runs.append(run)
                 print(json.dumps(run), flush=True)
-    doc = merge_runs(args.out, runs, " ".join(["python"] + sys.argv), key=(
-        "device", "config", "mode", "batch", "num_points", "simulations"))
-    doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(doc, f, indent=1)
-    print(f"wrote {args.out}")
+                save(args.out, [run], peak)
+    print(f"wrote {len(runs)} runs to {args.out}")
 
 
 if __name__ == "__main__":

@@ -144,6 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--simulations", type=int, default=32)
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.set_defaults(func=cmd_plan)
+
+    from data_gen.cli import add_generate_parser
+
+    add_generate_parser(sub)
     return parser
 
 

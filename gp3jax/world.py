@@ -101,7 +101,9 @@ def gripper_spec() -> mujoco.MjSpec:
                 continue
             seen.add(mesh.get("name", ""))
             mesh.set("file", os.path.join(os.path.dirname(path), mesh.get("file", "")))
-    return mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+    spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+    spec.compiler.degree = False  # robosuite writes joint ranges in radians without saying so
+    return spec
 
 
 def _add_gripper(spec: mujoco.MjSpec) -> None:

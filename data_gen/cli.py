@@ -1,0 +1,47 @@
+"""The `generate` sub-command of the `gp3` CLI: `add_generate_parser(subparsers)` registers it.
+
+  gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
+               [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
+
+Re-running the same command resumes after the last complete shard.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from data_gen.generate import BACKENDS, DEFAULT_SHARD_SIZE
+from data_gen.shards import KINDS
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from data_gen.generate import generate
+    from data_gen.samples import SceneConfig
+
+    cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene)
+    mjx_options = {"impl": args.mjx_impl, "batch_size": args.mjx_batch} if args.backend == "mjx" else None
+    manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
+                        shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options)
+    print(json.dumps({"out": args.out, "counts": manifest["counts"], "label_stats": manifest["label_stats"]},
+                     indent=1))
+    return 0
+
+
+def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register `generate` on the sub-parsers of the gp3 CLI; returns its parser."""
+    p = subparsers.add_parser("generate", help="generate ψ (prehensile) or φ (priority) training shards")
+    p.add_argument("--kind", required=True, choices=KINDS, help="prehensile: ψ labels; priority: φ transitions")
+    p.add_argument("--scenes", type=int, required=True, help="number of scenes (worlds) in the run")
+    p.add_argument("--out", required=True, help="output folder (shards and manifest.json)")
+    p.add_argument("--backend", choices=BACKENDS, default="cpu", help="cpu: MuJoCo; mjx: batched MJX (GPU)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--shard-size", type=int, default=DEFAULT_SHARD_SIZE, help="scenes per shard")
+    p.add_argument("--workers", type=int, default=1, help="processes over scenes (cpu backend)")
+    p.add_argument("--pairs-per-scene", type=int, default=0,
+                   help="(j, k) rollouts per scene, a random subset; 0 = all pairs")
+    p.add_argument("--num-points", type=int, default=2048, help="points per stored cloud")
+    p.add_argument("--mjx-impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--mjx-batch", type=int, default=1024, help="worlds per MJX batch")
+    p.set_defaults(func=cmd_generate)
+    return p

@@ -1,0 +1,184 @@
+"""Resumable generation of ψ or φ training data into shards (see `shards` for the file format).
+
+Scene i of a run is `samples.scene_for_index(seed, i)` and shard s holds scenes [s * shard_size, (s + 1) *
+shard_size), every random choice seeded from (seed, scene index): a shard's content does not depend on which
+shards were made before it, on the number of workers, or on interruptions. Re-running the same command skips
+the shards the manifest lists (and whose files exist) and makes the rest, so a resumed run equals an
+uninterrupted one, sample for sample.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+from typing import Any, Callable, Iterable
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from data_gen import GENERATOR_VERSION, samples, shards
+from data_gen.samples import SceneConfig
+
+BACKENDS = ("cpu", "mjx")
+DEFAULT_SHARD_SIZE = 16
+
+
+def scene_seed(seed: int, index: int) -> int:
+    """Seed of everything random about scene `index` besides its layout (cloud sampling, pair choice)."""
+    return int(np.random.default_rng([int(seed), int(index), 3]).integers(2**31))
+
+
+def scene_record(kind: str, seed: int, index: int, cfg: SceneConfig) -> dict[str, Any]:
+    """Clouds and sample arrays of one scene (CPU backend). Top-level so worker processes can run it."""
+    scene = samples.scene_for_index(seed, index, cfg)
+    s = scene_seed(seed, index)
+    if kind == "prehensile":
+        cloud, arrays = samples.prehensile_scene(scene, cfg, s)
+        clouds = [cloud]
+        arrays["cloud"] = np.zeros(len(arrays["target"]), np.int32)
+    else:
+        clouds, arrays = samples.priority_episode(scene, cfg, s)
+    return {"index": index, "scenario": scene.scenario, "scene_seed": scene.seed, "num_objects": scene.num_objects,
+            "clouds": clouds, "arrays": arrays}
+
+
+def _scene_record_star(args: tuple) -> dict[str, Any]:
+    return scene_record(*args)
+
+
+def assemble_shard(kind: str, shard_index: int, records: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Concatenate scene records into shard arrays, offsetting cloud indices."""
+    clouds, parts, meta = [], [], {"cloud_scenario": [], "cloud_scene_seed": [], "cloud_scene_index": [],
+                                   "cloud_num_objects": []}
+    for rec in records:
+        offset = len(clouds)
+        clouds += rec["clouds"]
+        for _ in rec["clouds"]:
+            meta["cloud_scenario"].append(rec["scenario"])
+            meta["cloud_scene_seed"].append(rec["scene_seed"])
+            meta["cloud_scene_index"].append(rec["index"])
+            meta["cloud_num_objects"].append(rec["num_objects"])
+        arr = dict(rec["arrays"])
+        b = len(arr["target"])
+        arr["cloud"] = arr["cloud"] + offset
+        if "next_cloud" in arr:
+            arr["next_cloud"] = arr["next_cloud"] + offset
+        arr["scenario"] = np.full(b, rec["scenario"], np.int8)
+        arr["scene_seed"] = np.full(b, rec["scene_seed"], np.int64)
+        parts.append(arr)
+    out: dict[str, np.ndarray] = {
+        "version": np.array(GENERATOR_VERSION), "kind": np.array(kind), "shard": np.array(shard_index),
+        "cloud_xyz": np.stack([c.xyz for c in clouds]), "cloud_obj": np.stack([c.obj for c in clouds]),
+        "cloud_valid": np.stack([c.valid for c in clouds]),
+    }
+    out.update({k: np.asarray(v, np.int64 if k == "cloud_scene_seed" else np.int32) for k, v in meta.items()})
+    for key in parts[0]:
+        out[key] = np.concatenate([p[key] for p in parts])
+    return out
+
+
+def _run_config(kind: str, num_scenes: int, seed: int, shard_size: int, backend: str,
+                cfg: SceneConfig) -> dict[str, Any]:
+    return {"version": GENERATOR_VERSION, "kind": kind, "scenes": num_scenes, "seed": seed,
+            "shard_size": shard_size, "backend": backend, "config": cfg.to_dict()}
+
+
+def check_arguments(kind: str, num_scenes: int, shard_size: int, backend: str, workers: int) -> None:
+    if kind not in shards.KINDS:
+        raise ValueError(f"unknown kind {kind!r}: expected one of {shards.KINDS}")
+    if num_scenes <= 0:
+        raise ValueError(f"the number of scenes must be positive, got {num_scenes}")
+    if shard_size <= 0:
+        raise ValueError(f"shard size must be positive, got {shard_size}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}: expected one of {BACKENDS}")
+    if backend == "mjx" and kind == "priority":
+        raise ValueError("priority (φ) episodes are sequential: they run on the cpu backend only")
+    if workers <= 0:
+        raise ValueError(f"workers must be positive, got {workers}")
+
+
+def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: int = 0,
+             shard_size: int = DEFAULT_SHARD_SIZE, workers: int = 1, cfg: SceneConfig | None = None,
+             progress: bool = True, max_shards: int | None = None,
+             after_shard: Callable[[int], None] | None = None, mjx_options: dict[str, Any] | None = None,
+             ) -> dict[str, Any]:
+    """Generate (or resume generating) `num_scenes` scenes of `kind` samples into folder `out`.
+
+    max_shards: stop after writing this many new shards (a deliberate interruption; re-run to continue).
+    after_shard: called with each shard index once it and the manifest are written (tests use it to
+    interrupt). mjx_options: keyword arguments of `mjx_backend.MjxRollouts` for backend "mjx".
+    Returns the manifest. Raises ValueError for bad arguments or when `out` holds a run of another config.
+    """
+    cfg = cfg or SceneConfig()
+    check_arguments(kind, num_scenes, shard_size, backend, workers)
+    os.makedirs(out, exist_ok=True)
+    shards.remove_stale_temporaries(out)
+    run = _run_config(kind, num_scenes, seed, shard_size, backend, cfg)
+    manifest = shards.read_manifest(out)
+    if manifest is None:
+        manifest = dict(run, shards=[], counts={}, label_stats={})
+    else:
+        old = {k: manifest.get(k) for k in run}
+        if old != run:
+            diff = {k: (old[k], run[k]) for k in run if old[k] != run[k]}
+            raise ValueError(f"{out} holds a run with another configuration {diff} (existing, requested): "
+                             "use a new output folder")
+    done = {s["index"] for s in manifest["shards"] if os.path.exists(os.path.join(out, s["file"]))}
+    manifest["shards"] = [s for s in manifest["shards"] if s["index"] in done]
+    num_shards = -(-num_scenes // shard_size)
+    todo = [s for s in range(num_shards) if s not in done]
+    scenes_done = sum(s["scenes"] for s in manifest["shards"])
+    samples_done = sum(s["samples"] for s in manifest["shards"])
+    bar = tqdm(total=num_scenes, initial=scenes_done, unit="world", disable=not progress,
+               desc=f"generate {kind}")
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 and backend == "cpu" else None
+    mjx_sim = None
+    t0, made_samples, written = time.perf_counter(), 0, 0
+    try:
+        for s in todo:
+            if max_shards is not None and written >= max_shards:
+                break
+            indices = list(range(s * shard_size, min((s + 1) * shard_size, num_scenes)))
+            if backend == "mjx":
+                from data_gen import mjx_backend
+
+                mjx_sim = mjx_sim or mjx_backend.MjxRollouts(**(mjx_options or {}))
+                records = mjx_backend.scene_records(mjx_sim, seed, indices, cfg)
+                bar.update(len(records))
+            else:
+                jobs: Iterable = ((kind, seed, i, cfg) for i in indices)
+                it = pool.imap(_scene_record_star, jobs) if pool else map(_scene_record_star, jobs)
+                records = []
+                for rec in it:
+                    records.append(rec)
+                    made_samples += len(rec["arrays"]["target"])
+                    bar.update(1)
+                    bar.set_postfix(samples_per_s=f"{made_samples / (time.perf_counter() - t0):.1f}")
+            arrays = assemble_shard(kind, s, records)
+            name = shards.shard_name(s)
+            shards.write_shard(os.path.join(out, name), arrays)
+            entry = {"index": s, "file": name, "scenes": len(indices), "samples": int(len(arrays["target"])),
+                     "clouds": int(len(arrays["cloud_xyz"])), "first_scene": indices[0],
+                     "label_stats": shards.label_stats(arrays, kind)}
+            manifest["shards"] = sorted(manifest["shards"] + [entry], key=lambda e: e["index"])
+            samples_done += entry["samples"]
+            manifest["counts"] = {"shards": len(manifest["shards"]), "shards_total": num_shards,
+                                  "scenes": sum(e["scenes"] for e in manifest["shards"]),
+                                  "samples": sum(e["samples"] for e in manifest["shards"]),
+                                  "complete": len(manifest["shards"]) == num_shards}
+            manifest["label_stats"] = shards.merge_stats([e["label_stats"] for e in manifest["shards"]])
+            shards.write_manifest(out, manifest)
+            written += 1
+            if after_shard is not None:
+                after_shard(s)
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.terminate()
+    if not manifest["counts"]:
+        manifest["counts"] = {"shards": len(manifest["shards"]), "shards_total": num_shards,
+                              "scenes": scenes_done, "samples": samples_done,
+                              "complete": len(manifest["shards"]) == num_shards}
+    return manifest

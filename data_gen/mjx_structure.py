@@ -1,0 +1,202 @@
+"""Scene structures: which scenes can share one compiled MJX model, and the per-world fields that set them apart.
+
+An MJX model compiles to code specialised on everything static in it: geom types, contact pairs and their
+collision functions, mesh topologies, array shapes. Two scenes have the same *structure* when their rollout worlds
+agree on all of that, i.e. when, in canonical object order (boxes first, then round objects, each in scene
+order), they have the same sequence of geom types and round objects use prisms of the same number of sides.
+Within a structure one compiled step serves every world; what differs from world to world (object poses through
+qpos, box sizes, prism vertices, masses and inertias, bounding radii and boxes) is passed as batched Model leaves,
+the BATCHED_FIELDS, vmapped with `in_axes` 0 as in domain randomisation. Every other leaf must equal the
+structure's template, which `WorldLeaves.check` enforces (ValueError), so a batch never silently simulates the
+wrong geometry: each world's numbers come from compiling that very scene with MuJoCo, the same compiler the CPU
+backend uses, so both backends see the same geometry without any quantisation of sizes.
+
+Contacts: the world has explicit pairs only (gripper-object, gripper-shelf, object-shelf and every object-object
+pair: a per-scene neighbour list would make every scene its own structure). Pair friction, solref and solimp
+are mixed from the two geoms as MuJoCo mixes them. MJX evaluates every pair every step and emits 4 contacts per
+pair, most of them far apart; `contact_budget` keeps only the deepest ones (MJX's `max_contact_points`), which
+shrinks the constraint solver several-fold. A world that fills its budget with touching contacts is flagged
+(`overflow`) and re-run on CPU MuJoCo by the backend.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from data_gen.model import RolloutModel, build_rollout_spec, compile_rollout_model
+from gp3jax import world as world_mod
+from gp3jax.types import SceneSpec
+
+UNSUPPORTED = {mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder", mujoco.mjtGeom.mjGEOM_ELLIPSOID: "ellipsoid"}
+"""Geom types MJX's JAX backend cannot collide with boxes and meshes (`mjx.ray` does not see cylinders
+either): round objects must be convex meshes."""
+SHELF_CONTACT = ("shelf_floor", "shelf_left", "shelf_right", "shelf_back")
+MODEL_NAME = "gp3_mjx_rollout"
+"""One model name for every scene: names are static fields of an MJX model, so a per-scene name would make
+every scene a structure of its own."""
+BATCHED_FIELDS = ("qpos0", "qpos_spring", "body_pos", "body_quat", "body_ipos", "body_iquat", "body_mass",
+                  "body_subtreemass", "body_inertia", "body_invweight0", "dof_invweight0", "dof_M0", "geom_size",
+                  "geom_aabb", "geom_rbound", "geom_pos", "geom_quat", "stat", "_impl.mesh_convex")
+"""Model leaves (dotted paths; a prefix covers its sub-fields) that vary with object sizes and poses."""
+RAYCAST_ONLY_STATICS = ("mesh_vert", "mesh_normal", "mesh_face", "mesh_graph", "mesh_pos")
+"""Static (compile-time) Model fields that only `put_model` and ray casting read, never stepping: a world may
+differ from its template there, and the template's values are used for the treedef."""
+
+
+def check_mjx_geoms(model: mujoco.MjModel) -> None:
+    """Raise ValueError naming the first collidable geom whose type MJX cannot take."""
+    paired = set(model.pair_geom1.tolist()) | set(model.pair_geom2.tolist())
+    for g in range(model.ngeom):
+        collides = model.geom_contype[g] or model.geom_conaffinity[g] or g in paired
+        if collides and int(model.geom_type[g]) in UNSUPPORTED:
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"#{g}"
+            raise ValueError(f"geom {name!r} is a {UNSUPPORTED[int(model.geom_type[g])]} primitive: MJX's JAX "
+                             "backend has no box-cylinder or cylinder-mesh collision; model it as a convex mesh")
+
+
+def canonical_order(scene: SceneSpec) -> np.ndarray:
+    """perm [N] int: canonical slot c holds the scene's object perm[c] (boxes first, then round, stable)."""
+    return np.array(sorted(range(scene.num_objects), key=lambda i: bool(scene.objects[i].round)), np.int32)
+
+
+def canonical_scene(scene: SceneSpec) -> tuple[SceneSpec, np.ndarray]:
+    """The scene with its objects in canonical order, and the permutation (see `canonical_order`)."""
+    perm = canonical_order(scene)
+    inv = np.argsort(perm)
+    return dataclasses.replace(scene, objects=tuple(scene.objects[i] for i in perm),
+                               target=int(inv[scene.target])), perm
+
+
+def structure_key(scene: SceneSpec) -> tuple:
+    """What must agree for two scenes to share a compiled model: geom types in canonical order and, when there
+    are round objects, their number of prism sides. Shapes of everything else follow from these."""
+    rounds = tuple(bool(scene.objects[i].round) for i in canonical_order(scene))
+    return ("mesh" if any(rounds) else "box", rounds.count(False), rounds.count(True),
+            scene.sides if any(rounds) else 0)
+
+
+def contact_budget(num_objects: int) -> int:
+    """Contacts kept per step (m): resting on the floor takes 4 per object; CPU MuJoCo's busiest step of
+    12-object rollouts had 70 touching contacts."""
+    return 8 * num_objects + 32
+
+
+def _mixed_pair(spec: mujoco.MjSpec, g1: mujoco.MjsGeom, g2: mujoco.MjsGeom) -> None:
+    """An explicit contact pair with the parameters MuJoCo would mix from the two geoms (equal solmix)."""
+    pair = spec.add_pair(geomname1=g1.name, geomname2=g2.name)
+    f1, f2 = np.asarray(g1.friction), np.asarray(g2.friction)
+    pair.condim = max(int(g1.condim), int(g2.condim))
+    pair.friction = [max(f1[0], f2[0]), max(f1[0], f2[0]), max(f1[1], f2[1]), max(f1[2], f2[2]), max(f1[2], f2[2])]
+    pair.solref = ((np.asarray(g1.solref) + np.asarray(g2.solref)) / 2).tolist()
+    pair.solimp = ((np.asarray(g1.solimp) + np.asarray(g2.solimp)) / 2).tolist()
+
+
+def build_mjx_rollout_model(scene: SceneSpec) -> RolloutModel:
+    """The rollout world of a scene (in its own object order) with explicit contact pairs only and the contact
+    budget (module docstring); checked for MJX's geom types (ValueError)."""
+    spec = build_rollout_spec(scene)
+    spec.modelname = MODEL_NAME
+    geoms = {g.name: g for g in spec.geoms}
+    objects = [geoms[f"object_{k}"] for k in range(scene.num_objects)]
+    gripper = [g for g in spec.geoms if g.group == world_mod.GRIPPER_GROUP]
+    shelf = [geoms[n] for n in SHELF_CONTACT]
+    for g in spec.geoms:
+        g.contype, g.conaffinity = 0, 0
+    for o in objects:
+        for other in gripper + shelf:
+            _mixed_pair(spec, other, o)
+    for g in gripper:
+        for s in shelf:
+            _mixed_pair(spec, g, s)
+    for a in range(len(objects)):
+        for b in range(a + 1, len(objects)):
+            _mixed_pair(spec, objects[a], objects[b])
+    spec.add_numeric(name="max_contact_points", data=[float(contact_budget(scene.num_objects))])
+    rm = compile_rollout_model(spec, scene)
+    check_mjx_geoms(rm.model)
+    return rm
+
+
+def _field(path: Any) -> str:
+    """'geom_size' or '_impl.mesh_convex' from a jax key path."""
+    import jax
+
+    return jax.tree_util.keystr(path).lstrip(".").split("[")[0]
+
+
+def is_batched(field: str) -> bool:
+    return any(field == f or field.startswith(f + ".") for f in BATCHED_FIELDS)
+
+
+@dataclass
+class WorldLeaves:
+    """The leaves of one structure's MJX model, split into shared and per-world ones.
+
+    template: the structure's MJX model on the default device (its shared leaves are used as they are);
+    batched [L] bool: which of the flattened leaves vary per world; names [L]: their dotted paths."""
+
+    key: tuple
+    template: Any
+    treedef: Any
+    batched: list[bool]
+    names: list[str]
+    host_leaves: list[np.ndarray]
+
+    @staticmethod
+    def from_model(key: tuple, model: mujoco.MjModel, impl: str = "jax") -> "WorldLeaves":
+        import jax
+        from mujoco import mjx
+
+        template = mjx.put_model(model, impl=impl)
+        flat, treedef = jax.tree_util.tree_flatten_with_path(template)
+        names = [_field(p) for p, _ in flat]
+        return WorldLeaves(key=key, template=template, treedef=treedef, batched=[is_batched(n) for n in names],
+                           names=names, host_leaves=[np.asarray(x) for _, x in flat])
+
+    def in_axes(self) -> Any:
+        """The vmap in_axes tree of the model: 0 for per-world leaves, None for shared ones."""
+        import jax
+
+        return jax.tree_util.tree_unflatten(self.treedef, [0 if b else None for b in self.batched])
+
+    def check(self, model: mujoco.MjModel, what: str, impl: str = "jax") -> list[np.ndarray]:
+        """The per-world leaves of `model` (host arrays, one per batched leaf), after checking that it has this
+        structure. Raises ValueError naming the first static field, shape or shared leaf that differs."""
+        import jax
+        from mujoco import mjx
+
+        with jax.default_device(jax.devices("cpu")[0]):
+            m = mjx.put_model(model, impl=impl)
+        m = m.replace(**{f: getattr(self.template, f) for f in RAYCAST_ONLY_STATICS})
+        m = m.tree_replace({"_impl.geom_rbound_hfield": self.template._impl.geom_rbound_hfield})
+        leaves, treedef = jax.tree_util.tree_flatten(m)
+        if treedef != self.treedef:
+            raise ValueError(f"{what} does not have the structure {self.key} of this MJX batch: its compiled "
+                             "model differs in static fields (geom types, contact pairs, meshes)")
+        out = []
+        for name, batched, ref, leaf in zip(self.names, self.batched, self.host_leaves, leaves):
+            leaf = np.asarray(leaf)
+            if leaf.shape != ref.shape:
+                raise ValueError(f"{what} does not have the structure {self.key} of this MJX batch: "
+                                 f"Model.{name} has shape {leaf.shape}, not {ref.shape}")
+            if batched:
+                out.append(leaf)
+            elif not np.array_equal(leaf, ref):
+                raise ValueError(f"{what} differs from the structure {self.key} of this MJX batch in Model.{name}, "
+                                 "which the batch shares across worlds")
+        return out
+
+    def batched_model(self, per_world: list[list[np.ndarray]]) -> Any:
+        """The model with each batched leaf stacked over worlds ([B, ...]) and the template's shared leaves."""
+        import jax
+        import jax.numpy as jnp
+
+        cols = iter(zip(*per_world))
+        tmpl = jax.tree_util.tree_leaves(self.template)
+        leaves = [jnp.asarray(np.stack(next(cols))) if b else t for b, t in zip(self.batched, tmpl)]
+        return jax.tree_util.tree_unflatten(self.treedef, leaves)

@@ -1,0 +1,163 @@
+"""The rollout world: a scene from `gp3jax.world.build_spec` plus a simple parallel-jaw gripper built from boxes.
+
+Why not robosuite's Robotiq 2F-85 (`world.build(scene, gripper=True)`): its collision meshes are slow, MJX-hostile
+in numbers, and wider than the oracle's footprint model in places; and its finger joint ranges compile to under
+one degree (see the report to the lead), so it cannot close. This gripper reproduces the oracle's top-view
+footprint (`geometry.GripperSpec`) instead:
+
+* the gripper is a free body `gripper/base` welded to the mocap body `gripper_mount`, so it has a velocity and its
+  contacts carry objects by friction (a gripper fixed under a mocap body teleports each step: it can push but
+  never grip an object);
+* local frame of `gripper/base` (as robosuite's): z from the wrist toward the finger tips (the
+  approach direction), y along which the fingers open and close, x completes the right-handed frame (it points
+  down when the approach is horizontal);
+* the palm face is at local z = 0; the finger pads' centre, the grasp point, is at z = GRASP_DEPTH and the finger
+  tips at GRASP_DEPTH + overshoot;
+* fully open, the pads are `opening` apart; each finger is `finger` thick outside its pad; a rollout pre-shapes
+  the fingers to `min(width + preshape, opening)` around its object, as the oracle's corridor assumes
+  (`geometry.corridor_half_width`);
+* the palm is PALM_HALF_WIDTH wide on each side, inside the narrowest corridor, so the fingers alone set the
+  swept width;
+* fingers slide along local y on joints `gripper/finger_l|r` (0 fully open .. opening / 2 closed), driven by
+  force-limited position actuators `gripper/finger_l|r` (ctrl in metres of travel).
+
+Geom groups follow `gp3jax.world`: objects 0, shelf 1, gripper collision 3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from gp3jax import world as world_mod
+from gp3jax.geometry import ROBOTIQ_2F85, GripperSpec
+from gp3jax.types import SceneSpec
+
+GRASP_DEPTH = 0.07
+"""Palm face to grasp point (m): a rectangular cylinder held across its short side (long half-side <= 0.06 m)
+fits between the fingers without touching the palm."""
+FINGER_HALF_HEIGHT = 0.012
+"""Vertical half-extent of fingers and palm (m): every object (>= 0.12 m tall) stands taller than the gripper."""
+PALM_DEPTH = 0.04
+PALM_HALF_WIDTH = 0.03
+"""Half-width (m) of the palm: less than the corridor half-width of the narrowest object (0.04 m wide)."""
+GRIP_FORCE = 30.0  # N per finger: holds a 0.4 kg object against floor friction and inertia
+FINGER_KP = 2000.0  # N/m: closes in ~0.1 s; with FINGER_MASS stable at a 4 ms step
+FINGER_MASS = 0.5  # kg: heavy fingers make the soft contacts with the objects stiff (penetration ~1 mm)
+GRIPPER_SOLREF = [0.008, 1.0]  # the stiffest contact a 4 ms step allows (time constant 2 * timestep)
+BASE_MASS = 1.0  # kg: the wrist; with the weld it pushes objects aside as an arm would
+WELD_SOLREF = [0.008, 1.0]
+TIMESTEP = 0.004
+"""Seconds. Stable with implicitfast for these light objects and the 400 N/m fingers (checked in tests)."""
+
+
+@dataclass
+class RolloutModel:
+    """A compiled rollout world and the ids the rollout needs.
+
+    object_geom [N], object_body [N], object_qpos [N] (address of each free joint's 7 qpos), shelf_geoms [G_s],
+    gripper_geoms [G_g], finger_qpos [2], base_qpos (address of `gripper/base`'s 7 free-joint qpos),
+    base_qvel (address of its 6 dofs), mocap (mocap index of `gripper_mount`).
+    """
+
+    scene: SceneSpec
+    gripper: GripperSpec
+    model: mujoco.MjModel
+    object_geom: np.ndarray
+    object_body: np.ndarray
+    object_qpos: np.ndarray
+    shelf_geoms: np.ndarray
+    gripper_geoms: np.ndarray
+    finger_qpos: np.ndarray
+    base_qpos: int
+    base_qvel: int
+    mocap: int
+
+    @property
+    def num_objects(self) -> int:
+        return self.scene.num_objects
+
+
+def add_box_gripper(spec: mujoco.MjSpec, gripper: GripperSpec = ROBOTIQ_2F85, park: np.ndarray | None = None) -> None:
+    """Add the box gripper welded to a mocap body `gripper_mount` (see the module docstring)."""
+    park = world_mod.GRIPPER_PARK if park is None else park
+    finger_t = gripper.finger  # finger thickness across the closing direction
+    finger_len = GRASP_DEPTH + gripper.overshoot
+    if finger_t <= 0 or gripper.opening <= 0:
+        raise ValueError(f"gripper finger thickness {finger_t} and opening {gripper.opening} must be positive")
+    spec.worldbody.add_body(name="gripper_mount", pos=park.tolist(), mocap=True)
+    mount = spec.worldbody.add_body(name="gripper/base", pos=park.tolist(), gravcomp=1.0)
+    mount.add_freejoint(name="gripper/base")
+    mount.add_geom(name="gripper/wrist", type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=[0, 0, -PALM_DEPTH], size=[0.01],
+                   mass=BASE_MASS, contype=0, conaffinity=0, group=world_mod.GRIPPER_VISUAL_GROUP)
+    common = dict(group=world_mod.GRIPPER_GROUP, rgba=[0.3, 0.3, 0.3, 1], friction=[1.5, 0.01, 0.001],
+                  solref=GRIPPER_SOLREF)
+    mount.add_geom(name="gripper/palm", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, -PALM_DEPTH / 2],
+                   size=[FINGER_HALF_HEIGHT, PALM_HALF_WIDTH, PALM_DEPTH / 2], density=1000, **common)
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        finger = mount.add_body(name=f"gripper/finger_{side}_body", gravcomp=1.0,
+                                pos=[0, sign * (gripper.opening / 2 + finger_t / 2), finger_len / 2])
+        finger.add_joint(name=f"gripper/finger_{side}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, -sign, 0],
+                         range=[0, gripper.opening / 2], damping=50.0)
+        finger.add_geom(name=f"gripper/finger_{side}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                        size=[FINGER_HALF_HEIGHT, finger_t / 2, finger_len / 2], mass=FINGER_MASS, **common)
+        act = spec.add_actuator(name=f"gripper/finger_{side}", target=f"gripper/finger_{side}",
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=FINGER_KP, kv=0.0)
+        act.ctrlrange = [0, gripper.opening / 2]
+        act.ctrllimited = True
+        act.forcerange = [-GRIP_FORCE, GRIP_FORCE]
+        act.forcelimited = True
+    # The fingers slide past the palm's sides and each other when closing on nothing.
+    for a, b in (("gripper/finger_l_body", "gripper/finger_r_body"), ("gripper/base", "gripper/finger_l_body"),
+                 ("gripper/base", "gripper/finger_r_body")):
+        spec.add_exclude(bodyname1=a, bodyname2=b)
+    weld = spec.add_equality(name="gripper/weld", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                             name1="gripper/base", name2="gripper_mount")
+    weld.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1], float)  # anchor, relative pose (identity), torquescale
+    weld.solref = WELD_SOLREF
+
+
+def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85,
+                       timestep: float = TIMESTEP) -> mujoco.MjSpec:
+    """MjSpec of the scene with the box gripper, implicitfast integration at `timestep` seconds."""
+    spec = world_mod.build_spec(scene, gripper=False, timestep=timestep)
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    add_box_gripper(spec, gripper)
+    return spec
+
+
+def compile_rollout_model(spec: mujoco.MjSpec, scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85) -> RolloutModel:
+    """Compile a rollout spec and look up the ids."""
+    model = spec.compile()
+
+    def gid(name: str) -> int:
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+    n = scene.num_objects
+    object_geom = np.array([gid(f"object_{k}") for k in range(n)], np.int32)
+    object_body = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"object_{k}") for k in range(n)],
+                           np.int32)
+    object_qpos = np.array([model.jnt_qposadr[model.body_jntadr[b]] for b in object_body], np.int32)
+    groups = model.geom_group
+    joint = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"gripper/finger_{s}") for s in "lr"]
+    finger_qpos = model.jnt_qposadr[joint].astype(np.int32)
+    mount = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "gripper_mount")
+    base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "gripper/base")
+    return RolloutModel(
+        scene=scene, gripper=gripper, model=model, object_geom=object_geom, object_body=object_body,
+        object_qpos=object_qpos, shelf_geoms=np.flatnonzero(groups == world_mod.SHELF_GROUP).astype(np.int32),
+        gripper_geoms=np.flatnonzero(groups == world_mod.GRIPPER_GROUP).astype(np.int32),
+        finger_qpos=finger_qpos, base_qpos=int(model.jnt_qposadr[base]), base_qvel=int(model.jnt_dofadr[base]),
+        mocap=int(model.body_mocapid[mount]),
+    )
+
+
+def build_rollout_model(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85,
+                        timestep: float = TIMESTEP) -> RolloutModel:
+    """The compiled rollout world of a scene (see the module docstring)."""
+    if scene.num_objects == 0:
+        raise ValueError("a scene needs at least one object")
+    return compile_rollout_model(build_rollout_spec(scene, gripper, timestep), scene, gripper)

@@ -1,0 +1,280 @@
+"""Approach rollouts on CPU MuJoCo and the ψ labels they give (paper IV-B).
+
+One rollout tries object j from viewpoint k: the open gripper starts just outside the shelf on the straight line
+from the viewpoint (`geometry.viewpoint_xy`) to j's centre, at a grasp height of 45 % of j's height, approaches
+horizontally with the fingers closing horizontally and pre-shaped a little wider than j (as the oracle's corridor
+assumes), stops with j's centre between the finger pads, closes, lifts
+1 cm and pulls back along the same line until j is out past the shelf front. What it records labels every object
+at once. ψ's state P_{j,i} shows one pair (j, i), so a label must say what approaching j does to i itself:
+
+  label[i] (i != j), clean approach (the gripper touched no object but j): 1 if i was not disturbed, i.e. not
+                      touched by j, moved < MOVE_TOL in the top view and tilted < TILT_TOL;
+  label[i] (i != j), colliding approach (the gripper hit some other object): 1 if the gripper never touched i.
+                      Movements and j-contacts then follow from pushing the blockers through the shelf (chains
+                      of pushes the pair state cannot see), so only the gripper's own sweep, the question the
+                      oracle's corridor test asks, decides;
+  label[j]          = 1 if j came out held and the gripper never touched the shelf, in a solo rollout with the
+                      other objects moved away when the approach collided (P_{j,j} asks whether j itself can be
+                      taken at this angle).
+
+The motion (`plan_approach`) is plain numpy arrays, shared with the MJX backend so both run the same trajectory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from data_gen.model import FINGER_HALF_HEIGHT, GRASP_DEPTH, RolloutModel, build_rollout_model
+from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS, corridor_half_width, footprint, grip_width, viewpoint_xy
+from gp3jax.types import SceneSpec
+
+MOVE_TOL = 0.01  # m: top-view displacement above which an object counts as disturbed
+TILT_TOL = np.deg2rad(10.0)  # rad
+HOLD_TOL = 0.03  # m: j counts as held when its centre ends this close to the grasp point
+SPEED = 0.4  # m/s of the approach and the retreat
+CLOSE_STEPS = 40
+LIFT = 0.01  # m
+LIFT_STEPS = 10
+HOLD_STEPS = 10
+SETTLE_STEPS = 60
+FRONT_MARGIN = 0.005  # m: the gripper starts this far in front of the shelf's front edge
+PARK = np.array([0.0, -1.5, 0.6])  # where the gripper waits while objects settle (out of everything)
+
+
+def solo_park(i: int) -> np.ndarray:
+    """Where object i waits during a solo rollout: far from the shelf and from every other parked object."""
+    return np.array([3.0 + 0.5 * i, 3.0, 1.0])
+
+
+@dataclass(frozen=True)
+class ApproachPlan:
+    """Kinematic gripper motion of one rollout (world frame, metres).
+
+    mocap_pos [T, 3]: gripper_mount position per step; mocap_quat [4] (w, x, y, z): its constant orientation;
+    ctrl [T, 2]: finger targets (m of travel per finger; ctrl[0] is also the pre-shaped start); grasp_xy [2]:
+    j's centre; direction [2]: unit approach direction; grasp_z: grasp height; close_step: first step of the
+    closing phase.
+    """
+
+    mocap_pos: np.ndarray
+    mocap_quat: np.ndarray
+    ctrl: np.ndarray
+    grasp_xy: np.ndarray
+    direction: np.ndarray
+    grasp_z: float
+    close_step: int
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.mocap_pos)
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """What one rollout of (j, k) observed, per object slot of its model ([N] each).
+
+    touched: contact with a gripper geom or (i != j) with j; touched_gripper: contact with a gripper geom only;
+    displacement: top-view distance moved (m);
+    tilt: angle of the object's axis from vertical at the end (rad); held: j ended between the fingers out of
+    the shelf; hit_shelf: a gripper geom touched a shelf geom; labels: int8 ψ labels (module docstring).
+    """
+
+    target: int
+    viewpoint: int
+    touched: np.ndarray
+    displacement: np.ndarray
+    tilt: np.ndarray
+    held: bool
+    hit_shelf: bool
+    labels: np.ndarray
+    touched_gripper: np.ndarray
+
+
+def approach_quat(direction: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) of the gripper frame for a horizontal approach along `direction` [2]:
+    local z = approach, local y = horizontal closing axis, local x = down."""
+    d = np.array([direction[0], direction[1], 0.0]) / np.linalg.norm(direction)
+    y = np.array([-d[1], d[0], 0.0])
+    x = np.cross(y, d)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.stack([x, y, d], axis=1).ravel())
+    return q
+
+
+def grasp_height(height: float) -> float:
+    """Grasp height (m) for an object of `height`: 45 % of it, kept clear of the floor and the object's top."""
+    return float(np.clip(0.45 * height, FINGER_HALF_HEIGHT + 0.02, height - FINGER_HALF_HEIGHT - 0.01))
+
+
+def plan_approach(rm: RolloutModel, j: int, k: int, angles: Sequence[float] = PAPER_ANGLES,
+                  radius: float = VIEW_RADIUS, timestep: float | None = None) -> ApproachPlan:
+    """The straight approach to object j from viewpoint k, its grasp and the retreat (module docstring)."""
+    scene = rm.scene
+    if not 0 <= j < scene.num_objects:
+        raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
+    if not 0 <= k < len(angles):
+        raise ValueError(f"viewpoint {k} is not one of the {len(angles)} viewpoints")
+    dt = float(rm.model.opt.timestep if timestep is None else timestep)
+    obj = scene.objects[j]
+    view = viewpoint_xy(scene.shelf, [angles[k]], radius)[0]
+    grasp = np.array([obj.x, obj.y])
+    d = (grasp - view) / np.linalg.norm(grasp - view)
+    if d[1] <= 0.05:
+        raise ValueError(f"viewpoint {k} ({angles[k]} deg) does not look into the shelf toward object {j}")
+    g = rm.gripper
+    poly = footprint(obj, scene.sides)
+    preshaped = float(np.minimum(grip_width(poly, d) + g.preshape, g.opening))
+    half_width = float(corridor_half_width(grip_width(poly, d), g))
+    # Distance s of the grasp point from the viewpoint along the line; start where every gripper point is out of
+    # the shelf (tips plus the half-width, conservatively), end where j (at most 0.07 m in any direction) is out.
+    s_goal = float(np.linalg.norm(grasp - view))
+    s_start = (-FRONT_MARGIN - half_width - view[1]) / d[1] - g.overshoot
+    s_start = float(np.clip(s_start, 0.0, s_goal))
+    s_out = float(max((-0.075 - view[1]) / d[1], 0.0))
+    step = SPEED * dt
+    n_in = max(int(np.ceil((s_goal - s_start) / step)), 1)
+    n_out = max(int(np.ceil((s_goal - s_out) / step)), 1)
+    s = np.concatenate([
+        np.linspace(s_start, s_goal, n_in + 1),
+        np.full(CLOSE_STEPS + LIFT_STEPS, s_goal),
+        np.linspace(s_goal, s_out, n_out + 1)[1:],
+        np.full(HOLD_STEPS, s_out),
+    ])
+    z0 = grasp_height(obj.height)
+    z = np.full(len(s), z0)
+    lift_from = n_in + 1 + CLOSE_STEPS
+    z[lift_from:] = z0 + LIFT
+    z[lift_from:lift_from + LIFT_STEPS] = z0 + LIFT * np.arange(1, LIFT_STEPS + 1) / LIFT_STEPS
+    xy = view[None] + (s[:, None] - GRASP_DEPTH) * d[None]  # mount (palm face) sits GRASP_DEPTH behind the grasp
+    ctrl = np.zeros((len(s), 2))
+    ramp = np.clip((np.arange(len(s)) - (n_in + 1)) / (CLOSE_STEPS * 0.5), 0.0, 1.0)
+    open_travel = (g.opening - preshaped) / 2
+    ctrl[:] = (open_travel + ramp * (g.opening / 2 - open_travel))[:, None]
+    return ApproachPlan(mocap_pos=np.c_[xy, z], mocap_quat=approach_quat(d), ctrl=ctrl, grasp_xy=grasp,
+                        direction=d, grasp_z=z0, close_step=n_in + 1)
+
+
+def labels_from_outcome(j: int, touched_gripper: np.ndarray, touched_target: np.ndarray, displacement: np.ndarray,
+                        tilt: np.ndarray, held: bool, hit_shelf: bool) -> np.ndarray:
+    """ψ labels [N] int8 of one rollout of target j (module docstring).
+
+    touched_gripper / touched_target [N] bool: contact with a gripper geom / with j; displacement [N] (m) and
+    tilt [N] (rad) at the end; held / hit_shelf: j's outcome (of the solo rollout when the approach collided)."""
+    others = np.arange(len(touched_gripper)) != j
+    collided = bool((touched_gripper & others).any())
+    moved = touched_target | (displacement > MOVE_TOL) | (tilt > TILT_TOL)
+    disturbed = touched_gripper | (moved & (not collided))
+    labels = ~disturbed
+    labels[j] = bool(held) and not bool(hit_shelf)
+    return labels.astype(np.int8)
+
+
+def tilt_of(xquat: np.ndarray) -> np.ndarray:
+    """Angle (rad) between each body's z axis and the world's z axis, from quaternions [..., 4] (w, x, y, z)."""
+    x, y = xquat[..., 1], xquat[..., 2]
+    return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))
+
+
+def held_at_end(obj_xyz: np.ndarray, plan: ApproachPlan, mocap_pos_end: np.ndarray, front_y: float = 0.0) -> bool:
+    """j is held when its centre ends within HOLD_TOL (top view) of the grasp point and out of the shelf."""
+    grasp_end = mocap_pos_end[:2] + GRASP_DEPTH * plan.direction
+    return bool(np.linalg.norm(obj_xyz[:2] - grasp_end) < HOLD_TOL and obj_xyz[1] < front_y)
+
+
+class CpuRollouts:
+    """Approach rollouts of one scene on CPU MuJoCo: the model is compiled and the objects settled once, then each
+    (j, k) rollout restarts from the settled state."""
+
+    def __init__(self, scene: SceneSpec, angles: Sequence[float] = PAPER_ANGLES, radius: float = VIEW_RADIUS,
+                 rm: RolloutModel | None = None) -> None:
+        self.rm = build_rollout_model(scene) if rm is None else rm
+        self.angles = tuple(angles)
+        self.radius = radius
+        m = self.rm.model
+        self.data = mujoco.MjData(m)
+        self.data.mocap_pos[self.rm.mocap] = PARK
+        for _ in range(SETTLE_STEPS):
+            mujoco.mj_step(m, self.data)
+        self.qpos0 = self.data.qpos.copy()
+        self.xpos0 = self.data.xpos[self.rm.object_body].copy()
+        n = scene.num_objects
+        self.geom_slot = np.full(m.ngeom + 1, -1, np.int32)  # index ngeom stands for "no geom"
+        self.geom_slot[self.rm.object_geom] = np.arange(n)
+        self.is_gripper = np.zeros(m.ngeom + 1, bool)
+        self.is_gripper[self.rm.gripper_geoms] = True
+        self.is_shelf = np.zeros(m.ngeom + 1, bool)
+        self.is_shelf[self.rm.shelf_geoms] = True
+
+    def simulate(self, j: int, k: int, solo: bool = False) -> dict[str, np.ndarray | bool]:
+        """One rollout of (j, k); with `solo` every other object is first moved far out of the way.
+
+        Returns touched_gripper [N] (contact with a gripper geom), touched_target [N] (contact with j),
+        displacement [N] (m), tilt [N] (rad), held, hit_shelf."""
+        rm, m, d = self.rm, self.rm.model, self.data
+        plan = plan_approach(rm, j, k, self.angles, self.radius)
+        n = rm.num_objects
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = self.qpos0
+        if solo:
+            for i in range(n):
+                if i != j:
+                    d.qpos[rm.object_qpos[i]:rm.object_qpos[i] + 3] = solo_park(i)
+        d.qpos[rm.finger_qpos] = plan.ctrl[0]
+        d.qpos[rm.base_qpos:rm.base_qpos + 3] = plan.mocap_pos[0]
+        d.qpos[rm.base_qpos + 3:rm.base_qpos + 7] = plan.mocap_quat
+        d.mocap_pos[rm.mocap] = plan.mocap_pos[0]
+        d.mocap_quat[rm.mocap] = plan.mocap_quat
+        mujoco.mj_forward(m, d)
+        by_gripper = np.zeros(n + 1, bool)  # index n collects "not an object"
+        by_target = np.zeros(n + 1, bool)
+        hit_shelf = False
+        gslot, grip, shelf = self.geom_slot, self.is_gripper, self.is_shelf
+        for t in range(plan.num_steps):
+            d.mocap_pos[rm.mocap] = plan.mocap_pos[t]
+            d.ctrl[:] = plan.ctrl[t]
+            mujoco.mj_step(m, d)
+            if d.ncon:
+                geom = d.contact.geom[: d.ncon]
+                a, b = geom[:, 0], geom[:, 1]
+                sa, sb = gslot[a], gslot[b]
+                ga, gb = grip[a], grip[b]
+                by_gripper[np.where(ga, sb, n)] = True
+                by_gripper[np.where(gb, sa, n)] = True
+                by_target[np.where(sa == j, sb, n)] = True
+                by_target[np.where(sb == j, sa, n)] = True
+                hit_shelf |= bool(((ga & shelf[b]) | (gb & shelf[a])).any())
+        xpos = d.xpos[rm.object_body]
+        by_target[j] = False
+        return dict(touched_gripper=by_gripper[:n], touched_target=by_target[:n],
+                    displacement=np.linalg.norm(xpos[:, :2] - self.xpos0[:, :2], axis=-1),
+                    tilt=tilt_of(d.xquat[rm.object_body]), held=held_at_end(xpos[j], plan, plan.mocap_pos[-1]),
+                    hit_shelf=hit_shelf)
+
+    def run(self, j: int, k: int) -> RolloutResult:
+        """Roll out the approach to object j from viewpoint k and label every object.
+
+        label[j] asks, as the oracle's P_{j,j} does, whether j itself can be taken at this angle: when the
+        approach touched another object, a second, solo rollout with the others moved away decides it."""
+        out = self.simulate(j, k)
+        others = np.arange(self.rm.num_objects) != j
+        touched = out["touched_gripper"] | out["touched_target"]
+        held, hit_shelf = bool(out["held"]), bool(out["hit_shelf"])
+        solo_held, solo_hit = held, hit_shelf
+        if (out["touched_gripper"] & others).any():
+            solo = self.simulate(j, k, solo=True)
+            solo_held, solo_hit = bool(solo["held"]), bool(solo["hit_shelf"])
+        labels = labels_from_outcome(j, out["touched_gripper"], out["touched_target"], out["displacement"],
+                                     out["tilt"], solo_held, solo_hit)
+        return RolloutResult(target=j, viewpoint=k, touched=touched, displacement=out["displacement"],
+                             tilt=out["tilt"], held=held, hit_shelf=hit_shelf, labels=labels,
+                             touched_gripper=out["touched_gripper"])
+
+    def run_all(self, pairs: Sequence[tuple[int, int]] | None = None) -> list[RolloutResult]:
+        """Rollouts of the given (j, k) pairs, all pairs of the scene by default."""
+        if pairs is None:
+            pairs = [(j, k) for j in range(self.rm.num_objects) for k in range(len(self.angles))]
+        return [self.run(j, k) for j, k in pairs]
