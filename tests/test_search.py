@@ -187,3 +187,64 @@ def test_episode_counts_collisions_of_a_careless_executor(random_scenes):
         if grasped:
             present[obj] = False
     assert result.collisions == expected
+
+
+@pytest.fixture(scope="module")
+def small_nets():
+    import jax
+
+    from gp3jax.nets import get_config, prehensile, priority
+
+    cfg = get_config("small")
+    psi = prehensile.init(jax.random.key(0), cfg)
+    # Random ψ logits sit near 0; scaled up, no decision hangs on float rounding between jit and eager runs.
+    last = sorted(psi["head"])[-1]
+    psi["head"][last] = jax.tree.map(lambda x: 300.0 * x, psi["head"][last])
+    return (psi, cfg), (priority.init(jax.random.key(1), cfg), cfg)
+
+
+@pytest.fixture(scope="module")
+def small_cloud(scene2, obs2):
+    from gp3jax import pointcloud
+
+    return pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
+
+
+def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, scene2):
+    """Whatever ψ says, each planned move is prehensile under ψ's decision at the node where it is made."""
+    import jax
+
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4))
+    gp3 = planner.Planner(*small_nets, config=cfg)
+    plan = gp3.plan(small_cloud, scene2.target)
+    assert plan.stats["states"] == 12 * 12 * 7 + 12 * plan.stats["evaluations"]
+    data = gp3._data(small_cloud, None)
+    scores = gp3.evaluator.prehensile(gp3.params, data, jnp.zeros(12, bool))
+    present = jnp.asarray(np.bincount(np.asarray(small_cloud.obj)[np.asarray(small_cloud.valid)] + 1,
+                                      minlength=13)[1:] >= gp3.config.min_points).at[scene2.target].set(True)
+    for a in plan.objects:
+        assert bool(decision.decide(scores[a], present, a)[0])
+        present = present.at[a].set(False)
+    if plan.found:
+        assert bool(decision.decide(scores[scene2.target], present, scene2.target)[0])
+    assert jax.tree.leaves(gp3.params)
+
+
+def test_network_planner_bad_input(small_nets, small_cloud, scene2):
+    from dataclasses import replace
+
+    gp3 = planner.Planner(*small_nets)
+    with pytest.raises(ValueError, match="cloud is empty"):
+        gp3.plan(replace(small_cloud, valid=jnp.zeros_like(small_cloud.valid)), scene2.target)
+    missing = replace(small_cloud, obj=jnp.where(small_cloud.obj == scene2.target, -1, small_cloud.obj))
+    with pytest.raises(ValueError, match="no points in the cloud"):
+        gp3.plan(missing, scene2.target)
+    with pytest.raises(ValueError, match="needs the merged cloud"):
+        gp3.plan(None, scene2.target)
+    with pytest.raises(ValueError, match="object slot 20"):
+        gp3.plan(replace(small_cloud, obj=small_cloud.obj.at[0].set(20), valid=small_cloud.valid.at[0].set(True)),
+                 scene2.target)
+    with pytest.raises(ValueError, match="both ψ and φ"):
+        planner.Planner(small_nets[0], None)
+    with pytest.raises(ValueError, match="unknown prehensile context"):
+        planner.network_evaluator(small_nets[0][1], small_nets[1][1], 12, 7, "everything")
