@@ -1,12 +1,14 @@
 """Labelled approach rollouts per hour: MJX (a batch sweep) against CPU MuJoCo on all cores of the same machine.
 
-  python benchmarks/datagen_throughput.py                       # MJX sweep 256..8192 and CPU on every core
+  python benchmarks/datagen_throughput.py --batches 2048 8192 --max-seconds 420   # MJX sweep, CPU on every core
   python benchmarks/datagen_throughput.py --no-mjx --cpu-scenes 2 --out /tmp/datagen.json   # quick CPU check
 
 A CPU rollout is `CpuRollouts.run` (main rollout, plus the solo rollout when the approach collided), spread over
-processes by scene. An MJX batch is B rollouts of (j, k) pairs of one 12-object scene, cycled, stepped at once
-(compilation excluded: each batch size runs once to compile, then is timed); solo rollouts are counted as the
-CPU backend needs them, at the measured solo fraction. Writes benchmarks/results/datagen.json (DESIGN.md).
+processes by scene. An MJX row is one `MjxRollouts.run_batch` call of B rollouts from B / 84 different
+12-object scenes of one structure (STRUCTURE_KINDS), timed end to end: host preparation, stepping, the solo
+rollouts it needs, labels. A first call on other scenes compiles (its time and the compile time are printed
+and recorded); --max-seconds skips batch sizes that would not finish in time.
+Writes benchmarks/results/datagen.json (DESIGN.md).
 """
 
 from __future__ import annotations
@@ -47,30 +49,49 @@ def bench_cpu(num_scenes: int, workers: int) -> dict:
             "rollouts_per_hour": rollouts / dt * 3600}
 
 
-def bench_mjx(batch: int, impl: str, solo_fraction: float) -> dict:
+STRUCTURE_KINDS = ["rect"] * 4 + ["square"] * 4 + ["cylinder"] * 4
+"""The 12-object mix of the MJX rows: every scene differs in layout, sizes and target, all share one structure."""
+
+
+def _structured_scene(seed: int):
+    return scenes.sample(2, seed, kinds=STRUCTURE_KINDS)
+
+
+def sample_scenes(count: int, workers: int, first_seed: int = 1000) -> list:
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        return pool.map(_structured_scene, range(first_seed, first_seed + count))
+
+
+def _jobs(scene_list: list, batch: int) -> list:
+    """`batch` (scene, j, k) rollouts taken scene after scene (all 84 pairs of each)."""
+    jobs = [(s, j, k) for s in scene_list for j in range(s.num_objects) for k in range(7)]
+    if len(jobs) < batch:
+        raise ValueError(f"{len(scene_list)} scenes give {len(jobs)} rollouts, fewer than a batch of {batch}")
+    return jobs[:batch]
+
+
+def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list) -> dict:
+    """One batch of rollouts of many scenes: a first call compiles (warm_scenes), a second on other scenes is
+    timed end to end (host preparation, stepping, solo rollouts, labels)."""
     import jax
-    from mujoco import mjx
 
     from data_gen import mjx_backend
 
-    scene = scenes.sample(2, 0)
-    rm = mjx_backend.build_mjx_rollout_model(scene)
-    cpu = CpuRollouts(scene, rm=rm)
     sim = mjx_backend.MjxRollouts(impl=impl, batch_size=batch)
-    m = mjx.put_model(rm.model, impl=impl)
-    d0 = mjx.make_data(m, impl=impl)
-    pairs = [(j, k, False) for j in range(scene.num_objects) for k in range(len(cpu.angles))]
-    jobs = [pairs[i % len(pairs)] for i in range(batch)]
     t0 = time.perf_counter()
-    sim._run_jobs(cpu, m, d0, jobs)
-    compile_s = time.perf_counter() - t0
+    sim.run_batch(_jobs(warm_scenes, batch))
+    first_s, compile_s = time.perf_counter() - t0, sim.compile_seconds
+    print(f"mjx batch {batch}: first call {first_s:.1f} s, of which compiling and stepping {compile_s:.1f} s",
+          flush=True)
+    jobs = _jobs(timed_scenes, batch)
     t0 = time.perf_counter()
-    sim._run_jobs(cpu, m, d0, jobs)
+    results = sim.run_batch(jobs)
     dt = time.perf_counter() - t0
-    # A labelled rollout costs 1 + solo_fraction simulated rollouts.
-    return {"backend": "mjx", "impl": impl, "batch": batch, "seconds": dt, "compile_seconds": compile_s,
-            "simulated_rollouts_per_hour": batch / dt * 3600,
-            "rollouts_per_hour": batch / dt * 3600 / (1 + solo_fraction), "jax_device": str(jax.devices()[0])}
+    solo = sum(bool((r.touched_gripper & (np.arange(len(r.labels)) != r.target)).any()) for r in results)
+    return {"backend": "mjx", "impl": impl, "batch": batch, "scenes": len({id(s) for s, _, _ in jobs}),
+            "seconds": dt, "first_call_seconds": first_s, "compile_seconds": compile_s,
+            "solo_fraction": solo / batch, "cpu_fallbacks": sim.cpu_fallbacks,
+            "rollouts_per_hour": batch / dt * 3600, "jax_device": str(jax.devices()[0])}
 
 
 def device_name() -> str:
@@ -87,7 +108,9 @@ def device_name() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--batches", type=int, nargs="+", default=[256, 1024, 4096, 8192])
+    p.add_argument("--batches", type=int, nargs="+", default=[1024, 4096])
+    p.add_argument("--max-seconds", type=float, default=0.0,
+                   help="skip the remaining MJX batch sizes once this much time has passed (0: no limit)")
     p.add_argument("--cpu-scenes", type=int, default=0, help="scenes for the CPU run (default 2 per core)")
     p.add_argument("--workers", type=int, default=os.cpu_count())
     p.add_argument("--impl", choices=("jax", "warp"), default="jax")
@@ -106,16 +129,29 @@ def main(argv: list[str] | None = None) -> int:
         pass
     device = device_name()
     runs = []
+    start = time.perf_counter()
     cpu = bench_cpu(args.cpu_scenes or 2 * args.workers, args.workers)
     cpu["device"] = f"{platform.processor() or platform.machine()} x{args.workers} (cpu)"
     runs.append(cpu)
-    print(json.dumps(cpu))
+    print(json.dumps(cpu), flush=True)
     if not args.no_mjx:
-        for b in args.batches:
-            r = bench_mjx(b, args.impl, cpu["solo_fraction"])
+        per_set = -(-max(args.batches) // 84)
+        pool = sample_scenes(2 * per_set, args.workers)
+        print(f"sampled {len(pool)} scenes in {time.perf_counter() - start:.0f} s", flush=True)
+        last = None  # (batch, seconds of its first call)
+        for b in sorted(args.batches):
+            elapsed = time.perf_counter() - start
+            guess = 0.0 if last is None else last[1] * 1.5 * max(b / last[0], 1.0)
+            if args.max_seconds and elapsed + guess > args.max_seconds:
+                print(f"skipping batch {b}: {elapsed:.0f} s used, about {guess:.0f} s more needed, "
+                      f"--max-seconds {args.max_seconds:.0f}", flush=True)
+                continue
+            n = -(-b // 84)
+            r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n])
             r["device"] = device
             runs.append(r)
-            print(json.dumps(r))
+            last = (b, r["first_call_seconds"] + r["seconds"])
+            print(json.dumps(r), flush=True)
     best_mjx = max((r["rollouts_per_hour"] for r in runs if r["backend"] == "mjx"), default=None)
     result = {"device": device, "versions": versions, "command": " ".join([sys.executable] + sys.argv),
               "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": runs,

@@ -2,6 +2,7 @@
 
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
+               [--mjx-scenes S]
 
 Re-running the same command resumes after the last complete shard.
 """
@@ -11,7 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from data_gen.generate import BACKENDS, DEFAULT_SHARD_SIZE
+from data_gen.generate import BACKENDS, DEFAULT_MJX_SCENES, DEFAULT_SHARD_SIZE
 from data_gen.shards import KINDS
 
 
@@ -22,7 +23,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene)
     mjx_options = {"impl": args.mjx_impl, "batch_size": args.mjx_batch} if args.backend == "mjx" else None
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
-                        shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options)
+                        shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
+                        mjx_scenes=args.mjx_scenes)
     print(json.dumps({"out": args.out, "counts": manifest["counts"], "label_stats": manifest["label_stats"]},
                      indent=1))
     return 0
@@ -43,5 +45,7 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--num-points", type=int, default=2048, help="points per stored cloud")
     p.add_argument("--mjx-impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
     p.add_argument("--mjx-batch", type=int, default=1024, help="worlds per MJX batch")
+    p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
+                   help="scenes (whole shards) whose rollouts are batched together in one MJX call")
     p.set_defaults(func=cmd_generate)
     return p

@@ -22,6 +22,8 @@ from data_gen.samples import SceneConfig
 
 BACKENDS = ("cpu", "mjx")
 DEFAULT_SHARD_SIZE = 16
+DEFAULT_MJX_SCENES = 256
+"""Scenes per MJX call: 256 scenes of 84 rollouts fill several 4096-world batches of the common structures."""
 
 
 def scene_seed(seed: int, index: int) -> int:
@@ -78,6 +80,20 @@ def assemble_shard(kind: str, shard_index: int, records: list[dict[str, Any]]) -
     return out
 
 
+def _shard_indices(shard: int, shard_size: int, num_scenes: int) -> list[int]:
+    return list(range(shard * shard_size, min((shard + 1) * shard_size, num_scenes)))
+
+
+def _shard_batches(todo: list[int], shard_size: int, num_scenes: int, backend: str, mjx_scenes: int,
+                   max_shards: int | None) -> Iterable[list[int]]:
+    """The shards to make, in order, grouped into lists: one shard each for the cpu backend, whole shards of
+    about `mjx_scenes` scenes for mjx; at most max_shards shards in all."""
+    todo = todo if max_shards is None else todo[:max_shards]
+    per_call = max(1, mjx_scenes // shard_size) if backend == "mjx" else 1
+    for start in range(0, len(todo), per_call):
+        yield todo[start:start + per_call]
+
+
 def _run_config(kind: str, num_scenes: int, seed: int, shard_size: int, backend: str,
                 cfg: SceneConfig) -> dict[str, Any]:
     return {"version": GENERATOR_VERSION, "kind": kind, "scenes": num_scenes, "seed": seed,
@@ -103,15 +119,18 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
              shard_size: int = DEFAULT_SHARD_SIZE, workers: int = 1, cfg: SceneConfig | None = None,
              progress: bool = True, max_shards: int | None = None,
              after_shard: Callable[[int], None] | None = None, mjx_options: dict[str, Any] | None = None,
-             ) -> dict[str, Any]:
+             mjx_scenes: int = DEFAULT_MJX_SCENES) -> dict[str, Any]:
     """Generate (or resume generating) `num_scenes` scenes of `kind` samples into folder `out`.
 
     max_shards: stop after writing this many new shards (a deliberate interruption; re-run to continue).
     after_shard: called with each shard index once it and the manifest are written (tests use it to
-    interrupt). mjx_options: keyword arguments of `mjx_backend.MjxRollouts` for backend "mjx".
+    interrupt). mjx_options: keyword arguments of `mjx_backend.MjxRollouts` for backend "mjx"; mjx_scenes: scenes
+    (whole shards, at least one) whose rollouts go into one MJX call, batched by structure.
     Returns the manifest. Raises ValueError for bad arguments or when `out` holds a run of another config.
     """
     cfg = cfg or SceneConfig()
+    if mjx_scenes <= 0:
+        raise ValueError(f"mjx_scenes must be positive, got {mjx_scenes}")
     check_arguments(kind, num_scenes, shard_size, backend, workers)
     os.makedirs(out, exist_ok=True)
     shards.remove_stale_temporaries(out)
@@ -137,42 +156,46 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     mjx_sim = None
     t0, made_samples, written = time.perf_counter(), 0, 0
     try:
-        for s in todo:
-            if max_shards is not None and written >= max_shards:
-                break
-            indices = list(range(s * shard_size, min((s + 1) * shard_size, num_scenes)))
+        for batch in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards):
             if backend == "mjx":
                 from data_gen import mjx_backend
 
                 mjx_sim = mjx_sim or mjx_backend.MjxRollouts(**(mjx_options or {}))
-                records = mjx_backend.scene_records(mjx_sim, seed, indices, cfg)
-                bar.update(len(records))
-            else:
-                jobs: Iterable = ((kind, seed, i, cfg) for i in indices)
-                it = pool.imap(_scene_record_star, jobs) if pool else map(_scene_record_star, jobs)
-                records = []
-                for rec in it:
-                    records.append(rec)
-                    made_samples += len(rec["arrays"]["target"])
-                    bar.update(1)
-                    bar.set_postfix(samples_per_s=f"{made_samples / (time.perf_counter() - t0):.1f}")
-            arrays = assemble_shard(kind, s, records)
-            name = shards.shard_name(s)
-            shards.write_shard(os.path.join(out, name), arrays)
-            entry = {"index": s, "file": name, "scenes": len(indices), "samples": int(len(arrays["target"])),
-                     "clouds": int(len(arrays["cloud_xyz"])), "first_scene": indices[0],
-                     "label_stats": shards.label_stats(arrays, kind)}
-            manifest["shards"] = sorted(manifest["shards"] + [entry], key=lambda e: e["index"])
-            samples_done += entry["samples"]
-            manifest["counts"] = {"shards": len(manifest["shards"]), "shards_total": num_shards,
-                                  "scenes": sum(e["scenes"] for e in manifest["shards"]),
-                                  "samples": sum(e["samples"] for e in manifest["shards"]),
-                                  "complete": len(manifest["shards"]) == num_shards}
-            manifest["label_stats"] = shards.merge_stats([e["label_stats"] for e in manifest["shards"]])
-            shards.write_manifest(out, manifest)
-            written += 1
-            if after_shard is not None:
-                after_shard(s)
+                # One MJX call for the scenes of several shards: bigger batches; shards are still written whole
+                # and in order, and each one's content depends on its scenes alone.
+                all_indices = [i for s in batch for i in _shard_indices(s, shard_size, num_scenes)]
+                by_index = {r["index"]: r for r in mjx_backend.scene_records(mjx_sim, seed, all_indices, cfg)}
+                bar.update(len(all_indices))
+            for s in batch:
+                indices = _shard_indices(s, shard_size, num_scenes)
+                if backend == "mjx":
+                    records = [by_index[i] for i in indices]
+                else:
+                    jobs: Iterable = ((kind, seed, i, cfg) for i in indices)
+                    it = pool.imap(_scene_record_star, jobs) if pool else map(_scene_record_star, jobs)
+                    records = []
+                    for rec in it:
+                        records.append(rec)
+                        made_samples += len(rec["arrays"]["target"])
+                        bar.update(1)
+                        bar.set_postfix(samples_per_s=f"{made_samples / (time.perf_counter() - t0):.1f}")
+                arrays = assemble_shard(kind, s, records)
+                name = shards.shard_name(s)
+                shards.write_shard(os.path.join(out, name), arrays)
+                entry = {"index": s, "file": name, "scenes": len(indices), "samples": int(len(arrays["target"])),
+                         "clouds": int(len(arrays["cloud_xyz"])), "first_scene": indices[0],
+                         "label_stats": shards.label_stats(arrays, kind)}
+                manifest["shards"] = sorted(manifest["shards"] + [entry], key=lambda e: e["index"])
+                samples_done += entry["samples"]
+                manifest["counts"] = {"shards": len(manifest["shards"]), "shards_total": num_shards,
+                                      "scenes": sum(e["scenes"] for e in manifest["shards"]),
+                                      "samples": sum(e["samples"] for e in manifest["shards"]),
+                                      "complete": len(manifest["shards"]) == num_shards}
+                manifest["label_stats"] = shards.merge_stats([e["label_stats"] for e in manifest["shards"]])
+                shards.write_manifest(out, manifest)
+                written += 1
+                if after_shard is not None:
+                    after_shard(s)
     finally:
         bar.close()
         if pool is not None:

@@ -8,8 +8,8 @@ object order (boxes first) and its results mapped back to the scene's slots. The
 same rollout world: both backends label the same way.
 
 Shapes are kept few so that compilations stay few: trajectories are padded to `max_steps` (stepping runs a
-loop to the longest trajectory of the batch and stops each world at its own end), batches to a power of two
-up to `batch_size` (the padding repeats the last rollout). Compiled steps are cached per (structure, batch
+loop to the longest trajectory of the batch and stops each world at its own end), batches to `batch_size` or a
+quarter of it (the padding repeats the last rollout). Compiled steps are cached per (structure, batch
 width) for the life of the process.
 
 `impl="warp"` selects MJX's Warp implementation; it needs the `warp` and `mujoco_warp` packages and raises
@@ -52,3 +52,274 @@ def _load_impl(impl: str) -> None:
                                "install warp-lang and mujoco-warp, or use impl='jax'")
 
 
+
+@dataclass
+class PreparedWorld:
+    """One scene made ready for MJX: canonical slot c is the scene's object perm[c]; `cpu` holds the canonical
+    scene's rollout world settled on CPU MuJoCo (start state, ids, plans); leaves are its per-world Model
+    leaves (`mjx_structure.WorldLeaves.check`)."""
+
+    scene: SceneSpec
+    perm: np.ndarray
+    cpu: CpuRollouts
+    key: tuple
+    leaves: list[np.ndarray]
+
+
+@dataclass(frozen=True)
+class _Job:
+    world: int  # index into the call's prepared worlds
+    j: int      # canonical target slot
+    k: int
+    solo: bool
+
+
+_STRUCTURES: dict[tuple, WorldLeaves] = {}
+_STEPPERS: dict[tuple, Any] = {}
+"""Process-wide caches keyed by (structure key, impl): every MjxRollouts reuses the compiled steps."""
+
+
+def _make_stepper(wl: WorldLeaves, n: int) -> Any:
+    """The jitted, vmapped rollout of a structure: B worlds, each with its own Model leaves.
+
+    Arguments: model (batched leaves [B, ...]), d0, qpos [B, nq], mocap_pos [B, T, 3], mocap_quat [B, 4],
+    ctrl [B, T, 2], steps [B], target [B] (canonical slots), geom_slot / is_gripper / is_shelf [ngeom + 1],
+    n_steps (loop length, the batch's longest trajectory). Returns touched_gripper [B, N], touched_target [B, N],
+    xpos [B, nbody, 3], xquat [B, nbody, 4], hit_shelf [B], overflow [B] (contact budget full at some step)."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    def one(m, d0, qpos, mocap_pos, mocap_quat, ctrl, steps, target, geom_slot, is_gripper, is_shelf, n_steps):
+        d = d0.replace(qpos=qpos, mocap_pos=mocap_pos[:1], mocap_quat=mocap_quat[None], ctrl=ctrl[0])
+        d = mjx.forward(m, d)
+
+        def body(t, carry):
+            d, by_g, by_t, hit, full = carry
+            nd = mjx.step(m, d.replace(mocap_pos=mocap_pos[t][None], ctrl=ctrl[t]))
+            live = t < steps
+            nd = jax.tree.map(lambda a, b: jnp.where(live, a, b), nd, d)
+            c = nd._impl.contact
+            on = (c.dist <= 0) & live
+            a, b = c.geom[:, 0], c.geom[:, 1]
+            sa, sb = geom_slot[a], geom_slot[b]
+            ga, gb = is_gripper[a], is_gripper[b]
+            by_g = by_g.at[jnp.where(ga & on, sb, jnp.where(gb & on, sa, n))].set(True)
+            by_t = by_t.at[jnp.where((sa == target) & on, sb, jnp.where((sb == target) & on, sa, n))].set(True)
+            hit = hit | jnp.any(on & ((ga & is_shelf[b]) | (gb & is_shelf[a])))
+            full = full | (live & jnp.all(c.dist <= 0))
+            return nd, by_g, by_t, hit, full
+
+        z = jnp.zeros(n + 1, bool)
+        d, by_g, by_t, hit, full = jax.lax.fori_loop(0, n_steps, body, (d, z, z, jnp.array(False), jnp.array(False)))
+        return by_g[:n], by_t[:n], d.xpos, d.xquat, hit, full
+
+    axes = (wl.in_axes(), None, 0, 0, 0, 0, 0, 0, None, None, None, None)
+    return jax.jit(jax.vmap(one, in_axes=axes))
+
+
+class MjxRollouts:
+    """Batched approach rollouts with MJX over many scenes (module docstring).
+
+    batch_size: most worlds stepped at once; max_steps: trajectory capacity (steps)."""
+
+    def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
+                 angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles) -> None:
+        _load_impl(impl)
+        if batch_size <= 0 or max_steps <= 0:
+            raise ValueError(f"batch_size and max_steps must be positive, got {batch_size}, {max_steps}")
+        self.impl, self.batch_size, self.max_steps = impl, batch_size, max_steps
+        self.angles = tuple(angles)
+        self.cpu_fallbacks = 0  # rollouts re-run on CPU MuJoCo because their contact budget filled up
+        self.compile_seconds = 0.0  # time spent in calls that compiled a new (structure, width)
+
+    def structure(self, key: tuple, model: Any = None) -> WorldLeaves:
+        """The shared model of a structure (made from `model`, an MjModel, when not cached yet)."""
+        wl = _STRUCTURES.get((key, self.impl))
+        if wl is None:
+            if model is None:
+                raise ValueError(f"no MJX model of structure {key} yet")
+            wl = _STRUCTURES[(key, self.impl)] = WorldLeaves.from_model(key, model, self.impl)
+        return wl
+
+    def prepare(self, scene: SceneSpec) -> PreparedWorld:
+        """Canonical rollout world of a scene, settled, with its per-world leaves. ValueError when MJX cannot
+        take the scene's geoms."""
+        canon, perm = canonical_scene(scene)
+        rm = build_mjx_rollout_model(canon)
+        cpu = CpuRollouts(canon, self.angles, rm=rm)  # settles the objects exactly as the CPU backend does
+        key = structure_key(scene)
+        try:
+            leaves = self.structure(key, rm.model).check(rm.model, f"scene seed {scene.seed}", self.impl)
+        except NotImplementedError as e:
+            raise ValueError(f"MJX cannot take the rollout world of scene seed {scene.seed}: {e}") from e
+        return PreparedWorld(scene=scene, perm=perm, cpu=cpu, key=key, leaves=leaves)
+
+    def _width(self, count: int) -> int:
+        """Batch width for `count` rollouts: batch_size, or a quarter of it for small remainders. Two widths
+        per structure, two compilations: a solo pass or a tail rarely needs a third."""
+        quarter = self.batch_size // 4
+        return self.batch_size if count > quarter or quarter < MIN_WIDTH else quarter
+
+    def _simulate(self, worlds: list[PreparedWorld], jobs: list[_Job]) -> list[dict]:
+        """Outcomes (canonical slots, as `CpuRollouts.simulate` returns them) of jobs of one structure."""
+        import time
+
+        import jax.numpy as jnp
+        from mujoco import mjx
+
+        key = worlds[jobs[0].world].key
+        wl = self.structure(key)
+        first = worlds[jobs[0].world].cpu
+        n = first.rm.num_objects
+        stepper = _STEPPERS.get((key, self.impl))
+        if stepper is None:
+            stepper = _STEPPERS[(key, self.impl)] = (_make_stepper(wl, n), mjx.make_data(wl.template, impl=self.impl),
+                                                     set())
+        fn, d0, compiled = stepper
+        out: list[dict] = []
+        for start in range(0, len(jobs), self.batch_size):
+            chunk = jobs[start:start + self.batch_size]
+            width = self._width(len(chunk))
+            padded = chunk + [chunk[-1]] * (width - len(chunk))
+            plans = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in padded]
+            longest = max(p.num_steps for p in plans)
+            if longest > self.max_steps:
+                self.max_steps = -(-longest // 256) * 256
+            qpos, pos, quat, ctrl = self._inputs(worlds, padded, plans)
+            model = wl.batched_model([worlds[jb.world].leaves for jb in padded])
+            f32 = jnp.float32
+            t0 = time.perf_counter()
+            res = fn(model, d0, jnp.asarray(qpos, f32), jnp.asarray(pos, f32), jnp.asarray(quat, f32),
+                     jnp.asarray(ctrl, f32), jnp.asarray([p.num_steps for p in plans], jnp.int32),
+                     jnp.asarray([jb.j for jb in padded], jnp.int32), jnp.asarray(first.geom_slot),
+                     jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf), jnp.int32(longest))
+            by_g, by_t, xpos, xquat, hit, full = map(np.asarray, res)
+            if (width, self.max_steps) not in compiled:
+                compiled.add((width, self.max_steps))
+                self.compile_seconds += time.perf_counter() - t0
+            for r, (jb, p) in enumerate(zip(chunk, plans)):
+                cpu = worlds[jb.world].cpu
+                if full[r]:  # the contact budget may have dropped a touching contact: CPU MuJoCo decides
+                    self.cpu_fallbacks += 1
+                    out.append(cpu.simulate(jb.j, jb.k, solo=jb.solo))
+                    continue
+                body = cpu.rm.object_body
+                tt = by_t[r].copy()
+                tt[jb.j] = False
+                out.append(dict(touched_gripper=by_g[r], touched_target=tt,
+                                displacement=np.linalg.norm(xpos[r, body, :2] - cpu.xpos0[:, :2], axis=-1),
+                                tilt=tilt_of(xquat[r, body]), held=held_at_end(xpos[r, body[jb.j]], p, p.mocap_pos[-1]),
+                                hit_shelf=bool(hit[r])))
+        return out
+
+    def _inputs(self, worlds: list[PreparedWorld], jobs: list[_Job],
+                plans: list[ApproachPlan]) -> tuple[np.ndarray, ...]:
+        """qpos [B, nq], mocap_pos [B, T, 3], mocap_quat [B, 4], ctrl [B, T, 2] (T = max_steps, padded with
+        each trajectory's last step)."""
+        b, t_max = len(jobs), self.max_steps
+        qpos = np.stack([worlds[jb.world].cpu.qpos0 for jb in jobs])
+        pos = np.zeros((b, t_max, 3))
+        ctrl = np.zeros((b, t_max, 2))
+        for r, (jb, p) in enumerate(zip(jobs, plans)):
+            rm = worlds[jb.world].cpu.rm
+            if jb.solo:
+                for i in range(rm.num_objects):
+                    if i != jb.j:
+                        qpos[r, rm.object_qpos[i]:rm.object_qpos[i] + 3] = solo_park(i)
+            qpos[r, rm.finger_qpos] = p.ctrl[0]
+            qpos[r, rm.base_qpos:rm.base_qpos + 3] = p.mocap_pos[0]
+            qpos[r, rm.base_qpos + 3:rm.base_qpos + 7] = p.mocap_quat
+            pos[r, :p.num_steps], pos[r, p.num_steps:] = p.mocap_pos, p.mocap_pos[-1]
+            ctrl[r, :p.num_steps], ctrl[r, p.num_steps:] = p.ctrl, p.ctrl[-1]
+        return qpos, pos, np.stack([p.mocap_quat for p in plans]), ctrl
+
+    def _simulate_grouped(self, worlds: list[PreparedWorld], jobs: list[_Job]) -> list[dict]:
+        """Outcomes of jobs of any structures, in job order: one batched run per structure."""
+        groups: dict[tuple, list[int]] = {}
+        for i, jb in enumerate(jobs):
+            groups.setdefault(worlds[jb.world].key, []).append(i)
+        out: list[dict | None] = [None] * len(jobs)
+        for idx in groups.values():
+            for i, o in zip(idx, self._simulate(worlds, [jobs[i] for i in idx])):
+                out[i] = o
+        return out  # type: ignore[return-value]
+
+    def run_batch(self, jobs: Sequence[tuple[SceneSpec, int, int]]) -> list[RolloutResult]:
+        """Rollouts of (scene, j, k) triples from any number of scenes, labelled as `CpuRollouts.run` does, in
+        the scene's own slots. Scenes are grouped by structure and each group stepped in batches of up to
+        batch_size worlds; the solo rollouts that collided approaches need run as a second batched pass."""
+        if not jobs:
+            return []
+        worlds: list[PreparedWorld] = []
+        index: dict[int, int] = {}
+        main: list[_Job] = []
+        for scene, j, k in jobs:
+            if id(scene) not in index:
+                index[id(scene)] = len(worlds)
+                worlds.append(self.prepare(scene))
+            w = worlds[index[id(scene)]]
+            if not 0 <= j < scene.num_objects:
+                raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
+            if not 0 <= k < len(self.angles):
+                raise ValueError(f"viewpoint {k} is not one of the {len(self.angles)} viewpoints")
+            main.append(_Job(world=index[id(scene)], j=int(np.flatnonzero(w.perm == j)[0]), k=int(k), solo=False))
+        first = self._simulate_grouped(worlds, main)
+        collided = [i for i, (jb, o) in enumerate(zip(main, first))
+                    if (o["touched_gripper"] & (np.arange(len(o["touched_gripper"])) != jb.j)).any()]
+        solo_jobs = [_Job(world=main[i].world, j=main[i].j, k=main[i].k, solo=True) for i in collided]
+        solo = dict(zip(collided, self._simulate_grouped(worlds, solo_jobs))) if solo_jobs else {}
+        results = []
+        for i, (jb, o) in enumerate(zip(main, first)):
+            w = worlds[jb.world]
+            back = {name: _to_scene_slots(np.asarray(o[name]), w.perm)
+                    for name in ("touched_gripper", "touched_target", "displacement", "tilt")}
+            s = solo.get(i, o)
+            j = int(w.perm[jb.j])
+            labels = labels_from_outcome(j, back["touched_gripper"], back["touched_target"], back["displacement"],
+                                         back["tilt"], bool(s["held"]), bool(s["hit_shelf"]))
+            results.append(RolloutResult(target=j, viewpoint=jb.k,
+                                         touched=back["touched_gripper"] | back["touched_target"],
+                                         displacement=back["displacement"], tilt=back["tilt"], held=bool(o["held"]),
+                                         hit_shelf=bool(o["hit_shelf"]), labels=labels,
+                                         touched_gripper=back["touched_gripper"]))
+        if self.cpu_fallbacks:
+            warnings.warn(f"{self.cpu_fallbacks} rollouts so far filled their MJX contact budget and ran on CPU "
+                          "MuJoCo instead", RuntimeWarning, stacklevel=2)
+        return results
+
+    def run(self, scene: SceneSpec, pairs: Sequence[tuple[int, int]] | None = None) -> list[RolloutResult]:
+        """Rollouts of the (j, k) pairs of one scene (all by default)."""
+        if pairs is None:
+            pairs = [(j, k) for j in range(scene.num_objects) for k in range(len(self.angles))]
+        return self.run_batch([(scene, j, k) for j, k in pairs])
+
+
+def _to_scene_slots(values: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    """Per-object values [N] in canonical slots -> the scene's slots."""
+    out = np.empty_like(values)
+    out[perm] = values
+    return out
+
+
+def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: SceneConfig) -> list[dict[str, Any]]:
+    """ψ scene records (as `generate.scene_record` makes them) of many scenes, their rollouts run by MJX in one
+    `run_batch` call (pairs chosen exactly as the CPU backend chooses them)."""
+    from data_gen.generate import scene_seed
+
+    angles = sim.angles
+    todo = []
+    for index in indices:
+        scene = samples.scene_for_index(seed, index, cfg)
+        s = scene_seed(seed, index)
+        pairs = samples.choose_pairs(scene, len(angles), cfg.pairs_per_scene, np.random.default_rng([int(s), 11]))
+        todo.append((index, scene, s, pairs))
+    results = sim.run_batch([(scene, j, k) for _, scene, _, pairs in todo for j, k in pairs])
+    records, at = [], 0
+    for index, scene, s, pairs in todo:
+        cloud, arrays = samples.prehensile_scene(scene, cfg, s, rollouts=results[at:at + len(pairs)])
+        at += len(pairs)
+        arrays["cloud"] = np.zeros(len(arrays["target"]), np.int32)
+        records.append({"index": index, "scenario": scene.scenario, "scene_seed": scene.seed,
+                        "num_objects": scene.num_objects, "clouds": [cloud], "arrays": arrays})
+    return records

@@ -146,9 +146,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plan)
 
     from data_gen.cli import add_generate_parser
+    from gp3jax.evaluate import add_evaluate_parser
 
     add_generate_parser(sub)
+    _add_train_parser(sub)
+    add_evaluate_parser(sub)
     return parser
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from gp3jax import training
+
+    cfg = training.RunConfig(net=args.net, config=args.config, steps=args.steps, batch_size=args.batch_size,
+                             eval_every=args.eval_every, eval_batches=args.eval_batches, holdout=args.holdout,
+                             context=args.context, seed=args.seed, learning_rate=args.lr)
+    best = training.run(args.data, args.out, cfg)
+    print(json.dumps({"out": args.out, "best": best}, indent=1, default=float))
+    return 0
+
+
+def _add_train_parser(sub) -> None:
+    p = sub.add_parser("train", help="train ψ or φ on generated shards (resumes from OUT.ckpt.npz)")
+    p.add_argument("--net", choices=("prehensile", "priority"), required=True)
+    p.add_argument("--data", required=True, help="folder of shards written by gp3 generate")
+    p.add_argument("--out", required=True, help="weights file (.npz); metrics, curve and checkpoint go beside it")
+    p.add_argument("--config", choices=("small", "paper"), default="small")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--eval-every", type=int, default=200)
+    p.add_argument("--eval-batches", type=int, default=8)
+    p.add_argument("--holdout", type=float, default=0.1, help="fraction of shards held out for evaluation")
+    p.add_argument("--context", choices=("pair", "scene"), default="pair", help="ψ state context")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_train)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -359,15 +359,18 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
     plans: list[PlanResult] = []
     times: list[float] = []
     collisions = 0
-    w = None if planner.needs_scene else world_mod.build(scene)
+    # A physical executor keeps the episode's world (pushed objects stay pushed): observe that one.
+    live = getattr(executor, "world", None)
+    w = live if live is not None or planner.needs_scene else world_mod.build(scene)
     viewpoints = sensing.Viewpoints(planner.angles)
     say = log or (lambda _: None)
     while True:
         if len(moves) >= max_moves:
             return EpisodeResult(False, moves, collisions, "move budget spent", plans, times)
         cloud = None
-        if w is not None:
-            world_mod.set_relocated(w, ~present)
+        if w is not None and not planner.needs_scene:
+            if live is None:
+                world_mod.set_relocated(w, ~present)
             obs = sensing.observe(w, viewpoints)
             cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed + len(moves),
                                                       num_slots=planner.config.num_slots)

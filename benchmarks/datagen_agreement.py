@@ -1,0 +1,103 @@
+"""CPU MuJoCo against MJX on the same scenes: fraction of identical ψ labels, and each backend's agreement with
+the geometric oracle (`gp3jax.oracle.pair_table`).
+
+  python benchmarks/datagen_agreement.py                         # 200 scenes, all (j, k) pairs, MJX batch 4096
+  python benchmarks/datagen_agreement.py --scenes 4 --pairs-per-scene 3 --batch 16 --out /tmp/agree.json
+
+Scenes are 12-object scenario-2 layouts of one structure (`datagen_throughput.STRUCTURE_KINDS`), so a GPU run
+compiles once; CPU rollouts are spread over every core. A label is one (rollout, object) entry. Writes
+benchmarks/results/datagen_agreement.json (DESIGN.md's results format).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import multiprocessing
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from benchmarks.datagen_throughput import _structured_scene, device_name  # noqa: E402
+from data_gen.rollout import CpuRollouts  # noqa: E402
+from gp3jax import oracle  # noqa: E402
+
+
+def _pairs(scene, count: int, seed: int) -> list[tuple[int, int]]:
+    pairs = [(j, k) for j in range(scene.num_objects) for k in range(7)]
+    if count == 0 or count >= len(pairs):
+        return pairs
+    rng = np.random.default_rng(seed)
+    return [pairs[i] for i in sorted(rng.choice(len(pairs), size=count, replace=False))]
+
+
+def _cpu_labels(args: tuple) -> list[np.ndarray]:
+    scene, pairs = args
+    sim = CpuRollouts(scene)
+    return [sim.run(j, k).labels for j, k in pairs]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenes", type=int, default=200)
+    p.add_argument("--pairs-per-scene", type=int, default=0, help="random (j, k) subset per scene; 0 = all 84")
+    p.add_argument("--batch", type=int, default=4096, help="MJX worlds per batch")
+    p.add_argument("--workers", type=int, default=os.cpu_count())
+    p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                                 "datagen_agreement.json"))
+    args = p.parse_args(argv)
+    if args.scenes <= 0 or args.batch <= 0 or args.pairs_per_scene < 0:
+        p.error("--scenes and --batch must be positive, --pairs-per-scene >= 0")
+    import jax
+    import mujoco
+
+    from data_gen import mjx_backend
+
+    t0 = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+        scene_list = pool.map(_structured_scene, range(2000, 2000 + args.scenes))
+        pairs = [_pairs(s, args.pairs_per_scene, i) for i, s in enumerate(scene_list)]
+        t1 = time.perf_counter()
+        cpu = [lab for labs in pool.map(_cpu_labels, list(zip(scene_list, pairs))) for lab in labs]
+    cpu_s = time.perf_counter() - t1
+    print(f"sampled {len(scene_list)} scenes in {t1 - t0:.0f} s; CPU rollouts in {cpu_s:.0f} s", flush=True)
+    sim = mjx_backend.MjxRollouts(impl=args.impl, batch_size=args.batch)
+    t2 = time.perf_counter()
+    results = sim.run_batch([(s, j, k) for s, ps in zip(scene_list, pairs) for j, k in ps])
+    mjx_s = time.perf_counter() - t2
+    print(f"MJX rollouts in {mjx_s:.0f} s (compiling and first batches {sim.compile_seconds:.0f} s)", flush=True)
+    tables = [oracle.pair_table(s) for s in scene_list]
+    truth = [tables[i][j, :, k] for i, ps in enumerate(pairs) for j, k in ps]
+    mjx = [r.labels for r in results]
+
+    def agree(a: list[np.ndarray], b: list[np.ndarray]) -> float:
+        return float(np.mean(np.concatenate([x == y for x, y in zip(a, b)])))
+
+    run = {"device": device_name(), "backend": "cpu+mjx", "impl": args.impl, "batch": args.batch,
+           "scenes": len(scene_list), "rollouts": len(mjx), "labels": int(sum(len(x) for x in mjx)),
+           "identical_labels": agree(cpu, mjx),
+           "identical_rollouts": float(np.mean([np.array_equal(x, y) for x, y in zip(cpu, mjx)])),
+           "cpu_vs_oracle": agree(cpu, truth), "mjx_vs_oracle": agree(mjx, truth),
+           "cpu_seconds": cpu_s, "mjx_seconds": mjx_s, "mjx_compile_seconds": sim.compile_seconds,
+           "mjx_cpu_fallbacks": sim.cpu_fallbacks, "jax_device": str(jax.devices()[0])}
+    print(json.dumps(run), flush=True)
+    versions = {"python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__,
+                "jax": jax.__version__}
+    result = {"device": run["device"], "versions": versions, "command": " ".join([sys.executable] + sys.argv),
+              "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": [run]}
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(result, f, indent=1)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,377 @@
+"""The Table I harness: scenarios x episodes x planners, run in closed loop (`planner.run_episode`), summarised as
+in the paper (success rate; pick-and-places and collisions averaged over successful episodes only).
+
+    gp3 evaluate --scenario 1 2 3 --episodes 100 --planners gp3,lee,rots,lee-psi,rots-psi --out DIR
+
+Planner names (`resolve_planner`): "gp3" is GP3 on trained ψ/φ weights (`--weights DIR` with prehensile.npz and
+priority.npz; refused when they are missing), "gp3-oracle" GP3's search on the geometric oracle
+(`Planner.with_oracle()`, the stand-in until weights ship); "lee", "rots" the TAMP baselines on cylinder
+estimates; "lee-psi", "rots-psi" the same with ψ choosing the approach angle, ψ from `--psi oracle` (exact
+answers from the scene, until weights ship) or `--psi network` (the ψ weights). Episode e of a scenario is the
+scene `scenes.sample(scenario, seed + e)` (or `scenes.real_setting` with `--setting real`), the same for every
+planner. Outputs in DIR: episodes.jsonl (one JSON object per episode), summary.json, table.txt, table1.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+PLANNERS = ("gp3", "gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
+EXECUTORS = ("physical", "kinematic")
+SETTINGS = ("paper", "real")
+PSI_SOURCES = ("oracle", "network")
+DEFAULT_WEIGHTS = os.path.join(os.path.dirname(__file__), "weights")
+PAPER_TABLE1 = {  # paper Table I (20 episodes per scenario): success, pick-and-places, collisions
+    "gp3": {1: (1.00, 3.70, 0.30), 2: (0.95, 3.95, 0.53), 3: (1.00, 5.20, 0.50)},
+    "lee": {1: (1.00, 3.55, 0.35), 2: (0.70, 4.07, 0.64), 3: (0.80, 4.13, 1.06)},
+    "rots": {1: (0.95, 3.84, 0.26), 2: (0.60, 3.75, 0.83), 3: (0.65, 3.92, 1.23)},
+    "lee-psi": {1: (1.00, 3.70, 0.30), 2: (0.80, 4.88, 0.56), 3: (0.80, 5.75, 0.69)},
+    "rots-psi": {1: (1.00, 3.65, 0.40), 2: (0.80, 4.81, 0.50), 3: (0.75, 5.87, 0.60)},
+}
+PAPER_TABLE2 = {"gp3": (1.00, 3.80, 0.30), "lee-psi": (0.60, 4.33, 0.33), "rots-psi": (0.80, 4.00, 0.25)}
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation. planners: resolved names (`resolve_planners`); scenarios: subset of 1, 2, 3;
+    weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations."""
+
+    scenarios: tuple[int, ...]
+    episodes: int
+    planners: tuple[str, ...]
+    seed: int = 0
+    executor: str = "physical"
+    gripper: str = "robotiq"
+    setting: str = "paper"
+    psi: str = "oracle"
+    weights: str = DEFAULT_WEIGHTS
+    workers: int = 0
+    max_moves: int = 12
+    max_collisions: int = 3
+    num_points: int = 1024
+    simulations: int = 32
+
+
+def weights_available(weights: str) -> bool:
+    return all(os.path.exists(os.path.join(weights, f"{n}.npz")) for n in ("prehensile", "priority"))
+
+
+def resolve_planners(names: Sequence[str] | str, weights: str = DEFAULT_WEIGHTS, psi: str = "oracle"
+                     ) -> tuple[str, ...]:
+    """Check planner names and make the GP3 variant explicit: "gp3" stays "gp3" (networks) only when ψ/φ
+    weights exist in `weights`, otherwise a ValueError says to ask for "gp3-oracle"."""
+    if isinstance(names, str):
+        names = [n.strip() for n in names.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"no planner given: expected some of {PLANNERS}")
+    bad = [n for n in names if n not in PLANNERS]
+    if bad:
+        raise ValueError(f"unknown planner(s) {bad}: expected some of {PLANNERS}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"planner names repeat: {list(names)}")
+    if "gp3" in names and not weights_available(weights):
+        raise ValueError(f"planner 'gp3' runs the trained ψ/φ networks, but no weights are in {weights!r} "
+                         "(prehensile.npz, priority.npz): ask for 'gp3-oracle' (GP3's search on the geometric "
+                         "oracle) until they ship, or pass --weights DIR")
+    if psi not in PSI_SOURCES:
+        raise ValueError(f"unknown ψ source {psi!r}: expected one of {PSI_SOURCES}")
+    if psi == "network" and any(n.endswith("-psi") for n in names) and not weights_available(weights):
+        raise ValueError(f"--psi network needs ψ weights in {weights!r}; use --psi oracle until they ship")
+    return tuple(names)
+
+
+def check_config(cfg: EvalConfig) -> None:
+    """ValueError for input the harness cannot run."""
+    from gp3jax.scenes import SCENARIOS
+
+    if cfg.episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {cfg.episodes}")
+    if not cfg.scenarios:
+        raise ValueError("no scenario given: expected some of 1, 2, 3")
+    bad = [s for s in cfg.scenarios if s not in SCENARIOS]
+    if bad:
+        raise ValueError(f"unknown scenario(s) {bad}: the planners handle scenarios {SCENARIOS}")
+    if cfg.executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {cfg.executor!r}: expected one of {EXECUTORS}")
+    if cfg.gripper not in ("robotiq", "box"):
+        raise ValueError(f"unknown gripper {cfg.gripper!r}: expected robotiq or box")
+    if cfg.setting not in SETTINGS:
+        raise ValueError(f"unknown setting {cfg.setting!r}: expected one of {SETTINGS}")
+    if cfg.max_moves < 1 or cfg.max_collisions < 0:
+        raise ValueError("max_moves must be >= 1 and max_collisions >= 0")
+    resolve_planners(list(cfg.planners), cfg.weights, cfg.psi)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# One episode (runs in a worker process)
+
+_GP3_CACHE: dict[tuple, Any] = {}
+
+
+def make_scene(cfg: EvalConfig, scenario: int, episode: int):
+    from gp3jax import scenes
+
+    seed = cfg.seed + episode
+    return scenes.real_setting(scenario, seed) if cfg.setting == "real" else scenes.sample(scenario, seed)
+
+
+def _angles(cfg: EvalConfig) -> tuple[float, ...]:
+    from gp3jax.geometry import PAPER_ANGLES, REAL_ANGLES
+
+    return REAL_ANGLES if cfg.setting == "real" else PAPER_ANGLES
+
+
+def _load_nets(weights: str):
+    from gp3jax.nets.io import load_params
+
+    return (load_params(os.path.join(weights, "prehensile.npz"), "prehensile"),
+            load_params(os.path.join(weights, "priority.npz"), "priority"))
+
+
+def make_planner(cfg: EvalConfig, name: str, scene):
+    """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
+    from gp3jax import baselines, mcts, planner, sensing
+
+    angles = _angles(cfg)
+    slots = max(12, scene.num_objects)
+    if name in ("gp3", "gp3-oracle"):
+        key = (name, angles, slots, cfg.simulations, scene.shelf)
+        if key not in _GP3_CACHE:
+            pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations), num_slots=slots)
+            if name == "gp3-oracle":
+                _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
+            else:
+                psi, phi = _load_nets(cfg.weights)
+                _GP3_CACHE[key] = planner.Planner(psi, phi, pc, sensing.Viewpoints(angles), scene.shelf)
+        return _GP3_CACHE[key]
+    method = name.split("-")[0]
+    psi = None
+    if name.endswith("-psi"):
+        if cfg.psi == "oracle":
+            psi = baselines.OraclePsi(scene, angles, slots)
+        else:
+            psi = baselines.NetworkPsi(_load_nets(cfg.weights)[0], sensing.Viewpoints(angles), scene.shelf, slots)
+    return baselines.BaselinePlanner(method, scene.shelf, angles, psi, baselines.BaselineConfig(num_slots=slots))
+
+
+def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str, Any]:
+    """One episode of planner `name` on scene (scenario, episode) -> its JSON record."""
+    from gp3jax import planner as planner_mod
+    from gp3jax.execute import PhysicalExecutor
+
+    scene = make_scene(cfg, scenario, episode)
+    p = make_planner(cfg, name, scene)
+    executor = PhysicalExecutor(scene, gripper=cfg.gripper) if cfg.executor == "physical" else None
+    t0 = time.perf_counter()
+    result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
+                                     max_collisions=cfg.max_collisions, num_points=cfg.num_points,
+                                     seed=cfg.seed + episode)
+    record = {"planner": name, "scenario": scenario, "episode": episode, "scene_seed": scene.seed,
+              "num_objects": scene.num_objects, "target": scene.target,
+              "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,
+              "gripper": cfg.gripper if cfg.executor == "physical" else None,
+              "setting": cfg.setting, "success": result.success, "pick_and_places": result.pick_and_places,
+              "collisions": result.collisions, "reason": result.reason, "moves": [list(m) for m in result.moves],
+              "plan_seconds": [round(t, 4) for t in result.plan_seconds],
+              "episode_seconds": round(time.perf_counter() - t0, 3)}
+    if executor is not None:
+        record["move_records"] = [r.to_dict() for r in executor.records]
+    return record
+
+
+def _worker(args: tuple) -> dict[str, Any]:
+    return run_one(*args)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Summary, table, plot
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % for the default z)."""
+    if n <= 0:
+        raise ValueError("the Wilson interval needs at least one trial")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def summarise(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """planner -> "scenario_N" -> episodes, successes, success_rate, success_ci95 [lo, hi], pick_and_places and
+    collisions (means over successful episodes; None when none succeeded), collisions_all (mean over all),
+    plan_seconds (mean per planning call), reasons (count per end reason)."""
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    groups: dict[tuple[str, int], list[dict]] = {}
+    for r in records:
+        groups.setdefault((r["planner"], r["scenario"]), []).append(r)
+    for (name, scenario), rs in sorted(groups.items()):
+        ok = [r for r in rs if r["success"]]
+        lo, hi = wilson_interval(len(ok), len(rs))
+        plan_times = [t for r in rs for t in r["plan_seconds"]]
+        reasons: dict[str, int] = {}
+        for r in rs:
+            reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+        out.setdefault(name, {})[f"scenario_{scenario}"] = {
+            "episodes": len(rs), "successes": len(ok), "success_rate": round(len(ok) / len(rs), 4),
+            "success_ci95": [round(lo, 4), round(hi, 4)],
+            "pick_and_places": round(float(np.mean([r["pick_and_places"] for r in ok])), 3) if ok else None,
+            "collisions": round(float(np.mean([r["collisions"] for r in ok])), 3) if ok else None,
+            "collisions_all": round(float(np.mean([r["collisions"] for r in rs])), 3),
+            "plan_seconds": round(float(np.mean(plan_times)), 4) if plan_times else None,
+            "reasons": reasons,
+        }
+    return out
+
+
+def _paper_key(name: str) -> str:
+    return "gp3" if name.startswith("gp3") else name
+
+
+def format_table(summary: dict, setting: str = "paper") -> str:
+    """The paper's layout: per scenario, rows success / pick-and-places / collisions, a column per planner,
+    each cell `ours (paper)`."""
+    names = list(summary)
+    scenarios = sorted({int(k.split("_")[1]) for v in summary.values() for k in v})
+    rows = (("Success Rate", "success_rate", 0), ("# of Pick-and-Places", "pick_and_places", 1),
+            ("# of Collisions", "collisions", 2))
+    lines = []
+    for s in scenarios:
+        lines.append(f"Scenario {s} ({'Table II set-up' if setting == 'real' else 'Table I'}): ours (paper)")
+        lines.append(" | ".join([f"{'Algorithm':22s}"] + [f"{n:>16s}" for n in names]))
+        for label, key, col in rows:
+            cells = []
+            for n in names:
+                v = summary[n].get(f"scenario_{s}", {}).get(key)
+                ref = PAPER_TABLE2.get(_paper_key(n)) if setting == "real" else PAPER_TABLE1.get(
+                    _paper_key(n), {}).get(s)
+                ours = "  -  " if v is None else f"{v:.2f}"
+                cells.append(f"{ours + (f' ({ref[col]:.2f})' if ref else ''):>16s}")
+            lines.append(" | ".join([f"{label:22s}"] + cells))
+        eps = {summary[n].get(f"scenario_{s}", {}).get("episodes") for n in names}
+        lines.append(f"(episodes per planner: {sorted(e for e in eps if e)})")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def save_plot(summary: dict, path: str) -> str:
+    """Grouped bars (success rate with its 95 % interval, pick-and-places, collisions) per scenario and planner."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(summary)
+    scenarios = sorted({int(k.split("_")[1]) for v in summary.values() for k in v})
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    width = 0.8 / max(len(names), 1)
+    for ax, (key, title) in zip(axes, (("success_rate", "Success rate"), ("pick_and_places", "Pick-and-places"),
+                                        ("collisions", "Collisions"))):
+        for i, n in enumerate(names):
+            cells = [summary[n].get(f"scenario_{s}", {}) for s in scenarios]
+            vals = [c.get(key) if c.get(key) is not None else 0.0 for c in cells]
+            x = np.arange(len(scenarios)) + (i - (len(names) - 1) / 2) * width
+            err = None
+            if key == "success_rate":
+                err = np.array([[v - c["success_ci95"][0], c["success_ci95"][1] - v] if c else [0, 0]
+                                for v, c in zip(vals, cells)]).T
+            ax.bar(x, vals, width, label=n, yerr=err, capsize=2)
+        ax.set_xticks(np.arange(len(scenarios)), [f"S{s}" for s in scenarios])
+        ax.set_title(title + (" (successful episodes)" if key != "success_rate" else ""), fontsize=9)
+    axes[0].set_ylim(0, 1.05)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The whole run
+
+
+def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
+    """Run every (planner, scenario, episode), write DIR/episodes.jsonl, summary.json, table.txt, table1.png and
+    return {"config", "summary", "table", "records", "seconds"}."""
+    check_config(cfg)
+    os.makedirs(out, exist_ok=True)
+    tasks = [(cfg, n, s, e) for n in cfg.planners for s in cfg.scenarios for e in range(cfg.episodes)]
+    workers = cfg.workers or min(os.cpu_count() or 1, len(tasks))
+    t0 = time.perf_counter()
+    records: list[dict] = []
+    path = os.path.join(out, "episodes.jsonl")
+    with open(path, "w") as f:
+        if workers <= 1:
+            results = map(_worker, tasks)
+            pool = None
+        else:
+            # spawn: JAX's threads do not survive fork.
+            pool = mp.get_context("spawn").Pool(workers)
+            results = pool.imap_unordered(_worker, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
+        try:
+            for r in results:
+                records.append(r)
+                f.write(json.dumps(r) + "\n")
+                f.flush()
+                if log and len(records) % max(1, len(tasks) // 20) == 0:
+                    log(f"  {len(records)}/{len(tasks)} episodes ({time.perf_counter() - t0:.0f} s)")
+        finally:
+            if pool is not None:
+                pool.close()
+                pool.join()
+    records.sort(key=lambda r: (cfg.planners.index(r["planner"]), r["scenario"], r["episode"]))
+    summary = summarise(records)
+    summary = {n: summary[n] for n in cfg.planners if n in summary}
+    table = format_table(summary, cfg.setting)
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump({"config": cfg.__dict__, "summary": summary}, f, indent=1)
+    with open(os.path.join(out, "table.txt"), "w") as f:
+        f.write(table)
+    save_plot(summary, os.path.join(out, "table1.png"))
+    return {"config": cfg.__dict__, "summary": summary, "table": table, "records": records,
+            "seconds": round(time.perf_counter() - t0, 2)}
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    cfg = EvalConfig(scenarios=tuple(args.scenario), episodes=args.episodes,
+                     planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
+                     executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi, weights=args.weights,
+                     workers=args.workers, max_moves=args.max_moves, simulations=args.simulations)
+    result = evaluate(cfg, args.out)
+    print(result["table"])
+    print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
+    return 0
+
+
+def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `gp3 evaluate` to the CLI's subparsers."""
+    p = subparsers.add_parser("evaluate", help="Table I: run scenarios x episodes x planners and summarise")
+    p.add_argument("--scenario", type=int, nargs="+", default=[1, 2, 3], help="scenarios (1 2 3)")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per scenario and planner")
+    p.add_argument("--planners", default="gp3-oracle,lee,rots,lee-psi,rots-psi",
+                   help=f"comma-separated, from {','.join(PLANNERS)} ('gp3' needs trained weights)")
+    p.add_argument("--seed", type=int, default=0, help="episode e uses scene seed SEED + e")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--executor", choices=EXECUTORS, default="kinematic",
+                   help="kinematic: geometric execution (default); physical: CPU MuJoCo (not yet validated)")
+    p.add_argument("--gripper", choices=("robotiq", "box"), default="robotiq",
+                   help="physical executor's gripper: robosuite's 2F-85, or the box gripper of the oracle's footprint")
+    p.add_argument("--setting", choices=SETTINGS, default="paper",
+                   help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 views)")
+    p.add_argument("--psi", choices=PSI_SOURCES, default="oracle", help="ψ of the -psi baselines")
+    p.add_argument("--weights", default=DEFAULT_WEIGHTS, help="folder with prehensile.npz and priority.npz")
+    p.add_argument("--workers", type=int, default=0, help="processes (default: one per core)")
+    p.add_argument("--max-moves", type=int, default=12)
+    p.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
+    p.set_defaults(func=cmd_evaluate)
+    return p

@@ -1,0 +1,282 @@
+"""Training runs of ψ and φ from generated shards: `gp3 train`.
+
+Streams shards (`data_gen.reader`), turns each raw sample into network states, steps `gp3jax.train`, evaluates on
+held-out shards every `eval_every` steps, keeps the best weights (`nets.io` format) at `out`, and writes beside it:
+
+  out.metrics.jsonl   one JSON object per evaluation (train loss, held-out metrics, step, seconds)
+  out.curve.png       the learning curve
+  out.ckpt.npz        the last training state (params, optimiser state, step, best score): re-running the same
+                      command resumes from it
+
+States. A ψ sample is one approach rollout (scene cloud, object j, viewpoint k, labels[i] for every slot); each
+training state is P_{j,i}^{X_{q_k}} for one slot i drawn among those with points in the cloud (i == j included),
+labelled labels[i]. With context "pair" (the planner's default) the state keeps only j, i and the background, as
+`planner.network_evaluator` does. A φ sample is one random-policy transition; its state is Q_{t,i}^X and the
+next states are Q_{t,j}^{X_{i}} over the slots j present in the next cloud.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from typing import Any, Iterator
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from gp3jax import pointcloud, sensing, states
+from gp3jax.nets import get_config, io as nets_io
+from gp3jax.nets.pointnet2 import NetConfig
+from gp3jax.train import TrainConfig, TrainState, create_train_state, prehensile_train_step, priority_train_step
+from gp3jax.types import Cloud, ShelfSpec
+
+CONTEXTS = ("pair", "scene")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """net: "prehensile" or "priority"; config: network config name; steps / batch_size / eval_every /
+    eval_batches: the schedule; holdout: fraction of shards held out for evaluation (at least one);
+    num_slots: object capacity of the states; context: ψ state context; seed: data order and initialisation."""
+
+    net: str = "prehensile"
+    config: str = "small"
+    steps: int = 2000
+    batch_size: int = 64
+    eval_every: int = 200
+    eval_batches: int = 8
+    holdout: float = 0.1
+    num_slots: int = 16
+    context: str = "pair"
+    seed: int = 0
+    learning_rate: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if self.net not in ("prehensile", "priority"):
+            raise ValueError(f"unknown net {self.net!r}: expected 'prehensile' or 'priority'")
+        if self.context not in CONTEXTS:
+            raise ValueError(f"unknown context {self.context!r}: expected one of {CONTEXTS}")
+        if min(self.steps, self.batch_size, self.eval_every, self.eval_batches) <= 0:
+            raise ValueError(f"steps, batch_size, eval_every and eval_batches must be positive: {self}")
+        if not 0 < self.holdout < 1:
+            raise ValueError(f"holdout must be in (0, 1), got {self.holdout}")
+        get_config(self.config)
+
+
+def viewpoint_transforms(shelf: ShelfSpec = ShelfSpec(), viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS
+                         ) -> jax.Array:
+    """V_q [K, 7]: front view -> each viewpoint, for the shelf the shards were generated on."""
+    pos, quat = viewpoints.poses(shelf)
+    return pointcloud.viewpoint_transforms(jnp.asarray(np.c_[pos, quat], jnp.float32), viewpoints.front_index)
+
+
+def _pick_other(obj: np.ndarray, valid: np.ndarray, labels: np.ndarray, j: np.ndarray, num_slots: int,
+                rng: np.random.Generator) -> np.ndarray:
+    """For each sample, a slot i with points in its cloud and a label (j itself always qualifies). [B] int32."""
+    b = obj.shape[0]
+    counts = np.zeros((b, num_slots + 1), np.int32)
+    np.add.at(counts, (np.arange(b)[:, None].repeat(obj.shape[1], 1), np.where(valid, obj + 1, 0)), 1)
+    seen = counts[:, 1:] > 0
+    labelled = np.zeros((b, num_slots), bool)
+    labelled[:, : labels.shape[1]] = labels >= 0
+    ok = seen & labelled
+    ok[np.arange(b), j] = True
+    u = rng.random((b, num_slots)) * ok
+    return np.argmax(u, axis=1).astype(np.int32)
+
+
+def _cloud(xyz: np.ndarray, obj: np.ndarray, valid: np.ndarray) -> Cloud:
+    return Cloud(xyz=jnp.asarray(xyz, jnp.float32), obj=jnp.asarray(obj, jnp.int32), valid=jnp.asarray(valid, bool))
+
+
+@jax.jit
+def _psi_states_pair(cloud: Cloud, j: jax.Array, i: jax.Array, q: jax.Array, slots: jax.Array):
+    keep = (slots == j) | (slots == i)
+    return states.prehensile_state(cloud, ~keep, j, i, q)
+
+
+@jax.jit
+def _psi_states_scene(cloud: Cloud, j: jax.Array, i: jax.Array, q: jax.Array, slots: jax.Array):
+    return states.prehensile_state(cloud, jnp.zeros(slots.shape, bool), j, i, q)
+
+
+def prehensile_batch(raw: dict[str, np.ndarray], vq: jax.Array, num_slots: int, context: str,
+                     rng: np.random.Generator) -> dict[str, jax.Array]:
+    """Training batch of ψ from a reader batch: points [B, M, 4], valid [B, M], label [B]."""
+    j = raw["target"].astype(np.int32)
+    i = _pick_other(raw["obj"], raw["valid"], raw["labels"], j, num_slots, rng)
+    label = raw["labels"][np.arange(len(j)), i].astype(np.float32)
+    build = _psi_states_pair if context == "pair" else _psi_states_scene
+    slots = jnp.arange(num_slots)
+    points, valid = jax.vmap(build, in_axes=(0, 0, 0, 0, None))(
+        _cloud(raw["xyz"], raw["obj"], raw["valid"]), jnp.asarray(j), jnp.asarray(i),
+        vq[jnp.asarray(raw["viewpoint"].astype(np.int32))], slots)
+    return {"points": points, "valid": valid, "label": jnp.asarray(label)}
+
+
+@jax.jit
+def _phi_states(cloud: Cloud, nxt: Cloud, removed: jax.Array, next_removed: jax.Array, t: jax.Array, i: jax.Array):
+    points, valid = states.conditioned_state(cloud, removed, t, i)
+    next_points, next_valid = states.priority_states(nxt, next_removed, t)
+    return points, valid, next_points, next_valid
+
+
+def priority_batch(raw: dict[str, np.ndarray], num_slots: int) -> dict[str, jax.Array]:
+    """Training batch of φ from a reader batch (eq. (3)): Q and every next Q' with its mask."""
+    b = raw["target"].shape[0]
+    pad = lambda m: np.pad(m.astype(bool), ((0, 0), (0, num_slots - m.shape[1])))
+    removed, next_removed = pad(raw["removed"]), pad(raw["next_removed"])
+    t = raw["target"].astype(np.int32)
+    points, valid, next_points, next_valid = jax.vmap(_phi_states)(
+        _cloud(raw["xyz"], raw["obj"], raw["valid"]), _cloud(raw["next_xyz"], raw["next_obj"], raw["next_valid"]),
+        jnp.asarray(removed), jnp.asarray(next_removed), jnp.asarray(t), jnp.asarray(raw["chosen"].astype(np.int32)))
+    counts = np.zeros((b, num_slots + 1), np.int32)
+    nobj = raw["next_obj"]
+    np.add.at(counts, (np.arange(b)[:, None].repeat(nobj.shape[1], 1), np.where(raw["next_valid"], nobj + 1, 0)), 1)
+    mask = (counts[:, 1:] > 0) & ~next_removed
+    mask[np.arange(b), t] = False
+    return {"points": points, "valid": valid, "reward": jnp.asarray(raw["reward"], jnp.float32),
+            "done": jnp.asarray(raw["done"], jnp.float32), "next_points": next_points, "next_valid": next_valid,
+            "next_mask": jnp.asarray(mask)}
+
+
+def prehensile_metrics(logits: np.ndarray, labels: np.ndarray) -> dict[str, float]:
+    """accuracy, precision, recall and the rate of false "prehensile" answers (of all answers)."""
+    pred, pos = logits > 0, labels > 0.5
+    tp, fp = float((pred & pos).sum()), float((pred & ~pos).sum())
+    return {"accuracy": float((pred == pos).mean()), "precision": tp / max(pred.sum(), 1),
+            "recall": tp / max(pos.sum(), 1), "false_prehensile": fp / max(len(pred), 1),
+            "positives": float(pos.mean())}
+
+
+def _split(paths: list[str], holdout: float) -> tuple[list[str], list[str]]:
+    if len(paths) < 2:
+        raise ValueError(f"need at least 2 shards to hold one out for evaluation, found {len(paths)}")
+    n_eval = max(1, int(round(len(paths) * holdout)))
+    return paths[:-n_eval], paths[-n_eval:]
+
+
+def _checkpoint_save(path: str, state: TrainState, best: float, rng_state: dict) -> None:
+    leaves = jax.tree.leaves((state.params, state.opt_state, state.target_params))
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, step=np.asarray(state.step), best=np.asarray(best), rng=json.dumps(rng_state),
+             **{f"leaf_{k:05d}": np.asarray(v) for k, v in enumerate(leaves)})
+    os.replace(tmp, path)
+
+
+def _checkpoint_load(path: str, state: TrainState) -> tuple[TrainState, float, dict]:
+    with np.load(path) as f:
+        tree = (state.params, state.opt_state, state.target_params)
+        leaves, treedef = jax.tree.flatten(tree)
+        stored = [f[f"leaf_{k:05d}"] for k in range(len(leaves))]
+        bad = [k for k, (a, b) in enumerate(zip(leaves, stored)) if np.shape(a) != np.shape(b)]
+        if bad or f"leaf_{len(leaves):05d}" in f.files:
+            raise ValueError(f"checkpoint {path} does not match this network config (leaves {bad[:5]})")
+        params, opt_state, target = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in stored])
+        state = dataclasses.replace(state, params=params, opt_state=opt_state, target_params=target,
+                                    step=jnp.asarray(f["step"], jnp.int32))
+        return state, float(f["best"]), json.loads(str(f["rng"]))
+
+
+def save_curve(rows: list[dict[str, Any]], path: str, net: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [r["step"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(steps, [r["train_loss"] for r in rows], label="train loss")
+    key = "eval_accuracy" if net == "prehensile" else "eval_td_abs"
+    ax.plot(steps, [r[key] for r in rows], label=key.replace("_", " "))
+    ax.set_xlabel("step")
+    ax.legend()
+    ax.set_title(f"{net} training")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run(data_dir: str, out: str, cfg: RunConfig = RunConfig(), progress: bool = True) -> dict[str, Any]:
+    """Train, evaluate, keep the best weights at `out`; resumes from `out.ckpt.npz` if it exists.
+
+    Returns the best held-out metrics. Raises ValueError for missing or mismatched data."""
+    from data_gen.reader import ShardReader, shard_paths
+
+    net_cfg: NetConfig = get_config(cfg.config)
+    paths = shard_paths(data_dir)
+    train_paths, eval_paths = _split(paths, cfg.holdout)
+    kind = cfg.net
+    reader = ShardReader(train_paths, kind, cfg.batch_size, seed=cfg.seed)
+    evaluator = ShardReader(eval_paths, kind, cfg.batch_size, seed=cfg.seed + 1, shuffle=False)
+    held_out = [raw for _, raw in zip(range(cfg.eval_batches), evaluator.epoch())]
+    vq = viewpoint_transforms()
+    train_cfg = TrainConfig(learning_rate=cfg.learning_rate)
+    state = create_train_state(jax.random.key(cfg.seed), kind, net_cfg, train_cfg)
+    ckpt, log_path = out + ".ckpt.npz", out + ".metrics.jsonl"
+    rng = np.random.default_rng(cfg.seed)
+    best = -np.inf
+    rows: list[dict[str, Any]] = []
+    if os.path.exists(ckpt):
+        state, best, rng_state = _checkpoint_load(ckpt, state)
+        rng.bit_generator.state = rng_state
+        if os.path.exists(log_path):
+            with open(log_path) as f:
+                rows = [json.loads(line) for line in f if line.strip()]
+    step_fn = prehensile_train_step if kind == "prehensile" else priority_train_step
+    to_batch = ((lambda raw: prehensile_batch(raw, vq, cfg.num_slots, cfg.context, rng)) if kind == "prehensile"
+                else (lambda raw: priority_batch(raw, cfg.num_slots)))
+    batches: Iterator[dict[str, np.ndarray]] = iter(reader)
+    start_step = int(state.step)
+    for _ in range(start_step):  # replay the data order so that a resumed run sees what an unbroken one would
+        next(batches)
+    t0 = time.perf_counter()
+    losses: list[float] = []
+    bar = tqdm(range(start_step, cfg.steps), desc=f"train {kind}", disable=not progress, initial=start_step,
+               total=cfg.steps)
+    for step in bar:
+        state, metrics = step_fn(state, to_batch(next(batches)))
+        losses.append(float(metrics["loss"]))
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps:
+            row = {"step": step + 1, "train_loss": float(np.mean(losses)), "seconds": time.perf_counter() - t0,
+                   **{f"eval_{k}": v for k, v in evaluate(state, held_out, vq, cfg).items()}}
+            losses = []
+            score = row["eval_accuracy"] if kind == "prehensile" else -row["eval_td_abs"]
+            if score > best:
+                best = score
+                nets_io.save_params(out, state.params, net_cfg, kind)
+            row["best"] = bool(score >= best)
+            rows.append(row)
+            with open(log_path, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            _checkpoint_save(ckpt, state, best, rng.bit_generator.state)
+            bar.set_postfix(loss=f"{row['train_loss']:.3f}", score=f"{score:.3f}")
+    if rows:
+        save_curve(rows, out + ".curve.png", kind)
+    best_row = max(rows, key=lambda r: r["eval_accuracy"] if kind == "prehensile" else -r["eval_td_abs"]) if rows \
+        else {}
+    return best_row
+
+
+def evaluate(state: TrainState, held_out: list[dict[str, np.ndarray]], vq: jax.Array, cfg: RunConfig
+             ) -> dict[str, float]:
+    """Held-out metrics over fixed raw batches (the pair drawn for each ψ sample is fixed too)."""
+    from gp3jax.nets import prehensile
+    from gp3jax.train import td_error
+
+    rng = np.random.default_rng(12345)
+    if state.net == "prehensile":
+        logits, labels = [], []
+        for raw in held_out:
+            b = prehensile_batch(raw, vq, cfg.num_slots, cfg.context, rng)
+            logits.append(np.asarray(prehensile.logits(state.params, b["points"], b["valid"], state.cfg)))
+            labels.append(np.asarray(b["label"]))
+        return prehensile_metrics(np.concatenate(logits), np.concatenate(labels))
+    tds = [np.abs(np.asarray(td_error(state.params, state.target_params, priority_batch(raw, cfg.num_slots),
+                                      state.cfg, state.train_cfg.gamma))) for raw in held_out]
+    return {"td_abs": float(np.mean(np.concatenate(tds)))}

@@ -1,0 +1,108 @@
+"""MJX batches of rollouts from many scenes: same labels as CPU MuJoCo, structure checks, generate wiring.
+
+The MJX part compiles one tiny structure (three boxes, batch width 4) once for the whole module (and shares it
+with tests/test_data_gen.py's CPU-vs-MJX test through the process-wide cache): about 45 s on a 2-core CPU."""
+
+import os
+
+import numpy as np
+import pytest
+
+from data_gen import generate, mjx_backend, mjx_structure, shards
+from data_gen.rollout import CpuRollouts
+from data_gen.samples import SceneConfig
+from gp3jax import scenes
+from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+
+TINY = SceneConfig(num_points=128, pairs_per_scene=2, min_objects=6, max_objects=6)
+
+
+def three_boxes(dx: float, side: float, seed: int) -> SceneSpec:
+    """Object 0 at the back, 1 in front of it (a blocker from the front viewpoint), 2 off to the right."""
+    objs = (ObjectSpec("square", dx, 0.25, 0.0, (side, side), 0.16),
+            ObjectSpec("square", dx, 0.10, 0.3, (0.05, 0.05), 0.15),
+            ObjectSpec("square", 0.2, 0.12, 0.0, (0.045, 0.045), 0.14))
+    return SceneSpec(shelf=ShelfSpec(), objects=objs, target=0, scenario=1, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return mjx_backend.MjxRollouts(batch_size=4)
+
+
+def test_two_scenes_in_one_batch_match_cpu(sim):
+    a, b = three_boxes(0.0, 0.05, 1), three_boxes(-0.05, 0.045, 2)
+    jobs = [(a, 0, 3), (a, 1, 3), (b, 0, 3), (b, 1, 3)]
+    got = sim.run_batch(jobs)
+    for (scene, j, k), m in zip(jobs, got):
+        c = CpuRollouts(scene).run(j, k)
+        assert (m.target, m.viewpoint) == (j, k)
+        assert m.labels.tolist() == c.labels.tolist() and m.labels.dtype == np.int8
+        assert m.held == c.held and m.hit_shelf == c.hit_shelf
+        np.testing.assert_allclose(m.displacement[2], c.displacement[2], atol=2e-3)
+    assert got[0].labels.tolist() == [1, 0, 1] and got[1].held  # blocked from the front; the blocker comes out
+    assert sim.cpu_fallbacks == 0
+
+
+def test_structure_mismatch_and_bad_jobs_are_refused(sim):
+    a = three_boxes(0.0, 0.05, 1)
+    wa = sim.prepare(a)
+    two = SceneSpec(shelf=ShelfSpec(), objects=a.objects[:2], target=0, scenario=1, seed=3)
+    other = mjx_structure.build_mjx_rollout_model(two)
+    with pytest.raises(ValueError, match="structure"):
+        sim.structure(wa.key).check(other.model, "the two-box scene")
+    with pytest.raises(ValueError, match="slot"):
+        sim.run_batch([(a, 3, 0)])
+    with pytest.raises(ValueError, match="viewpoint"):
+        sim.run_batch([(a, 0, 7)])
+    with pytest.raises(ValueError, match="batch_size"):
+        mjx_backend.MjxRollouts(batch_size=0)
+
+
+def test_cylinder_primitive_is_refused():
+    a = three_boxes(0.0, 0.05, 1)
+    rm = mjx_structure.build_mjx_rollout_model(a)
+    rm.model.geom_type[rm.object_geom[2]] = int(mjx_structure.mujoco.mjtGeom.mjGEOM_CYLINDER)
+    with pytest.raises(ValueError, match="object_2.*cylinder"):
+        mjx_structure.check_mjx_geoms(rm.model)
+
+
+def test_canonical_order_makes_structures_repeat():
+    kinds = ["cylinder", "square", "cylinder", "square", "rect", "rect"]
+    a = scenes.sample(2, 1, kinds=kinds, max_plan=0)
+    b = scenes.sample(2, 2, kinds=kinds[::-1], max_plan=0)
+    ca, perm = mjx_structure.canonical_scene(a)
+    assert [o.round for o in ca.objects] == [False] * 4 + [True] * 2
+    assert ca.objects[ca.target] == a.objects[a.target] and sorted(perm.tolist()) == list(range(6))
+    assert mjx_structure.structure_key(a) == mjx_structure.structure_key(b)
+    one_more_round = scenes.sample(2, 3, kinds=kinds[:-1] + ["cylinder"], max_plan=0)
+    assert mjx_structure.structure_key(one_more_round) != mjx_structure.structure_key(a)
+
+
+def _cpu_run_batch(self, jobs):
+    """Stands in for MJX in the generate test: the CPU backend's results, so shards must match exactly."""
+    return [CpuRollouts(scene, self.angles).run(j, k) for scene, j, k in jobs]
+
+
+def test_generate_mjx_packs_shards_like_cpu(tmp_path, monkeypatch):
+    monkeypatch.setattr(mjx_backend.MjxRollouts, "run_batch", _cpu_run_batch)
+    calls = []
+    real = mjx_backend.scene_records
+    monkeypatch.setattr(mjx_backend, "scene_records", lambda sim, seed, idx, cfg: calls.append(list(idx))
+                        or real(sim, seed, idx, cfg))
+    cpu, mjx = str(tmp_path / "cpu"), str(tmp_path / "mjx")
+    generate.generate("prehensile", 3, cpu, seed=5, shard_size=1, cfg=TINY, progress=False)
+    generate.generate("prehensile", 3, mjx, backend="mjx", seed=5, shard_size=1, cfg=TINY, progress=False,
+                      mjx_scenes=2, max_shards=1)
+    m = generate.generate("prehensile", 3, mjx, backend="mjx", seed=5, shard_size=1, cfg=TINY, progress=False,
+                          mjx_scenes=2)
+    assert calls == [[0], [1, 2]] and m["counts"]["complete"]  # resumed after shard 0, shards 1-2 in one call
+    for s in range(3):
+        x = shards.load_shard(os.path.join(cpu, shards.shard_name(s)))
+        y = shards.load_shard(os.path.join(mjx, shards.shard_name(s)))
+        assert x.keys() == y.keys()
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+    with pytest.raises(ValueError, match="mjx_scenes"):
+        generate.generate("prehensile", 3, str(tmp_path / "bad"), backend="mjx", cfg=TINY, progress=False,
+                          mjx_scenes=0)

@@ -1,0 +1,88 @@
+"""The Table I harness: two short episodes per planner (kinematic), the summary format, the table and bad input."""
+
+import json
+import os
+
+import pytest
+
+from gp3jax import cli
+from gp3jax.evaluate import (PLANNERS, EvalConfig, add_evaluate_parser, evaluate, resolve_planners, summarise,
+                             wilson_interval)
+
+ALL = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
+
+
+def test_two_episodes_per_planner(tmp_path, monkeypatch):
+    import gp3jax.evaluate as ev
+    from gp3jax import scenes
+
+    monkeypatch.setattr(ev, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    cfg = EvalConfig(scenarios=(2,), episodes=2, planners=ALL, executor="kinematic", workers=1, simulations=16)
+    out = evaluate(cfg, str(tmp_path), log=None)
+    lines = [json.loads(x) for x in open(tmp_path / "episodes.jsonl")]
+    assert len(lines) == len(ALL) * 2 == len(out["records"])
+    for r in lines:
+        assert r["pick_and_places"] == len(r["moves"]) >= 1
+        assert r["success"] == (r["reason"] == "target retrieved")
+        assert r["success"] or r["reason"] in ("too many collisions", "move budget spent", "no plan")
+        if r["success"]:
+            assert r["moves"][-1][0] == r["target"]
+    summary = json.load(open(tmp_path / "summary.json"))["summary"]
+    assert list(summary) == list(ALL)
+    for name in ALL:
+        cell = summary[name]["scenario_2"]
+        assert cell["episodes"] == 2
+        rs = [r for r in lines if r["planner"] == name]
+        ok = [r for r in rs if r["success"]]
+        assert cell["success_rate"] == len(ok) / 2
+        lo, hi = cell["success_ci95"]
+        assert 0 <= lo <= cell["success_rate"] <= hi <= 1
+        if ok:
+            assert cell["pick_and_places"] == pytest.approx(sum(r["pick_and_places"] for r in ok) / len(ok), abs=1e-3)
+            assert cell["collisions"] == pytest.approx(sum(r["collisions"] for r in ok) / len(ok), abs=1e-3)
+        assert cell["plan_seconds"] > 0
+    assert "Success Rate" in out["table"] and "# of Pick-and-Places" in out["table"] and "(0.95)" in out["table"]
+    assert os.path.getsize(tmp_path / "table1.png") > 1000
+
+
+def test_summary_only_averages_successes():
+    recs = [{"planner": "lee", "scenario": 1, "success": True, "pick_and_places": 3, "collisions": 1,
+             "plan_seconds": [0.1], "reason": "target retrieved"},
+            {"planner": "lee", "scenario": 1, "success": False, "pick_and_places": 9, "collisions": 4,
+             "plan_seconds": [0.3], "reason": "too many collisions"}]
+    cell = summarise(recs)["lee"]["scenario_1"]
+    assert cell["success_rate"] == 0.5 and cell["pick_and_places"] == 3 and cell["collisions"] == 1
+    assert cell["collisions_all"] == 2.5 and cell["plan_seconds"] == pytest.approx(0.2)
+
+
+def test_wilson():
+    lo, hi = wilson_interval(20, 20)
+    assert hi == 1.0 and 0.83 < lo < 0.85
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and 0.27 < hi < 0.29
+
+
+def test_bad_input(tmp_path):
+    with pytest.raises(ValueError, match="unknown planner"):
+        resolve_planners("gp3-oracle,astar")
+    with pytest.raises(ValueError, match="gp3-oracle"):
+        resolve_planners("gp3", weights=str(tmp_path))
+    with pytest.raises(ValueError, match="at least 1"):
+        evaluate(EvalConfig(scenarios=(1,), episodes=0, planners=("lee",)), str(tmp_path), log=None)
+    with pytest.raises(ValueError, match="scenario"):
+        evaluate(EvalConfig(scenarios=(4,), episodes=1, planners=("lee",)), str(tmp_path), log=None)
+    assert set(ALL) < set(PLANNERS)
+
+
+def test_cli_errors(tmp_path, capsys):
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="gp3")
+    add_evaluate_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["evaluate", "--episodes", "0", "--planners", "lee", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="episodes"):
+        args.func(args)
+    args = parser.parse_args(["evaluate", "--planners", "nope", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="unknown planner"):
+        args.func(args)
+    assert cli  # the lead wires add_evaluate_parser into cli.build_parser
