@@ -161,6 +161,38 @@ def _to_results(plan: mcts.Plan, ev: mcts.Evaluator) -> list[PlanResult]:
 
 
 @functools.lru_cache(maxsize=32)
+def _sharded_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig, devices: tuple) -> Callable:
+    """The batched search split over `devices`: each device plans its own slice of the scene batch (no
+    communication: scenes are independent), with the parameters replicated. The batch must divide evenly."""
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("scenes",))
+    body = functools.partial(mcts.search_batch, evaluator, cfg)
+    spec = PartitionSpec("scenes")
+    return jax.jit(jax.shard_map(body, mesh=mesh, in_specs=(PartitionSpec(), spec, spec), out_specs=spec,
+                                 check_vma=False))
+
+
+def local_devices(devices: str | int | Sequence[Any] | None) -> tuple:
+    """Devices to shard a batch over: None or 1 -> none (one device); "all" -> every local device;
+    an int n -> the first n local devices; or an explicit sequence of devices."""
+    if devices is None or devices == 1:
+        return ()
+    local = jax.local_devices()
+    if devices == "all":
+        chosen = local
+    elif isinstance(devices, int):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"asked for {devices} devices, this host has {len(local)}")
+        chosen = local[:devices]
+    elif isinstance(devices, str):
+        raise ValueError(f"devices must be 'all', a count or a list of devices, got {devices!r}")
+    else:
+        chosen = list(devices)
+    return tuple(chosen) if len(chosen) > 1 else ()
+
+
+@functools.lru_cache(maxsize=32)
 def _compiled_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig) -> tuple[Callable, Callable]:
     """The jit-compiled batched and single-scene searches per (evaluator, config), shared by every Planner.
 
@@ -272,8 +304,11 @@ class Planner:
 
     def plan_batch(self, clouds: Sequence[Cloud | None], targets: Sequence[int],
                    scenes: Sequence[SceneSpec] | None = None, removed: Sequence[np.ndarray] | None = None,
-                   seed: int = 0) -> list[PlanResult]:
-        """Plan many scenes in one jit-compiled, vmapped search. Same inputs and seed -> same plans."""
+                   seed: int = 0, devices: str | int | Sequence[Any] | None = None) -> list[PlanResult]:
+        """Plan many scenes in one jit-compiled, vmapped search. Same inputs and seed -> same plans.
+
+        devices: "all", a count or a list of local devices to shard the scene batch over (`local_devices`);
+        the plans are the same as on one device."""
         b = len(targets)
         if b == 0:
             raise ValueError("plan_batch needs at least one scene")
@@ -287,7 +322,16 @@ class Planner:
                                            removed=jnp.asarray(rem), data=self._data(clouds[k], scene)))
         keys = jax.random.split(jax.random.key(seed), b)
         batched, single = self._search
-        if b == 1:
+        shard_over = local_devices(devices)
+        if shard_over:
+            # Pad with copies of the last scene so the batch divides evenly, then drop their plans.
+            n = len(shard_over)
+            pad = (-b) % n
+            stacked = jax.tree.map(lambda *x: jnp.stack(x), *(inputs + [inputs[-1]] * pad))
+            all_keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)]) if pad else keys
+            plan = _sharded_search(self.evaluator, self.config.search, shard_over)(self.params, stacked, all_keys)
+            plan = jax.tree.map(lambda x: x[:b], plan)
+        elif b == 1:
             plan = single(self.params, inputs[0], keys[0])
         else:
             plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
@@ -375,7 +419,9 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
             cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed + len(moves),
                                                       num_slots=planner.config.num_slots)
         t0 = time.perf_counter()
-        plan = planner.plan(cloud, scene.target, scene=scene if planner.needs_scene else None, removed=~present,
+        # The oracle plans on ground truth: a physical executor's pushed poses when it can tell them.
+        truth = executor.current_scene() if hasattr(executor, "current_scene") else scene
+        plan = planner.plan(cloud, scene.target, scene=truth if planner.needs_scene else None, removed=~present,
                             seed=seed + len(moves))
         times.append(time.perf_counter() - t0)
         plans.append(plan)
