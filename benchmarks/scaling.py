@@ -1,0 +1,80 @@
+"""Scaling of batched planning over the GPUs of one host: scenes per second on 1, 2, 4 and 8 devices.
+
+    python benchmarks/scaling.py                                     # every power of two up to the local devices
+    XLA_FLAGS=--xla_force_host_platform_device_count=4 python benchmarks/scaling.py --per-device 4 --config small
+        # a CPU smoke test with fake devices (efficiency there says nothing about GPUs)
+
+The batch grows with the devices (`--per-device` scenes each: weak scaling), planned by `Planner.plan_batch(...,
+devices=n)` (shard_map over the scene axis, no communication). Efficiency is throughput(n) / (n throughput(1)).
+Network work is the real ψ/φ of `--config` with random weights and oracle-shaped decisions, as in
+plan_latency.py. Writes benchmarks/results/scaling.json (runs: gpus, batch, throughput, efficiency).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import plan_latency  # noqa: E402
+from leaf_eval import device_name  # noqa: E402
+
+from gp3jax import mcts, planner  # noqa: E402
+from gp3jax.nets import get_config, prehensile, priority  # noqa: E402
+
+DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "scaling.json")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="paper")
+    ap.add_argument("--per-device", type=int, default=256, help="scenes per device")
+    ap.add_argument("--points", type=int, default=1024)
+    ap.add_argument("--simulations", type=int, default=32)
+    ap.add_argument("--max-states", type=int, default=4096, help="ψ states in flight per device")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--out", default=DEFAULT_OUT)
+    args = ap.parse_args(argv)
+    local = jax.local_devices()
+    counts = [n for n in (1, 2, 4, 8, 16) if n <= len(local)]
+    cfg = mcts.SearchConfig(num_simulations=args.simulations)
+    net_cfg = get_config(args.config)
+    params = {"psi": prehensile.init(jax.random.key(0), net_cfg), "phi": priority.init(jax.random.key(1), net_cfg)}
+    inputs = plan_latency.make_inputs(8, args.points)
+    chunk = max(1, args.max_states // args.per_device)
+    ev = plan_latency.bench_evaluator(args.config, "reuse", chunk if chunk < 12 * 12 * 7 else None)
+    runs, base = [], None
+    for n in counts:
+        b = n * args.per_device
+        batch = jax.tree.map(lambda *x: jnp.stack(x), *[inputs[i % len(inputs)] for i in range(b)])
+        keys = jax.random.split(jax.random.key(0), b)
+        devices = tuple(local[:n])
+        fn = (planner._sharded_search(ev, cfg, devices) if n > 1
+              else jax.jit(functools.partial(mcts.search_batch, ev, cfg)))
+        sec = plan_latency.timed(lambda: fn(params, batch, keys), args.repeats)
+        throughput = b / sec
+        base = base or throughput
+        run = dict(device=device_name(), gpus=n, config=args.config, batch=b, per_device=args.per_device,
+                   seconds=round(sec, 4), throughput=round(throughput, 3), unit="scenes/s",
+                   efficiency=round(throughput / (n * base), 4))
+        runs.append(run)
+        print(run, flush=True)
+    doc = plan_latency.merge_runs(args.out, runs, " ".join(["python"] + sys.argv),
+                                  key=("device", "gpus", "config", "per_device"))
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(doc, f, indent=1)
+    print(f"wrote {len(runs)} runs to {args.out}; {time.strftime('%H:%M:%S')}")
+
+
+if __name__ == "__main__":
+    main()
