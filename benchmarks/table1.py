@@ -2,9 +2,11 @@
 
     .venv/bin/python benchmarks/table1.py [--episodes 100] [--executor physical|kinematic] [--gripper robotiq|box]
 
-The file is {"device", "versions", "command", "date", "runs": [...], planner -> scenario_N -> {episodes,
-success_rate, success_ci95, pick_and_places, collisions, plan_seconds}}; each run also carries its config and the
-paper's numbers. Episodes (JSON lines), the table and the bar plot go to --out.
+The file is {"device", "versions", "command", "date", "runs": [...]}: one run per (executor, gripper) key, the
+latest replacing an earlier one of the same key and the others kept, each with its own device, versions, command,
+date, config, the summary (planner -> scenario_N -> {episodes, success_rate, success_ci95, pick_and_places,
+collisions, plan_seconds}) and the paper's numbers; the top-level keys describe the latest run. Episodes (JSON
+lines), the table and the bar plot go to --out (default out/table1_<executor>).
 """
 
 from __future__ import annotations
@@ -23,13 +25,27 @@ from gp3jax.evaluate import PAPER_TABLE1, EvalConfig, evaluate  # noqa: E402
 PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
+def run_key(config: dict) -> str:
+    """"kinematic", or "physical-<gripper>": runs of different executors are kept side by side."""
+    return "kinematic" if config["executor"] == "kinematic" else f"physical-{config['gripper']}"
+
+
+def previous_runs(path: str) -> list[dict]:
+    """The keyed runs already in the result file (none when it is missing or from an older layout)."""
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [r for r in json.load(f).get("runs", []) if "key" in r]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--executor", default="physical", choices=("physical", "kinematic"))
-    ap.add_argument("--gripper", default="robotiq", choices=("robotiq", "box"))
+    ap.add_argument("--gripper", default="box", choices=("robotiq", "box"),
+                    help="physical executor's gripper: box (the model ψ labels come from) or robotiq (wider)")
     ap.add_argument("--workers", type=int, default=0)
-    ap.add_argument("--out", default="out/table1")
+    ap.add_argument("--out", default=None)
     ap.add_argument("--result", default=os.path.join(os.path.dirname(__file__), "results", "table1.json"))
     args = ap.parse_args()
     import jax
@@ -37,16 +53,20 @@ def main() -> int:
 
     cfg = EvalConfig(scenarios=(1, 2, 3), episodes=args.episodes, planners=PLANNERS, executor=args.executor,
                      gripper=args.gripper, workers=args.workers)
-    result = evaluate(cfg, args.out)
+    result = evaluate(cfg, args.out or f"out/table1_{args.executor}")
     print(result["table"])
     device = f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
-    run = {"device": device, "config": result["config"], "seconds": result["seconds"], **result["summary"],
+    versions = {"jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version()}
+    command = " ".join(["python"] + sys.argv)
+    date = datetime.date.today().isoformat()
+    key = run_key(result["config"])
+    run = {"key": key, "device": device, "versions": versions, "command": command, "date": date,
+           "config": result["config"], "seconds": result["seconds"], "table": result["table"],
+           "summary": result["summary"],
            "paper": {n: {f"scenario_{s}": dict(zip(("success_rate", "pick_and_places", "collisions"), v))
                          for s, v in t.items()} for n, t in PAPER_TABLE1.items()}}
-    doc = {"device": device, "versions": {"jax": jax.__version__, "mujoco": mujoco.__version__,
-                                          "python": platform.python_version()},
-           "command": " ".join(["python"] + sys.argv), "date": datetime.date.today().isoformat(), "runs": [run],
-           **result["summary"]}
+    runs = [r for r in previous_runs(args.result) if r.get("key") != key] + [run]
+    doc = {"device": device, "versions": versions, "command": command, "date": date, "runs": runs}
     os.makedirs(os.path.dirname(args.result), exist_ok=True)
     with open(args.result, "w") as f:
         json.dump(doc, f, indent=1)

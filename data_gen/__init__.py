@@ -1,6 +1,6 @@
 """Training-data generation for ψ (prehensile labels from approach rollouts) and φ (random-policy transitions).
 
-Stages, one module each: `model` (the rollout world: scene + a box gripper), `rollout` (approach rollouts on CPU
+Stages, one module each: `rollout` (approach rollouts on CPU
 MuJoCo and their labels), `mjx_backend` (the same rollouts batched with MJX), `samples` (ψ samples and φ
 transitions of a scene), `shards` (atomic shard files and the manifest), `generate` (resumable generation),
 `reader` (shuffled fixed-size training batches) and `cli` (the `gp3 generate` sub-command).

@@ -4,7 +4,7 @@ stepped at once.
 Scenes are grouped by structure (`mjx_structure`): one compiled MJX step per structure, with per-world Model
 leaves for sizes and poses, so one batch holds rollouts of many scenes. Each world is simulated in canonical
 object order (boxes first) and its results mapped back to the scene's slots. The motion is
-`rollout.plan_approach`, the labels `rollout.labels_from_outcome`, the settled start state CPU MuJoCo's on the
+`grasp_world.plan_approach`, the labels `rollout.labels_from_outcome`, the settled start state CPU MuJoCo's on the
 same rollout world: both backends label the same way.
 
 Shapes are kept few so that compilations stay few: trajectories are padded to `max_steps` (stepping runs a
@@ -27,10 +27,10 @@ import numpy as np
 from data_gen import samples
 from data_gen.mjx_structure import (UNSUPPORTED, WorldLeaves, build_mjx_rollout_model, canonical_scene,
                                     check_mjx_geoms, structure_key)
-from data_gen.rollout import (ApproachPlan, CpuRollouts, RolloutResult, held_at_end, labels_from_outcome,
-                              plan_approach, solo_park, tilt_of)
+from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, solo_park, tilt_of
 from data_gen.samples import SceneConfig
 from gp3jax import sensing
+from gp3jax.grasp_world import ApproachPlan, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
 
 __all__ = ["MjxRollouts", "scene_records", "build_mjx_rollout_model", "check_mjx_geoms", "UNSUPPORTED"]

@@ -28,7 +28,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from data_gen.model import RolloutModel, build_rollout_spec, compile_rollout_model
+from gp3jax.grasp_world import RolloutModel, build_rollout_spec, compile_rollout_model
 from gp3jax import world as world_mod
 from gp3jax.types import SceneSpec
 

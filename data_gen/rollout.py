@@ -17,7 +17,8 @@ at once. ψ's state P_{j,i} shows one pair (j, i), so a label must say what appr
                       other objects moved away when the approach collided (P_{j,j} asks whether j itself can be
                       taken at this angle).
 
-The motion (`plan_approach`) is plain numpy arrays, shared with the MJX backend so both run the same trajectory.
+The motion (`gp3jax.grasp_world.plan_approach`) is plain numpy arrays, shared with the MJX backend and with the
+physical executor (`gp3jax.execute`), so all three run the same trajectory.
 """
 
 from __future__ import annotations
@@ -28,49 +29,18 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from data_gen.model import FINGER_HALF_HEIGHT, GRASP_DEPTH, RolloutModel, build_rollout_model
-from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS, corridor_half_width, footprint, grip_width, viewpoint_xy
+from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS
+from gp3jax.grasp_world import PARK, RolloutModel, build_rollout_model, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
 
 MOVE_TOL = 0.01  # m: top-view displacement above which an object counts as disturbed
 TILT_TOL = np.deg2rad(10.0)  # rad
-HOLD_TOL = 0.03  # m: j counts as held when its centre ends this close to the grasp point
-SPEED = 0.4  # m/s of the approach and the retreat
-CLOSE_STEPS = 40
-LIFT = 0.01  # m
-LIFT_STEPS = 10
-HOLD_STEPS = 10
 SETTLE_STEPS = 60
-FRONT_MARGIN = 0.005  # m: the gripper starts this far in front of the shelf's front edge
-PARK = np.array([0.0, -1.5, 0.6])  # where the gripper waits while objects settle (out of everything)
 
 
 def solo_park(i: int) -> np.ndarray:
     """Where object i waits during a solo rollout: far from the shelf and from every other parked object."""
     return np.array([3.0 + 0.5 * i, 3.0, 1.0])
-
-
-@dataclass(frozen=True)
-class ApproachPlan:
-    """Kinematic gripper motion of one rollout (world frame, metres).
-
-    mocap_pos [T, 3]: gripper_mount position per step; mocap_quat [4] (w, x, y, z): its constant orientation;
-    ctrl [T, 2]: finger targets (m of travel per finger; ctrl[0] is also the pre-shaped start); grasp_xy [2]:
-    j's centre; direction [2]: unit approach direction; grasp_z: grasp height; close_step: first step of the
-    closing phase.
-    """
-
-    mocap_pos: np.ndarray
-    mocap_quat: np.ndarray
-    ctrl: np.ndarray
-    grasp_xy: np.ndarray
-    direction: np.ndarray
-    grasp_z: float
-    close_step: int
-
-    @property
-    def num_steps(self) -> int:
-        return len(self.mocap_pos)
 
 
 @dataclass(frozen=True)
@@ -94,70 +64,6 @@ class RolloutResult:
     touched_gripper: np.ndarray
 
 
-def approach_quat(direction: np.ndarray) -> np.ndarray:
-    """Quaternion (w, x, y, z) of the gripper frame for a horizontal approach along `direction` [2]:
-    local z = approach, local y = horizontal closing axis, local x = down."""
-    d = np.array([direction[0], direction[1], 0.0]) / np.linalg.norm(direction)
-    y = np.array([-d[1], d[0], 0.0])
-    x = np.cross(y, d)
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.stack([x, y, d], axis=1).ravel())
-    return q
-
-
-def grasp_height(height: float) -> float:
-    """Grasp height (m) for an object of `height`: 45 % of it, kept clear of the floor and the object's top."""
-    return float(np.clip(0.45 * height, FINGER_HALF_HEIGHT + 0.02, height - FINGER_HALF_HEIGHT - 0.01))
-
-
-def plan_approach(rm: RolloutModel, j: int, k: int, angles: Sequence[float] = PAPER_ANGLES,
-                  radius: float = VIEW_RADIUS, timestep: float | None = None) -> ApproachPlan:
-    """The straight approach to object j from viewpoint k, its grasp and the retreat (module docstring)."""
-    scene = rm.scene
-    if not 0 <= j < scene.num_objects:
-        raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
-    if not 0 <= k < len(angles):
-        raise ValueError(f"viewpoint {k} is not one of the {len(angles)} viewpoints")
-    dt = float(rm.model.opt.timestep if timestep is None else timestep)
-    obj = scene.objects[j]
-    view = viewpoint_xy(scene.shelf, [angles[k]], radius)[0]
-    grasp = np.array([obj.x, obj.y])
-    d = (grasp - view) / np.linalg.norm(grasp - view)
-    if d[1] <= 0.05:
-        raise ValueError(f"viewpoint {k} ({angles[k]} deg) does not look into the shelf toward object {j}")
-    g = rm.gripper
-    poly = footprint(obj, scene.sides)
-    preshaped = float(np.minimum(grip_width(poly, d) + g.preshape, g.opening))
-    half_width = float(corridor_half_width(grip_width(poly, d), g))
-    # Distance s of the grasp point from the viewpoint along the line; start where every gripper point is out of
-    # the shelf (tips plus the half-width, conservatively), end where j (at most 0.07 m in any direction) is out.
-    s_goal = float(np.linalg.norm(grasp - view))
-    s_start = (-FRONT_MARGIN - half_width - view[1]) / d[1] - g.overshoot
-    s_start = float(np.clip(s_start, 0.0, s_goal))
-    s_out = float(max((-0.075 - view[1]) / d[1], 0.0))
-    step = SPEED * dt
-    n_in = max(int(np.ceil((s_goal - s_start) / step)), 1)
-    n_out = max(int(np.ceil((s_goal - s_out) / step)), 1)
-    s = np.concatenate([
-        np.linspace(s_start, s_goal, n_in + 1),
-        np.full(CLOSE_STEPS + LIFT_STEPS, s_goal),
-        np.linspace(s_goal, s_out, n_out + 1)[1:],
-        np.full(HOLD_STEPS, s_out),
-    ])
-    z0 = grasp_height(obj.height)
-    z = np.full(len(s), z0)
-    lift_from = n_in + 1 + CLOSE_STEPS
-    z[lift_from:] = z0 + LIFT
-    z[lift_from:lift_from + LIFT_STEPS] = z0 + LIFT * np.arange(1, LIFT_STEPS + 1) / LIFT_STEPS
-    xy = view[None] + (s[:, None] - GRASP_DEPTH) * d[None]  # mount (palm face) sits GRASP_DEPTH behind the grasp
-    ctrl = np.zeros((len(s), 2))
-    ramp = np.clip((np.arange(len(s)) - (n_in + 1)) / (CLOSE_STEPS * 0.5), 0.0, 1.0)
-    open_travel = (g.opening - preshaped) / 2
-    ctrl[:] = (open_travel + ramp * (g.opening / 2 - open_travel))[:, None]
-    return ApproachPlan(mocap_pos=np.c_[xy, z], mocap_quat=approach_quat(d), ctrl=ctrl, grasp_xy=grasp,
-                        direction=d, grasp_z=z0, close_step=n_in + 1)
-
-
 def labels_from_outcome(j: int, touched_gripper: np.ndarray, touched_target: np.ndarray, displacement: np.ndarray,
                         tilt: np.ndarray, held: bool, hit_shelf: bool) -> np.ndarray:
     """ψ labels [N] int8 of one rollout of target j (module docstring).
@@ -177,12 +83,6 @@ def tilt_of(xquat: np.ndarray) -> np.ndarray:
     """Angle (rad) between each body's z axis and the world's z axis, from quaternions [..., 4] (w, x, y, z)."""
     x, y = xquat[..., 1], xquat[..., 2]
     return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))
-
-
-def held_at_end(obj_xyz: np.ndarray, plan: ApproachPlan, mocap_pos_end: np.ndarray, front_y: float = 0.0) -> bool:
-    """j is held when its centre ends within HOLD_TOL (top view) of the grasp point and out of the shelf."""
-    grasp_end = mocap_pos_end[:2] + GRASP_DEPTH * plan.direction
-    return bool(np.linalg.norm(obj_xyz[:2] - grasp_end) < HOLD_TOL and obj_xyz[1] < front_y)
 
 
 class CpuRollouts:

@@ -1,30 +1,29 @@
 """Physical pick-and-place execution in CPU MuJoCo with collision counting (paper VI: "more than three collisions"
 fail an episode).
 
-One move of an episode (`PhysicalExecutor.__call__`, the executor signature of `planner.run_episode`):
-
-1. the open Robotiq 2F-85 is put just outside the shelf on the straight line from the chosen viewpoint
-   (`geometry.viewpoint_xy`) to the object's *current* centre, horizontal, fingers closing horizontally and
-   pre-shaped a little wider than the object (as the oracle's corridor assumes), at 45 % of the object's height;
-2. it moves straight in until the finger pads' midpoint reaches the centre, and closes;
-3. the grasp holds when both finger pads touch the object and the object stayed close to the grasp point; the
-   object is then welded to the gripper (a stand-in for friction, which a position-controlled 2F-85 at a 2 ms
-   step keeps only fragilely) and pulled straight back out of the shelf, where it is taken away (the paper
-   assumes enough free space: the object is teleported to `world.RELOCATED_AT`);
-4. a failed grasp opens the fingers and retreats.
+One move of an episode (`PhysicalExecutor.__call__`, the executor signature of `planner.run_episode`) runs exactly
+the motion whose outcomes label ψ, `grasp_world.plan_approach`, on the episode's persistent world, planned for the
+object's *current* pose (pushed objects stay pushed): the open gripper is put just outside the shelf on the
+straight line from the viewpoint to the object's centre, approaches, closes, lifts 1 cm and pulls back until the
+object is out past the shelf front. The object came out when `grasp_world.held_at_end` says so; it is then taken
+away (teleported to `world.RELOCATED_AT`: the paper assumes enough free space). The gripper is then parked and
+the world settles before anything is measured.
 
 Collisions of a move are the objects, other than the moved one, that a gripper geom or the moved object touched,
-or that ended more than DISPLACEMENT_TOL away from where they stood (one per object per move); a failed grasp
-also counts the object itself, as `planner.kinematic_executor` does. Pushed objects stay where they end up for
-the rest of the episode, so a `PhysicalExecutor` holds one episode's world: make one per episode.
+or that ended more than DISPLACEMENT_TOL away (top view) from where they stood (one per object per move); a failed
+grasp also counts the object itself, as `planner.kinematic_executor` does. A `PhysicalExecutor` holds one
+episode's world: make one per episode.
 
-The gripper is a free body welded to the mocap body `gripper_mount` (a gripper fixed under a mocap body teleports
-every step and never transmits velocity, see data_gen/model.py); the Robotiq model is robosuite's, taken from
-`world.gripper_spec`.
+Grippers (`GRIPPERS`): "box" (default) is the box gripper of `gp3jax.grasp_world` in the very rollout world data
+generation uses (same model, timestep and motion), whose top view is the oracle's footprint
+(`geometry.GripperSpec`); "robotiq" is robosuite's 2F-85, which runs the same grasp-point motion but is *wider*
+than the oracle's model (outer fingers about ±0.074 m from the closing axis when open against the corridor's
+±0.0545 m), so the oracle's clear approaches may touch neighbours with it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from typing import Sequence
@@ -32,33 +31,29 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from data_gen.model import GRASP_DEPTH, add_box_gripper
-from data_gen.rollout import approach_quat, grasp_height
 from gp3jax import world as world_mod
-from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, footprint, grip_width, viewpoint_xy
+from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
+from gp3jax.grasp_world import (GRASP_DEPTH, PARK, TIMESTEP, ApproachPlan, RolloutModel, build_rollout_model,
+                                held_at_end, plan_approach)
 from gp3jax.planner import MoveOutcome
-from gp3jax.types import SceneSpec
+from gp3jax.types import ObjectSpec, SceneSpec
 
-TIMESTEP = 0.002  # s
-SPEED = 0.5  # m/s of the approach and the retreat
-CLOSE_STEPS = 120
-SETTLE_STEPS = 40
-LIFT = 0.01  # m the held object is raised before the pull-out
+ROBOTIQ_TIMESTEP = 0.002  # s: the 2F-85's linkage needs a finer step than the box gripper
+SETTLE_STEPS = 60  # steps with the gripper parked after every move (and before the first): pushes come to rest
 DISPLACEMENT_TOL = 0.01  # m: a non-moved object displaced farther than this counts as a collision
-HOLD_TOL = 0.03  # m: the grasped object's centre must lie this close to the pads' midpoint (top view)
-FRONT_MARGIN = 0.01  # m: the gripper starts with its finger tips this far in front of the shelf
-OUT_Y = -0.09  # m: a carried object whose centre is this far in front of the shelf is out of it
 CLOSED_CTRL = 0.8  # rad: robosuite's finger actuator range is [0, 0.8]
 WELD_SOLREF = [0.01, 1.0]
-GRIPPERS = ("robotiq", "box")
-"""robotiq: robosuite's 2F-85 meshes (outer fingers about 0.15 m wide when open, wider than the oracle's corridor);
-box: data_gen's box gripper, whose top view is exactly `geometry.GripperSpec` (the oracle's and ψ labels' model)."""
+GRIPPERS = ("box", "robotiq")
+"""box: the box gripper of `gp3jax.grasp_world`, whose top view is exactly `geometry.GripperSpec` (the oracle's and
+ψ labels' model); robotiq: robosuite's 2F-85 meshes (outer fingers about 0.15 m apart when open, wider than the
+oracle's corridor)."""
 
 
 @dataclass(frozen=True)
 class MoveRecord:
     """What one move did (world frame, metres): the moved object and viewpoint, whether it came out, the objects
-    it disturbed, and the top-view displacement of every object during the move ([N], relocated ones 0)."""
+    it disturbed (`collided`) and touched, the top-view displacement of every object during the move ([N],
+    objects already taken away 0), the steps simulated and whether MuJoCo reported an unstable step."""
 
     obj: int
     view: int
@@ -67,12 +62,14 @@ class MoveRecord:
     displacement: tuple[float, ...]
     touched: tuple[int, ...]
     steps: int
+    unstable: bool = False
 
     def to_dict(self) -> dict:
         return {"obj": self.obj, "view": self.view, "grasped": self.grasped, "collided": list(self.collided),
                 "touched": list(self.touched), "max_displacement": round(max(
                     [d for i, d in enumerate(self.displacement) if i != self.obj], default=0.0), 4),
-                "displacement": [round(d, 4) for d in self.displacement], "steps": self.steps}
+                "displacement": [round(d, 4) for d in self.displacement], "steps": self.steps,
+                "unstable": self.unstable}
 
 
 def _add_welded_gripper(spec: mujoco.MjSpec) -> None:
@@ -104,43 +101,6 @@ def _add_welded_gripper(spec: mujoco.MjSpec) -> None:
     weld.solref = WELD_SOLREF
 
 
-def _add_carry_welds(spec: mujoco.MjSpec, num_objects: int) -> None:
-    """One inactive weld per object to `gripper/base`, switched on when that object is grasped."""
-    for k in range(num_objects):
-        weld = spec.add_equality(name=f"carry_{k}", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                                 name1="gripper/base", name2=f"object_{k}", active=False)
-        weld.solref = WELD_SOLREF
-
-
-def _add_gripper(spec: mujoco.MjSpec, kind: str) -> None:
-    if kind not in GRIPPERS:
-        raise ValueError(f"unknown gripper {kind!r}: expected one of {GRIPPERS}")
-    if kind == "robotiq":
-        _add_welded_gripper(spec)
-    else:
-        add_box_gripper(spec, ROBOTIQ_2F85)
-
-
-def build_world(scene: SceneSpec, timestep: float = TIMESTEP, gripper: str = "robotiq") -> world_mod.World:
-    """`world.World` of the scene with a welded gripper (`GRIPPERS`) and the carry welds (module docstring)."""
-    if scene.num_objects == 0:
-        raise ValueError("a scene needs at least one object")
-    spec = world_mod.build_spec(scene, gripper=False, timestep=timestep)
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    _add_gripper(spec, gripper)
-    _add_carry_welds(spec, scene.num_objects)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    geom_object = np.full(model.ngeom, -1, np.int32)
-    object_body = np.zeros(scene.num_objects, np.int32)
-    for k in range(scene.num_objects):
-        geom_object[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"object_{k}")] = k
-        object_body[k] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"object_{k}")
-    return world_mod.World(scene=scene, model=model, data=data, geom_object=geom_object, object_body=object_body,
-                           has_gripper=True)
-
-
 @dataclass(frozen=True)
 class GripperGeometry:
     """Measured in the gripper base frame (z = approach, y = closing axis): the pads' midpoint depth along z,
@@ -154,20 +114,12 @@ class GripperGeometry:
     closed_ctrl: float
 
     def ctrl_for_gap(self, gap: float) -> float:
-        """Finger ctrl (rad) that opens the pads `gap` metres apart (fully open if wider than the gripper)."""
+        """Finger ctrl (2F-85: rad; box: m) that opens the pads `gap` metres apart (fully open if wider)."""
         return float(np.interp(gap, self.pad_gap[::-1], self.ctrl_grid[::-1]))
 
 
-PAD_GEOMS = {"robotiq": (("gripper/left_fingerpad_collision", "gripper/left_fingertip_collision",
-                             "gripper/left_inner_finger_collision"),
-                            ("gripper/right_fingerpad_collision", "gripper/right_fingertip_collision",
-                             "gripper/right_inner_finger_collision")),
-             "box": (("gripper/finger_l",), ("gripper/finger_r",))}
-"""The geoms of each finger that count as gripping the object."""
-
-
 @functools.lru_cache(maxsize=2)
-def gripper_geometry(kind: str = "robotiq") -> GripperGeometry:
+def gripper_geometry(kind: str = "box") -> GripperGeometry:
     """Measure a gripper: the box gripper from its construction; the 2F-85 alone (floating, no gravity) at a
     sweep of finger ctrls. Cached per process."""
     if kind == "box":
@@ -177,7 +129,7 @@ def gripper_geometry(kind: str = "robotiq") -> GripperGeometry:
                                pad_gap=g.opening - 2 * travel, closed_ctrl=g.opening / 2)
     spec = mujoco.MjSpec()
     spec.option.gravity = [0, 0, 0]
-    spec.option.timestep = TIMESTEP
+    spec.option.timestep = ROBOTIQ_TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     _add_welded_gripper(spec)
     model = spec.compile()
@@ -205,89 +157,139 @@ def gripper_geometry(kind: str = "robotiq") -> GripperGeometry:
                            closed_ctrl=CLOSED_CTRL)
 
 
+def build_world(scene: SceneSpec, gripper: str = "box", timestep: float | None = None
+                ) -> tuple[world_mod.World, RolloutModel]:
+    """The executor's world of the scene and the rollout model its motions are planned on.
+
+    box: both are `grasp_world.build_rollout_model(scene, timestep=TIMESTEP)`, the data generator's world;
+    robotiq: the scene with the welded 2F-85 (at ROBOTIQ_TIMESTEP) and, for planning only, the box rollout model
+    at the same timestep."""
+    if gripper not in GRIPPERS:
+        raise ValueError(f"unknown gripper {gripper!r}: expected one of {GRIPPERS}")
+    if scene.num_objects == 0:
+        raise ValueError("a scene needs at least one object")
+    dt = (TIMESTEP if gripper == "box" else ROBOTIQ_TIMESTEP) if timestep is None else timestep
+    rm = build_rollout_model(scene, timestep=dt)
+    if gripper == "box":
+        model = rm.model
+    else:
+        spec = world_mod.build_spec(scene, gripper=False, timestep=dt)
+        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+        _add_welded_gripper(spec)
+        model = spec.compile()
+    data = mujoco.MjData(model)
+    geom_object = np.full(model.ngeom, -1, np.int32)
+    object_body = np.zeros(scene.num_objects, np.int32)
+    for k in range(scene.num_objects):
+        geom_object[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"object_{k}")] = k
+        object_body[k] = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"object_{k}")
+    return world_mod.World(scene=scene, model=model, data=data, geom_object=geom_object, object_body=object_body,
+                           has_gripper=True), rm
+
+
 class PhysicalExecutor:
     """Pick-and-place moves of one episode in CPU MuJoCo; `__call__` is an executor of `planner.run_episode`.
 
-    records: a MoveRecord per move. The world keeps every push between moves."""
+    gripper: "box" (default) or "robotiq" (`GRIPPERS`); radius: viewpoint distance (m); timestep: seconds (the
+    gripper's default). records: a MoveRecord per move; last_plan / last_mocap [T, 3] / last_ctrl [T, nu]: the
+    plan of the latest move and the mocap positions and finger ctrls actually applied at each of its steps. The
+    world keeps every push between moves."""
 
-    def __init__(self, scene: SceneSpec, gripper: str = "robotiq", radius: float = VIEW_RADIUS,
-                 speed: float = SPEED) -> None:
+    def __init__(self, scene: SceneSpec, gripper: str = "box", radius: float = VIEW_RADIUS,
+                 timestep: float | None = None) -> None:
         self.scene = scene
         self.radius = radius
-        self.speed = speed
         self.gripper = gripper
-        self.world = build_world(scene, gripper=gripper)
+        self.world, self.rm = build_world(scene, gripper, timestep)
         self.geometry = gripper_geometry(gripper)
         self.records: list[MoveRecord] = []
+        self.last_plan: ApproachPlan | None = None
+        self.last_mocap = np.zeros((0, 3))
+        self.last_ctrl = np.zeros((0, 0))
         m = self.world.model
         self._mocap = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "gripper_mount")])
-        self._base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "gripper/base")
         jnt = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "gripper/base")
         self._base_qpos = int(m.jnt_qposadr[jnt])
-        self._base_dof = int(m.jnt_dofadr[jnt])
-        self._carry = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"carry_{k}")
-                                for k in range(scene.num_objects)])
-        self._is_gripper = np.zeros(m.ngeom, bool)
-        self._is_gripper[m.geom_group == world_mod.GRIPPER_GROUP] = True
-        self._pads = [np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in side])
-                      for side in PAD_GEOMS[gripper]]
+        self._finger_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in range(m.nu)], np.int32)
+        # Every gripper dof (base and fingers) is zeroed when the gripper is teleported.
+        gripper_bodies = [b for b in range(m.nbody) if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
+                          .startswith("gripper/")]
+        self._gripper_dofs = np.flatnonzero(np.isin(m.dof_bodyid, gripper_bodies))
+        self._is_gripper = m.geom_group == world_mod.GRIPPER_GROUP
         self._gone = np.zeros(scene.num_objects, bool)
         self._park()
-        for _ in range(SETTLE_STEPS):
-            mujoco.mj_step(m, self.world.data)
+        self._settle()
+
+    # -- state --------------------------------------------------------------------------------------------------
+
+    def current_scene(self) -> SceneSpec:
+        """The scene as it stands now: every object on the shelf at its current centre (x, y) and yaw (rad); the
+        ones taken away (grasped, or fallen out of the shelf) far outside it at `world.RELOCATED_AT`, where they
+        block nothing. Objects are assumed upright: a tipped-over one keeps its spec's footprint about its centre."""
+        far = [dataclasses.replace(o, x=float(world_mod.RELOCATED_AT[0] + 0.5 * k), y=float(world_mod.RELOCATED_AT[1]))
+               for k, o in enumerate(self.scene.objects)]
+        return dataclasses.replace(self.scene, objects=tuple(
+            far[k] if self._gone[k] else self._pose(k) for k in range(self.scene.num_objects)))
+
+    def _pose(self, k: int) -> ObjectSpec:
+        d, b = self.world.data, self.world.object_body[k]
+        rot = d.xmat[b].reshape(3, 3)
+        return dataclasses.replace(self.scene.objects[k], x=float(d.xpos[b, 0]), y=float(d.xpos[b, 1]),
+                                   yaw=float(np.arctan2(rot[1, 0], rot[0, 0])))
+
+    @property
+    def unstable_steps(self) -> int:
+        """How often MuJoCo found a bad acceleration and reset the data (then the episode's world is lost)."""
+        return int(self.world.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
 
     # -- low-level helpers --------------------------------------------------------------------------------------
 
-    def _set_gripper(self, pos: np.ndarray, quat: np.ndarray) -> None:
+    def _set_gripper(self, pos: np.ndarray, quat: np.ndarray, ctrl: np.ndarray) -> None:
+        """Teleport the gripper (mount and base) to `pos`, `quat` at rest, the fingers at `ctrl`."""
         d = self.world.data
         d.mocap_pos[self._mocap] = pos
         d.mocap_quat[self._mocap] = quat
         d.qpos[self._base_qpos:self._base_qpos + 3] = pos
         d.qpos[self._base_qpos + 3:self._base_qpos + 7] = quat
-        d.qvel[self._base_dof:self._base_dof + 6] = 0.0
+        d.qpos[self._finger_qpos] = ctrl
+        d.ctrl[:] = ctrl
+        d.qvel[self._gripper_dofs] = 0.0
+        mujoco.mj_forward(self.world.model, d)
 
     def _park(self) -> None:
-        self._set_gripper(world_mod.GRIPPER_PARK, np.array([1.0, 0, 0, 0]))
-        self.world.data.ctrl[:] = 0.0
-        mujoco.mj_forward(self.world.model, self.world.data)
+        self._set_gripper(PARK, np.array([1.0, 0, 0, 0]), np.zeros(self.world.model.nu))
+
+    def _settle(self) -> None:
+        for _ in range(SETTLE_STEPS):
+            mujoco.mj_step(self.world.model, self.world.data)
 
     def _take_away(self, k: int) -> None:
         """Put object k in the free space outside the working area, at rest."""
         m, d = self.world.model, self.world.data
-        adr = m.jnt_qposadr[m.body_jntadr[self.world.object_body[k]]]
-        dof = m.jnt_dofadr[m.body_jntadr[self.world.object_body[k]]]
+        jnt = m.body_jntadr[self.world.object_body[k]]
+        adr, dof = m.jnt_qposadr[jnt], m.jnt_dofadr[jnt]
         d.qpos[adr:adr + 3] = world_mod.RELOCATED_AT + np.array([0.5 * k, 0.0, 0.0])
         d.qpos[adr + 3:adr + 7] = [1.0, 0, 0, 0]
         d.qvel[dof:dof + 6] = 0.0
         self._gone[k] = True
+        mujoco.mj_forward(m, d)
 
-    def _step(self, touched: np.ndarray, obj: int) -> None:
-        """One physics step; marks in `touched` [N] every object that a gripper geom or `obj` touches."""
-        m, d = self.world.model, self.world.data
-        mujoco.mj_step(m, d)
-        if d.ncon:
-            g = d.contact.geom[: d.ncon]
-            slot = self.world.geom_object[g]  # [C, 2]
-            grip = self._is_gripper[g]
-            for a, b in ((0, 1), (1, 0)):
-                hit = slot[:, b] >= 0
-                touched[slot[hit & (grip[:, a] | (slot[:, a] == obj)), b]] = True
+    def _left_shelf(self) -> np.ndarray:
+        """[N] bool: objects still in the world whose centre is no longer inside the shelf (pushed out of its open
+        front, where nothing holds them, or through its floor)."""
+        shelf, xyz = self.scene.shelf, self.world.object_positions()
+        inside = ((np.abs(xyz[:, 0]) < shelf.width / 2) & (xyz[:, 1] > 0.0) & (xyz[:, 1] < shelf.depth)
+                  & (xyz[:, 2] > 0.0))
+        return ~self._gone & ~inside
 
-    def _pads_touch(self, obj: int) -> bool:
-        """Both fingers (pad, tip or inner finger) are in contact with object `obj`."""
-        d = self.world.data
-        g = d.contact.geom[: d.ncon]
-        on = set()
-        for side in range(2):
-            for a, b in ((0, 1), (1, 0)):
-                if np.any(np.isin(g[:, a], self._pads[side]) & (self.world.geom_object[g[:, b]] == obj)):
-                    on.add(side)
-        return len(on) == 2
-
-    def _grasp_point(self) -> np.ndarray:
-        d = self.world.data
-        rot = d.xmat[self._base_body].reshape(3, 3)
-        return d.xpos[self._base_body] + rot[:, 2] * self.geometry.grasp_depth
+    def _gripper_ctrl(self, travel: np.ndarray) -> np.ndarray:
+        """Actuator ctrls [T, nu] for the plan's finger travel [T, 2] (m per finger): the box gripper takes it
+        as is; the 2F-85 the knuckle angle that opens its pads as far apart."""
+        if self.gripper == "box":
+            return travel
+        gap = ROBOTIQ_2F85.opening - 2 * travel[:, 0]
+        c = np.array([self.geometry.ctrl_for_gap(float(g)) for g in gap])
+        return np.repeat(c[:, None], self.world.model.nu, axis=1)
 
     # -- one move -----------------------------------------------------------------------------------------------
 
@@ -303,88 +305,58 @@ class PhysicalExecutor:
         w, m, d = self.world, self.world.model, self.world.data
         for k in np.flatnonzero(~np.asarray(present, bool) & ~self._gone):
             self._take_away(int(k))
-        if self._gone[obj]:
-            raise ValueError(f"object {obj} was already taken out of the shelf")
         n = scene.num_objects
-        mujoco.mj_forward(m, d)
+        if self._gone[obj]:
+            # Pushed out of the shelf by an earlier move and taken away then: nothing is left to do.
+            record = MoveRecord(obj=obj, view=view, grasped=True, collided=(), displacement=(0.0,) * n, touched=(),
+                                steps=0)
+            self.records.append(record)
+            return MoveOutcome(collided=(), grasped=True)
+        plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=self.current_scene())
+        # The 2F-85's pads sit at another depth than the box gripper's: shift the mount so the grasp point moves
+        # exactly as planned.
+        offset = (GRASP_DEPTH - self.geometry.grasp_depth) * np.r_[plan.direction, 0.0]
+        mocap = plan.mocap_pos + offset
+        ctrl = self._gripper_ctrl(plan.ctrl)
         start = w.object_positions()
-        centre = start[obj, :2]
-        vp = viewpoint_xy(scene.shelf, [angles[view]], self.radius)[0]
-        u = (centre - vp) / np.linalg.norm(centre - vp)
-        geo, spec = self.geometry, scene.objects[obj]
-        quat = approach_quat(u)
-        width = float(grip_width(footprint(spec, scene.sides), u))
-        open_ctrl = geo.ctrl_for_gap(min(width + ROBOTIQ_2F85.preshape, ROBOTIQ_2F85.opening))
-        z = grasp_height(spec.height) + (start[obj, 2] - spec.height / 2)
-        dist = float(np.linalg.norm(centre - vp))
-        # Distance s of the pads' midpoint from the viewpoint: the tips start outside the shelf front.
-        s_start = float(np.clip((-FRONT_MARGIN - vp[1]) / u[1] - (geo.tip_depth - geo.grasp_depth), 0.0, dist))
-
-        def mount_at(s: float, lift: float = 0.0) -> np.ndarray:
-            return np.r_[vp + (s - geo.grasp_depth) * u, z + lift]
-
-        touched = np.zeros(n, bool)
-        self._set_gripper(mount_at(s_start), quat)
-        d.qpos[[m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in range(m.nu)]] = open_ctrl
-        d.ctrl[:] = open_ctrl
-        mujoco.mj_forward(m, d)
-        steps = 0
-        step_len = self.speed * m.opt.timestep
-        for s in np.linspace(s_start, dist, max(int(np.ceil((dist - s_start) / step_len)), 1) + 1)[1:]:
-            d.mocap_pos[self._mocap] = mount_at(s)
-            self._step(touched, obj)
-            steps += 1
-        grasped = False
-        for t in range(CLOSE_STEPS):
-            d.ctrl[:] = open_ctrl + (geo.closed_ctrl - open_ctrl) * (t + 1) / CLOSE_STEPS
-            self._step(touched, obj)
-            steps += 1
-            # Hold the object as soon as both fingers touch it: squeezing on with position-controlled fingers
-            # tends to fling a light object sideways.
-            if self._pads_touch(obj):
-                grasped = bool(np.linalg.norm(w.object_positions()[obj, :2] - self._grasp_point()[:2]) < HOLD_TOL)
-                break
-        if grasped:
-            m.eq_data[self._carry[obj], 3:10] = _relative_pose(d, self._base_body, w.object_body[obj])
-            d.eq_active[self._carry[obj]] = 1
-        else:
-            d.ctrl[:] = open_ctrl
-        # Pull straight back until the object (held) or the finger tips (not held) are out of the shelf.
-        s_out = min((OUT_Y - vp[1]) / u[1], s_start)
-        n_out = max(int(np.ceil((dist - s_out) / step_len)), 1)
-        for i, s in enumerate(np.linspace(dist, s_out, n_out + 1)[1:]):
-            d.mocap_pos[self._mocap] = mount_at(s, LIFT * min(1.0, (i + 1) / 20))
-            self._step(touched, obj)
-            steps += 1
-        grasped = bool(grasped and w.object_positions()[obj, 1] < 0.0)
-        d.eq_active[self._carry[obj]] = 0
+        on_shelf = ~self._gone.copy()
+        unstable0 = self.unstable_steps
+        touched = np.zeros(n + 1, bool)  # index n collects "not an object"
+        slot = np.where(w.geom_object >= 0, w.geom_object, n)
+        self._set_gripper(mocap[0], plan.mocap_quat, ctrl[0])
+        for t in range(plan.num_steps):
+            d.mocap_pos[self._mocap] = mocap[t]
+            d.ctrl[:] = ctrl[t]
+            mujoco.mj_step(m, d)
+            if d.ncon:
+                g = d.contact.geom[: d.ncon]
+                sa, sb = slot[g[:, 0]], slot[g[:, 1]]
+                by_a = self._is_gripper[g[:, 0]] | (sa == obj)
+                by_b = self._is_gripper[g[:, 1]] | (sb == obj)
+                touched[np.where(by_a, sb, n)] = True
+                touched[np.where(by_b, sa, n)] = True
+        self.last_plan, self.last_mocap, self.last_ctrl = plan, mocap.copy(), ctrl.copy()
+        grasped = held_at_end(w.object_positions()[obj], plan, plan.mocap_pos[-1])
         if grasped:
             self._take_away(obj)
         self._park()
-        for _ in range(SETTLE_STEPS):
-            self._step(touched, obj)
-            steps += 1
+        self._settle()
         end = w.object_positions()
         moved = np.linalg.norm(end[:, :2] - start[:, :2], axis=-1)
-        moved[self._gone] = 0.0
+        moved[~on_shelf] = 0.0
+        if grasped:
+            moved[obj] = 0.0
+        # Objects pushed out of the shelf fall off its open front: they count (moved) and are taken away.
+        for k in np.flatnonzero(self._left_shelf()):
+            self._take_away(int(k))
         others = np.arange(n) != obj
-        on_shelf = ~self._gone | (np.arange(n) == obj)
+        touched = touched[:n] & others & on_shelf
         collided = [int(i) for i in np.flatnonzero(others & on_shelf & (touched | (moved > DISPLACEMENT_TOL)))]
         if not grasped:
             collided.append(obj)
         record = MoveRecord(obj=obj, view=view, grasped=grasped, collided=tuple(collided),
                             displacement=tuple(float(x) for x in moved),
-                            touched=tuple(int(i) for i in np.flatnonzero(touched & others)), steps=steps)
+                            touched=tuple(int(i) for i in np.flatnonzero(touched)),
+                            steps=plan.num_steps + SETTLE_STEPS, unstable=self.unstable_steps > unstable0)
         self.records.append(record)
         return MoveOutcome(collided=record.collided, grasped=grasped)
-
-
-def _relative_pose(d: mujoco.MjData, body1: int, body2: int) -> np.ndarray:
-    """Pose (pos [3], quat [4]) of body2 in body1's frame: the weld's `relpose` that holds them as they are now."""
-    rot1 = d.xmat[body1].reshape(3, 3)
-    pos = rot1.T @ (d.xpos[body2] - d.xpos[body1])
-    q1inv = np.zeros(4)
-    mujoco.mju_negQuat(q1inv, d.xquat[body1])
-    quat = np.zeros(4)
-    mujoco.mju_mulQuat(quat, q1inv, d.xquat[body2])
-    return np.r_[pos, quat]

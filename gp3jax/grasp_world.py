@@ -1,8 +1,11 @@
-"""The rollout world: a scene from `gp3jax.world.build_spec` plus a simple parallel-jaw gripper built from boxes.
+"""The grasp world: a scene from `gp3jax.world.build_spec` plus a simple parallel-jaw gripper built from boxes.
+
+Shared by the data generator (approach rollouts that label ψ) and the physical executor, so that plans are
+executed by the same gripper whose outcomes the networks learned.
 
 Why not robosuite's Robotiq 2F-85 (`world.build(scene, gripper=True)`): its collision meshes are slow, MJX-hostile
-in numbers, and wider than the oracle's footprint model in places; and its finger joint ranges compile to under
-one degree (see the report to the lead), so it cannot close. This gripper reproduces the oracle's top-view
+in numbers, and wider than the oracle's footprint model in places; and robosuite's XML gives its finger joint ranges
+in radians without saying so (`world.gripper_spec` compiles them as such). This gripper reproduces the oracle's top-view
 footprint (`geometry.GripperSpec`) instead:
 
 * the gripper is a free body `gripper/base` welded to the mocap body `gripper_mount`, so it has a velocity and its
@@ -21,18 +24,26 @@ footprint (`geometry.GripperSpec`) instead:
 * fingers slide along local y on joints `gripper/finger_l|r` (0 fully open .. opening / 2 closed), driven by
   force-limited position actuators `gripper/finger_l|r` (ctrl in metres of travel).
 
+The motion of one approach (`plan_approach`): the open gripper starts just outside the shelf on the straight line
+from the viewpoint (`geometry.viewpoint_xy`) to j's centre, at `grasp_height` of j, approaches horizontally with the
+fingers closing horizontally and pre-shaped a little wider than j (as the oracle's corridor assumes), stops with
+j's centre between the finger pads, closes, lifts LIFT and pulls back along the same line until j is out past the
+shelf front; `held_at_end` says whether j came out held.
+
 Geom groups follow `gp3jax.world`: objects 0, shelf 1, gripper collision 3.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import mujoco
 import numpy as np
 
 from gp3jax import world as world_mod
-from gp3jax.geometry import ROBOTIQ_2F85, GripperSpec
+from gp3jax.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, corridor_half_width, footprint,
+                             grip_width, viewpoint_xy)
 from gp3jax.types import SceneSpec
 
 GRASP_DEPTH = 0.07
@@ -51,6 +62,16 @@ BASE_MASS = 1.0  # kg: the wrist; with the weld it pushes objects aside as an ar
 WELD_SOLREF = [0.008, 1.0]
 TIMESTEP = 0.004
 """Seconds. Stable with implicitfast for these light objects and the 400 N/m fingers (checked in tests)."""
+
+# The approach motion (`plan_approach`), the one whose outcomes label ψ and which the physical executor runs.
+SPEED = 0.4  # m/s of the approach and the retreat
+CLOSE_STEPS = 40
+LIFT = 0.01  # m the closed gripper rises before the retreat
+LIFT_STEPS = 10
+HOLD_STEPS = 10
+FRONT_MARGIN = 0.005  # m: the gripper starts this far in front of the shelf's front edge
+HOLD_TOL = 0.03  # m: j counts as held when its centre ends this close to the grasp point
+PARK = np.array([0.0, -1.5, 0.6])  # m: where the gripper waits between moves (out of everything)
 
 
 @dataclass
@@ -161,3 +182,101 @@ def build_rollout_model(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85,
     if scene.num_objects == 0:
         raise ValueError("a scene needs at least one object")
     return compile_rollout_model(build_rollout_spec(scene, gripper, timestep), scene, gripper)
+
+
+def approach_quat(direction: np.ndarray) -> np.ndarray:
+    """Quaternion (w, x, y, z) of the gripper frame for a horizontal approach along `direction` [2]:
+    local z = approach, local y = horizontal closing axis, local x = down."""
+    d = np.array([direction[0], direction[1], 0.0]) / np.linalg.norm(direction)
+    y = np.array([-d[1], d[0], 0.0])
+    x = np.cross(y, d)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.stack([x, y, d], axis=1).ravel())
+    return q
+
+
+def grasp_height(height: float) -> float:
+    """Grasp height (m) for an object of `height`: 45 % of it, kept clear of the floor and the object's top."""
+    return float(np.clip(0.45 * height, FINGER_HALF_HEIGHT + 0.02, height - FINGER_HALF_HEIGHT - 0.01))
+
+
+@dataclass(frozen=True)
+class ApproachPlan:
+    """Kinematic gripper motion of one approach (world frame, metres).
+
+    mocap_pos [T, 3]: gripper_mount position per step; mocap_quat [4] (w, x, y, z): its constant orientation;
+    ctrl [T, 2]: finger targets (m of travel per finger; ctrl[0] is also the pre-shaped start); grasp_xy [2]:
+    j's centre; direction [2]: unit approach direction; grasp_z: grasp height; close_step: first step of the
+    closing phase.
+    """
+
+    mocap_pos: np.ndarray
+    mocap_quat: np.ndarray
+    ctrl: np.ndarray
+    grasp_xy: np.ndarray
+    direction: np.ndarray
+    grasp_z: float
+    close_step: int
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.mocap_pos)
+
+
+def plan_approach(rm: RolloutModel, j: int, k: int, angles: Sequence[float] = PAPER_ANGLES,
+                  radius: float = VIEW_RADIUS, timestep: float | None = None,
+                  scene: SceneSpec | None = None) -> ApproachPlan:
+    """The straight approach to object j from viewpoint k (angles in degrees, radius in metres), its grasp and the
+    retreat (module docstring), sampled every `timestep` seconds (the model's by default).
+
+    scene: where the objects stand now (default `rm.scene`, the poses the model was built with); the physical
+    executor passes the current poses of its pushed world."""
+    scene = rm.scene if scene is None else scene
+    if not 0 <= j < scene.num_objects:
+        raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
+    if not 0 <= k < len(angles):
+        raise ValueError(f"viewpoint {k} is not one of the {len(angles)} viewpoints")
+    dt = float(rm.model.opt.timestep if timestep is None else timestep)
+    obj = scene.objects[j]
+    view = viewpoint_xy(scene.shelf, [angles[k]], radius)[0]
+    grasp = np.array([obj.x, obj.y])
+    d = (grasp - view) / np.linalg.norm(grasp - view)
+    if d[1] <= 0.05:
+        raise ValueError(f"viewpoint {k} ({angles[k]} deg) does not look into the shelf toward object {j}")
+    g = rm.gripper
+    poly = footprint(obj, scene.sides)
+    preshaped = float(np.minimum(grip_width(poly, d) + g.preshape, g.opening))
+    half_width = float(corridor_half_width(grip_width(poly, d), g))
+    # Distance s of the grasp point from the viewpoint along the line; start where every gripper point is out of
+    # the shelf (tips plus the half-width, conservatively), end where j (at most 0.07 m in any direction) is out.
+    s_goal = float(np.linalg.norm(grasp - view))
+    s_start = (-FRONT_MARGIN - half_width - view[1]) / d[1] - g.overshoot
+    s_start = float(np.clip(s_start, 0.0, s_goal))
+    s_out = float(max((-0.075 - view[1]) / d[1], 0.0))
+    step = SPEED * dt
+    n_in = max(int(np.ceil((s_goal - s_start) / step)), 1)
+    n_out = max(int(np.ceil((s_goal - s_out) / step)), 1)
+    s = np.concatenate([
+        np.linspace(s_start, s_goal, n_in + 1),
+        np.full(CLOSE_STEPS + LIFT_STEPS, s_goal),
+        np.linspace(s_goal, s_out, n_out + 1)[1:],
+        np.full(HOLD_STEPS, s_out),
+    ])
+    z0 = grasp_height(obj.height)
+    z = np.full(len(s), z0)
+    lift_from = n_in + 1 + CLOSE_STEPS
+    z[lift_from:] = z0 + LIFT
+    z[lift_from:lift_from + LIFT_STEPS] = z0 + LIFT * np.arange(1, LIFT_STEPS + 1) / LIFT_STEPS
+    xy = view[None] + (s[:, None] - GRASP_DEPTH) * d[None]  # mount (palm face) sits GRASP_DEPTH behind the grasp
+    ctrl = np.zeros((len(s), 2))
+    ramp = np.clip((np.arange(len(s)) - (n_in + 1)) / (CLOSE_STEPS * 0.5), 0.0, 1.0)
+    open_travel = (g.opening - preshaped) / 2
+    ctrl[:] = (open_travel + ramp * (g.opening / 2 - open_travel))[:, None]
+    return ApproachPlan(mocap_pos=np.c_[xy, z], mocap_quat=approach_quat(d), ctrl=ctrl, grasp_xy=grasp,
+                        direction=d, grasp_z=z0, close_step=n_in + 1)
+
+
+def held_at_end(obj_xyz: np.ndarray, plan: ApproachPlan, mocap_pos_end: np.ndarray, front_y: float = 0.0) -> bool:
+    """j is held when its centre ends within HOLD_TOL (top view) of the grasp point and out of the shelf."""
+    grasp_end = mocap_pos_end[:2] + GRASP_DEPTH * plan.direction
+    return bool(np.linalg.norm(obj_xyz[:2] - grasp_end) < HOLD_TOL and obj_xyz[1] < front_y)

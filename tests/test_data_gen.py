@@ -9,7 +9,7 @@ import pytest
 
 from data_gen import GENERATOR_VERSION, generate, mjx_backend, reader, shards
 from data_gen.cli import add_generate_parser
-from data_gen.model import build_rollout_spec, compile_rollout_model
+from gp3jax.grasp_world import build_rollout_spec, compile_rollout_model
 from data_gen.rollout import CpuRollouts
 from data_gen.samples import SceneConfig
 from gp3jax import oracle, scenes

@@ -1,50 +1,104 @@
-"""The physical executor on hand-built scenes: a free approach takes the object out without collisions, a blocked
-one counts the blocker, and the world keeps pushes between moves."""
+"""The physical executor on hand-built scenes: it runs exactly `grasp_world.plan_approach`'s motion, a free
+approach takes the object out without collisions, a blocked one counts the blocker, and the world keeps pushes
+between moves (the next move is planned for the pushed pose)."""
 
 import numpy as np
 import pytest
 
-from gp3jax import oracle
+from data_gen.rollout import CpuRollouts
+from gp3jax import oracle, world as world_mod
 from gp3jax.execute import PhysicalExecutor
+from gp3jax.grasp_world import GRASP_DEPTH, build_rollout_model, plan_approach
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
+FRONT = 3  # index of the 0-degree viewpoint
 
-def _scene() -> SceneSpec:
-    # Object 0 in front of object 2 on the straight 0-degree line; object 1 well off to the side.
-    objs = (ObjectSpec("cylinder", 0.0, 0.15, 0.0, (0.03, 0.03), 0.15, round=True),
+
+def _scene(x0: float = 0.0) -> SceneSpec:
+    # Object 0 at x0 in front of object 2 on the straight 0-degree line; object 1 well off to the side.
+    objs = (ObjectSpec("cylinder", x0, 0.15, 0.0, (0.03, 0.03), 0.15, round=True),
             ObjectSpec("square", 0.2, 0.15, 0.3, (0.05, 0.05), 0.15),
             ObjectSpec("cylinder", 0.0, 0.28, 0.0, (0.03, 0.03), 0.15, round=True))
     return SceneSpec(ShelfSpec(), objs, target=2)
 
 
-FRONT = 3  # index of the 0-degree viewpoint
+def test_motion_is_the_labelled_rollout():
+    scene = _scene()
+    ex = PhysicalExecutor(scene)
+    now = ex.current_scene()  # the settled poses, within a millimetre of the spec's
+    out = ex(scene, np.ones(3, bool), 0, FRONT)
+    rm = build_rollout_model(scene)
+    plan = plan_approach(rm, 0, FRONT, scene=now)
+    np.testing.assert_array_equal(ex.last_mocap, plan.mocap_pos)
+    np.testing.assert_array_equal(ex.last_ctrl, plan.ctrl)
+    np.testing.assert_array_equal(ex.last_plan.mocap_quat, plan.mocap_quat)
+    labelled = plan_approach(rm, 0, FRONT)  # what data generation runs, from the spec's poses
+    assert labelled.num_steps == plan.num_steps
+    np.testing.assert_allclose(ex.last_mocap, labelled.mocap_pos, atol=1e-3)
+    np.testing.assert_allclose(ex.last_ctrl, labelled.ctrl, atol=1e-9)
+    assert ex.world.model.opt.timestep == rm.model.opt.timestep
+    # Same world, same motion: data generation's rollout sees the same outcome.
+    rollout = CpuRollouts(scene).simulate(0, FRONT)
+    assert out.grasped == rollout["held"]
+    assert not rollout["touched_gripper"][1:].any()
 
 
-@pytest.mark.parametrize("gripper", ["robotiq", "box"])
-def test_free_then_blocked(gripper):
+def test_free_approach_takes_the_object_out():
     scene = _scene()
     table = oracle.pair_table(scene)
     assert table[0, :, FRONT].all() and not table[2, 0, FRONT]  # the geometry the test relies on
-    ex = PhysicalExecutor(scene, gripper=gripper)
+    ex = PhysicalExecutor(scene)
     free = ex(scene, np.ones(3, bool), 0, FRONT)
     assert free.grasped and free.collided == ()
-    assert max(ex.records[0].displacement[1:]) < 0.01
+    assert ex.records[0].touched == () and max(ex.records[0].displacement[1:]) < 0.01
+    assert ex.world.object_positions()[0, 2] < world_mod.RELOCATED_AT[2] + 1.0  # taken away
     # With 0 gone the target's approach is free too.
     out = ex(scene, np.array([False, True, True]), 2, FRONT)
     assert out.grasped and out.collided == ()
-    # A fresh episode: the target straight through object 0 is a counted collision with 0, which stays pushed.
-    ex = PhysicalExecutor(scene, gripper=gripper)
+    assert not ex.records[-1].unstable
+
+
+def test_blocked_approach_counts_the_blocker():
+    scene = _scene()
+    ex = PhysicalExecutor(scene)
     blocked = ex(scene, np.ones(3, bool), 2, FRONT)
-    assert 0 in blocked.collided
-    assert ex.records[0].displacement[0] > 0.01
-    pushed = ex.world.object_positions()[0].copy()
-    assert np.linalg.norm(pushed[:2] - [0.0, 0.15]) > 0.01
+    assert 0 in blocked.collided and 1 not in blocked.collided
+    assert 0 in ex.records[0].touched and ex.records[0].displacement[0] > 0.01
+
+
+def test_pushes_persist_and_moves_follow_them():
+    scene = _scene(0.06)  # the target's fingers clip object 0 and shove it deeper into the shelf
+    assert not oracle.pair_table(scene)[2, 0, FRONT]
+    ex = PhysicalExecutor(scene)
+    out = ex(scene, np.ones(3, bool), 2, FRONT)
+    assert out.collided == (0,) and out.grasped
+    pushed = ex.world.object_positions()[0]
+    assert np.linalg.norm(pushed[:2] - [0.06, 0.15]) > 0.05 and 0 < pushed[1] < scene.shelf.depth
+    now = ex.current_scene().objects[0]
+    np.testing.assert_allclose([now.x, now.y], pushed[:2])
+    # The next move of object 0 approaches where it is now, not where the scene put it.
+    again = ex(scene, np.array([True, True, False]), 0, FRONT)
+    np.testing.assert_allclose(ex.last_plan.grasp_xy, pushed[:2])
+    assert again.grasped and again.collided == ()
 
 
 def test_bad_moves():
     scene = _scene()
-    ex = PhysicalExecutor(scene, gripper="box")
+    ex = PhysicalExecutor(scene)
     with pytest.raises(ValueError, match="outside"):
         ex(scene, np.ones(3, bool), 5, FRONT)
+    with pytest.raises(ValueError, match="another scene"):
+        ex(_scene(0.1), np.ones(3, bool), 0, FRONT)
     with pytest.raises(ValueError, match="unknown gripper"):
         PhysicalExecutor(scene, gripper="hand")
+
+
+def test_robotiq_option_runs_the_same_grasp_point_motion():
+    scene = _scene()
+    ex = PhysicalExecutor(scene, gripper="robotiq")
+    now = ex.current_scene()
+    out = ex(scene, np.ones(3, bool), 0, FRONT)
+    assert out.grasped and out.collided == ()
+    plan = plan_approach(build_rollout_model(scene, timestep=ex.world.model.opt.timestep), 0, FRONT, scene=now)
+    grasp = ex.last_mocap[:, :2] + ex.geometry.grasp_depth * plan.direction
+    np.testing.assert_allclose(grasp, plan.mocap_pos[:, :2] + GRASP_DEPTH * plan.direction, atol=1e-12)
