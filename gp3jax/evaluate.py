@@ -50,7 +50,7 @@ class EvalConfig:
     planners: tuple[str, ...]
     seed: int = 0
     executor: str = "physical"
-    gripper: str = "robotiq"
+    gripper: str = "box"
     setting: str = "paper"
     psi: str = "oracle"
     weights: str = DEFAULT_WEIGHTS
@@ -137,7 +137,7 @@ def _load_nets(weights: str):
             load_params(os.path.join(weights, "priority.npz"), "priority"))
 
 
-def make_planner(cfg: EvalConfig, name: str, scene):
+def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
     from gp3jax import baselines, mcts, planner, sensing
 
@@ -157,7 +157,7 @@ def make_planner(cfg: EvalConfig, name: str, scene):
     psi = None
     if name.endswith("-psi"):
         if cfg.psi == "oracle":
-            psi = baselines.OraclePsi(scene, angles, slots)
+            psi = baselines.OraclePsi(scene, angles, slots, current=current)
         else:
             psi = baselines.NetworkPsi(_load_nets(cfg.weights)[0], sensing.Viewpoints(angles), scene.shelf, slots)
     return baselines.BaselinePlanner(method, scene.shelf, angles, psi, baselines.BaselineConfig(num_slots=slots))
@@ -169,8 +169,8 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     from gp3jax.execute import PhysicalExecutor
 
     scene = make_scene(cfg, scenario, episode)
-    p = make_planner(cfg, name, scene)
     executor = PhysicalExecutor(scene, gripper=cfg.gripper) if cfg.executor == "physical" else None
+    p = make_planner(cfg, name, scene, current=None if executor is None else executor.current_scene)
     t0 = time.perf_counter()
     result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
                                      max_collisions=cfg.max_collisions, num_points=cfg.num_points,
@@ -362,9 +362,9 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
                    help=f"comma-separated, from {','.join(PLANNERS)} ('gp3' needs trained weights)")
     p.add_argument("--seed", type=int, default=0, help="episode e uses scene seed SEED + e")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--executor", choices=EXECUTORS, default="kinematic",
-                   help="kinematic: geometric execution (default); physical: CPU MuJoCo (not yet validated)")
-    p.add_argument("--gripper", choices=("robotiq", "box"), default="robotiq",
+    p.add_argument("--executor", choices=EXECUTORS, default="physical",
+                   help="physical: CPU MuJoCo pick-and-place (default); kinematic: geometric execution")
+    p.add_argument("--gripper", choices=("robotiq", "box"), default="box",
                    help="physical executor's gripper: robosuite's 2F-85, or the box gripper of the oracle's footprint")
     p.add_argument("--setting", choices=SETTINGS, default="paper",
                    help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 views)")

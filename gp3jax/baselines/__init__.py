@@ -30,17 +30,26 @@ PsiSource = Callable[[Cloud, np.ndarray], np.ndarray]
 
 
 class OraclePsi:
-    """A perfect ψ from one scene's ground truth (`oracle.pair_table`, padded with 1 to `num_slots`)."""
+    """A perfect ψ from a scene's ground truth (`oracle.pair_table`, padded with 1 to `num_slots`).
 
-    def __init__(self, scene: SceneSpec, angles: Sequence[float] = PAPER_ANGLES, num_slots: int = 12) -> None:
+    current: optional callable returning the scene as it is now (e.g. `PhysicalExecutor.current_scene`), so that
+    the answers follow objects that earlier moves pushed; without it the answers are those of `scene`."""
+
+    def __init__(self, scene: SceneSpec, angles: Sequence[float] = PAPER_ANGLES, num_slots: int = 12,
+                 current: Callable[[], SceneSpec] | None = None) -> None:
         if scene.num_objects > num_slots:
             raise ValueError(f"the scene has {scene.num_objects} objects but only {num_slots} slots")
-        table = oracle.pair_table(scene, angles)
-        self.scores = np.ones((num_slots, num_slots, len(angles)), np.float32)
-        self.scores[: table.shape[0], : table.shape[1]] = table
+        self.angles, self.num_slots, self.current = tuple(angles), num_slots, current
+        self.scores = self._table(scene)
+
+    def _table(self, scene: SceneSpec) -> np.ndarray:
+        table = oracle.pair_table(scene, self.angles)
+        scores = np.ones((self.num_slots, self.num_slots, len(self.angles)), np.float32)
+        scores[: table.shape[0], : table.shape[1]] = table
+        return scores
 
     def __call__(self, cloud: Cloud, removed: np.ndarray) -> np.ndarray:
-        return self.scores
+        return self._table(self.current()) if self.current is not None else self.scores
 
 
 class NetworkPsi:
