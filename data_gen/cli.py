@@ -2,7 +2,7 @@
 
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
-               [--mjx-scenes S]
+               [--mjx-scenes S] [--devices all|N]
 
 Re-running the same command resumes after the last complete shard.
 """
@@ -21,7 +21,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.samples import SceneConfig
 
     cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene)
-    mjx_options = {"impl": args.mjx_impl, "batch_size": args.mjx_batch} if args.backend == "mjx" else None
+    mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices}
+                   if args.backend == "mjx" else None)
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
                         shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
                         mjx_scenes=args.mjx_scenes)
@@ -45,6 +46,8 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--num-points", type=int, default=2048, help="points per stored cloud")
     p.add_argument("--mjx-impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
     p.add_argument("--mjx-batch", type=int, default=1024, help="worlds per MJX batch")
+    p.add_argument("--devices", default=None, type=lambda v: v if v == "all" else int(v),
+                   help="'all' or a count: shard each MJX batch's worlds over local devices (same samples)")
     p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
                    help="scenes (whole shards) whose rollouts are batched together in one MJX call")
     p.set_defaults(func=cmd_generate)

@@ -79,7 +79,7 @@ _STEPPERS: dict[tuple, Any] = {}
 """Process-wide caches keyed by (structure key, impl): every MjxRollouts reuses the compiled steps."""
 
 
-def _make_stepper(wl: WorldLeaves, n: int) -> Any:
+def _make_stepper(wl: WorldLeaves, n: int, devices: tuple = ()) -> Any:
     """The jitted, vmapped rollout of a structure: B worlds, each with its own Model leaves.
 
     Arguments: model (batched leaves [B, ...]), d0, qpos [B, nq], mocap_pos [B, T, 3], mocap_quat [B, 4],
@@ -115,7 +115,25 @@ def _make_stepper(wl: WorldLeaves, n: int) -> Any:
         return by_g[:n], by_t[:n], d.xpos, d.xquat, hit, full
 
     axes = (wl.in_axes(), None, 0, 0, 0, 0, 0, 0, None, None, None, None)
-    return jax.jit(jax.vmap(one, in_axes=axes))
+    batched = jax.vmap(one, in_axes=axes)
+    if not devices:
+        return jax.jit(batched)
+    # Several devices: each steps its own slice of the worlds (worlds never interact), shared leaves replicated.
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    w, r = PartitionSpec("worlds"), PartitionSpec()
+    model_spec = jax.tree_util.tree_unflatten(wl.treedef, [w if b else r for b in wl.batched])
+    specs = (model_spec, r, w, w, w, w, w, w, r, r, r, r)
+    mesh = Mesh(np.array(devices), ("worlds",))
+    sharded = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=specs, out_specs=w, check_vma=False))
+    placement = jax.tree.map(lambda spec: NamedSharding(mesh, spec), specs,
+                             is_leaf=lambda x: isinstance(x, PartitionSpec))
+
+    def run(*args):
+        # The shared leaves live on one device (they were built there): lay every argument out on the mesh.
+        return sharded(*jax.device_put(args, placement))
+
+    return run
 
 
 class MjxRollouts:
@@ -124,10 +142,17 @@ class MjxRollouts:
     batch_size: most worlds stepped at once; max_steps: trajectory capacity (steps)."""
 
     def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
-                 angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles) -> None:
+                 angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
+                 devices: str | int | Sequence[Any] | None = None) -> None:
+        from gp3jax.planner import local_devices
+
         _load_impl(impl)
         if batch_size <= 0 or max_steps <= 0:
             raise ValueError(f"batch_size and max_steps must be positive, got {batch_size}, {max_steps}")
+        self.devices = local_devices(devices)
+        if self.devices and batch_size % (4 * len(self.devices)):
+            raise ValueError(f"batch_size {batch_size} must be a multiple of 4 x {len(self.devices)} devices "
+                             "(full and quarter batches are split evenly over the devices)")
         self.impl, self.batch_size, self.max_steps = impl, batch_size, max_steps
         self.angles = tuple(angles)
         self.cpu_fallbacks = 0  # rollouts re-run on CPU MuJoCo because their contact budget filled up
@@ -172,9 +197,10 @@ class MjxRollouts:
         wl = self.structure(key)
         first = worlds[jobs[0].world].cpu
         n = first.rm.num_objects
-        stepper = _STEPPERS.get((key, self.impl))
+        stepper = _STEPPERS.get((key, self.impl, self.devices))
         if stepper is None:
-            stepper = _STEPPERS[(key, self.impl)] = (_make_stepper(wl, n), mjx.make_data(wl.template, impl=self.impl),
+            stepper = _STEPPERS[(key, self.impl, self.devices)] = (
+                _make_stepper(wl, n, self.devices), mjx.make_data(wl.template, impl=self.impl),
                                                      set())
         fn, d0, compiled = stepper
         out: list[dict] = []

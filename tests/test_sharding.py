@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from gp3jax import planner
@@ -43,3 +44,43 @@ def test_device_selection_errors():
         planner.local_devices(64)
     with pytest.raises(ValueError, match="'all', a count"):
         planner.local_devices("some")
+
+
+MJX_SCRIPT = textwrap.dedent("""
+    import json, os, sys
+    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
+    from data_gen import mjx_backend
+    from test_data_gen_mjx import three_boxes
+    a, b = three_boxes(0.0, 0.05, 1), three_boxes(-0.05, 0.045, 2)
+    jobs = [(a, 0, 3), (a, 1, 3), (b, 0, 3), (b, 1, 3)]
+    out = {}
+    for name, devices in (("one", None), ("four", "all")):
+        got = mjx_backend.MjxRollouts(batch_size=16, devices=devices).run_batch(jobs)
+        out[name] = [[r.labels.tolist(), bool(r.held), [round(float(x), 4) for x in r.displacement]] for r in got]
+    print(json.dumps(out))
+""")
+
+
+def test_sharded_mjx_rollouts_equal_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-c", MJX_SCRIPT], capture_output=True, text=True, env=env, timeout=1200,
+                         cwd=root)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    # Labels and held flags are the samples and must be equal. XLA compiles 4 worlds a device differently from 16
+    # on one, so displacements agree to rounding only, and the paths of pushed or carried objects (chaotic) not
+    # even that: compare the objects that stayed put.
+    for j, one, four in zip((0, 1, 0, 1), res["one"], res["four"]):
+        assert one[:2] == four[:2]
+        still = [k for k, lab in enumerate(one[0]) if lab == 1 and k != j]
+        np.testing.assert_allclose(np.array(one[2])[still], np.array(four[2])[still], atol=2e-3)
+    assert res["one"][0][0] == [1, 0, 1]
+
+
+def test_mjx_batch_must_split_over_devices():
+    from data_gen import mjx_backend
+
+    with pytest.raises(ValueError, match="multiple of 4"):
+        mjx_backend.MjxRollouts(batch_size=6, devices=[object(), object()])
