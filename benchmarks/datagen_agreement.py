@@ -23,6 +23,9 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from results_io import write_json  # noqa: E402
 
 from benchmarks.datagen_throughput import _structured_scene, device_name  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
@@ -92,10 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                 "jax": jax.__version__}
     result = {"device": run["device"], "versions": versions, "command": " ".join([sys.executable] + sys.argv),
               "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": [run]}
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=1)
-    print(f"wrote {args.out}")
+    write_json(args.out, result)
     return 0
 
 

@@ -25,6 +25,9 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from results_io import write_json  # noqa: E402
 
 from data_gen.rollout import CpuRollouts  # noqa: E402
 from gp3jax import scenes  # noqa: E402
@@ -156,10 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {"device": device, "versions": versions, "command": " ".join([sys.executable] + sys.argv),
               "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": runs,
               "mjx_over_cpu": None if best_mjx is None else best_mjx / cpu["rollouts_per_hour"]}
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=1)
-    print(f"wrote {args.out}")
+    write_json(args.out, result)
     return 0
 
 

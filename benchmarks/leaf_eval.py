@@ -29,6 +29,9 @@ import numpy as np
 
 # Runnable from a bare checkout (e.g. a GPU machine with only JAX installed), not just an installed package.
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from results_io import write_json  # noqa: E402
 
 from gp3jax.nets import NETS, NetConfig, get_config  # noqa: E402
 
@@ -121,9 +124,7 @@ def save(path: str, runs: list[dict[str, Any]], argv: list[str] | None) -> None:
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     command = "python benchmarks/leaf_eval.py " + " ".join(sys.argv[1:] if argv is None else argv)
     doc = merge_runs(path, runs, command.strip())
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(doc, f, indent=1)
+    write_json(path, doc)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -35,6 +35,8 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from results_io import write_json  # noqa: E402
+
 import reference_mcts  # noqa: E402
 from leaf_eval import device_name, flops_per_state, merge_runs  # noqa: E402
 
@@ -106,9 +108,7 @@ def save(path: str, runs: list[dict[str, Any]], peak: float) -> None:
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "batch", "num_points", "simulations"))
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(doc, f, indent=1)
+    write_json(path, doc)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -25,6 +25,8 @@ import jax.numpy as jnp
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from results_io import write_json  # noqa: E402
+
 import plan_latency  # noqa: E402
 from leaf_eval import device_name  # noqa: E402
 
@@ -70,9 +72,7 @@ def main(argv: list[str] | None = None) -> None:
         print(run, flush=True)
     doc = plan_latency.merge_runs(args.out, runs, " ".join(["python"] + sys.argv),
                                   key=("device", "gpus", "config", "per_device"))
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(doc, f, indent=1)
+    write_json(args.out, doc)
     print(f"wrote {len(runs)} runs to {args.out}; {time.strftime('%H:%M:%S')}")
 
 

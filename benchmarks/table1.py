@@ -19,6 +19,9 @@ import platform
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from results_io import write_json  # noqa: E402
 
 from gp3jax.evaluate import PAPER_TABLE1, EvalConfig, evaluate  # noqa: E402
 
@@ -67,10 +70,7 @@ def main() -> int:
                          for s, v in t.items()} for n, t in PAPER_TABLE1.items()}}
     runs = [r for r in previous_runs(args.result) if r.get("key") != key] + [run]
     doc = {"device": device, "versions": versions, "command": command, "date": date, "runs": runs}
-    os.makedirs(os.path.dirname(args.result), exist_ok=True)
-    with open(args.result, "w") as f:
-        json.dump(doc, f, indent=1)
-    print(f"wrote {args.result}")
+    write_json(args.result, doc)
     return 0
 
 
