@@ -8,15 +8,8 @@ import numpy as np
 import pytest
 
 from gp3jax.nets import PAPER, SMALL, NetConfig, SAConfig, get_config, prehensile, priority
+from tiny_nets import TINY
 
-TINY = NetConfig(
-    name="tiny",
-    sa1=SAConfig(npoint=16, radius=0.2, nsample=8, mlp=(8, 8, 16)),
-    sa2=SAConfig(npoint=4, radius=0.4, nsample=8, mlp=(16, 16, 32)),
-    global_mlp=(32, 64),
-    prehensile_fc=(32, 16, 1),
-    priority_fc=(32, 16, 8, 1),
-)
 M = 64
 
 

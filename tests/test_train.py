@@ -11,16 +11,9 @@ import optax
 import pytest
 
 from gp3jax import train
-from gp3jax.nets import SMALL, NetConfig, SAConfig, prehensile, priority
+from gp3jax.nets import SMALL, prehensile, priority
+from tiny_nets import TINY
 
-TINY = NetConfig(
-    name="tiny",
-    sa1=SAConfig(npoint=16, radius=0.2, nsample=8, mlp=(8, 8, 16)),
-    sa2=SAConfig(npoint=4, radius=0.4, nsample=8, mlp=(16, 16, 32)),
-    global_mlp=(32, 64),
-    prehensile_fc=(32, 16, 1),
-    priority_fc=(32, 16, 8, 1),
-)
 
 
 def front_back_clouds(rng, n, m=128, nc=32):
