@@ -68,9 +68,12 @@ def _planner(oracle: bool, sims: int):
     from gp3jax import mcts, planner
 
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims))
-    if not oracle:
-        raise ValueError("no trained ψ/φ weights ship with this version yet: use --oracle")
-    return planner.Planner.with_oracle(cfg)
+    if oracle:
+        return planner.Planner.with_oracle(cfg)
+    try:
+        return planner.Planner.pretrained(cfg)
+    except FileNotFoundError as e:
+        raise ValueError(f"{e}; or pass --oracle") from e
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -79,11 +82,19 @@ def cmd_plan(args: argparse.Namespace) -> int:
     scene = scenes.real_setting(args.scenario, args.seed) if args.setting == "real" else scenes.sample(
         args.scenario, args.seed)
     p = _planner(args.oracle, args.simulations)
+    cloud, truth = None, scene
+    if not p.needs_scene:  # networks plan from what the cameras see
+        from gp3jax import pointcloud, sensing
+
+        obs = sensing.observe(scene, sensing.Viewpoints(p.angles))
+        cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=1024, seed=args.seed,
+                                                  num_slots=p.config.num_slots)
+        truth = None
     t0 = time.perf_counter()
-    plan = p.plan(None, scene.target, scene=scene, seed=args.seed)
+    plan = p.plan(cloud, scene.target, scene=truth, seed=args.seed)
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    plan = p.plan(None, scene.target, scene=scene, seed=args.seed)
+    plan = p.plan(cloud, scene.target, scene=truth, seed=args.seed)
     again = time.perf_counter() - t0
     out = {"scenario": args.scenario, "seed": args.seed, "target": scene.target,
            "planner": "oracle" if args.oracle else "gp3", **plan.to_dict(p.angles),

@@ -131,10 +131,9 @@ def _angles(cfg: EvalConfig) -> tuple[float, ...]:
 
 
 def _load_nets(weights: str):
-    from gp3jax.nets.io import load_params
+    from gp3jax.planner import load_weights
 
-    return (load_params(os.path.join(weights, "prehensile.npz"), "prehensile"),
-            load_params(os.path.join(weights, "priority.npz"), "priority"))
+    return load_weights(weights)
 
 
 def make_planner(cfg: EvalConfig, name: str, scene, current=None):

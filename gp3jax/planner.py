@@ -11,6 +11,7 @@ Objects are identified by their slot (the index in `SceneSpec.objects`, which is
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -206,6 +207,24 @@ def _compiled_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig) -> tuple
 Network = tuple[Any, NetConfig]
 """Trained network weights: (params pytree, NetConfig), as `nets.io.load_params` returns them."""
 
+WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
+
+
+def load_weights(folder: str | None = None) -> tuple[Network, Network]:
+    """ψ and φ from `folder`/prehensile.npz and `folder`/priority.npz (default WEIGHTS_DIR).
+
+    Raises FileNotFoundError naming what is missing, ValueError (from `nets.io`) for a file that is corrupt or of
+    another config or format version."""
+    from gp3jax.nets.io import load_params
+
+    folder = folder or WEIGHTS_DIR
+    paths = [os.path.join(folder, f"{net}.npz") for net in ("prehensile", "priority")]
+    missing = [p for p in paths if not os.path.exists(p)]
+    if missing:
+        raise FileNotFoundError(f"no trained weights at {', '.join(missing)}: train them with `gp3 train` "
+                                "(or plan with the geometric oracle, Planner.with_oracle())")
+    return load_params(paths[0], "prehensile"), load_params(paths[1], "priority")
+
 
 class Planner:
     """GP3 planning on ψ and φ networks, or on the geometric oracle (`Planner.with_oracle()`).
@@ -234,6 +253,14 @@ class Planner:
         self.angles = tuple(float(a) for a in angles)
         self.needs_scene = needs_scene
         self._search = _compiled_search(evaluator, config.search)
+
+    @classmethod
+    def pretrained(cls, config: PlannerConfig = PlannerConfig(), weights: str | None = None,
+                   viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS, shelf: ShelfSpec = ShelfSpec()
+                   ) -> "Planner":
+        """GP3 on the ψ/φ weights in `weights` (default: the package's `gp3jax/weights/`)."""
+        psi, phi = load_weights(weights)
+        return cls(psi, phi, config, viewpoints, shelf)
 
     @classmethod
     def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES

@@ -2,6 +2,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 
 from gp3jax import cli
 
@@ -45,6 +46,25 @@ def test_plan_json(capsys):
     assert out["target_angle"] in (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
 
 
-def test_plan_without_weights_is_a_clear_error(capsys):
+def test_plan_without_weights_is_a_clear_error(capsys, monkeypatch, tmp_path):
+    from gp3jax import planner
+
+    monkeypatch.setattr(planner, "WEIGHTS_DIR", str(tmp_path))
     assert cli.main(["plan", "--scenario", "1"]) == 2
-    assert "--oracle" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no trained weights" in err and "prehensile.npz" in err and "--oracle" in err
+
+
+def test_pretrained_planner_loads_weights_from_a_folder(tmp_path):
+    import jax
+
+    from gp3jax import planner
+    from gp3jax.nets import get_config, io, prehensile, priority
+
+    cfg = get_config("small")
+    io.save_params(str(tmp_path / "prehensile.npz"), prehensile.init(jax.random.key(0), cfg), cfg, "prehensile")
+    with pytest.raises(FileNotFoundError, match="priority.npz"):
+        planner.Planner.pretrained(weights=str(tmp_path))
+    io.save_params(str(tmp_path / "priority.npz"), priority.init(jax.random.key(1), cfg), cfg, "priority")
+    p = planner.Planner.pretrained(weights=str(tmp_path))
+    assert not p.needs_scene and set(p.params) == {"psi", "phi"}
