@@ -118,9 +118,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  merged cloud: {summary['cloud_points']} points, {summary['points_per_object']} per object, "
           f"{summary['background_points']} background")
     print("  wrote: " + ", ".join(summary["files"]))
+    from gp3jax.execute import PhysicalExecutor
+
     scene = scenes.sample(2, 0)
-    print("  planned episode (GP3 search on the geometric oracle, kinematic execution):")
-    result = planner.run_episode(scene, _planner(True, 32), log=lambda m: print("    " + m))
+    print("  planned episode (GP3 search on the geometric oracle, pick-and-place simulated in MuJoCo):")
+    result = planner.run_episode(scene, _planner(True, 32), executor=PhysicalExecutor(scene),
+                                 log=lambda m: print("    " + m))
     print(f"  {'success' if result.success else 'failure'} ({result.reason}): {result.pick_and_places} "
           f"pick-and-places, {result.collisions} collisions, plan times (s) "
           f"{[round(t, 3) for t in result.plan_seconds]}")
