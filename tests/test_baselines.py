@@ -118,3 +118,16 @@ def test_baselines_run_in_run_episode():
     for psi in (None, OraclePsi(scene)):
         result = planner.run_episode(scene, BaselinePlanner("rots", scene.shelf, psi=psi), max_moves=6)
         assert result.pick_and_places >= 1 and result.reason
+
+
+def test_psi_view_without_a_free_viewpoint_takes_the_fewest_predicted_touches():
+    from gp3jax.baselines import psi_view
+
+    scores = np.ones((3, 3, 4), np.float32)  # [j, i, k]
+    scores[0, 1, :] = 0.0  # object 1 blocks object 0 from every viewpoint
+    scores[0, 2, [0, 1, 3]] = 0.0  # object 2 blocks it too, except from viewpoint 2
+    present = np.ones(3, bool)
+    assert psi_view(scores, present, 0) == 2
+    scores[0, 1, 3] = 1.0  # now viewpoint 3 has one blocker as well: the larger worst-case score decides
+    scores[0, 2, 3] = 0.4
+    assert psi_view(scores, present, 0) == 3

@@ -75,12 +75,14 @@ class NetworkPsi:
 
 def psi_view(scores: np.ndarray, present: np.ndarray, j: int, threshold: float = 0.5) -> int:
     """ψ's approach viewpoint for object j (eq. (2), physical reading): a viewpoint where every present object
-    and j itself pass, the one of largest worst-case score; else the largest worst-case score."""
+    and j itself pass, the one of largest worst-case score; where none is free, the viewpoint ψ expects to touch
+    the fewest objects from (then the largest worst-case score)."""
     relevant = np.asarray(present, bool).copy()
     relevant[j] = True
     margin = np.where(relevant[:, None], scores[j], np.inf).min(0)  # [K]
-    free = margin > threshold
-    return int(np.argmax(np.where(free, margin + 2.0, margin)))
+    fails = (relevant[:, None] & (scores[j] <= threshold)).sum(0)  # [K]
+    free = fails == 0
+    return int(np.argmax(np.where(free, margin + 2.0, margin - fails)))
 
 
 @dataclass(frozen=True)
