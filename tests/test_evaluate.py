@@ -85,4 +85,4 @@ def test_cli_errors(tmp_path, capsys):
     args = parser.parse_args(["evaluate", "--planners", "nope", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="unknown planner"):
         args.func(args)
-    assert cli  # the lead wires add_evaluate_parser into cli.build_parser
+    assert "evaluate" in cli.build_parser().format_help()
