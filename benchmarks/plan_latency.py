@@ -18,11 +18,9 @@ is measured in the same run, to say what fraction of it the search's network wor
 from __future__ import annotations
 
 import argparse
-import datetime
 import functools
 import json
 import os
-import platform
 import statistics
 import sys
 import time

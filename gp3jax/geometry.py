@@ -10,6 +10,7 @@ vertex, which leaves the separating-axis test unchanged (a zero-length edge cont
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 

@@ -30,7 +30,7 @@ from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import EmptyArena
 from robosuite.models.objects import BoxObject, CylinderObject, MujocoObject
 from robosuite.models.tasks import ManipulationTask
-from robosuite.utils.mjcf_utils import array_to_string, find_elements, new_geom
+from robosuite.utils.mjcf_utils import find_elements, new_geom
 from robosuite.utils.observables import Observable, sensor
 
 from gp3jax import scenes
