@@ -2,7 +2,7 @@
 
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
-               [--mjx-scenes S] [--devices all|N]
+               [--mjx-scenes S] [--structure-bin N] [--devices all|N]
 
 Re-running the same command resumes after the last complete shard.
 """
@@ -21,7 +21,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.samples import SceneConfig
 
     cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene)
-    mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices}
+    mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices,
+                    "structure_bin": args.structure_bin}
                    if args.backend == "mjx" else None)
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
                         shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
@@ -40,7 +41,8 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--backend", choices=BACKENDS, default="cpu", help="cpu: MuJoCo; mjx: batched MJX (GPU)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--shard-size", type=int, default=DEFAULT_SHARD_SIZE, help="scenes per shard")
-    p.add_argument("--workers", type=int, default=1, help="processes over scenes (cpu backend)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes over scenes (cpu: whole scenes; mjx: scene sampling and clouds)")
     p.add_argument("--pairs-per-scene", type=int, default=0,
                    help="(j, k) rollouts per scene, a random subset; 0 = all pairs")
     p.add_argument("--num-points", type=int, default=2048, help="points per stored cloud")
@@ -48,6 +50,8 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--mjx-batch", type=int, default=1024, help="worlds per MJX batch")
     p.add_argument("--devices", default=None, type=lambda v: v if v == "all" else int(v),
                    help="'all' or a count: shard each MJX batch's worlds over local devices (same samples)")
+    p.add_argument("--structure-bin", type=int, default=4,
+                   help="pad box and round counts to multiples of this, so that few MJX structures compile")
     p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
                    help="scenes (whole shards) whose rollouts are batched together in one MJX call")
     p.set_defaults(func=cmd_generate)

@@ -49,6 +49,12 @@ def _scene_record_star(args: tuple) -> dict[str, Any]:
     return scene_record(*args)
 
 
+def _scene_inputs_star(args: tuple) -> dict[str, Any]:
+    from data_gen import mjx_backend
+
+    return mjx_backend.scene_inputs(*args)
+
+
 def assemble_shard(kind: str, shard_index: int, records: list[dict[str, Any]]) -> dict[str, np.ndarray]:
     """Concatenate scene records into shard arrays, offsetting cloud indices."""
     clouds, parts, meta = [], [], {"cloud_scenario": [], "cloud_scene_seed": [], "cloud_scene_index": [],
@@ -152,8 +158,8 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     samples_done = sum(s["samples"] for s in manifest["shards"])
     bar = tqdm(total=num_scenes, initial=scenes_done, unit="world", disable=not progress,
                desc=f"generate {kind}")
-    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 and backend == "cpu" else None
-    mjx_sim = None
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+    mjx_sim, mjx_inputs = None, None
     t0, made_samples, written = time.perf_counter(), 0, 0
     try:
         for batch in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards):
@@ -161,10 +167,19 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
                 from data_gen import mjx_backend
 
                 mjx_sim = mjx_sim or mjx_backend.MjxRollouts(**(mjx_options or {}))
+                if mjx_inputs is None:
+                    # Clouds and scene sampling, the host's share, run ahead in the workers (in order) while
+                    # the device steps the batch before.
+                    every = [(seed, i, cfg) for s in (todo if max_shards is None else todo[:max_shards])
+                             for i in _shard_indices(s, shard_size, num_scenes)]
+                    mjx_inputs = (pool.imap(_scene_inputs_star, every, chunksize=2) if pool
+                                  else map(_scene_inputs_star, every))
                 # One MJX call for the scenes of several shards: bigger batches; shards are still written whole
                 # and in order, and each one's content depends on its scenes alone.
                 all_indices = [i for s in batch for i in _shard_indices(s, shard_size, num_scenes)]
-                by_index = {r["index"]: r for r in mjx_backend.scene_records(mjx_sim, seed, all_indices, cfg)}
+                inputs = [next(mjx_inputs) for _ in all_indices]
+                by_index = {r["index"]: r for r in mjx_backend.scene_records(mjx_sim, seed, all_indices, cfg,
+                                                                              inputs=inputs)}
                 bar.update(len(all_indices))
             for s in batch:
                 indices = _shard_indices(s, shard_size, num_scenes)

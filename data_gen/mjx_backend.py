@@ -3,7 +3,8 @@ stepped at once.
 
 Scenes are grouped by structure (`mjx_structure`): one compiled MJX step per structure, with per-world Model
 leaves for sizes and poses, so one batch holds rollouts of many scenes. Each world is simulated in canonical
-object order (boxes first) and its results mapped back to the scene's slots. The motion is
+object order (boxes first), padded with parked stand-ins to a few structures (`mjx_structure.padded_scene`), and
+its results mapped back to the scene's slots. The motion is
 `grasp_world.plan_approach`, the labels `rollout.labels_from_outcome`, the settled start state CPU MuJoCo's on the
 same rollout world: both backends label the same way.
 
@@ -25,8 +26,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from data_gen import samples
-from data_gen.mjx_structure import (UNSUPPORTED, WorldLeaves, build_mjx_rollout_model, canonical_scene,
-                                    check_mjx_geoms, structure_key)
+from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, WorldLeaves, build_mjx_rollout_model,
+                                    canonical_scene, check_mjx_geoms, padded_scene, structure_key)
 from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, solo_park, tilt_of
 from data_gen.samples import SceneConfig
 from gp3jax import sensing
@@ -55,12 +56,12 @@ def _load_impl(impl: str) -> None:
 
 @dataclass
 class PreparedWorld:
-    """One scene made ready for MJX: canonical slot c is the scene's object perm[c]; `cpu` holds the canonical
-    scene's rollout world settled on CPU MuJoCo (start state, ids, plans); leaves are its per-world Model
-    leaves (`mjx_structure.WorldLeaves.check`)."""
+    """One scene made ready for MJX: the scene's object j is object slots[j] of the rollout world (canonical
+    order, padded); `cpu` holds that world settled on CPU MuJoCo (start state, ids, plans); leaves are its
+    per-world Model leaves (`mjx_structure.WorldLeaves.check`)."""
 
     scene: SceneSpec
-    perm: np.ndarray
+    slots: np.ndarray
     cpu: CpuRollouts
     key: tuple
     leaves: list[np.ndarray]
@@ -69,7 +70,7 @@ class PreparedWorld:
 @dataclass(frozen=True)
 class _Job:
     world: int  # index into the call's prepared worlds
-    j: int      # canonical target slot
+    j: int      # target slot in the rollout world
     k: int
     solo: bool
 
@@ -139,21 +140,23 @@ def _make_stepper(wl: WorldLeaves, n: int, devices: tuple = ()) -> Any:
 class MjxRollouts:
     """Batched approach rollouts with MJX over many scenes (module docstring).
 
-    batch_size: most worlds stepped at once; max_steps: trajectory capacity (steps)."""
+    batch_size: most worlds stepped at once; max_steps: trajectory capacity (steps); structure_bin: box and round
+    counts are padded to multiples of it (1: every count mix is a structure of its own)."""
 
     def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
                  angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
-                 devices: str | int | Sequence[Any] | None = None) -> None:
+                 devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN) -> None:
         from gp3jax.planner import local_devices
 
         _load_impl(impl)
-        if batch_size <= 0 or max_steps <= 0:
-            raise ValueError(f"batch_size and max_steps must be positive, got {batch_size}, {max_steps}")
+        if batch_size <= 0 or max_steps <= 0 or structure_bin <= 0:
+            raise ValueError(f"batch_size, max_steps and structure_bin must be positive, got {batch_size}, "
+                             f"{max_steps}, {structure_bin}")
         self.devices = local_devices(devices)
         if self.devices and batch_size % (4 * len(self.devices)):
             raise ValueError(f"batch_size {batch_size} must be a multiple of 4 x {len(self.devices)} devices "
                              "(full and quarter batches are split evenly over the devices)")
-        self.impl, self.batch_size, self.max_steps = impl, batch_size, max_steps
+        self.impl, self.batch_size, self.max_steps, self.structure_bin = impl, batch_size, max_steps, structure_bin
         self.angles = tuple(angles)
         self.cpu_fallbacks = 0  # rollouts re-run on CPU MuJoCo because their contact budget filled up
         self.compile_seconds = 0.0  # time spent in calls that compiled a new (structure, width)
@@ -171,14 +174,15 @@ class MjxRollouts:
         """Canonical rollout world of a scene, settled, with its per-world leaves. ValueError when MJX cannot
         take the scene's geoms."""
         canon, perm = canonical_scene(scene)
-        rm = build_mjx_rollout_model(canon)
-        cpu = CpuRollouts(canon, self.angles, rm=rm)  # settles the objects exactly as the CPU backend does
-        key = structure_key(scene)
+        world, canon_slots = padded_scene(canon, self.structure_bin)
+        rm = build_mjx_rollout_model(world)
+        cpu = CpuRollouts(world, self.angles, rm=rm)  # settles the objects exactly as the CPU backend does
+        key = structure_key(world)
         try:
             leaves = self.structure(key, rm.model).check(rm.model, f"scene seed {scene.seed}", self.impl)
         except NotImplementedError as e:
             raise ValueError(f"MJX cannot take the rollout world of scene seed {scene.seed}: {e}") from e
-        return PreparedWorld(scene=scene, perm=perm, cpu=cpu, key=key, leaves=leaves)
+        return PreparedWorld(scene=scene, slots=canon_slots[np.argsort(perm)], cpu=cpu, key=key, leaves=leaves)
 
     def _width(self, count: int) -> int:
         """Batch width for `count` rollouts: batch_size, or a quarter of it for small remainders. Two widths
@@ -289,19 +293,19 @@ class MjxRollouts:
                 raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
             if not 0 <= k < len(self.angles):
                 raise ValueError(f"viewpoint {k} is not one of the {len(self.angles)} viewpoints")
-            main.append(_Job(world=index[id(scene)], j=int(np.flatnonzero(w.perm == j)[0]), k=int(k), solo=False))
+            main.append(_Job(world=index[id(scene)], j=int(w.slots[j]), k=int(k), solo=False))
         first = self._simulate_grouped(worlds, main)
         collided = [i for i, (jb, o) in enumerate(zip(main, first))
                     if (o["touched_gripper"] & (np.arange(len(o["touched_gripper"])) != jb.j)).any()]
         solo_jobs = [_Job(world=main[i].world, j=main[i].j, k=main[i].k, solo=True) for i in collided]
         solo = dict(zip(collided, self._simulate_grouped(worlds, solo_jobs))) if solo_jobs else {}
         results = []
-        for i, (jb, o) in enumerate(zip(main, first)):
+        for i, ((_, j, _), jb, o) in enumerate(zip(jobs, main, first)):
             w = worlds[jb.world]
-            back = {name: _to_scene_slots(np.asarray(o[name]), w.perm)
+            back = {name: np.asarray(o[name])[w.slots]
                     for name in ("touched_gripper", "touched_target", "displacement", "tilt")}
             s = solo.get(i, o)
-            j = int(w.perm[jb.j])
+            j = int(j)
             labels = labels_from_outcome(j, back["touched_gripper"], back["touched_target"], back["displacement"],
                                          back["tilt"], bool(s["held"]), bool(s["hit_shelf"]))
             results.append(RolloutResult(target=j, viewpoint=jb.k,
@@ -321,31 +325,37 @@ class MjxRollouts:
         return self.run_batch([(scene, j, k) for j, k in pairs])
 
 
-def _to_scene_slots(values: np.ndarray, perm: np.ndarray) -> np.ndarray:
-    """Per-object values [N] in canonical slots -> the scene's slots."""
-    out = np.empty_like(values)
-    out[perm] = values
-    return out
-
-
-def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: SceneConfig) -> list[dict[str, Any]]:
-    """ψ scene records (as `generate.scene_record` makes them) of many scenes, their rollouts run by MJX in one
-    `run_batch` call (pairs chosen exactly as the CPU backend chooses them)."""
+def scene_inputs(seed: int, index: int, cfg: SceneConfig) -> dict[str, Any]:
+    """The host-side part of a ψ scene record that needs no rollouts: the scene, its (j, k) pairs (chosen exactly
+    as the CPU backend chooses them) and its cloud. Top-level so that worker processes can make them while the
+    GPU steps the previous batch."""
     from data_gen.generate import scene_seed
 
-    angles = sim.angles
-    todo = []
-    for index in indices:
-        scene = samples.scene_for_index(seed, index, cfg)
-        s = scene_seed(seed, index)
-        pairs = samples.choose_pairs(scene, len(angles), cfg.pairs_per_scene, np.random.default_rng([int(s), 11]))
-        todo.append((index, scene, s, pairs))
-    results = sim.run_batch([(scene, j, k) for _, scene, _, pairs in todo for j, k in pairs])
+    scene = samples.scene_for_index(seed, index, cfg)
+    s = scene_seed(seed, index)
+    pairs = samples.choose_pairs(scene, len(sensing.PAPER_VIEWPOINTS.angles), cfg.pairs_per_scene,
+                                 np.random.default_rng([int(s), 11]))
+    cloud = samples.observe_cloud(scene, np.ones(scene.num_objects, bool), cfg, s)
+    return {"index": index, "scene": scene, "pairs": pairs, "cloud": cloud}
+
+
+def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: SceneConfig,
+                  inputs: Sequence[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """ψ scene records (as `generate.scene_record` makes them) of many scenes, their rollouts run by MJX in one
+    `run_batch` call. `inputs`: the scenes' `scene_inputs`, when made elsewhere (e.g. by a process pool)."""
+    if inputs is None:
+        inputs = [scene_inputs(seed, index, cfg) for index in indices]
+    if [x["index"] for x in inputs] != list(indices):
+        raise ValueError("scene inputs do not match the scene indices of the batch")
+    if tuple(sim.angles) != tuple(sensing.PAPER_VIEWPOINTS.angles):
+        raise ValueError("generated ψ data uses the paper's viewpoints: make the MjxRollouts with the default angles")
+    results = sim.run_batch([(x["scene"], j, k) for x in inputs for j, k in x["pairs"]])
     records, at = [], 0
-    for index, scene, s, pairs in todo:
-        cloud, arrays = samples.prehensile_scene(scene, cfg, s, rollouts=results[at:at + len(pairs)])
-        at += len(pairs)
+    for x in inputs:
+        scene, n = x["scene"], len(x["pairs"])
+        arrays = samples.prehensile_records(scene, results[at:at + n], cfg.num_slots)
+        at += n
         arrays["cloud"] = np.zeros(len(arrays["target"]), np.int32)
-        records.append({"index": index, "scenario": scene.scenario, "scene_seed": scene.seed,
-                        "num_objects": scene.num_objects, "clouds": [cloud], "arrays": arrays})
+        records.append({"index": x["index"], "scenario": scene.scenario, "scene_seed": scene.seed,
+                        "num_objects": scene.num_objects, "clouds": [x["cloud"]], "arrays": arrays})
     return records

@@ -30,7 +30,7 @@ import numpy as np
 
 from gp3jax.grasp_world import RolloutModel, build_rollout_spec, compile_rollout_model
 from gp3jax import world as world_mod
-from gp3jax.types import SceneSpec
+from gp3jax.types import ObjectSpec, SceneSpec
 
 UNSUPPORTED = {mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder", mujoco.mjtGeom.mjGEOM_ELLIPSOID: "ellipsoid"}
 """Geom types MJX's JAX backend cannot collide with boxes and meshes (`mjx.ray` does not see cylinders
@@ -78,6 +78,37 @@ def structure_key(scene: SceneSpec) -> tuple:
     rounds = tuple(bool(scene.objects[i].round) for i in canonical_order(scene))
     return ("mesh" if any(rounds) else "box", rounds.count(False), rounds.count(True),
             scene.sides if any(rounds) else 0)
+
+
+STRUCTURE_BIN = 4
+"""Box and round counts are padded up to multiples of this with parked stand-ins (`padded_scene`): generated
+scenes of 6-12 objects then fall into a handful of structures instead of some fifty, each one compilation."""
+
+
+def parked_stand_in(round_: bool, k: int) -> ObjectSpec:
+    """Stand-in object k of a padded world: far from the shelf, from the solo-rollout parking (`rollout.solo_park`,
+    x >= 3) and from the other stand-ins; with no floor under it, it falls freely and touches nothing."""
+    if round_:
+        return ObjectSpec("cylinder", -3.0 - 0.5 * k, -3.0, 0.0, (0.03, 0.03), 0.12, round=True)
+    return ObjectSpec("square", -3.0 - 0.5 * k, -3.5, 0.0, (0.04, 0.04), 0.12)
+
+
+def padded_scene(canon: SceneSpec, bin_size: int = STRUCTURE_BIN) -> tuple[SceneSpec, np.ndarray]:
+    """A canonical scene padded with parked stand-ins so that its box and round counts are multiples of
+    `bin_size` (1: no padding), and slots [N] int32: where each canonical object sits in the padded scene
+    (boxes, stand-in boxes, rounds, stand-in rounds: still canonical order)."""
+    if bin_size < 1:
+        raise ValueError(f"bin_size must be at least 1, got {bin_size}")
+    rounds = [bool(o.round) for o in canon.objects]
+    if rounds != sorted(rounds):
+        raise ValueError("padded_scene takes a scene in canonical order (boxes first): see canonical_scene")
+    nb, nr = rounds.count(False), rounds.count(True)
+    pad_b, pad_r = -nb % bin_size, (-nr % bin_size if nr else 0)
+    boxes, rnd = canon.objects[:nb], canon.objects[nb:]
+    objects = (tuple(boxes) + tuple(parked_stand_in(False, k) for k in range(pad_b)) + tuple(rnd)
+               + tuple(parked_stand_in(True, pad_b + k) for k in range(pad_r)))
+    slots = np.r_[np.arange(nb), nb + pad_b + np.arange(nr)].astype(np.int32)
+    return dataclasses.replace(canon, objects=objects, target=int(slots[canon.target])), slots
 
 
 def contact_budget(num_objects: int) -> int:

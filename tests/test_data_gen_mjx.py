@@ -79,6 +79,26 @@ def test_canonical_order_makes_structures_repeat():
     assert mjx_structure.structure_key(one_more_round) != mjx_structure.structure_key(a)
 
 
+def test_padding_adds_parked_stand_ins_in_canonical_order():
+    kinds = ["cylinder", "square", "rect", "cylinder", "square", "rect", "square"]
+    scene = scenes.sample(2, 4, kinds=kinds, max_plan=0)
+    canon, perm = mjx_structure.canonical_scene(scene)
+    padded, slots = mjx_structure.padded_scene(canon, 4)
+    assert [o.round for o in padded.objects] == [False] * 8 + [True] * 4  # 5 boxes -> 8, 2 rounds -> 4
+    assert [padded.objects[c] for c in slots] == list(canon.objects)
+    assert padded.objects[padded.target] == scene.objects[scene.target]
+    stand_ins = [o for c, o in enumerate(padded.objects) if c not in slots]
+    assert len(stand_ins) == 5 and all(o.x <= -3 for o in stand_ins)  # nowhere near the shelf or each other
+    assert len({(o.x, o.y) for o in stand_ins}) == 5
+    assert mjx_structure.structure_key(padded) == ("mesh", 8, 4, scene.sides)
+    same, _ = mjx_structure.padded_scene(mjx_structure.canonical_scene(
+        scenes.sample(2, 5, kinds=["square"] * 4 + ["rect"] * 2 + ["cylinder"], max_plan=0))[0], 4)
+    assert mjx_structure.structure_key(same) == mjx_structure.structure_key(padded)  # 6 + 1 objects: same bins
+    assert mjx_structure.padded_scene(canon, 1)[0] == canon
+    with pytest.raises(ValueError, match="canonical"):
+        mjx_structure.padded_scene(scene, 4)
+
+
 def _cpu_run_batch(self, jobs):
     """Stands in for MJX in the generate test: the CPU backend's results, so shards must match exactly."""
     return [CpuRollouts(scene, self.angles).run(j, k) for scene, j, k in jobs]
@@ -88,14 +108,14 @@ def test_generate_mjx_packs_shards_like_cpu(tmp_path, monkeypatch):
     monkeypatch.setattr(mjx_backend.MjxRollouts, "run_batch", _cpu_run_batch)
     calls = []
     real = mjx_backend.scene_records
-    monkeypatch.setattr(mjx_backend, "scene_records", lambda sim, seed, idx, cfg: calls.append(list(idx))
-                        or real(sim, seed, idx, cfg))
+    monkeypatch.setattr(mjx_backend, "scene_records", lambda sim, seed, idx, cfg, **kw: calls.append(list(idx))
+                        or real(sim, seed, idx, cfg, **kw))
     cpu, mjx = str(tmp_path / "cpu"), str(tmp_path / "mjx")
     generate.generate("prehensile", 3, cpu, seed=5, shard_size=1, cfg=TINY, progress=False)
     generate.generate("prehensile", 3, mjx, backend="mjx", seed=5, shard_size=1, cfg=TINY, progress=False,
                       mjx_scenes=2, max_shards=1)
     m = generate.generate("prehensile", 3, mjx, backend="mjx", seed=5, shard_size=1, cfg=TINY, progress=False,
-                          mjx_scenes=2)
+                          mjx_scenes=2, workers=2)  # clouds made in worker processes
     assert calls == [[0], [1, 2]] and m["counts"]["complete"]  # resumed after shard 0, shards 1-2 in one call
     for s in range(3):
         x = shards.load_shard(os.path.join(cpu, shards.shard_name(s)))
