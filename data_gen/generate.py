@@ -9,10 +9,11 @@ uninterrupted one, sample for sample.
 
 from __future__ import annotations
 
+import collections
 import multiprocessing
 import os
 import time
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -100,6 +101,21 @@ def _shard_batches(todo: list[int], shard_size: int, num_scenes: int, backend: s
         yield todo[start:start + per_call]
 
 
+def _ahead(pool: Any, fn: Callable, arg_batches: Iterable[list], depth: int = 2) -> Iterator[list]:
+    """fn over each batch of arguments, batch by batch in order; with a pool, the next `depth` batches are
+    computed in the background (bounded, so the workers never run far ahead of the consumer)."""
+    if pool is None:
+        yield from ([fn(a) for a in args] for args in arg_batches)
+        return
+    queue: collections.deque = collections.deque()
+    for args in arg_batches:
+        queue.append(pool.map_async(fn, args, chunksize=1))
+        if len(queue) > depth:
+            yield queue.popleft().get()
+    while queue:
+        yield queue.popleft().get()
+
+
 def _run_config(kind: str, num_scenes: int, seed: int, shard_size: int, backend: str,
                 cfg: SceneConfig) -> dict[str, Any]:
     return {"version": GENERATOR_VERSION, "kind": kind, "scenes": num_scenes, "seed": seed,
@@ -168,18 +184,22 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
 
                 mjx_sim = mjx_sim or mjx_backend.MjxRollouts(**(mjx_options or {}))
                 if mjx_inputs is None:
-                    # Clouds and scene sampling, the host's share, run ahead in the workers (in order) while
+                    # Scene sampling and clouds, the host's share, run a batch or two ahead in the workers while
                     # the device steps the batch before.
-                    every = [(seed, i, cfg) for s in (todo if max_shards is None else todo[:max_shards])
-                             for i in _shard_indices(s, shard_size, num_scenes)]
-                    mjx_inputs = (pool.imap(_scene_inputs_star, every, chunksize=2) if pool
-                                  else map(_scene_inputs_star, every))
+                    mjx_inputs = _ahead(pool, _scene_inputs_star, (
+                        [(seed, i, cfg) for s in b for i in _shard_indices(s, shard_size, num_scenes)]
+                        for b in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards)))
                 # One MJX call for the scenes of several shards: bigger batches; shards are still written whole
                 # and in order, and each one's content depends on its scenes alone.
                 all_indices = [i for s in batch for i in _shard_indices(s, shard_size, num_scenes)]
-                inputs = [next(mjx_inputs) for _ in all_indices]
+                inputs = next(mjx_inputs)
+                t_call = time.perf_counter()
                 by_index = {r["index"]: r for r in mjx_backend.scene_records(mjx_sim, seed, all_indices, cfg,
                                                                               inputs=inputs)}
+                rollouts = sum(len(r["arrays"]["target"]) for r in by_index.values())
+                tqdm.write(f"mjx call: {len(all_indices)} scenes, {rollouts} rollouts in "
+                           f"{time.perf_counter() - t_call:.1f} s; compiling so far {mjx_sim.compile_seconds:.1f} s, "
+                           f"cpu fallbacks {mjx_sim.cpu_fallbacks}")
                 bar.update(len(all_indices))
             for s in batch:
                 indices = _shard_indices(s, shard_size, num_scenes)

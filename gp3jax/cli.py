@@ -164,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_generate_parser(sub)
     _add_train_parser(sub)
+    _add_eval_nets_parser(sub)
     add_evaluate_parser(sub)
     return parser
 
@@ -173,16 +174,60 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     cfg = training.RunConfig(net=args.net, config=args.config, steps=args.steps, batch_size=args.batch_size,
                              eval_every=args.eval_every, eval_batches=args.eval_batches, holdout=args.holdout,
-                             context=args.context, seed=args.seed, learning_rate=args.lr)
+                             context=args.context, seed=args.seed, learning_rate=args.lr,
+                             time_limit=args.time_limit)
     best = training.run(args.data, args.out, cfg)
     print(json.dumps({"out": args.out, "best": best}, indent=1, default=float))
     return 0
 
 
+def cmd_eval_nets(args: argparse.Namespace) -> int:
+    import os
+
+    from gp3jax import eval_nets
+    from gp3jax.nets import io as nets_io
+    from gp3jax.planner import WEIGHTS_DIR
+
+    path = args.weights or os.path.join(WEIGHTS_DIR, "prehensile.npz")
+    cfg = eval_nets.EvalConfig(scenes=args.scenes, scenarios=tuple(args.scenarios),
+                               pairs_per_scene=args.pairs_per_scene, num_points=args.num_points,
+                               context=args.context, seed=args.seed)
+    params, net_cfg = nets_io.load_params(path, "prehensile")
+    result = {"weights": os.path.relpath(path), **eval_nets.evaluate(params, net_cfg, cfg)}
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+            f.write("\n")
+    rows = [("all", result["overall"])] + [(f"scenario {k}", v) for k, v in result["per_scenario"].items()]
+    for name, r in rows:
+        if r.get("n", 1) == 0:
+            continue
+        sim, orc = r["vs_sim"], r["vs_oracle"]
+        print(f"{name:>11}: {sim['n']:6d} states  vs simulator acc {sim['accuracy']:.3f} prec {sim['precision']:.3f} "
+              f"rec {sim['recall']:.3f} false-prehensile {sim['false_prehensile']:.3f} ece {sim['ece']:.3f}"
+              f"  | vs oracle acc {orc['accuracy']:.3f}")
+    return 0
+
+
+def _add_eval_nets_parser(sub) -> None:
+    p = sub.add_parser("eval-nets", help="score ψ against simulator labels and the oracle on fresh scenes")
+    p.add_argument("--weights", default=None, help="ψ weight file (default: the shipped gp3jax/weights/prehensile.npz)")
+    p.add_argument("--scenes", type=int, default=50, help="scenes per scenario")
+    p.add_argument("--scenarios", type=int, nargs="+", choices=(1, 2, 3), default=[1, 2, 3])
+    p.add_argument("--pairs-per-scene", type=int, default=12, help="approaches (j, k) rolled out per scene; 0 = all")
+    p.add_argument("--num-points", type=int, default=1024)
+    p.add_argument("--context", choices=("pair", "scene"), default="pair")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="write the full results as JSON here")
+    p.set_defaults(func=cmd_eval_nets)
+
+
 def _add_train_parser(sub) -> None:
     p = sub.add_parser("train", help="train ψ or φ on generated shards (resumes from OUT.ckpt.npz)")
     p.add_argument("--net", choices=("prehensile", "priority"), required=True)
-    p.add_argument("--data", required=True, help="folder of shards written by gp3 generate")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="folder(s) of shards written by gp3 generate (one kind and cloud size)")
     p.add_argument("--out", required=True, help="weights file (.npz); metrics, curve and checkpoint go beside it")
     p.add_argument("--config", choices=("small", "paper"), default="small")
     p.add_argument("--steps", type=int, default=2000)
@@ -193,6 +238,8 @@ def _add_train_parser(sub) -> None:
     p.add_argument("--context", choices=("pair", "scene"), default="pair", help="ψ state context")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="seconds: evaluate, keep the best and stop once training has run this long")
     p.set_defaults(func=cmd_train)
 
 

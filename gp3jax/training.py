@@ -21,6 +21,7 @@ import dataclasses
 import json
 import os
 import time
+import zipfile
 from dataclasses import dataclass
 from typing import Any, Iterator
 
@@ -42,7 +43,9 @@ CONTEXTS = ("pair", "scene")
 class RunConfig:
     """net: "prehensile" or "priority"; config: network config name; steps / batch_size / eval_every /
     eval_batches: the schedule; holdout: fraction of shards held out for evaluation (at least one);
-    num_slots: object capacity of the states; context: ψ state context; seed: data order and initialisation."""
+    num_slots: object capacity of the states; context: ψ state context; seed: data order and initialisation;
+    time_limit: seconds of training after which the run evaluates, saves and stops early (None: no limit; a
+    resumed run gets the limit afresh)."""
 
     net: str = "prehensile"
     config: str = "small"
@@ -55,6 +58,7 @@ class RunConfig:
     context: str = "pair"
     seed: int = 0
     learning_rate: float = 1e-3
+    time_limit: float | None = None
 
     def __post_init__(self) -> None:
         if self.net not in ("prehensile", "priority"):
@@ -65,6 +69,8 @@ class RunConfig:
             raise ValueError(f"steps, batch_size, eval_every and eval_batches must be positive: {self}")
         if not 0 < self.holdout < 1:
             raise ValueError(f"holdout must be in (0, 1), got {self.holdout}")
+        if self.time_limit is not None and not self.time_limit > 0:
+            raise ValueError(f"time_limit must be positive seconds or None, got {self.time_limit}")
         get_config(self.config)
 
 
@@ -161,6 +167,37 @@ def _split(paths: list[str], holdout: float) -> tuple[list[str], list[str]]:
     return paths[:-n_eval], paths[-n_eval:]
 
 
+def split_folders(folders: list[str], holdout: float) -> tuple[list[str], list[str]]:
+    """Train and held-out shard paths over one or more data folders: the last `holdout` of each folder's shards
+    (in index order, at least one) is held out, so that every run is represented in the evaluation. Folders
+    must hold data of one kind and cloud size (ValueError naming them)."""
+    from data_gen import shards
+    from data_gen.reader import shard_paths
+
+    if not folders:
+        raise ValueError("no data folder given")
+    seen: dict[tuple, str] = {}
+    for folder in folders:
+        m = shards.read_manifest(folder)
+        if m is not None:
+            seen.setdefault((m["kind"], m["config"]["num_points"]), folder)
+    if len(seen) > 1:
+        raise ValueError(f"data folders hold different kinds or cloud sizes {sorted(seen)}: {sorted(seen.values())}")
+    train, held = [], []
+    for folder in folders:
+        paths = shard_paths(folder)
+        if not paths:
+            raise ValueError(f"no shards found in {folder}")
+        if len(folders) > 1 and len(paths) == 1:
+            train += paths
+            continue
+        a, b = _split(paths, holdout)
+        train, held = train + a, held + b
+    if not train:
+        raise ValueError(f"need at least 2 shards to hold one out for evaluation, found {len(held)}")
+    return train, held
+
+
 def _checkpoint_save(path: str, state: TrainState, best: float, rng_state: dict) -> None:
     leaves = jax.tree.leaves((state.params, state.opt_state, state.target_params))
     tmp = path + ".tmp.npz"
@@ -170,6 +207,14 @@ def _checkpoint_save(path: str, state: TrainState, best: float, rng_state: dict)
 
 
 def _checkpoint_load(path: str, state: TrainState) -> tuple[TrainState, float, dict]:
+    try:
+        return _checkpoint_read(path, state)
+    except (OSError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
+        raise ValueError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}): delete it to start "
+                         "the run afresh") from e
+
+
+def _checkpoint_read(path: str, state: TrainState) -> tuple[TrainState, float, dict]:
     with np.load(path) as f:
         tree = (state.params, state.opt_state, state.target_params)
         leaves, treedef = jax.tree.flatten(tree)
@@ -202,15 +247,17 @@ def save_curve(rows: list[dict[str, Any]], path: str, net: str) -> None:
     plt.close(fig)
 
 
-def run(data_dir: str, out: str, cfg: RunConfig = RunConfig(), progress: bool = True) -> dict[str, Any]:
+def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progress: bool = True
+        ) -> dict[str, Any]:
     """Train, evaluate, keep the best weights at `out`; resumes from `out.ckpt.npz` if it exists.
 
-    Returns the best held-out metrics. Raises ValueError for missing or mismatched data."""
-    from data_gen.reader import ShardReader, shard_paths
+    data_dir: one data folder or several (see `split_folders`). Returns the best held-out metrics. Raises
+    ValueError for missing or mismatched data."""
+    from data_gen.reader import ShardReader
 
     net_cfg: NetConfig = get_config(cfg.config)
-    paths = shard_paths(data_dir)
-    train_paths, eval_paths = _split(paths, cfg.holdout)
+    train_paths, eval_paths = split_folders([data_dir] if isinstance(data_dir, str) else list(data_dir),
+                                            cfg.holdout)
     kind = cfg.net
     reader = ShardReader(train_paths, kind, cfg.batch_size, seed=cfg.seed)
     evaluator = ShardReader(eval_paths, kind, cfg.batch_size, seed=cfg.seed + 1, shuffle=False)
@@ -242,7 +289,8 @@ def run(data_dir: str, out: str, cfg: RunConfig = RunConfig(), progress: bool = 
     for step in bar:
         state, metrics = step_fn(state, to_batch(next(batches)))
         losses.append(float(metrics["loss"]))
-        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps:
+        out_of_time = cfg.time_limit is not None and time.perf_counter() - t0 >= cfg.time_limit
+        if (step + 1) % cfg.eval_every == 0 or step + 1 == cfg.steps or out_of_time:
             row = {"step": step + 1, "train_loss": float(np.mean(losses)), "seconds": time.perf_counter() - t0,
                    **{f"eval_{k}": v for k, v in evaluate(state, held_out, vq, cfg).items()}}
             losses = []
@@ -256,6 +304,8 @@ def run(data_dir: str, out: str, cfg: RunConfig = RunConfig(), progress: bool = 
                 f.write(json.dumps(row) + "\n")
             _checkpoint_save(ckpt, state, best, rng.bit_generator.state)
             bar.set_postfix(loss=f"{row['train_loss']:.3f}", score=f"{score:.3f}")
+        if out_of_time:
+            break
     if rows:
         save_curve(rows, out + ".curve.png", kind)
     best_row = max(rows, key=lambda r: r["eval_accuracy"] if kind == "prehensile" else -r["eval_td_abs"]) if rows \

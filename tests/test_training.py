@@ -1,0 +1,104 @@
+"""`gp3 train` runs (gp3jax.training): outputs, best checkpoint, resume equal to an unbroken run, time limit,
+φ runs, and clear errors. Tiny data (CPU rollouts, 128-point clouds) and the tiny network config."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from data_gen import generate
+from data_gen.samples import SceneConfig
+from gp3jax import cli, training
+from gp3jax.nets import io as nets_io
+from gp3jax.nets import pointnet2
+from tiny_nets import TINY
+
+SCENES = SceneConfig(num_points=128, pairs_per_scene=3, min_objects=6, max_objects=6)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def tiny_config():
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setitem(pointnet2.CONFIGS, "tiny", TINY)
+        yield
+
+
+@pytest.fixture(scope="module")
+def psi_data(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("psi"))
+    generate.generate("prehensile", 4, out, seed=3, shard_size=1, cfg=SCENES, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def phi_data(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("phi"))
+    generate.generate("priority", 4, out, seed=4, shard_size=1, cfg=SCENES, progress=False)
+    return out
+
+
+def _cfg(**kw):
+    base = dict(net="prehensile", config="tiny", steps=4, batch_size=2, eval_every=2, eval_batches=1, holdout=0.25)
+    return training.RunConfig(**{**base, **kw})
+
+
+def _rows(out):
+    with open(out + ".metrics.jsonl") as f:
+        return [json.loads(line) for line in f]
+
+
+def test_run_keeps_best_logs_and_resumes_like_an_unbroken_run(psi_data, tmp_path):
+    whole, parts = str(tmp_path / "whole.npz"), str(tmp_path / "parts.npz")
+    best = training.run(psi_data, whole, _cfg(), progress=False)
+    rows = _rows(whole)
+    assert [r["step"] for r in rows] == [2, 4]
+    assert {"train_loss", "eval_accuracy", "eval_precision", "eval_recall", "eval_false_prehensile"} <= rows[0].keys()
+    assert best["eval_accuracy"] == max(r["eval_accuracy"] for r in rows)
+    for suffix in ("", ".curve.png", ".ckpt.npz"):
+        assert os.path.getsize(whole + suffix) > 0
+    params, cfg = nets_io.load_params(whole, "prehensile")
+    assert cfg == TINY and params
+
+    training.run(psi_data, parts, _cfg(steps=2), progress=False)
+    training.run(psi_data, parts, _cfg(), progress=False)  # resumes from parts.ckpt.npz at step 2
+    assert [r["step"] for r in _rows(parts)] == [2, 4]
+    for a, b in zip(rows, _rows(parts)):
+        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-5)
+        assert a["eval_accuracy"] == b["eval_accuracy"]
+    with np.load(whole + ".ckpt.npz") as x, np.load(parts + ".ckpt.npz") as y:
+        assert int(x["step"]) == int(y["step"]) == 4
+        for k in x.files:
+            if k.startswith("leaf_"):
+                np.testing.assert_allclose(x[k], y[k], rtol=1e-5, atol=1e-6, err_msg=k)
+
+
+def test_time_limit_stops_after_one_evaluated_step(psi_data, tmp_path):
+    out = str(tmp_path / "quick.npz")
+    training.run(psi_data, out, _cfg(steps=1000, time_limit=1e-9), progress=False)
+    assert [r["step"] for r in _rows(out)] == [1]
+    assert os.path.exists(out)
+
+
+def test_priority_run_lowers_td_error_target(phi_data, tmp_path):
+    out = str(tmp_path / "phi.npz")
+    best = training.run(phi_data, out, _cfg(net="priority", steps=2, eval_every=1), progress=False)
+    rows = _rows(out)
+    assert [r["step"] for r in rows] == [1, 2] and all(np.isfinite(r["eval_td_abs"]) for r in rows)
+    assert best["eval_td_abs"] == min(r["eval_td_abs"] for r in rows)
+    nets_io.load_params(out, "priority")
+
+
+def test_bad_runs_are_refused_clearly(psi_data, tmp_path, capsys):
+    with pytest.raises(ValueError, match="time_limit"):
+        _cfg(time_limit=0)
+    with pytest.raises(ValueError, match="no shards"):
+        training.run(str(tmp_path / "empty"), str(tmp_path / "x.npz"), _cfg(), progress=False)
+    out = str(tmp_path / "broken.npz")
+    with open(out + ".ckpt.npz", "wb") as f:
+        f.write(b"not a checkpoint")
+    with pytest.raises(ValueError, match="broken.npz.ckpt.npz"):
+        training.run(psi_data, out, _cfg(), progress=False)
+    rc = cli.main(["train", "--net", "prehensile", "--data", str(tmp_path / "empty"), "--out", out,
+                   "--config", "small"])
+    assert rc == 2 and "no shards" in capsys.readouterr().err
