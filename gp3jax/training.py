@@ -207,25 +207,25 @@ def _checkpoint_save(path: str, state: TrainState, best: float, rng_state: dict)
 
 
 def _checkpoint_load(path: str, state: TrainState) -> tuple[TrainState, float, dict]:
+    """The training state stored at `path`; ValueError naming the file when it is unreadable or of another
+    network config."""
     try:
-        return _checkpoint_read(path, state)
-    except (OSError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
-        raise ValueError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}): delete it to start "
-                         "the run afresh") from e
-
-
-def _checkpoint_read(path: str, state: TrainState) -> tuple[TrainState, float, dict]:
-    with np.load(path) as f:
-        tree = (state.params, state.opt_state, state.target_params)
-        leaves, treedef = jax.tree.flatten(tree)
-        stored = [f[f"leaf_{k:05d}"] for k in range(len(leaves))]
-        bad = [k for k, (a, b) in enumerate(zip(leaves, stored)) if np.shape(a) != np.shape(b)]
-        if bad or f"leaf_{len(leaves):05d}" in f.files:
-            raise ValueError(f"checkpoint {path} does not match this network config (leaves {bad[:5]})")
-        params, opt_state, target = jax.tree.unflatten(treedef, [jnp.asarray(x) for x in stored])
-        state = dataclasses.replace(state, params=params, opt_state=opt_state, target_params=target,
-                                    step=jnp.asarray(f["step"], jnp.int32))
-        return state, float(f["best"]), json.loads(str(f["rng"]))
+        with np.load(path, allow_pickle=False) as f:
+            stored = {k: f[k] for k in f.files}
+        step, best, rng_state = int(stored["step"]), float(stored["best"]), json.loads(str(stored["rng"]))
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}): delete it to start the "
+                         "run afresh") from e
+    tree = (state.params, state.opt_state, state.target_params)
+    leaves, treedef = jax.tree.flatten(tree)
+    names = [f"leaf_{k:05d}" for k in range(len(leaves))]
+    bad = [k for k, (a, name) in enumerate(zip(leaves, names)) if np.shape(a) != np.shape(stored.get(name))]
+    if bad or f"leaf_{len(leaves):05d}" in stored:
+        raise ValueError(f"checkpoint {path} does not match this network config (leaves {bad[:5]})")
+    params, opt_state, target = jax.tree.unflatten(treedef, [jnp.asarray(stored[n]) for n in names])
+    state = dataclasses.replace(state, params=params, opt_state=opt_state, target_params=target,
+                                step=jnp.asarray(step, jnp.int32))
+    return state, best, rng_state
 
 
 def save_curve(rows: list[dict[str, Any]], path: str, net: str) -> None:

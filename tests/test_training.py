@@ -82,7 +82,7 @@ def test_time_limit_stops_after_one_evaluated_step(psi_data, tmp_path):
 
 def test_priority_run_lowers_td_error_target(phi_data, tmp_path):
     out = str(tmp_path / "phi.npz")
-    best = training.run(phi_data, out, _cfg(net="priority", steps=2, eval_every=1), progress=False)
+    best = training.run(phi_data, out, _cfg(net="priority", steps=2, eval_every=1, batch_size=1), progress=False)
     rows = _rows(out)
     assert [r["step"] for r in rows] == [1, 2] and all(np.isfinite(r["eval_td_abs"]) for r in rows)
     assert best["eval_td_abs"] == min(r["eval_td_abs"] for r in rows)
