@@ -17,14 +17,14 @@ steps=("$@")
 for step in "${steps[@]}"; do
   case $step in
     leaf)
-      timeout 90 python3 benchmarks/leaf_eval.py --configs small --repeats 3 --out "$RESULTS/leaf_eval.json"
-      timeout 180 python3 benchmarks/leaf_eval.py --configs paper --repeats 3 --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
+      timeout 70 python3 benchmarks/leaf_eval.py --configs small --repeats 3 --out "$RESULTS/leaf_eval.json"
+      timeout 110 python3 benchmarks/leaf_eval.py --configs paper --repeats 3 --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
     plan-paper)
-      timeout 300 python3 benchmarks/plan_latency.py --configs paper --batches 1 64 256 1024 --per-node-batches 1 \
-        --max-states 4096 --repeats 2 --max-seconds 260 --out "$RESULTS/plan_latency.json" ;;
+      timeout 130 python3 benchmarks/plan_latency.py --configs paper --batches 1 64 256 1024 --per-node-batches 1 \
+        --max-states 4096 --repeats 2 --max-seconds 100 --out "$RESULTS/plan_latency.json" ;;
     plan-small)
-      timeout 240 python3 benchmarks/plan_latency.py --configs small --batches 1 64 256 1024 --per-node-batches 1 16 \
-        --max-states 65536 --repeats 2 --max-seconds 220 --out "$RESULTS/plan_latency.json" ;;
+      timeout 160 python3 benchmarks/plan_latency.py --configs small --batches 1 64 256 1024 --per-node-batches 1 16 \
+        --max-states 65536 --repeats 2 --max-seconds 130 --out "$RESULTS/plan_latency.json" ;;
     datagen)
       timeout 330 python3 benchmarks/datagen_throughput.py --batches 1024 4096 --max-seconds 290 --workers 16 \
         --out "$RESULTS/datagen.json" ;;

@@ -4,7 +4,8 @@
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
                [--mjx-scenes S] [--structure-bin N] [--devices all|N]
 
-Re-running the same command resumes after the last complete shard.
+Re-running the same command resumes after the last complete shard. With the GP3_* variables of
+`gp3jax.distributed` set, each host runs the same command into one shared folder and makes its share of the shards.
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ from data_gen.shards import KINDS
 def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.generate import generate
     from data_gen.samples import SceneConfig
+    from gp3jax import distributed
+
+    process = distributed.initialize()
 
     cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene)
     mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices,
@@ -26,9 +30,9 @@ def cmd_generate(args: argparse.Namespace) -> int:
                    if args.backend == "mjx" else None)
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
                         shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
-                        mjx_scenes=args.mjx_scenes)
-    print(json.dumps({"out": args.out, "counts": manifest["counts"], "label_stats": manifest["label_stats"]},
-                     indent=1))
+                        mjx_scenes=args.mjx_scenes, process=process)
+    print(json.dumps({"out": args.out, "process": list(process), "counts": manifest["counts"],
+                      "label_stats": manifest["label_stats"]}, indent=1))
     return 0
 
 

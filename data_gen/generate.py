@@ -141,21 +141,26 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
              shard_size: int = DEFAULT_SHARD_SIZE, workers: int = 1, cfg: SceneConfig | None = None,
              progress: bool = True, max_shards: int | None = None,
              after_shard: Callable[[int], None] | None = None, mjx_options: dict[str, Any] | None = None,
-             mjx_scenes: int = DEFAULT_MJX_SCENES) -> dict[str, Any]:
+             mjx_scenes: int = DEFAULT_MJX_SCENES, process: tuple[int, int] = (0, 1)) -> dict[str, Any]:
     """Generate (or resume generating) `num_scenes` scenes of `kind` samples into folder `out`.
 
     max_shards: stop after writing this many new shards (a deliberate interruption; re-run to continue).
     after_shard: called with each shard index once it and the manifest are written (tests use it to
     interrupt). mjx_options: keyword arguments of `mjx_backend.MjxRollouts` for backend "mjx"; mjx_scenes: scenes
-    (whole shards, at least one) whose rollouts go into one MJX call, batched by structure.
-    Returns the manifest. Raises ValueError for bad arguments or when `out` holds a run of another config.
+    (whole shards, at least one) whose rollouts go into one MJX call, batched by structure. process: (p, n),
+    this process's share of a run that n processes (hosts) write into one shared folder: the shards whose index
+    is p modulo n, listed in its own manifest part (see `shards`); the samples do not depend on n.
+    Returns the manifest (of the whole run, as far as it is written). Raises ValueError for bad arguments or when `out` holds a run of another config.
     """
     cfg = cfg or SceneConfig()
     if mjx_scenes <= 0:
         raise ValueError(f"mjx_scenes must be positive, got {mjx_scenes}")
     check_arguments(kind, num_scenes, shard_size, backend, workers)
+    rank, ranks = process
+    if not 0 <= rank < ranks:
+        raise ValueError(f"process must be (p, n) with 0 <= p < n, got {process}")
     os.makedirs(out, exist_ok=True)
-    shards.remove_stale_temporaries(out)
+    shards.remove_stale_temporaries(out, process)
     run = _run_config(kind, num_scenes, seed, shard_size, backend, cfg)
     manifest = shards.read_manifest(out)
     if manifest is None:
@@ -167,12 +172,14 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
             raise ValueError(f"{out} holds a run with another configuration {diff} (existing, requested): "
                              "use a new output folder")
     done = {s["index"] for s in manifest["shards"] if os.path.exists(os.path.join(out, s["file"]))}
-    manifest["shards"] = [s for s in manifest["shards"] if s["index"] in done]
+    # What this process lists: every written shard when alone, else its own share (the parts merge on read).
+    manifest = dict(run, shards=[s for s in manifest["shards"] if s["index"] in done
+                                 and (ranks == 1 or s["index"] % ranks == rank)], counts={}, label_stats={})
     num_shards = -(-num_scenes // shard_size)
-    todo = [s for s in range(num_shards) if s not in done]
+    todo = [s for s in range(num_shards) if s not in done and s % ranks == rank]
     scenes_done = sum(s["scenes"] for s in manifest["shards"])
-    samples_done = sum(s["samples"] for s in manifest["shards"])
-    bar = tqdm(total=num_scenes, initial=scenes_done, unit="world", disable=not progress,
+    share = sum(len(_shard_indices(s, shard_size, num_scenes)) for s in range(rank, num_shards, ranks))
+    bar = tqdm(total=share, initial=scenes_done, unit="world", disable=not progress,
                desc=f"generate {kind}")
     pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
     mjx_sim, mjx_inputs = None, None
@@ -220,14 +227,8 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
                 entry = {"index": s, "file": name, "scenes": len(indices), "samples": int(len(arrays["target"])),
                          "clouds": int(len(arrays["cloud_xyz"])), "first_scene": indices[0],
                          "label_stats": shards.label_stats(arrays, kind)}
-                manifest["shards"] = sorted(manifest["shards"] + [entry], key=lambda e: e["index"])
-                samples_done += entry["samples"]
-                manifest["counts"] = {"shards": len(manifest["shards"]), "shards_total": num_shards,
-                                      "scenes": sum(e["scenes"] for e in manifest["shards"]),
-                                      "samples": sum(e["samples"] for e in manifest["shards"]),
-                                      "complete": len(manifest["shards"]) == num_shards}
-                manifest["label_stats"] = shards.merge_stats([e["label_stats"] for e in manifest["shards"]])
-                shards.write_manifest(out, manifest)
+                manifest["shards"].append(entry)
+                shards.write_manifest(out, shards.summarize(manifest), process)
                 written += 1
                 if after_shard is not None:
                     after_shard(s)
@@ -235,8 +236,10 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
         bar.close()
         if pool is not None:
             pool.terminate()
-    if not manifest["counts"]:
-        manifest["counts"] = {"shards": len(manifest["shards"]), "shards_total": num_shards,
-                              "scenes": scenes_done, "samples": samples_done,
-                              "complete": len(manifest["shards"]) == num_shards}
-    return manifest
+    if ranks == 1:
+        return shards.summarize(manifest)
+    shards.write_manifest(out, shards.summarize(manifest), process)
+    whole = shards.read_manifest(out)
+    if whole is not None and whole["counts"]["complete"]:
+        shards.write_manifest(out, whole)  # the last process to finish writes the run's one manifest
+    return whole

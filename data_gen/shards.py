@@ -5,6 +5,11 @@ each scene's clouds once, and samples that reference them by index. Files are wr
 file in the same folder, then `os.replace`), so a reader never sees a partial shard and an interrupted run
 leaves at most a stray `*.tmp` file, which the next run removes.
 
+Several processes (hosts) may write one run into one shared folder: process p of n makes the shards whose index
+is p modulo n and lists them in its own manifest part, `manifest.part-PPP-of-NNN.json`; `read_manifest` merges
+`manifest.json` and every part into the run's one manifest, and the process that finds the run complete writes
+that merged manifest as `manifest.json`.
+
 Shard arrays (C clouds, B samples, M points, S slots):
   version [] str, kind [] str, shard [] int: what wrote it;
   cloud_xyz [C, M, 3] float16 (m, front-view frame), cloud_obj [C, M] int8 (-1 background), cloud_valid [C, M];
@@ -28,6 +33,8 @@ import numpy as np
 from data_gen import GENERATOR_VERSION
 
 MANIFEST = "manifest.json"
+RUN_KEYS = ("version", "kind", "scenes", "seed", "shard_size", "backend", "config")
+"""What a manifest says about its run; the rest (shards, counts, label_stats) follows from the shards."""
 KINDS = ("prehensile", "priority")
 
 
@@ -57,15 +64,31 @@ def write_shard(path: str, arrays: Mapping[str, np.ndarray]) -> None:
     atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))
 
 
-def write_manifest(folder: str, manifest: Mapping[str, Any]) -> None:
-    atomic_write_bytes(os.path.join(folder, MANIFEST),
+def part_name(process: int, count: int) -> str:
+    """The manifest part of process `process` of `count`."""
+    return f"manifest.part-{process:03d}-of-{count:03d}.json"
+
+
+def summarize(manifest: dict[str, Any]) -> dict[str, Any]:
+    """Set a manifest's counts and label_stats from its run keys and shard entries (sorted by index)."""
+    manifest["shards"] = sorted(manifest["shards"], key=lambda e: e["index"])
+    total = -(-int(manifest["scenes"]) // int(manifest["shard_size"]))
+    manifest["counts"] = {"shards": len(manifest["shards"]), "shards_total": total,
+                          "scenes": sum(e["scenes"] for e in manifest["shards"]),
+                          "samples": sum(e["samples"] for e in manifest["shards"]),
+                          "complete": len(manifest["shards"]) == total}
+    manifest["label_stats"] = merge_stats([e["label_stats"] for e in manifest["shards"]])
+    return manifest
+
+
+def write_manifest(folder: str, manifest: Mapping[str, Any], part: tuple[int, int] | None = None) -> None:
+    """Write the manifest (or, with part = (process, count), that process's manifest part) atomically."""
+    name = MANIFEST if part is None or part[1] == 1 else part_name(*part)
+    atomic_write_bytes(os.path.join(folder, name),
                        lambda f: f.write(json.dumps(manifest, indent=1, sort_keys=True).encode()))
 
 
-def read_manifest(folder: str) -> dict[str, Any] | None:
-    path = os.path.join(folder, MANIFEST)
-    if not os.path.exists(path):
-        return None
+def _load_json(path: str) -> dict[str, Any]:
     with open(path) as f:
         try:
             return json.load(f)
@@ -73,11 +96,41 @@ def read_manifest(folder: str) -> dict[str, Any] | None:
             raise ValueError(f"{path} is not a valid manifest: {e}") from e
 
 
-def remove_stale_temporaries(folder: str) -> list[str]:
-    """Delete temporary files an interrupted run left behind; returns their paths."""
-    stale = glob.glob(os.path.join(folder, "*.tmp"))
-    for p in stale:
+def read_manifest(folder: str) -> dict[str, Any] | None:
+    """The run's manifest: `manifest.json` merged with every manifest part (None when there is neither).
+    Raises ValueError naming the file when one is unreadable or describes another run."""
+    paths = [os.path.join(folder, MANIFEST)] if os.path.exists(os.path.join(folder, MANIFEST)) else []
+    paths += sorted(glob.glob(os.path.join(folder, "manifest.part-*-of-*.json")))
+    if not paths:
+        return None
+    manifests = [_load_json(p) for p in paths]
+    if len(manifests) == 1:
+        return manifests[0]
+    run = {k: manifests[0].get(k) for k in RUN_KEYS}
+    by_index: dict[int, dict[str, Any]] = {}
+    for path, m in zip(paths, manifests):
+        if {k: m.get(k) for k in RUN_KEYS} != run:
+            raise ValueError(f"{path} describes another run than {paths[0]}: these files do not belong together")
+        for entry in m.get("shards", []):
+            by_index.setdefault(int(entry["index"]), entry)
+    return summarize(dict(run, shards=list(by_index.values())))
+
+
+def remove_stale_temporaries(folder: str, part: tuple[int, int] = (0, 1)) -> list[str]:
+    """Delete temporary files an interrupted run left behind; returns their paths. With part = (process,
+    count), only that process's own (its shards' and its manifest part's): other processes may be writing."""
+    process, count = part
+    stale = []
+    for p in glob.glob(os.path.join(folder, "*.tmp")):
+        name = os.path.basename(p)
+        if count > 1:
+            if name.startswith("shard_"):
+                if int(name[len("shard_"):len("shard_") + 5]) % count != process:
+                    continue
+            elif not name.startswith(part_name(process, count)):
+                continue
         os.remove(p)
+        stale.append(p)
     return stale
 
 

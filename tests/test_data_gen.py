@@ -185,3 +185,40 @@ def test_cli_parser_registers_generate(tmp_path):
         parser.parse_args(["generate", "--kind", "unknown", "--scenes", "1", "--out", str(tmp_path)])
     manifest = json.dumps(GENERATOR_VERSION)
     assert "gp3-datagen" in manifest
+
+
+def test_processes_share_one_run_under_one_manifest(tmp_path):
+    alone, shared = str(tmp_path / "alone"), str(tmp_path / "shared")
+    one = generate.generate("prehensile", 3, alone, seed=5, shard_size=1, cfg=TINY, progress=False)
+    second = generate.generate("prehensile", 3, shared, seed=5, shard_size=1, cfg=TINY, progress=False,
+                               process=(1, 2))
+    assert [e["index"] for e in second["shards"]] == [1] and not second["counts"]["complete"]
+    assert not os.path.exists(os.path.join(shared, shards.MANIFEST))  # each process writes only its part
+    first = generate.generate("prehensile", 3, shared, seed=5, shard_size=1, cfg=TINY, progress=False,
+                              process=(0, 2))
+    assert first["counts"]["complete"] and first["counts"] == one["counts"]
+    assert first["label_stats"] == one["label_stats"] and first["shards"] == one["shards"]
+    with open(os.path.join(shared, shards.MANIFEST)) as f:  # the last one to finish wrote the merged manifest
+        assert json.load(f)["shards"] == one["shards"]
+    (_, a), (_, b) = shard_arrays(alone), shard_arrays(shared)
+    assert len(a) == len(b) == 3
+    for x, y in zip(a, b):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+    with open(os.path.join(shared, shards.part_name(1, 2))) as f:
+        stray = json.load(f)
+    stray["seed"] = 6
+    with open(os.path.join(shared, shards.part_name(1, 3)), "w") as f:
+        json.dump(stray, f)
+    with pytest.raises(ValueError, match="part-001-of-003.json describes another run"):
+        shards.read_manifest(shared)
+    with pytest.raises(ValueError, match="process"):
+        generate.generate("prehensile", 3, shared, cfg=TINY, progress=False, process=(2, 2))
+
+
+def test_temporaries_of_other_processes_are_left_alone(tmp_path):
+    for name in ("shard_00001.npz.a.tmp", "shard_00002.npz.b.tmp", "manifest.part-000-of-002.json.c.tmp",
+                 "manifest.part-001-of-002.json.d.tmp"):
+        (tmp_path / name).write_bytes(b"x")
+    removed = sorted(os.path.basename(p) for p in shards.remove_stale_temporaries(str(tmp_path), (0, 2)))
+    assert removed == ["manifest.part-000-of-002.json.c.tmp", "shard_00002.npz.b.tmp"]

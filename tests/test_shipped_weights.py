@@ -1,0 +1,45 @@
+"""The weights shipped in gp3jax/weights/: format, config, recipe, and one CPU plan with them."""
+
+import json
+import os
+
+import numpy as np
+
+from gp3jax import pointcloud, scenes, sensing
+from gp3jax.nets import SMALL
+from gp3jax.nets import io as nets_io
+from gp3jax.planner import WEIGHTS_DIR, Planner, PlannerConfig
+from gp3jax import mcts
+
+
+def test_files_load_with_the_cpu_config():
+    for net in ("prehensile", "priority"):
+        path = os.path.join(WEIGHTS_DIR, f"{net}.npz")
+        assert os.path.getsize(path) < 8 * 2**20  # small enough to ship
+        params, cfg = nets_io.load_params(path, net)
+        assert cfg == SMALL
+        leaves = [np.asarray(x) for x in __import__("jax").tree.leaves(params)]
+        assert all(x.dtype == np.float32 and np.isfinite(x).all() for x in leaves)
+
+
+def test_recipe_says_how_they_were_made():
+    with open(os.path.join(WEIGHTS_DIR, "RECIPE.json")) as f:
+        recipe = json.load(f)
+    assert any(c.split()[2:4] == ["train", "--net"] or " train " in c for c in recipe["commands"])
+    assert {"prehensile", "priority"} <= recipe["data"].keys()
+    for runs in recipe["data"].values():
+        for run in runs:
+            assert run["version"] and isinstance(run["seed"], int) and run["counts"]["samples"] > 0
+    assert recipe["device"]["kind"] and recipe["versions"]["jax"]
+    assert recipe["metrics"]["prehensile"]["best"]["eval_accuracy"] > 0.5
+
+
+def test_pretrained_planner_plans_a_scene_on_cpu():
+    scene = scenes.sample(1, 3)
+    obs = sensing.observe(scene)
+    cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=1024, seed=0)
+    planner = Planner.pretrained(PlannerConfig(search=mcts.SearchConfig(num_simulations=16)))
+    plan = planner.plan(cloud, scene.target)
+    assert plan.found
+    assert scene.target not in plan.objects and len(set(plan.objects)) == len(plan.objects)
+    assert all(0 <= o < scene.num_objects for o in plan.objects) and 0 <= plan.target_view < 7
