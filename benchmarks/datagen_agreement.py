@@ -3,6 +3,10 @@ the geometric oracle (`gp3jax.oracle.pair_table`).
 
   python benchmarks/datagen_agreement.py                         # 200 scenes, all (j, k) pairs, MJX batch 4096
   python benchmarks/datagen_agreement.py --scenes 4 --pairs-per-scene 3 --batch 16 --out /tmp/agree.json
+  python benchmarks/datagen_agreement.py --shards DIR --max-shards 2    # a generated run against CPU MuJoCo
+
+With --shards, the first shards of a run written by `gp3 generate` (any backend, e.g. MJX on a GPU) are
+regenerated scene for scene on CPU MuJoCo here, and their labels compared entry by entry.
 
 Scenes are 12-object scenario-2 layouts of one structure (`datagen_throughput.STRUCTURE_KINDS`), so a GPU run
 compiles once; CPU rollouts are spread over every core. A label is one (rollout, object) entry. Writes
@@ -46,6 +50,42 @@ def _cpu_labels(args: tuple) -> list[np.ndarray]:
     return [sim.run(j, k).labels for j, k in pairs]
 
 
+def _cpu_shard(args: tuple) -> dict:
+    from data_gen import generate
+
+    kind, seed, shard, indices, cfg = args
+    return generate.assemble_shard(kind, shard, [generate.scene_record(kind, seed, i, cfg) for i in indices])
+
+
+def compare_shards(folder: str, max_shards: int, workers: int) -> dict:
+    """Labels of the first `max_shards` shards of a ψ run against the same scenes rolled out on CPU MuJoCo."""
+    from data_gen import shards
+    from data_gen.samples import SceneConfig
+
+    m = shards.read_manifest(folder)
+    if m is None or m["kind"] != "prehensile":
+        raise ValueError(f"{folder} holds no ψ (prehensile) run with a manifest")
+    cfg = SceneConfig(**m["config"])
+    entries = m["shards"][:max_shards]
+    jobs = [("prehensile", m["seed"], e["index"], list(range(e["first_scene"], e["first_scene"] + e["scenes"])), cfg)
+            for e in entries]
+    t0 = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(max(1, min(workers, len(jobs)))) as pool:
+        cpu = pool.map(_cpu_shard, jobs)
+    given = [shards.load_shard(os.path.join(folder, e["file"]), "prehensile") for e in entries]
+    a = np.concatenate([g["labels"] for g in given])
+    b = np.concatenate([c["labels"] for c in cpu])
+    if a.shape != b.shape:
+        raise ValueError(f"regenerated shards have labels {b.shape}, the run's {a.shape}: not the same scenes")
+    valid = a >= 0
+    return {"backend": f"{m['backend']}-shards-vs-cpu", "folder": os.path.basename(os.path.normpath(folder)),
+            "shards": len(entries), "scenes": int(sum(e["scenes"] for e in entries)), "rollouts": int(len(a)),
+            "labels": int(valid.sum()), "identical_labels": float((a == b)[valid].mean()),
+            "identical_rollouts": float(np.mean([np.array_equal(x, y) for x, y in zip(a, b)])),
+            "positives_run": float((a[valid] == 1).mean()), "positives_cpu": float((b[valid] == 1).mean()),
+            "cpu_seconds": time.perf_counter() - t0}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenes", type=int, default=200)
@@ -53,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=4096, help="MJX worlds per batch")
     p.add_argument("--workers", type=int, default=os.cpu_count())
     p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--shards", default=None, help="compare this generated ψ run's first shards with CPU MuJoCo")
+    p.add_argument("--max-shards", type=int, default=2)
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                  "datagen_agreement.json"))
     args = p.parse_args(argv)
@@ -61,6 +103,14 @@ def main(argv: list[str] | None = None) -> int:
     import jax
     import mujoco
 
+    if args.shards:
+        run = compare_shards(args.shards, args.max_shards, args.workers)
+        print(json.dumps(run), flush=True)
+        write_json(args.out, {"device": "cpu (regeneration)", "versions": {
+            "python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__,
+            "jax": jax.__version__}, "command": " ".join([sys.executable] + sys.argv),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": [run]})
+        return 0
     from data_gen import mjx_backend
 
     t0 = time.perf_counter()
