@@ -207,6 +207,10 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
         print(f"{name:>11}: {sim['n']:6d} states  vs simulator acc {sim['accuracy']:.3f} prec {sim['precision']:.3f} "
               f"rec {sim['recall']:.3f} false-prehensile {sim['false_prehensile']:.3f} ece {sim['ece']:.3f}"
               f"  | vs oracle acc {orc['accuracy']:.3f}")
+    safe = result["overall"].get("safe_threshold_vs_sim", {})
+    if safe.get("threshold") is not None:
+        print(f"threshold {safe['threshold']:.2f} keeps false-prehensile at {safe['false_prehensile']:.3f} "
+              f"(accuracy {safe['accuracy']:.3f}, recall {safe['recall']:.3f})")
     return 0
 
 

@@ -73,6 +73,20 @@ def binary_metrics(prob: np.ndarray, truth: np.ndarray, bins: int = CALIBRATION_
             "ece": float(ece)}
 
 
+def safe_threshold(prob: np.ndarray, truth: np.ndarray, max_false: float = 0.03) -> dict[str, float]:
+    """The lowest threshold on a 0.01 grid in [0.5, 0.99] whose false "prehensile" rate is at most `max_false`,
+    with the accuracy and recall it gives (threshold None when no grid point gets there): the planner's
+    `SearchConfig.threshold` that trades recall for fewer collisions."""
+    prob, truth = np.asarray(prob, np.float64), np.asarray(truth, bool)
+    for t in np.round(np.arange(0.5, 1.0, 0.01), 2):
+        pred = prob > t
+        if (pred & ~truth).mean() <= max_false:
+            return {"threshold": float(t), "accuracy": float((pred == truth).mean()),
+                    "recall": float((pred & truth).sum() / max(truth.sum(), 1)),
+                    "false_prehensile": float((pred & ~truth).mean())}
+    return {"threshold": None}
+
+
 @functools.partial(jax.jit, static_argnames="num_slots")
 def _state(cloud: Cloud, j: jax.Array, i: jax.Array, q: jax.Array, pair: jax.Array, num_slots: int):
     slots = jnp.arange(num_slots)
@@ -135,6 +149,7 @@ def evaluate(params: Params, net_cfg: NetConfig, cfg: EvalConfig = EvalConfig(),
         if not r:
             return {"n": 0}
         return {"vs_sim": binary_metrics(r["prob"], r["sim"]), "vs_oracle": binary_metrics(r["prob"], r["oracle"]),
+                "safe_threshold_vs_sim": safe_threshold(r["prob"], r["sim"]),
                 "sim_vs_oracle": float((r["sim"] == r["oracle"]).mean()),
                 "targets_vs_sim": binary_metrics(r["prob"][r["is_target"]], r["sim"][r["is_target"]])}
 

@@ -24,6 +24,15 @@ def test_binary_metrics_by_hand():
         eval_nets.binary_metrics(np.zeros(3), np.zeros(2, bool))
 
 
+def test_safe_threshold_trades_recall_for_fewer_false_answers():
+    prob = np.array([0.95, 0.9, 0.8, 0.7, 0.6, 0.2])
+    truth = np.array([True, True, False, True, False, False])
+    t = eval_nets.safe_threshold(prob, truth, max_false=0.0)
+    assert t["threshold"] == 0.8 and t["recall"] == 2 / 3 and t["false_prehensile"] == 0  # 0.8 itself is "not"
+    assert eval_nets.safe_threshold(prob, truth, max_false=0.5)["threshold"] == 0.5
+    assert eval_nets.safe_threshold(np.ones(2), np.zeros(2, bool))["threshold"] is None
+
+
 def test_scene_states_cover_every_seen_slot_of_every_rollout():
     cfg = eval_nets.EvalConfig(scenes=1, scenarios=(2,), pairs_per_scene=2, num_points=128)
     rec = eval_nets.scene_states(2, 0, cfg)
