@@ -50,6 +50,14 @@ def _scene_record_star(args: tuple) -> dict[str, Any]:
     return scene_record(*args)
 
 
+def _host_worker() -> None:
+    """Worker processes do host work (clouds, CPU rollouts): keep them off the accelerator, which the parent
+    may be using (each process would otherwise claim most of its memory)."""
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
+
+
 def _scene_inputs_star(args: tuple) -> dict[str, Any]:
     from data_gen import mjx_backend
 
@@ -181,7 +189,7 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     share = sum(len(_shard_indices(s, shard_size, num_scenes)) for s in range(rank, num_shards, ranks))
     bar = tqdm(total=share, initial=scenes_done, unit="world", disable=not progress,
                desc=f"generate {kind}")
-    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_host_worker) if workers > 1 else None
     mjx_sim, mjx_inputs = None, None
     t0, made_samples, written = time.perf_counter(), 0, 0
     try:

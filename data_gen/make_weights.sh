@@ -26,8 +26,8 @@ psi() {  # backend seed workers
     --workers "$3" --mjx-batch "$MJX_BATCH" --shard-size "$SHARD_SIZE" --out "$WORK/psi_$1" >"$WORK/gen_psi_$1.log" 2>&1
 }
 psi mjx "$SEED" "$MJX_WORKERS" &
-psi cpu $((SEED + 100)) "$PSI_WORKERS" &
-gp3 "$GEN_S" generate --kind priority --scenes 1000000 --seed $((SEED + 1)) --num-points "$POINTS" \
+JAX_PLATFORMS=cpu psi cpu $((SEED + 100)) "$PSI_WORKERS" &
+JAX_PLATFORMS=cpu gp3 "$GEN_S" generate --kind priority --scenes 1000000 --seed $((SEED + 1)) --num-points "$POINTS" \
   --workers "$PHI_WORKERS" --shard-size "$SHARD_SIZE" --out "$WORK/phi" >"$WORK/gen_phi.log" 2>&1 &
 wait
 for f in "$WORK"/gen_*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
