@@ -121,8 +121,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from gp3jax.execute import PhysicalExecutor
 
     scene = scenes.sample(2, 0)
-    print("  planned episode (GP3 search on the geometric oracle, pick-and-place simulated in MuJoCo):")
-    result = planner.run_episode(scene, _planner(True, 32), executor=PhysicalExecutor(scene),
+    what = "the geometric oracle" if args.oracle else "the shipped ψ/φ networks"
+    print(f"  planned episode (GP3 search on {what}, pick-and-place simulated in MuJoCo):")
+    result = planner.run_episode(scene, _planner(args.oracle, 32), executor=PhysicalExecutor(scene),
                                  log=lambda m: print("    " + m))
     print(f"  {'success' if result.success else 'failure'} ({result.reason}): {result.pick_and_places} "
           f"pick-and-places, {result.collisions} collisions, plan times (s) "
@@ -138,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="observe a scenario-2 scene, write its pictures and run a planned episode")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    p.add_argument("--oracle", action="store_true", help="search on exact geometric answers instead of ψ/φ")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("observe", help="sample a scene, render its depth views and merged cloud to a folder")

@@ -260,7 +260,9 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
                                             cfg.holdout)
     kind = cfg.net
     reader = ShardReader(train_paths, kind, cfg.batch_size, seed=cfg.seed)
-    evaluator = ShardReader(eval_paths, kind, cfg.batch_size, seed=cfg.seed + 1, shuffle=False)
+    held_samples = ShardReader(eval_paths, kind, 1, seed=cfg.seed + 1, shuffle=False).num_samples
+    # A small held-out split is evaluated in smaller batches rather than refused.
+    evaluator = ShardReader(eval_paths, kind, min(cfg.batch_size, held_samples), seed=cfg.seed + 1, shuffle=False)
     held_out = [raw for _, raw in zip(range(cfg.eval_batches), evaluator.epoch())]
     vq = viewpoint_transforms()
     train_cfg = TrainConfig(learning_rate=cfg.learning_rate)
