@@ -68,8 +68,8 @@ def binary_metrics(prob: np.ndarray, truth: np.ndarray, bins: int = CALIBRATION_
     which = np.minimum((prob * bins).astype(int), bins - 1)
     ece = sum(abs(prob[which == b].mean() - truth[which == b].mean()) * (which == b).sum() / n
               for b in range(bins) if (which == b).any())
-    return {"n": n, "accuracy": float((pred == truth).mean()), "precision": tp / max(pred.sum(), 1),
-            "recall": tp / max(truth.sum(), 1), "false_prehensile": fp / n, "positives": float(truth.mean()),
+    return {"n": n, "accuracy": float((pred == truth).mean()), "precision": tp / max(int(pred.sum()), 1),
+            "recall": tp / max(int(truth.sum()), 1), "false_prehensile": fp / n, "positives": float(truth.mean()),
             "ece": float(ece)}
 
 

@@ -152,12 +152,12 @@ def priority_batch(raw: dict[str, np.ndarray], num_slots: int) -> dict[str, jax.
 
 
 def prehensile_metrics(logits: np.ndarray, labels: np.ndarray) -> dict[str, float]:
-    """accuracy, precision, recall and the rate of false "prehensile" answers (of all answers)."""
-    pred, pos = logits > 0, labels > 0.5
-    tp, fp = float((pred & pos).sum()), float((pred & ~pos).sum())
-    return {"accuracy": float((pred == pos).mean()), "precision": tp / max(pred.sum(), 1),
-            "recall": tp / max(pos.sum(), 1), "false_prehensile": fp / max(len(pred), 1),
-            "positives": float(pos.mean())}
+    """`eval_nets.binary_metrics` of ψ's logits against labels (1 prehensile): accuracy, precision, recall, the
+    rate of false "prehensile" answers (of all answers), positives, calibration error."""
+    from gp3jax.eval_nets import binary_metrics
+
+    logits = np.asarray(logits, np.float64)
+    return binary_metrics(0.5 * (1.0 + np.tanh(0.5 * logits)), np.asarray(labels) > 0.5)  # sigmoid, no overflow
 
 
 def _split(paths: list[str], holdout: float) -> tuple[list[str], list[str]]:

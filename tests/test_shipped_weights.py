@@ -3,13 +3,13 @@
 import json
 import os
 
+import jax
 import numpy as np
 
-from gp3jax import pointcloud, scenes, sensing
+from gp3jax import mcts, pointcloud, scenes, sensing
 from gp3jax.nets import SMALL
 from gp3jax.nets import io as nets_io
 from gp3jax.planner import WEIGHTS_DIR, Planner, PlannerConfig
-from gp3jax import mcts
 
 
 def test_files_load_with_the_cpu_config():
@@ -18,7 +18,7 @@ def test_files_load_with_the_cpu_config():
         assert os.path.getsize(path) < 8 * 2**20  # small enough to ship
         params, cfg = nets_io.load_params(path, net)
         assert cfg == SMALL
-        leaves = [np.asarray(x) for x in __import__("jax").tree.leaves(params)]
+        leaves = [np.asarray(x) for x in jax.tree.leaves(params)]
         assert all(x.dtype == np.float32 and np.isfinite(x).all() for x in leaves)
 
 
