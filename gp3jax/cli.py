@@ -195,7 +195,8 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
                                pairs_per_scene=args.pairs_per_scene, num_points=args.num_points,
                                context=args.context, seed=args.seed)
     params, net_cfg = nets_io.load_params(path, "prehensile")
-    result = {"weights": os.path.relpath(path), **eval_nets.evaluate(params, net_cfg, cfg)}
+    result = {"weights": os.path.relpath(path), **eval_nets.run_info(["gp3", "eval-nets", *args.argv]),
+              **eval_nets.evaluate(params, net_cfg, cfg)}
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         with open(args.out, "w") as f:
@@ -251,7 +252,9 @@ def _add_train_parser(sub) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.argv = argv[1:]
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

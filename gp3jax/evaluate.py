@@ -43,7 +43,8 @@ PAPER_TABLE2 = {"gp3": (1.00, 3.80, 0.30), "lee-psi": (0.60, 4.33, 0.33), "rots-
 @dataclass(frozen=True)
 class EvalConfig:
     """One evaluation. planners: resolved names (`resolve_planners`); scenarios: subset of 1, 2, 3;
-    weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations."""
+    weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations;
+    threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`)."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -59,6 +60,7 @@ class EvalConfig:
     max_collisions: int = 3
     num_points: int = 1024
     simulations: int = 32
+    threshold: float = 0.5
 
 
 def weights_available(weights: str) -> bool:
@@ -95,6 +97,8 @@ def check_config(cfg: EvalConfig) -> None:
 
     if cfg.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {cfg.episodes}")
+    if not 0.0 < cfg.threshold < 1.0:
+        raise ValueError(f"threshold must be in (0, 1), got {cfg.threshold}")
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -143,9 +147,10 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     angles = _angles(cfg)
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, cfg.simulations, scene.shelf)
+        key = (name, angles, slots, cfg.simulations, cfg.threshold, scene.shelf)
         if key not in _GP3_CACHE:
-            pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations), num_slots=slots)
+            pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
+                                                                threshold=cfg.threshold), num_slots=slots)
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -345,7 +350,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     cfg = EvalConfig(scenarios=tuple(args.scenario), episodes=args.episodes,
                      planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
                      executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi, weights=args.weights,
-                     workers=args.workers, max_moves=args.max_moves, simulations=args.simulations)
+                     workers=args.workers, max_moves=args.max_moves, simulations=args.simulations,
+                     threshold=args.threshold)
     result = evaluate(cfg, args.out)
     print(result["table"])
     print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
@@ -372,5 +378,6 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--workers", type=int, default=0, help="processes (default: one per core)")
     p.add_argument("--max-moves", type=int, default=12)
     p.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
+    p.add_argument("--threshold", type=float, default=0.5, help="ψ score above which GP3 counts a pair as passing")
     p.set_defaults(func=cmd_evaluate)
     return p
