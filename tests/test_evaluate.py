@@ -82,6 +82,9 @@ def test_cli_errors(tmp_path, capsys):
     args = parser.parse_args(["evaluate", "--episodes", "0", "--planners", "lee", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="episodes"):
         args.func(args)
+    args = parser.parse_args(["evaluate", "--threshold", "1.5", "--planners", "lee", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="threshold"):
+        args.func(args)
     args = parser.parse_args(["evaluate", "--planners", "nope", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="unknown planner"):
         args.func(args)
