@@ -32,7 +32,7 @@ class SearchConfig:
     num_simulations: select/expand/backward rounds per plan.
     max_depth:       most relocations in a plan (tree depth and rollout length together).
     exploration:     c of eq. (5).
-    prune_below:     δ: actions whose φ value is below it are pruned.
+    prune_below:     δ: actions whose φ value is below it are pruned (unless all of a node's would be).
     step:            the value a parent loses to its best child (0.1 in eq. (4)).
     decision:        "physical" (∃k ∀i) or "literal" (∀i ∃k) reading of eq. (2).
     threshold:       ψ score above which a pair passes.
@@ -146,7 +146,11 @@ def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, re
     ok, _, best = decide_all(scores, present, cfg.decision, cfg.threshold)
     prio = ev.priority(params, inp.data, removed, scores, present, inp.target)
     slots = jnp.arange(present.shape[0])
-    actions = present & (slots != inp.target) & ok & (prio >= cfg.prune_below)
+    movable = present & (slots != inp.target) & ok
+    kept = movable & (prio >= cfg.prune_below)
+    # Pruning narrows the search; it never empties a node that has prehensile moves (an untrained or pessimistic
+    # φ would otherwise turn solvable scenes into "no plan").
+    actions = jnp.where(kept.any(), kept, movable)
     return NodeEval(prehensile=ok, best_view=best, priority=prio.astype(jnp.float32), actions=actions,
                     target_ok=ok[inp.target])
 

@@ -52,6 +52,13 @@ def test_one_blocker_is_chosen():
     assert plan_valid(spec, plan)
 
 
+def test_pruning_never_empties_a_node_with_prehensile_moves():
+    spec = scene([cyl(0.0, 0.28), box(0.0, 0.15, 0.05, 0.05), cyl(-0.22, 0.08), cyl(0.22, 0.08)])
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=8, prune_below=10.0))  # above every φ
+    plan = planner.Planner.with_oracle(cfg).plan(None, 0, scene=spec)
+    assert plan.found and plan.objects == [1] and plan_valid(spec, plan)
+
+
 def test_two_deep_chain_in_order():
     spec = scene([cyl(0.0, 0.30), box(0.0, 0.19, 0.05, 0.05), box(0.0, 0.07, 0.05, 0.05), cyl(-0.24, 0.3)])
     assert oracle.min_relocations(oracle.pair_table(spec), 0)[0] == 2
