@@ -195,7 +195,7 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
                                pairs_per_scene=args.pairs_per_scene, num_points=args.num_points,
                                context=args.context, seed=args.seed)
     params, net_cfg = nets_io.load_params(path, "prehensile")
-    result = {"weights": os.path.relpath(path), **eval_nets.run_info(["gp3", "eval-nets", *args.argv]),
+    result = {"weights": os.path.relpath(path), **eval_nets.run_info(["gp3", "eval-nets", *getattr(args, "argv", [])]),
               **eval_nets.evaluate(params, net_cfg, cfg)}
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
