@@ -195,7 +195,8 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
                                pairs_per_scene=args.pairs_per_scene, num_points=args.num_points,
                                context=args.context, seed=args.seed)
     params, net_cfg = nets_io.load_params(path, "prehensile")
-    result = {"weights": os.path.relpath(path), **eval_nets.run_info(["gp3", "eval-nets", *getattr(args, "argv", [])]),
+    command = ["gp3", "eval-nets", *getattr(args, "argv", [])]
+    result = {"weights": os.path.relpath(path), **eval_nets.run_info(command),
               **eval_nets.evaluate(params, net_cfg, cfg)}
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
@@ -219,7 +220,8 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
 
 def _add_eval_nets_parser(sub) -> None:
     p = sub.add_parser("eval-nets", help="score ψ against simulator labels and the oracle on fresh scenes")
-    p.add_argument("--weights", default=None, help="ψ weight file (default: the shipped gp3jax/weights/prehensile.npz)")
+    p.add_argument("--weights", default=None,
+                   help="ψ weight file (default: the shipped gp3jax/weights/prehensile.npz)")
     p.add_argument("--scenes", type=int, default=50, help="scenes per scenario")
     p.add_argument("--scenarios", type=int, nargs="+", choices=(1, 2, 3), default=[1, 2, 3])
     p.add_argument("--pairs-per-scene", type=int, default=12, help="approaches (j, k) rolled out per scene; 0 = all")
