@@ -63,6 +63,11 @@ class EvalConfig:
     threshold: float = 0.5
 
 
+def _shown_path(path: str) -> str:
+    """The shipped weights as "gp3jax/weights", so that result files do not carry this checkout's location."""
+    return "gp3jax/weights" if os.path.abspath(path) == os.path.abspath(DEFAULT_WEIGHTS) else path
+
+
 def weights_available(weights: str) -> bool:
     return all(os.path.exists(os.path.join(weights, f"{n}.npz")) for n in ("prehensile", "priority"))
 
@@ -337,12 +342,13 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     summary = summarise(records)
     summary = {n: summary[n] for n in cfg.planners if n in summary}
     table = format_table(summary, cfg.setting)
+    config = dict(cfg.__dict__, weights=_shown_path(cfg.weights))
     with open(os.path.join(out, "summary.json"), "w") as f:
-        json.dump({"config": cfg.__dict__, "summary": summary}, f, indent=1)
+        json.dump({"config": config, "summary": summary}, f, indent=1)
     with open(os.path.join(out, "table.txt"), "w") as f:
         f.write(table)
     save_plot(summary, os.path.join(out, "table1.png"))
-    return {"config": cfg.__dict__, "summary": summary, "table": table, "records": records,
+    return {"config": config, "summary": summary, "table": table, "records": records,
             "seconds": round(time.perf_counter() - t0, 2)}
 
 
