@@ -158,7 +158,8 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     (whole shards, at least one) whose rollouts go into one MJX call, batched by structure. process: (p, n),
     this process's share of a run that n processes (hosts) write into one shared folder: the shards whose index
     is p modulo n, listed in its own manifest part (see `shards`); the samples do not depend on n.
-    Returns the manifest (of the whole run, as far as it is written). Raises ValueError for bad arguments or when `out` holds a run of another config.
+    Returns the manifest (of the whole run, as far as it is written). Raises ValueError for bad arguments or
+    when `out` holds a run of another config.
     """
     cfg = cfg or SceneConfig()
     if mjx_scenes <= 0:
@@ -180,9 +181,9 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
             raise ValueError(f"{out} holds a run with another configuration {diff} (existing, requested): "
                              "use a new output folder")
     done = {s["index"] for s in manifest["shards"] if os.path.exists(os.path.join(out, s["file"]))}
-    # What this process lists: every written shard when alone, else its own share (the parts merge on read).
-    manifest = dict(run, shards=[s for s in manifest["shards"] if s["index"] in done
-                                 and (ranks == 1 or s["index"] % ranks == rank)], counts={}, label_stats={})
+    # What this process lists: its share of the written shards (all of them when alone; parts merge on read).
+    manifest = dict(run, shards=[s for s in manifest["shards"] if s["index"] in done and s["index"] % ranks == rank],
+                    counts={}, label_stats={})
     num_shards = -(-num_scenes // shard_size)
     todo = [s for s in range(num_shards) if s not in done and s % ranks == rank]
     scenes_done = sum(s["scenes"] for s in manifest["shards"])

@@ -12,7 +12,6 @@ Scene seeds start at EVAL_SEED_BASE, far from the seeds the generator draws for 
 
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -21,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gp3jax import oracle, pointcloud, scenes, sensing, states
+from gp3jax import oracle, pointcloud, scenes, sensing
 from gp3jax.nets import prehensile
 from gp3jax.nets.pointnet2 import NetConfig, Params
 from gp3jax.types import Cloud
@@ -53,8 +52,10 @@ class EvalConfig:
             raise ValueError(f"scenarios must be among {scenes.SCENARIOS}, got {self.scenarios}")
 
 
-def binary_metrics(prob: np.ndarray, truth: np.ndarray, bins: int = CALIBRATION_BINS) -> dict[str, float]:
-    """Scores of probabilities prob [n] against boolean truth [n] (threshold 0.5): accuracy, precision, recall,
+def binary_metrics(prob: np.ndarray, truth: np.ndarray, bins: int = CALIBRATION_BINS, threshold: float = 0.5
+                   ) -> dict[str, float]:
+    """Scores of probabilities prob [n] against boolean truth [n] (prob > threshold says "prehensile"): accuracy,
+    precision, recall,
     false_prehensile (false positives over all answers), positives (rate of true ones), ece (expected
     calibration error over `bins` equal-width bins) and the count n."""
     prob, truth = np.asarray(prob, np.float64), np.asarray(truth, bool)
@@ -63,7 +64,7 @@ def binary_metrics(prob: np.ndarray, truth: np.ndarray, bins: int = CALIBRATION_
     n = len(prob)
     if n == 0:
         return {"n": 0}
-    pred = prob > 0.5
+    pred = prob > threshold
     tp, fp = float((pred & truth).sum()), float((pred & ~truth).sum())
     which = np.minimum((prob * bins).astype(int), bins - 1)
     ece = sum(abs(prob[which == b].mean() - truth[which == b].mean()) * (which == b).sum() / n
@@ -77,28 +78,18 @@ def safe_threshold(prob: np.ndarray, truth: np.ndarray, max_false: float = 0.03)
     """The lowest threshold on a 0.01 grid in [0.5, 0.99] whose false "prehensile" rate is at most `max_false`,
     with the accuracy and recall it gives (threshold None when no grid point gets there): the planner's
     `SearchConfig.threshold` that trades recall for fewer collisions."""
-    prob, truth = np.asarray(prob, np.float64), np.asarray(truth, bool)
     for t in np.round(np.arange(0.5, 1.0, 0.01), 2):
-        pred = prob > t
-        if (pred & ~truth).mean() <= max_false:
-            return {"threshold": float(t), "accuracy": float((pred == truth).mean()),
-                    "recall": float((pred & truth).sum() / max(truth.sum(), 1)),
-                    "false_prehensile": float((pred & ~truth).mean())}
+        m = binary_metrics(prob, truth, threshold=float(t))
+        if m["n"] and m["false_prehensile"] <= max_false:
+            return {"threshold": float(t), **{k: m[k] for k in ("accuracy", "recall", "false_prehensile")}}
     return {"threshold": None}
-
-
-@functools.partial(jax.jit, static_argnames="num_slots")
-def _state(cloud: Cloud, j: jax.Array, i: jax.Array, q: jax.Array, pair: jax.Array, num_slots: int):
-    slots = jnp.arange(num_slots)
-    removed = pair & (slots != j) & (slots != i)
-    return states.prehensile_state(cloud, removed, j, i, q)
 
 
 def scene_states(scenario: int, index: int, cfg: EvalConfig) -> dict[str, np.ndarray]:
     """Rollouts, oracle answers and ψ states of one evaluation scene: points [n, M, 4], valid [n, M], sim [n]
     bool (simulator label), oracle [n] bool, viewpoint [n], is_target [n] bool (i == j); {} if no state."""
     from data_gen import samples
-    from gp3jax.training import viewpoint_transforms
+    from gp3jax.training import PSI_STATES, viewpoint_transforms
 
     seed = EVAL_SEED_BASE + 1000 * cfg.seed + index
     scene = scenes.sample(scenario, seed)
@@ -117,8 +108,8 @@ def scene_states(scenario: int, index: int, cfg: EvalConfig) -> dict[str, np.nda
     c = Cloud(xyz=jnp.asarray(cloud.xyz, jnp.float32), obj=jnp.asarray(cloud.obj, jnp.int32),
               valid=jnp.asarray(cloud.valid))
     vq = viewpoint_transforms(scene.shelf)
-    points, valid = jax.vmap(_state, in_axes=(None, 0, 0, 0, None, None))(
-        c, jnp.asarray(j), jnp.asarray(i), vq[jnp.asarray(k)], jnp.asarray(cfg.context == "pair"), scfg.num_slots)
+    points, valid = jax.vmap(PSI_STATES[cfg.context], in_axes=(None, 0, 0, 0, None))(
+        c, jnp.asarray(j), jnp.asarray(i), vq[jnp.asarray(k)], jnp.arange(scfg.num_slots))
     return {"points": np.asarray(points), "valid": np.asarray(valid), "sim": lab.astype(bool),
             "oracle": table[j, i, k], "viewpoint": k, "is_target": i == j}
 

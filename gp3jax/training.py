@@ -111,13 +111,17 @@ def _psi_states_scene(cloud: Cloud, j: jax.Array, i: jax.Array, q: jax.Array, sl
     return states.prehensile_state(cloud, jnp.zeros(slots.shape, bool), j, i, q)
 
 
+PSI_STATES = {"pair": _psi_states_pair, "scene": _psi_states_scene}
+"""ψ's state of (cloud, j, i, q_k, slots [S]) per context, as training builds it (`eval_nets` builds the same)."""
+
+
 def prehensile_batch(raw: dict[str, np.ndarray], vq: jax.Array, num_slots: int, context: str,
                      rng: np.random.Generator) -> dict[str, jax.Array]:
     """Training batch of ψ from a reader batch: points [B, M, 4], valid [B, M], label [B]."""
     j = raw["target"].astype(np.int32)
     i = _pick_other(raw["obj"], raw["valid"], raw["labels"], j, num_slots, rng)
     label = raw["labels"][np.arange(len(j)), i].astype(np.float32)
-    build = _psi_states_pair if context == "pair" else _psi_states_scene
+    build = PSI_STATES[context]
     slots = jnp.arange(num_slots)
     points, valid = jax.vmap(build, in_axes=(0, 0, 0, 0, None))(
         _cloud(raw["xyz"], raw["obj"], raw["valid"]), jnp.asarray(j), jnp.asarray(i),
