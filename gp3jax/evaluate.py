@@ -26,7 +26,7 @@ from typing import Any, Sequence
 import numpy as np
 
 PLANNERS = ("gp3", "gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
-EXECUTORS = ("physical", "kinematic")
+EXECUTORS = ("physical", "kinematic", "robosuite")
 SETTINGS = ("paper", "real")
 PSI_SOURCES = ("oracle", "network")
 DEFAULT_WEIGHTS = os.path.join(os.path.dirname(__file__), "weights")
@@ -178,7 +178,13 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     from gp3jax.execute import PhysicalExecutor
 
     scene = make_scene(cfg, scenario, episode)
-    executor = PhysicalExecutor(scene, gripper=cfg.gripper) if cfg.executor == "physical" else None
+    executor: Any = None
+    if cfg.executor == "physical":
+        executor = PhysicalExecutor(scene, gripper=cfg.gripper)
+    elif cfg.executor == "robosuite":
+        from gp3jax.arm_execute import ArmExecutor
+
+        executor = ArmExecutor(scene, seed=cfg.seed + episode)
     p = make_planner(cfg, name, scene, current=None if executor is None else executor.current_scene)
     t0 = time.perf_counter()
     result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
@@ -187,13 +193,16 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     record = {"planner": name, "scenario": scenario, "episode": episode, "scene_seed": scene.seed,
               "num_objects": scene.num_objects, "target": scene.target,
               "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,
-              "gripper": cfg.gripper if cfg.executor == "physical" else None,
+              "gripper": {"physical": cfg.gripper, "robosuite": "robotiq"}.get(cfg.executor),
               "setting": cfg.setting, "success": result.success, "pick_and_places": result.pick_and_places,
               "collisions": result.collisions, "reason": result.reason, "moves": [list(m) for m in result.moves],
               "plan_seconds": [round(t, 4) for t in result.plan_seconds],
               "episode_seconds": round(time.perf_counter() - t0, 3)}
     if executor is not None:
         record["move_records"] = [r.to_dict() for r in executor.records]
+    if cfg.executor == "robosuite":
+        record["arm_tracking_mm"] = [round(1000 * t, 2) for t in executor.tracking]
+        record["arm_reached"] = list(executor.reached)
     return record
 
 
@@ -374,7 +383,8 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--seed", type=int, default=0, help="episode e uses scene seed SEED + e")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--executor", choices=EXECUTORS, default="physical",
-                   help="physical: CPU MuJoCo pick-and-place (default); kinematic: geometric execution")
+                   help="physical: CPU MuJoCo pick-and-place with a floating gripper (default); robosuite: the "
+                        "UR5e of the LateralShelf environment with its 2F-85; kinematic: geometric execution")
     p.add_argument("--gripper", choices=("robotiq", "box"), default="box",
                    help="physical executor's gripper: robosuite's 2F-85, or the box gripper of the oracle's footprint")
     p.add_argument("--setting", choices=SETTINGS, default="paper",

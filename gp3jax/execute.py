@@ -72,6 +72,21 @@ class MoveRecord:
                 "unstable": self.unstable}
 
 
+def move_collisions(obj: int, grasped: bool, touched: np.ndarray, moved: np.ndarray, on_shelf: np.ndarray
+                    ) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The collisions of one move of object `obj` and the other objects it touched.
+
+    touched [N] bool: objects a gripper (or arm) geom or `obj` touched; moved [N]: top-view displacement (m);
+    on_shelf [N] bool: objects on the shelf when the move began. A collision is another object on the shelf that
+    was touched or moved more than DISPLACEMENT_TOL, and `obj` itself when it did not come out."""
+    others = np.arange(len(touched)) != obj
+    touched = np.asarray(touched, bool) & others & on_shelf
+    collided = [int(i) for i in np.flatnonzero(others & on_shelf & (touched | (moved > DISPLACEMENT_TOL)))]
+    if not grasped:
+        collided.append(int(obj))
+    return tuple(collided), tuple(int(i) for i in np.flatnonzero(touched))
+
+
 def _add_welded_gripper(spec: mujoco.MjSpec) -> None:
     """The robosuite 2F-85 on a free body `gripper/base` welded to the mocap body `gripper_mount`, gravity
     compensated; collision geoms in group GRIPPER_GROUP."""
@@ -349,14 +364,9 @@ class PhysicalExecutor:
         # Objects pushed out of the shelf fall off its open front: they count (moved) and are taken away.
         for k in np.flatnonzero(self._left_shelf()):
             self._take_away(int(k))
-        others = np.arange(n) != obj
-        touched = touched[:n] & others & on_shelf
-        collided = [int(i) for i in np.flatnonzero(others & on_shelf & (touched | (moved > DISPLACEMENT_TOL)))]
-        if not grasped:
-            collided.append(obj)
-        record = MoveRecord(obj=obj, view=view, grasped=grasped, collided=tuple(collided),
-                            displacement=tuple(float(x) for x in moved),
-                            touched=tuple(int(i) for i in np.flatnonzero(touched)),
+        collided, touched_objs = move_collisions(obj, grasped, touched[:n], moved, on_shelf)
+        record = MoveRecord(obj=obj, view=view, grasped=grasped, collided=collided,
+                            displacement=tuple(float(x) for x in moved), touched=touched_objs,
                             steps=plan.num_steps + SETTLE_STEPS, unstable=self.unstable_steps > unstable0)
         self.records.append(record)
         return MoveOutcome(collided=record.collided, grasped=grasped)

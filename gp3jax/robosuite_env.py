@@ -40,9 +40,10 @@ from gp3jax.world import OBJECT_DENSITY
 
 ROBOT_BASE_XY = np.array([-0.6, 0.0])
 """World (x, y) of the robot base: robosuite's own placement of a UR5e in an empty arena."""
-SHELF_FRONT_DISTANCE = 0.40
-"""Metres from the robot base to the shelf's front edge along world +x: with the Robotiq 2F-85 the UR5e reaches
-the back wall (0.35 m deeper) and the side walls at mid-depth."""
+SHELF_FRONT_DISTANCE = 0.50
+"""Metres from the robot base to the shelf's front edge along world +x. Nearer, the approach lines' starts in front
+of the shelf come too close to the UR5e's shoulder axis for its wrist; at 0.50 m its inverse kinematics reaches
+every point of every approach line of the three scenarios, the back wall included (checked in tests)."""
 SHELF_FLOOR_BELOW_BASE = 0.05
 """Metres the shelf floor lies below the robot base, so that side grasps at object mid-height need no reach up."""
 SUPPORTED_MUJOCO = ((3, 0), (3, 10))

@@ -1,0 +1,76 @@
+"""The UR5e arm executor against the floating-gripper executors on the same episodes: how often they agree on
+success, and where they differ.
+
+  python benchmarks/arm_agreement.py                                   # 20 scenario-2 episodes, GP3 on the oracle
+  python benchmarks/arm_agreement.py --episodes 2 --out /tmp/arm.json
+
+Every episode runs the same planner with `gp3jax.arm_execute.ArmExecutor` (the UR5e carrying robosuite's 2F-85)
+and with `gp3jax.execute.PhysicalExecutor`, both with the floating 2F-85 ("robotiq", the arm's own gripper, so the
+comparison isolates the arm) and with the box gripper of the oracle's footprint. Writes
+benchmarks/results/arm_agreement.json (DESIGN.md's results format), with every episode's moves and outcomes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from results_io import write_json  # noqa: E402
+
+from gp3jax import eval_nets  # noqa: E402
+from gp3jax.evaluate import EvalConfig, run_one  # noqa: E402
+
+EXECUTORS = {"arm": ("robosuite", "robotiq"), "floating-robotiq": ("physical", "robotiq"),
+             "floating-box": ("physical", "box")}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", type=int, default=2)
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--planner", default="gp3-oracle", help="an evaluate planner name (gp3-oracle, gp3, lee, ...)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="benchmarks/results/arm_agreement.json")
+    args = ap.parse_args(argv)
+    if args.episodes < 1:
+        ap.error("--episodes must be at least 1")
+    t0 = time.perf_counter()
+    episodes = []
+    for e in range(args.episodes):
+        row = {"episode": e}
+        for name, (executor, gripper) in EXECUTORS.items():
+            cfg = EvalConfig(scenarios=(args.scenario,), episodes=args.episodes, planners=(args.planner,),
+                             seed=args.seed, executor=executor, gripper=gripper)
+            rec = run_one(cfg, args.planner, args.scenario, e)
+            row[name] = {k: rec.get(k) for k in ("success", "pick_and_places", "collisions", "reason", "moves",
+                                                 "episode_seconds", "arm_tracking_mm", "arm_reached")
+                         if rec.get(k) is not None}
+            row[name]["move_outcomes"] = [[r["obj"], r["grasped"], r["collided"]] for r in rec["move_records"]]
+        print(f"episode {e}: " + ", ".join(f"{n} {'ok' if row[n]['success'] else 'fail'} "
+                                           f"({row[n]['pick_and_places']} moves, {row[n]['collisions']} coll.)"
+                                           for n in EXECUTORS), flush=True)
+        episodes.append(row)
+    runs = []
+    for other in ("floating-robotiq", "floating-box"):
+        same = [r["arm"]["success"] == r[other]["success"] for r in episodes]
+        same_moves = [r["arm"]["moves"] == r[other]["moves"] for r in episodes]
+        runs.append({"arm_vs": other, "episodes": len(episodes), "success_agreement": sum(same) / len(same),
+                     "identical_moves": sum(same_moves) / len(same_moves),
+                     "arm_success": sum(r["arm"]["success"] for r in episodes) / len(episodes),
+                     "other_success": sum(r[other]["success"] for r in episodes) / len(episodes),
+                     "disagreeing_episodes": [r["episode"] for r, s in zip(episodes, same) if not s]})
+        print(runs[-1], flush=True)
+    doc = eval_nets.run_info(["python", *sys.argv])
+    doc.update({"scenario": args.scenario, "planner": args.planner, "seed": args.seed,
+                "seconds": round(time.perf_counter() - t0, 1), "runs": runs, "episodes": episodes})
+    write_json(args.out, doc)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,392 @@
+"""GP3's pick-and-place moves carried out by the UR5e of the robosuite `LateralShelf` environment.
+
+`ArmExecutor.__call__` is an executor of `planner.run_episode`, like `execute.PhysicalExecutor`, and runs the same
+motion: `grasp_world.plan_approach`'s straight line from the viewpoint to the object's current centre, the grasp,
+a 1 cm lift and the pull back out of the shelf front. Here the gripper is carried by the arm: every control
+step's point of the line is solved by damped least-squares inverse kinematics (warm-started from the previous
+step's solution, so the joint path is continuous) and tracked by robosuite's JOINT_POSITION controller with
+absolute targets; the Robotiq 2F-85 is driven through robosuite's gripper action (-1 opens, +1 closes, 0.2 of the
+range per control step). The arm's own links, its tracking error and the real finger linkage all take part.
+
+Between moves the arm waits at `READY` (shelf frame), in front of the shelf and out of every viewpoint's sight
+line into it; a move goes from there to the start of its line, along the line, back out, and home again. Collisions
+follow `execute.move_collisions`: an object other than the moved one that an arm or gripper geom or the carried
+object touched, or that ended more than `execute.DISPLACEMENT_TOL` from where it stood, once per object per move;
+a failed grasp counts the object itself. Contacts are sampled at every simulator step.
+
+Observation: the viewpoints of the paper sit 0.325 m in front of the shelf, where the UR5e's own base stands
+(0.40 m), so the arm cannot carry its camera there. The executor keeps `world`, a gp3jax world whose objects mirror
+the robosuite objects' full poses after every move; `planner.run_episode` observes that one, which is what the
+fixed `view_<k>` cameras of the environment see with the arm at READY (the environment's tests check robosuite's
+depth and ids against `gp3jax.sensing` to millimetres).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import mujoco
+import numpy as np
+
+from gp3jax import world as world_mod
+from gp3jax.execute import DISPLACEMENT_TOL, MoveRecord, gripper_geometry, move_collisions
+from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
+from gp3jax.grasp_world import GRASP_DEPTH, build_rollout_model, held_at_end, plan_approach
+from gp3jax.planner import MoveOutcome
+from gp3jax.types import SceneSpec
+
+CONTROL_FREQ = 50  # Hz: a 0.02 s control period, 10 simulator steps of 2 ms
+KP = 600.0  # 1/s^2 of robosuite's computed-torque joint controller (critically damped): ~25 rad/s bandwidth
+LINE_SPEED = 0.2  # m/s of the grip point along the approach line
+FREE_SPEED = 0.4  # m/s between READY and the line's start
+SETTLE_S = 0.2  # s the arm holds still at the end of every straight segment
+CLOSE_STEPS = 15  # control steps with the close action: 10 reach full closure, the rest let the pads press
+GRIP_STEP = 0.2  # robosuite's Robotiq85 gripper moves its action this much per control step
+IK_TOL = 0.003  # m (and rad): a waypoint IK cannot reach closer than this is unreachable
+READY = np.array([0.0, -0.10, 0.17])
+"""Shelf-frame grip point (m) between moves: in front of the shelf opening, at mid-height."""
+
+
+def _rotvec(rot: np.ndarray) -> np.ndarray:
+    """Rotation matrix [3, 3] to an axis-angle vector [3] (rad), the OSC's absolute orientation input."""
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, np.float64).ravel())
+    v = np.zeros(3)
+    mujoco.mju_quat2Vel(v, q, 1.0)
+    return v
+
+
+def _quat_mat(q: np.ndarray) -> np.ndarray:
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, np.float64))
+    return m.reshape(3, 3)
+
+
+def make_env(scene: SceneSpec, render_camera: str | None = None, **kwargs: Any) -> Any:
+    """A `LateralShelf` environment of `scene` whose arm takes absolute joint-position targets [6] (rad).
+
+    render_camera: also render this camera offscreen (needs MUJOCO_GL=egl or osmesa) for `ArmExecutor.frames`."""
+    import robosuite
+    from robosuite.controllers import load_composite_controller_config
+
+    from gp3jax import robosuite_env
+
+    problem = robosuite_env.version_problem()
+    if problem is not None:
+        raise RuntimeError(problem)
+    cfg = load_composite_controller_config(controller="BASIC", robot="UR5e")
+    cfg["body_parts"]["right"] = {"type": "JOINT_POSITION", "input_type": "absolute", "kp": KP, "damping_ratio": 1.0,
+                                  "impedance_mode": "fixed", "input_max": 1, "input_min": -1, "output_max": 0.05,
+                                  "output_min": -0.05, "kp_limits": [0, 1000], "damping_ratio_limits": [0, 10],
+                                  "qpos_limits": None, "interpolation": None, "ramp_ratio": 0.2,
+                                  "gripper": {"type": "GRIP"}}
+    render = render_camera is not None
+    return robosuite.make("LateralShelf", robots="UR5e", scene=scene, has_renderer=False,
+                          has_offscreen_renderer=render, use_camera_obs=False, use_object_obs=True,
+                          controller_configs=cfg, control_freq=CONTROL_FREQ, ignore_done=True, hard_reset=False,
+                          **kwargs)
+
+
+@dataclass
+class _Frames:
+    camera: str
+    every: int
+    size: int
+    images: list[np.ndarray] = field(default_factory=list)
+
+
+class ArmExecutor:
+    """Pick-and-place moves of one episode with the UR5e; `__call__` is an executor of `planner.run_episode`.
+
+    scene: the episode's scene; env: a `make_env(scene)` environment (built when omitted); radius: viewpoint
+    distance (m); render_camera / frame_every: keep an image of that camera every `frame_every` control steps
+    in `frames` (needs offscreen GL). records: a MoveRecord per move; tracking: per move, the largest distance (m)
+    of the adapter from the approach line while on it (in, lift, out); reached: per move, whether IK reached
+    every waypoint (an unreachable one leaves the arm at the last reachable joints)."""
+
+    def __init__(self, scene: SceneSpec, env: Any = None, radius: float = VIEW_RADIUS, seed: int = 0,
+                 render_camera: str | None = None, frame_every: int = 10, frame_size: int = 192) -> None:
+        if scene.num_objects == 0:
+            raise ValueError("a scene needs at least one object")
+        self.scene = scene
+        self.radius = radius
+        self.env = env if env is not None else make_env(scene, render_camera=render_camera, seed=seed)
+        self.env.reset()
+        self.rm = build_rollout_model(scene)
+        self.geometry = gripper_geometry("robotiq")
+        self.world = world_mod.build(scene)
+        self.records: list[MoveRecord] = []
+        self.tracking: list[float] = []
+        self.reached: list[bool] = []
+        self.frames = _Frames(render_camera, frame_every, frame_size) if render_camera else None
+        self._gone = np.zeros(scene.num_objects, bool)
+        self._steps = 0
+        sim = self.env.sim
+        m = sim.model._model
+        robot = self.env.robots[0]
+        self._adapter = sim.model.body_name2id("gripper0_right_robotiq_85_adapter_link")
+        joints = [m.joint(name).id for name in robot.robot_joints]
+        self._qadr = np.array([m.jnt_qposadr[j] for j in joints])
+        self._dadr = np.array([m.jnt_dofadr[j] for j in joints])
+        self._qlim = m.jnt_range[joints].copy()
+        self._ik_data = mujoco.MjData(m)
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "" for b in m.geom_bodyid]
+        self._is_robot = np.array([n.startswith(("robot0_", "gripper0_")) for n in names])
+        body_slot = {int(b): k for k, b in enumerate(self.env.object_body_ids)}
+        self._geom_slot = np.array([body_slot.get(int(b), -1) for b in m.geom_bodyid], np.int32)
+        self._q_goal = self._place_at_ready(seed)
+        self._sync_world()
+
+    # -- state --------------------------------------------------------------------------------------------------
+
+    def object_positions(self) -> np.ndarray:
+        """Object centres [N, 3] in the shelf frame (metres)."""
+        return self.env.object_positions()
+
+    def current_scene(self) -> SceneSpec:
+        """The scene as it stands now (see `execute.PhysicalExecutor.current_scene`)."""
+        import dataclasses
+
+        pos = self.object_positions()
+        rot = self.env.shelf_to_world[:3, :3]
+        objs = []
+        for k, o in enumerate(self.scene.objects):
+            if self._gone[k]:
+                objs.append(dataclasses.replace(o, x=float(world_mod.RELOCATED_AT[0] + 0.5 * k),
+                                                y=float(world_mod.RELOCATED_AT[1])))
+                continue
+            r = rot.T @ self.env.sim.data.body_xmat[self.env.object_body_ids[k]].reshape(3, 3)
+            objs.append(dataclasses.replace(o, x=float(pos[k, 0]), y=float(pos[k, 1]),
+                                            yaw=float(np.arctan2(r[1, 0], r[0, 0]))))
+        return dataclasses.replace(self.scene, objects=tuple(objs))
+
+    def _sync_world(self) -> None:
+        """Mirror every object's full pose (and the taken-away ones) into `world`, the one run_episode observes."""
+        w, d = self.world, self.env.sim.data
+        rot = self.env.shelf_to_world[:3, :3]
+        pos = self.object_positions()
+        for k in range(self.scene.num_objects):
+            adr = w.model.jnt_qposadr[w.model.body_jntadr[w.object_body[k]]]
+            q = np.zeros(4)
+            mujoco.mju_mat2Quat(q, (rot.T @ d.body_xmat[self.env.object_body_ids[k]].reshape(3, 3)).ravel())
+            w.data.qpos[adr:adr + 3] = world_mod.RELOCATED_AT + [0.5 * k, 0, 0] if self._gone[k] else pos[k]
+            w.data.qpos[adr + 3:adr + 7] = [1.0, 0, 0, 0] if self._gone[k] else q
+        mujoco.mj_kinematics(w.model, w.data)
+
+    def _take_away(self, k: int) -> None:
+        """Put object k at rest on the arena floor far from the shelf."""
+        sim = self.env.sim
+        joint = self.env.objects[k].joints[0]
+        sim.data.set_joint_qpos(joint, np.array([3.0 + 0.3 * k, 3.0, 0.1, 1.0, 0.0, 0.0, 0.0]))
+        sim.data.set_joint_qvel(joint, np.zeros(6))
+        self._gone[k] = True
+        sim.forward()
+
+    # -- arm motion ---------------------------------------------------------------------------------------------
+
+    def _adapter_shelf(self) -> tuple[np.ndarray, np.ndarray]:
+        """The adapter's pose now: position [3] and rotation [3, 3] in the shelf frame."""
+        d = self.env.sim.data
+        return self.env.to_shelf(d.body_xpos[self._adapter]), \
+            self.env.shelf_to_world[:3, :3].T @ d.body_xmat[self._adapter].reshape(3, 3)
+
+    def ik(self, pos: np.ndarray, rot: np.ndarray, q0: np.ndarray, iterations: int = 100
+           ) -> tuple[np.ndarray, float, float]:
+        """Arm joints [6] (rad) that put the adapter at `pos` [3] with rotation `rot` [3, 3] (shelf frame), by
+        damped least squares from `q0` within the joint limits. Returns (q, position error m, rotation error rad)."""
+        m, d = self.env.sim.model._model, self._ik_data
+        d.qpos[:] = self.env.sim.data._data.qpos
+        d.qpos[self._qadr] = q0
+        pos_w = self.env.to_world(pos)
+        rot_w = self.env.shelf_to_world[:3, :3] @ rot
+        jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        for _ in range(iterations):
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            cur = d.xmat[self._adapter].reshape(3, 3)
+            e = np.r_[pos_w - d.xpos[self._adapter], 0.5 * sum(np.cross(cur[:, i], rot_w[:, i]) for i in range(3))]
+            if np.abs(e).max() < 1e-5:
+                break
+            mujoco.mj_jacBody(m, d, jp, jr, self._adapter)
+            jac = np.r_[jp, jr][:, self._dadr]
+            dq = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), e)
+            d.qpos[self._qadr] = np.clip(d.qpos[self._qadr] + dq, self._qlim[:, 0], self._qlim[:, 1])
+        mujoco.mj_kinematics(m, d)
+        cur = d.xmat[self._adapter].reshape(3, 3)
+        err_rot = float(np.linalg.norm(0.5 * sum(np.cross(cur[:, i], rot_w[:, i]) for i in range(3))))
+        return d.qpos[self._qadr].copy(), float(np.linalg.norm(pos_w - d.xpos[self._adapter])), err_rot
+
+    def _place_at_ready(self, seed: int) -> np.ndarray:
+        """Start the arm at rest at READY, from the best of several IK seeds; returns its joints [6]."""
+        pos, rot = self._ready_pose()
+        rng = np.random.default_rng(seed)
+        q_home = self.env.sim.data.qpos[self._qadr].copy()
+        seeds = [q_home] + [q_home + rng.uniform(-1.5, 1.5, 6) for _ in range(15)]
+        q, ep, er = min((self.ik(pos, rot, s, 300) for s in seeds), key=lambda r: r[1] + 0.1 * r[2])
+        if ep > IK_TOL or er > IK_TOL:
+            raise RuntimeError(f"the UR5e cannot reach its ready pose (off by {ep * 1000:.1f} mm, {er:.3f} rad)")
+        sim = self.env.sim
+        sim.data.qpos[self._qadr] = q
+        sim.data.qvel[self._dadr] = 0.0
+        sim.forward()
+        self.env.robots[0].part_controllers["right"].reset_goal()
+        for _ in range(int(SETTLE_S * CONTROL_FREQ)):
+            self._step(q, -1.0, None, -1)
+        return q
+
+    def _step(self, q: np.ndarray, grip: float, touched: np.ndarray | None, obj: int) -> None:
+        """One control step toward arm joints `q` [6] with gripper action `grip` (-1 opens, +1 closes, 0 holds,
+        GRIP_STEP of the finger range per step); contacts of the arm or of `obj` with other objects are marked in
+        `touched` at every simulator step."""
+        sim = self.env.sim
+        action = np.r_[q, grip]
+        if touched is None:
+            self.env.step(action)
+        else:
+            # env.step runs all the control period's simulator steps at once and refreshes its observables after
+            # each: look at the contacts there.
+            update = self.env._update_observables
+
+            def update_and_look(*args: Any, **kwargs: Any) -> None:
+                self._look(touched, obj)
+                update(*args, **kwargs)
+
+            self.env._update_observables = update_and_look
+            try:
+                self.env.step(action)
+            finally:
+                del self.env._update_observables
+        self._steps += 1
+        if self.frames is not None and self._steps % self.frames.every == 0:
+            self.frames.images.append(np.asarray(sim.render(camera_name=self.frames.camera, width=self.frames.size,
+                                                            height=self.frames.size))[::-1].copy())
+
+    def _look(self, touched: np.ndarray, obj: int) -> None:
+        d = self.env.sim.data._data
+        if not d.ncon:
+            return
+        n = self.scene.num_objects
+        g = d.contact.geom[: d.ncon]
+        sa, sb = self._geom_slot[g[:, 0]], self._geom_slot[g[:, 1]]
+        by_a = self._is_robot[g[:, 0]] | (sa == obj)
+        by_b = self._is_robot[g[:, 1]] | (sb == obj)
+        touched[np.where(by_a & (sb >= 0), sb, n)] = True
+        touched[np.where(by_b & (sa >= 0), sa, n)] = True
+
+    def _move_to(self, pos: np.ndarray, rot: np.ndarray, speed: float, grip: float,
+                 touched: np.ndarray | None = None, obj: int = -1) -> tuple[float, bool]:
+        """Move the adapter in a straight line (and a slerp of its rotation) from its pose now to (pos, rot),
+        shelf frame, at `speed` m/s, then hold for SETTLE_S. Returns the largest distance (m) of the adapter from
+        the line on the way, and whether IK reached every waypoint."""
+        p0, r0 = self._adapter_shelf()
+        n = max(int(np.ceil(np.linalg.norm(pos - p0) / (speed / CONTROL_FREQ))), 1)
+        q0, q1 = np.zeros(4), np.zeros(4)
+        mujoco.mju_mat2Quat(q0, np.ascontiguousarray(r0).ravel())
+        mujoco.mju_mat2Quat(q1, np.ascontiguousarray(rot).ravel())
+        if np.dot(q0, q1) < 0:
+            q1 = -q1
+        u = (pos - p0) / max(float(np.linalg.norm(pos - p0)), 1e-9)
+        worst, reached = 0.0, True
+        for t in range(1, n + 1 + int(SETTLE_S * CONTROL_FREQ)):
+            a = min(t / n, 1.0)
+            q = (1 - a) * q0 + a * q1
+            goal, ep, er = self.ik(p0 + a * (pos - p0), _quat_mat(q / np.linalg.norm(q)), self._q_goal)
+            if ep > IK_TOL or er > IK_TOL:
+                reached = False
+            else:
+                self._q_goal = goal
+            self._step(self._q_goal, grip, touched, obj)
+            p = self._adapter_shelf()[0] - p0
+            worst = max(worst, float(np.linalg.norm(p - np.dot(p, u) * u)))
+        return worst, reached
+
+    def _preshape(self, gap: float) -> list[float]:
+        """Gripper actions that open the pads at least `gap` metres apart: fully open, then closing steps up to
+        the last quantum of GRIP_STEP that keeps them that wide (robosuite's action moves in those quanta)."""
+        ctrl = self.geometry.ctrl_for_gap(gap)
+        quantum = GRIP_STEP / 2 * self.geometry.closed_ctrl  # ctrl per step: the action's [-1, 1] spans [0, 0.8]
+        return [-1.0] * int(2 / GRIP_STEP) + [1.0] * int(np.floor(ctrl / quantum + 1e-9))
+
+    def _ready_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """READY for the adapter (shelf frame): facing into the shelf, closing axis horizontal."""
+        rot = _quat_mat(np.array([0.5, -0.5, 0.5, 0.5]))  # local z = +y (into the shelf), local x = down
+        return READY - self.geometry.grasp_depth * rot[:, 2], rot
+
+    def _go_ready(self, touched: np.ndarray | None = None, obj: int = -1) -> tuple[float, bool]:
+        pos, rot = self._ready_pose()
+        return self._move_to(pos, rot, FREE_SPEED, -1.0, touched=touched, obj=obj)
+
+    # -- one move -----------------------------------------------------------------------------------------------
+
+    def __call__(self, scene: SceneSpec, present: np.ndarray, obj: int, view: int,
+                 angles: Sequence[float] = PAPER_ANGLES) -> MoveOutcome:
+        """Pick object `obj` from viewpoint `view` with the arm and take it out of the shelf (module docstring)."""
+        if scene is not self.scene and scene != self.scene:
+            raise ValueError("this ArmExecutor belongs to another scene: make one per episode")
+        if not 0 <= obj < scene.num_objects or not 0 <= view < len(angles):
+            raise ValueError(f"move ({obj}, {view}) is outside {scene.num_objects} objects x {len(angles)} views")
+        for k in np.flatnonzero(~np.asarray(present, bool) & ~self._gone):
+            self._take_away(int(k))
+        n = scene.num_objects
+        if self._gone[obj]:
+            self.records.append(MoveRecord(obj=obj, view=view, grasped=True, collided=(), displacement=(0.0,) * n,
+                                           touched=(), steps=0))
+            return MoveOutcome(collided=(), grasped=True)
+        plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=self.current_scene())
+        rot = _quat_mat(plan.mocap_quat)
+        # Adapter positions along the plan: the pads' midpoint moves as the box gripper's grasp point does.
+        path = plan.mocap_pos + (GRASP_DEPTH - self.geometry.grasp_depth) * np.r_[plan.direction, 0.0]
+        start, on_shelf, steps0 = self.object_positions(), ~self._gone.copy(), self._steps
+        touched = np.zeros(n + 1, bool)
+        close_at = path[plan.close_step]
+        lift = close_at + [0.0, 0.0, path[-1][2] - close_at[2]]
+        for g in self._preshape(float(ROBOTIQ_2F85.opening - 2 * plan.ctrl[0, 0])):
+            self._step(self._q_goal, g, touched, obj)
+        legs = [self._move_to(path[0], rot, FREE_SPEED, 0.0, touched, obj),
+                self._move_to(close_at, rot, LINE_SPEED, 0.0, touched, obj)]
+        for _ in range(CLOSE_STEPS):
+            self._step(self._q_goal, 1.0, touched, obj)
+        legs += [self._move_to(lift, rot, LINE_SPEED, 1.0, touched, obj),
+                 self._move_to(path[-1], rot, LINE_SPEED, 1.0, touched, obj)]
+        grasped = held_at_end(self.object_positions()[obj], plan, plan.mocap_pos[-1])
+        if grasped:
+            self._take_away(obj)
+        legs.append(self._go_ready(touched, obj))
+        end = self.object_positions()
+        moved = np.linalg.norm(end[:, :2] - start[:, :2], axis=-1)
+        moved[~on_shelf] = 0.0
+        if grasped:
+            moved[obj] = 0.0
+        shelf = scene.shelf
+        inside = (np.abs(end[:, 0]) < shelf.width / 2) & (end[:, 1] > 0.0) & (end[:, 1] < shelf.depth) & (end[:, 2] > 0)
+        for k in np.flatnonzero(~self._gone & ~inside):
+            self._take_away(int(k))
+        collided, touched_objs = move_collisions(obj, grasped, touched[:n], moved, on_shelf)
+        self.tracking.append(max(t for t, _ in legs[1:4]))
+        self.reached.append(all(r for _, r in legs))
+        record = MoveRecord(obj=obj, view=view, grasped=grasped, collided=collided,
+                            displacement=tuple(float(x) for x in moved), touched=touched_objs,
+                            steps=self._steps - steps0)
+        self.records.append(record)
+        self._sync_world()
+        return MoveOutcome(collided=collided, grasped=grasped)
+
+    def save_frames(self, path: str, columns: int = 8) -> str:
+        """Write the kept frames as one strip image (PNG) at `path`; returns the path."""
+        if self.frames is None or not self.frames.images:
+            raise ValueError("no frames were kept: make the executor with render_camera=... on a machine with GL")
+        import matplotlib.image
+
+        imgs = self.frames.images
+        step = max(len(imgs) // (columns * 2), 1)
+        imgs = imgs[::step][: columns * 2]
+        rows = [np.concatenate(imgs[i:i + columns] + [np.zeros_like(imgs[0])] * (columns - len(imgs[i:i + columns])),
+                               axis=1) for i in range(0, len(imgs), columns)]
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        matplotlib.image.imsave(path, np.concatenate(rows, axis=0))
+        return path
+
+
+__all__ = ["ArmExecutor", "make_env", "DISPLACEMENT_TOL"]

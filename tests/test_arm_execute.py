@@ -1,0 +1,87 @@
+"""The UR5e arm executor of the robosuite LateralShelf environment: reach, one relocation against the floating
+2F-85, and bad input. CPU MuJoCo only (no rendering)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gp3jax import oracle, scenes
+from gp3jax.geometry import PAPER_ANGLES
+from gp3jax.grasp_world import GRASP_DEPTH, plan_approach
+
+robosuite_env = pytest.importorskip("gp3jax.robosuite_env")
+if robosuite_env.version_problem() is not None:
+    pytest.skip(robosuite_env.version_problem(), allow_module_level=True)
+
+from gp3jax.arm_execute import IK_TOL, ArmExecutor, _quat_mat  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return scenes.sample(2, 0)
+
+
+@pytest.fixture(scope="module")
+def arm(scene):
+    return ArmExecutor(scene)
+
+
+CLEAR_MOVE = (4, 6)
+"""Scene 2/0: object 4 from the +30 deg viewpoint, an approach the oracle finds clear of every object and the 2F-85's
+wider fingers clear too."""
+
+
+def test_arm_starts_at_ready_and_reaches_every_approach_line(arm, scene) -> None:
+    pos, rot = arm._ready_pose()
+    now, now_rot = arm._adapter_shelf()
+    assert np.linalg.norm(now - pos) < 0.005
+    assert np.abs(now_rot - rot).max() < 0.02
+    q_ready = arm._q_goal.copy()
+    for j in range(scene.num_objects):
+        for k in range(len(PAPER_ANGLES)):
+            try:
+                plan = plan_approach(arm.rm, j, k)
+            except ValueError:
+                continue
+            line_rot = _quat_mat(plan.mocap_quat)
+            path = plan.mocap_pos + (GRASP_DEPTH - arm.geometry.grasp_depth) * np.r_[plan.direction, 0.0]
+            q = q_ready
+            for a in np.linspace(0.0, 1.0, 8):  # READY to the line's start, then along the line
+                q, ep, er = arm.ik(pos + a * (path[0] - pos), (1 - a) * rot + a * line_rot if a in (0, 1) else
+                                   line_rot, q)
+            for p in path[::10]:
+                q, ep, er = arm.ik(p, line_rot, q)
+                assert ep < IK_TOL and er < IK_TOL, f"object {j}, view {k}: IK misses {p} by {ep:.4f} m"
+
+
+def test_arm_relocates_a_clear_object(arm, scene) -> None:
+    j, k = CLEAR_MOVE
+    present = np.ones(scene.num_objects, bool)
+    assert oracle.prehensile_views(oracle.pair_table(scene), present)[j, k]
+    before = arm.object_positions()
+    out = arm(scene, present, j, k)
+    assert out.grasped and out.collided == ()
+    assert arm.reached[-1] and arm.tracking[-1] < 0.005
+    assert arm.records[-1].steps > 100
+    after = arm.object_positions()
+    others = np.arange(scene.num_objects) != j
+    assert np.linalg.norm(after[others, :2] - before[others, :2], axis=-1).max() < 0.01
+    # The object is gone from the shelf, and from the world the planner observes.
+    assert arm.current_scene().objects[j].x > 5.0
+    assert arm.world.object_positions()[j, 2] < -1.0
+    assert np.allclose(arm.world.object_positions()[others], after[others], atol=1e-6)
+    # A second move of the same object has nothing left to do.
+    again = arm(scene, ~np.eye(scene.num_objects, dtype=bool)[j], j, k)
+    assert again.grasped and again.collided == () and arm.records[-1].steps == 0
+
+
+def test_arm_rejects_bad_moves(arm, scene) -> None:
+    with pytest.raises(ValueError, match="another scene"):
+        arm(scenes.sample(2, 1), np.ones(12, bool), 0, 0)
+    with pytest.raises(ValueError, match="outside"):
+        arm(scene, np.ones(scene.num_objects, bool), scene.num_objects, 0)
+    with pytest.raises(ValueError, match="outside"):
+        arm(scene, np.ones(scene.num_objects, bool), 0, 7)
+    with pytest.raises(ValueError, match="no frames"):
+        arm.save_frames("/nonexistent/strip.png")
