@@ -4,9 +4,9 @@ success, and where they differ.
   python benchmarks/arm_agreement.py                                   # 20 scenario-2 episodes, GP3 on the oracle
   python benchmarks/arm_agreement.py --episodes 2 --out /tmp/arm.json
 
-Every episode runs the same planner with `gp3jax.arm_execute.ArmExecutor` (the UR5e carrying robosuite's 2F-85)
-and with `gp3jax.execute.PhysicalExecutor`, both with the floating 2F-85 ("robotiq", the arm's own gripper, so the
-comparison isolates the arm) and with the box gripper of the oracle's footprint. Writes
+Every episode runs the same planner with `gp3jax.arm_execute.ArmExecutor` (the UR5e) and with
+`gp3jax.execute.PhysicalExecutor` (a floating gripper), each with the box gripper of the oracle's footprint and
+with robosuite's 2F-85: arm against floating with the same gripper isolates the arm. Writes
 benchmarks/results/arm_agreement.json (DESIGN.md's results format), with every episode's moves and outcomes.
 """
 
@@ -25,8 +25,9 @@ from results_io import write_json  # noqa: E402
 from gp3jax import eval_nets  # noqa: E402
 from gp3jax.evaluate import EvalConfig, run_one  # noqa: E402
 
-EXECUTORS = {"arm": ("robosuite", "robotiq"), "floating-robotiq": ("physical", "robotiq"),
-             "floating-box": ("physical", "box")}
+EXECUTORS = {"arm-box": ("robosuite", "box"), "floating-box": ("physical", "box"),
+             "arm-robotiq": ("robosuite", "robotiq"), "floating-robotiq": ("physical", "robotiq")}
+PAIRS = (("arm-box", "floating-box"), ("arm-robotiq", "floating-robotiq"), ("arm-robotiq", "floating-box"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,13 +57,15 @@ def main(argv: list[str] | None = None) -> int:
                                            for n in EXECUTORS), flush=True)
         episodes.append(row)
     runs = []
-    for other in ("floating-robotiq", "floating-box"):
-        same = [r["arm"]["success"] == r[other]["success"] for r in episodes]
-        same_moves = [r["arm"]["moves"] == r[other]["moves"] for r in episodes]
-        runs.append({"arm_vs": other, "episodes": len(episodes), "success_agreement": sum(same) / len(same),
-                     "identical_moves": sum(same_moves) / len(same_moves),
-                     "arm_success": sum(r["arm"]["success"] for r in episodes) / len(episodes),
+    for arm, other in PAIRS:
+        same = [r[arm]["success"] == r[other]["success"] for r in episodes]
+        same_moves = [r[arm]["moves"] == r[other]["moves"] for r in episodes]
+        runs.append({"executor": arm, "against": other, "episodes": len(episodes),
+                     "success_agreement": sum(same) / len(same), "identical_moves": sum(same_moves) / len(same_moves),
+                     "success": sum(r[arm]["success"] for r in episodes) / len(episodes),
                      "other_success": sum(r[other]["success"] for r in episodes) / len(episodes),
+                     "collisions": sum(r[arm]["collisions"] for r in episodes) / len(episodes),
+                     "other_collisions": sum(r[other]["collisions"] for r in episodes) / len(episodes),
                      "disagreeing_episodes": [r["episode"] for r, s in zip(episodes, same) if not s]})
         print(runs[-1], flush=True)
     doc = eval_nets.run_info(["python", *sys.argv])

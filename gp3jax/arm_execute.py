@@ -5,20 +5,22 @@ motion: `grasp_world.plan_approach`'s straight line from the viewpoint to the ob
 a 1 cm lift and the pull back out of the shelf front. Here the gripper is carried by the arm: every control
 step's point of the line is solved by damped least-squares inverse kinematics (warm-started from the previous
 step's solution, so the joint path is continuous) and tracked by robosuite's JOINT_POSITION controller with
-absolute targets; the Robotiq 2F-85 is driven through robosuite's gripper action (-1 opens, +1 closes, 0.2 of the
-range per control step). The arm's own links, its tracking error and the real finger linkage all take part.
+absolute targets; the gripper is driven through robosuite's gripper action. The arm's own links, its tracking
+error and the gripper's real shape all take part.
 
-Between moves the arm waits at `READY` (shelf frame), in front of the shelf and out of every viewpoint's sight
-line into it; a move goes from there to the start of its line, along the line, back out, and home again. Collisions
+Between moves the arm waits at `READY` (shelf frame), facing the shelf opening; a move goes from there to the
+start of its line, along the line, back out, and home again. Grippers (`GRIPPERS`): robosuite's 2F-85 (default),
+or `robosuite_env.BoxGripper`, the box gripper of the oracle's footprint and of the data generator, which isolates
+what the arm itself changes (its links, its tracking) from what the 2F-85's wider linkage changes. Collisions
 follow `execute.move_collisions`: an object other than the moved one that an arm or gripper geom or the carried
 object touched, or that ended more than `execute.DISPLACEMENT_TOL` from where it stood, once per object per move;
 a failed grasp counts the object itself. Contacts are sampled at every simulator step.
 
-Observation: the viewpoints of the paper sit 0.325 m in front of the shelf, where the UR5e's own base stands
-(0.40 m), so the arm cannot carry its camera there. The executor keeps `world`, a gp3jax world whose objects mirror
-the robosuite objects' full poses after every move; `planner.run_episode` observes that one, which is what the
-fixed `view_<k>` cameras of the environment see with the arm at READY (the environment's tests check robosuite's
-depth and ids against `gp3jax.sensing` to millimetres).
+Observation: the paper's viewpoints sit 0.325 m in front of the shelf on a 0.5 m arc, a pose the eye-in-hand
+camera of a UR5e standing 0.5 m in front of the shelf cannot take without folding onto its own base. The executor
+keeps `world`, a gp3jax world whose objects mirror the robosuite objects' full poses after every move;
+`planner.run_episode` observes that one: what the fixed `view_<k>` cameras of the environment see with the arm out
+of the way (the environment's tests check robosuite's depth and ids against `gp3jax.sensing` to millimetres).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import numpy as np
 from gp3jax import world as world_mod
 from gp3jax.execute import DISPLACEMENT_TOL, MoveRecord, gripper_geometry, move_collisions
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
-from gp3jax.grasp_world import GRASP_DEPTH, build_rollout_model, held_at_end, plan_approach
+from gp3jax.grasp_world import GRASP_DEPTH, PALM_DEPTH, build_rollout_model, held_at_end, plan_approach
 from gp3jax.planner import MoveOutcome
 from gp3jax.types import SceneSpec
 
@@ -64,10 +66,19 @@ def _quat_mat(q: np.ndarray) -> np.ndarray:
     return m.reshape(3, 3)
 
 
-def make_env(scene: SceneSpec, render_camera: str | None = None, **kwargs: Any) -> Any:
-    """A `LateralShelf` environment of `scene` whose arm takes absolute joint-position targets [6] (rad).
+GRIPPERS = {"robotiq": "Robotiq85Gripper", "box": "BoxGripper"}
+"""robotiq: robosuite's 2F-85 (its linkage reaches 0.074 m from the closing axis when open, 0.032 m outside the
+pads, where the oracle's footprint has 0.012 m); box: `robosuite_env.BoxGripper`, the oracle's footprint."""
+_HAND_BODY = {"robotiq": "gripper0_right_robotiq_85_adapter_link", "box": "gripper0_right_box_hand"}
+
+
+def make_env(scene: SceneSpec, gripper: str = "robotiq", render_camera: str | None = None, **kwargs: Any) -> Any:
+    """A `LateralShelf` environment of `scene` whose arm takes absolute joint-position targets [6] (rad), with
+    gripper "robotiq" or "box" (`GRIPPERS`).
 
     render_camera: also render this camera offscreen (needs MUJOCO_GL=egl or osmesa) for `ArmExecutor.frames`."""
+    if gripper not in GRIPPERS:
+        raise ValueError(f"unknown gripper {gripper!r}: expected one of {tuple(GRIPPERS)}")
     import robosuite
     from robosuite.controllers import load_composite_controller_config
 
@@ -83,7 +94,8 @@ def make_env(scene: SceneSpec, render_camera: str | None = None, **kwargs: Any) 
                                   "qpos_limits": None, "interpolation": None, "ramp_ratio": 0.2,
                                   "gripper": {"type": "GRIP"}}
     render = render_camera is not None
-    return robosuite.make("LateralShelf", robots="UR5e", scene=scene, has_renderer=False,
+    return robosuite.make("LateralShelf", robots="UR5e", scene=scene, gripper_types=GRIPPERS[gripper],
+                          has_renderer=False,
                           has_offscreen_renderer=render, use_camera_obs=False, use_object_obs=True,
                           controller_configs=cfg, control_freq=CONTROL_FREQ, ignore_done=True, hard_reset=False,
                           **kwargs)
@@ -103,19 +115,23 @@ class ArmExecutor:
     scene: the episode's scene; env: a `make_env(scene)` environment (built when omitted); radius: viewpoint
     distance (m); render_camera / frame_every: keep an image of that camera every `frame_every` control steps
     in `frames` (needs offscreen GL). records: a MoveRecord per move; tracking: per move, the largest distance (m)
-    of the adapter from the approach line while on it (in, lift, out); reached: per move, whether IK reached
+    of the hand from the approach line while on it (in, lift, out); reached: per move, whether IK reached
     every waypoint (an unreachable one leaves the arm at the last reachable joints)."""
 
-    def __init__(self, scene: SceneSpec, env: Any = None, radius: float = VIEW_RADIUS, seed: int = 0,
-                 render_camera: str | None = None, frame_every: int = 10, frame_size: int = 192) -> None:
+    def __init__(self, scene: SceneSpec, gripper: str = "robotiq", env: Any = None, radius: float = VIEW_RADIUS,
+                 seed: int = 0, render_camera: str | None = None, frame_every: int = 10, frame_size: int = 192
+                 ) -> None:
         if scene.num_objects == 0:
             raise ValueError("a scene needs at least one object")
         self.scene = scene
         self.radius = radius
-        self.env = env if env is not None else make_env(scene, render_camera=render_camera, seed=seed)
+        self.gripper = gripper
+        self.env = env if env is not None else make_env(scene, gripper, render_camera=render_camera, seed=seed)
         self.env.reset()
         self.rm = build_rollout_model(scene)
-        self.geometry = gripper_geometry("robotiq")
+        # Hand (the gripper's root body) origin to the grasp point along the approach (m).
+        self.grasp_depth = (gripper_geometry("robotiq").grasp_depth if gripper == "robotiq"
+                            else PALM_DEPTH + GRASP_DEPTH)
         self.world = world_mod.build(scene)
         self.records: list[MoveRecord] = []
         self.tracking: list[float] = []
@@ -126,7 +142,7 @@ class ArmExecutor:
         sim = self.env.sim
         m = sim.model._model
         robot = self.env.robots[0]
-        self._adapter = sim.model.body_name2id("gripper0_right_robotiq_85_adapter_link")
+        self._hand = sim.model.body_name2id(_HAND_BODY[gripper])
         joints = [m.joint(name).id for name in robot.robot_joints]
         self._qadr = np.array([m.jnt_qposadr[j] for j in joints])
         self._dadr = np.array([m.jnt_dofadr[j] for j in joints])
@@ -136,7 +152,7 @@ class ArmExecutor:
         self._is_robot = np.array([n.startswith(("robot0_", "gripper0_")) for n in names])
         body_slot = {int(b): k for k, b in enumerate(self.env.object_body_ids)}
         self._geom_slot = np.array([body_slot.get(int(b), -1) for b in m.geom_bodyid], np.int32)
-        self._q_goal = self._place_at_ready(seed)
+        self._q_goal = self._place_at_ready()
         self._sync_world()
 
     # -- state --------------------------------------------------------------------------------------------------
@@ -186,15 +202,15 @@ class ArmExecutor:
 
     # -- arm motion ---------------------------------------------------------------------------------------------
 
-    def _adapter_shelf(self) -> tuple[np.ndarray, np.ndarray]:
-        """The adapter's pose now: position [3] and rotation [3, 3] in the shelf frame."""
+    def _hand_shelf(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hand (the gripper's root body)'s pose now: position [3] and rotation [3, 3] in the shelf frame."""
         d = self.env.sim.data
-        return self.env.to_shelf(d.body_xpos[self._adapter]), \
-            self.env.shelf_to_world[:3, :3].T @ d.body_xmat[self._adapter].reshape(3, 3)
+        return self.env.to_shelf(d.body_xpos[self._hand]), \
+            self.env.shelf_to_world[:3, :3].T @ d.body_xmat[self._hand].reshape(3, 3)
 
     def ik(self, pos: np.ndarray, rot: np.ndarray, q0: np.ndarray, iterations: int = 100
            ) -> tuple[np.ndarray, float, float]:
-        """Arm joints [6] (rad) that put the adapter at `pos` [3] with rotation `rot` [3, 3] (shelf frame), by
+        """Arm joints [6] (rad) that put the hand at `pos` [3] with rotation `rot` [3, 3] (shelf frame), by
         damped least squares from `q0` within the joint limits. Returns (q, position error m, rotation error rad)."""
         m, d = self.env.sim.model._model, self._ik_data
         d.qpos[:] = self.env.sim.data._data.qpos
@@ -205,28 +221,39 @@ class ArmExecutor:
         for _ in range(iterations):
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
-            cur = d.xmat[self._adapter].reshape(3, 3)
-            e = np.r_[pos_w - d.xpos[self._adapter], 0.5 * sum(np.cross(cur[:, i], rot_w[:, i]) for i in range(3))]
+            cur = d.xmat[self._hand].reshape(3, 3)
+            e = np.r_[pos_w - d.xpos[self._hand], 0.5 * sum(np.cross(cur[:, i], rot_w[:, i]) for i in range(3))]
             if np.abs(e).max() < 1e-5:
                 break
-            mujoco.mj_jacBody(m, d, jp, jr, self._adapter)
+            mujoco.mj_jacBody(m, d, jp, jr, self._hand)
             jac = np.r_[jp, jr][:, self._dadr]
             dq = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), e)
             d.qpos[self._qadr] = np.clip(d.qpos[self._qadr] + dq, self._qlim[:, 0], self._qlim[:, 1])
         mujoco.mj_kinematics(m, d)
-        cur = d.xmat[self._adapter].reshape(3, 3)
+        cur = d.xmat[self._hand].reshape(3, 3)
         err_rot = float(np.linalg.norm(0.5 * sum(np.cross(cur[:, i], rot_w[:, i]) for i in range(3))))
-        return d.qpos[self._qadr].copy(), float(np.linalg.norm(pos_w - d.xpos[self._adapter])), err_rot
+        return d.qpos[self._qadr].copy(), float(np.linalg.norm(pos_w - d.xpos[self._hand])), err_rot
 
-    def _place_at_ready(self, seed: int) -> np.ndarray:
-        """Start the arm at rest at READY, from the best of several IK seeds; returns its joints [6]."""
+    def _place_at_ready(self) -> np.ndarray:
+        """Start the arm at rest at READY on the IK branch of robosuite's home posture; returns its joints [6].
+
+        The choice does not depend on the episode: every later move continues the branch it starts on, and the
+        others (shoulder turned the other way, elbow down) put the forearm into the shelf's boards."""
         pos, rot = self._ready_pose()
-        rng = np.random.default_rng(seed)
-        q_home = self.env.sim.data.qpos[self._qadr].copy()
-        seeds = [q_home] + [q_home + rng.uniform(-1.5, 1.5, 6) for _ in range(15)]
-        q, ep, er = min((self.ik(pos, rot, s, 300) for s in seeds), key=lambda r: r[1] + 0.1 * r[2])
-        if ep > IK_TOL or er > IK_TOL:
-            raise RuntimeError(f"the UR5e cannot reach its ready pose (off by {ep * 1000:.1f} mm, {er:.3f} rad)")
+        rng = np.random.default_rng(0)
+        q_home = np.asarray(self.env.robots[0].init_qpos, np.float64)
+        found = []
+        for s in [q_home] + [q_home + rng.uniform(-3.0, 3.0, 6) for _ in range(40)]:
+            q, ep, er = self.ik(pos, rot, s, 300)
+            if ep <= IK_TOL and er <= IK_TOL:
+                found.append(q)
+        if not found:
+            raise RuntimeError(f"the UR5e cannot reach its ready pose {pos} (shelf frame)")
+        # The branch of robosuite's home posture (shoulder, upper arm and elbow as there: elbow up, arm on the
+        # home side); the wrist joints follow from the hand's pose.
+        # Each joint's angle is taken within pi of home, away from the +-2 pi limits that would stop later moves.
+        found = [q_home + (q - q_home + np.pi) % (2 * np.pi) - np.pi for q in found]
+        q = found[int(np.argmin([np.abs(q[:3] - q_home[:3]).sum() for q in found]))]
         sim = self.env.sim
         sim.data.qpos[self._qadr] = q
         sim.data.qvel[self._dadr] = 0.0
@@ -277,10 +304,10 @@ class ArmExecutor:
 
     def _move_to(self, pos: np.ndarray, rot: np.ndarray, speed: float, grip: float,
                  touched: np.ndarray | None = None, obj: int = -1) -> tuple[float, bool]:
-        """Move the adapter in a straight line (and a slerp of its rotation) from its pose now to (pos, rot),
-        shelf frame, at `speed` m/s, then hold for SETTLE_S. Returns the largest distance (m) of the adapter from
+        """Move the hand in a straight line (and a slerp of its rotation) from its pose now to (pos, rot),
+        shelf frame, at `speed` m/s, then hold for SETTLE_S. Returns the largest distance (m) of the hand from
         the line on the way, and whether IK reached every waypoint."""
-        p0, r0 = self._adapter_shelf()
+        p0, r0 = self._hand_shelf()
         n = max(int(np.ceil(np.linalg.norm(pos - p0) / (speed / CONTROL_FREQ))), 1)
         q0, q1 = np.zeros(4), np.zeros(4)
         mujoco.mju_mat2Quat(q0, np.ascontiguousarray(r0).ravel())
@@ -298,21 +325,28 @@ class ArmExecutor:
             else:
                 self._q_goal = goal
             self._step(self._q_goal, grip, touched, obj)
-            p = self._adapter_shelf()[0] - p0
+            p = self._hand_shelf()[0] - p0
             worst = max(worst, float(np.linalg.norm(p - np.dot(p, u) * u)))
         return worst, reached
 
-    def _preshape(self, gap: float) -> list[float]:
-        """Gripper actions that open the pads at least `gap` metres apart: fully open, then closing steps up to
-        the last quantum of GRIP_STEP that keeps them that wide (robosuite's action moves in those quanta)."""
-        ctrl = self.geometry.ctrl_for_gap(gap)
-        quantum = GRIP_STEP / 2 * self.geometry.closed_ctrl  # ctrl per step: the action's [-1, 1] spans [0, 0.8]
-        return [-1.0] * int(2 / GRIP_STEP) + [1.0] * int(np.floor(ctrl / quantum + 1e-9))
+    def _preshape(self, travel: float) -> tuple[list[float], float]:
+        """Gripper actions that open the pads at least as far as a finger `travel` (m) of the box gripper does,
+        and the action that then holds them there.
+
+        box: the action is the travel itself, scaled to [-1, 1]. robotiq: fully open, then closing steps up to the
+        last quantum of GRIP_STEP that keeps the pads that far apart (robosuite's action moves in those quanta)."""
+        if self.gripper == "box":
+            a = float(np.clip(4 * travel / ROBOTIQ_2F85.opening - 1, -1, 1))
+            return [a] * 5, a
+        geometry = gripper_geometry("robotiq")
+        ctrl = geometry.ctrl_for_gap(ROBOTIQ_2F85.opening - 2 * travel)
+        quantum = GRIP_STEP / 2 * geometry.closed_ctrl  # ctrl per step: the action's [-1, 1] spans [0, 0.8]
+        return [-1.0] * int(2 / GRIP_STEP) + [1.0] * int(np.floor(ctrl / quantum + 1e-9)), 0.0
 
     def _ready_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """READY for the adapter (shelf frame): facing into the shelf, closing axis horizontal."""
+        """READY for the hand (shelf frame): facing into the shelf, closing axis horizontal."""
         rot = _quat_mat(np.array([0.5, -0.5, 0.5, 0.5]))  # local z = +y (into the shelf), local x = down
-        return READY - self.geometry.grasp_depth * rot[:, 2], rot
+        return READY - self.grasp_depth * rot[:, 2], rot
 
     def _go_ready(self, touched: np.ndarray | None = None, obj: int = -1) -> tuple[float, bool]:
         pos, rot = self._ready_pose()
@@ -336,16 +370,17 @@ class ArmExecutor:
             return MoveOutcome(collided=(), grasped=True)
         plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=self.current_scene())
         rot = _quat_mat(plan.mocap_quat)
-        # Adapter positions along the plan: the pads' midpoint moves as the box gripper's grasp point does.
-        path = plan.mocap_pos + (GRASP_DEPTH - self.geometry.grasp_depth) * np.r_[plan.direction, 0.0]
+        # Hand positions along the plan: the grasp point moves as the floating box gripper's does.
+        path = plan.mocap_pos + (GRASP_DEPTH - self.grasp_depth) * np.r_[plan.direction, 0.0]
         start, on_shelf, steps0 = self.object_positions(), ~self._gone.copy(), self._steps
         touched = np.zeros(n + 1, bool)
         close_at = path[plan.close_step]
         lift = close_at + [0.0, 0.0, path[-1][2] - close_at[2]]
-        for g in self._preshape(float(ROBOTIQ_2F85.opening - 2 * plan.ctrl[0, 0])):
+        shape, hold = self._preshape(float(plan.ctrl[0, 0]))
+        for g in shape:
             self._step(self._q_goal, g, touched, obj)
-        legs = [self._move_to(path[0], rot, FREE_SPEED, 0.0, touched, obj),
-                self._move_to(close_at, rot, LINE_SPEED, 0.0, touched, obj)]
+        legs = [self._move_to(path[0], rot, FREE_SPEED, hold, touched, obj),
+                self._move_to(close_at, rot, LINE_SPEED, hold, touched, obj)]
         for _ in range(CLOSE_STEPS):
             self._step(self._q_goal, 1.0, touched, obj)
         legs += [self._move_to(lift, rot, LINE_SPEED, 1.0, touched, obj),

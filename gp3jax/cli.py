@@ -122,14 +122,30 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     scene = scenes.sample(2, 0)
     what = "the geometric oracle" if args.oracle else "the shipped ψ/φ networks"
-    print(f"  planned episode (GP3 search on {what}, pick-and-place simulated in MuJoCo):")
-    result = planner.run_episode(scene, _planner(args.oracle, 32), executor=PhysicalExecutor(scene),
-                                 log=lambda m: print("    " + m))
+    if args.arm:
+        from gp3jax.arm_execute import ArmExecutor
+        from gp3jax.robosuite_env import OVERVIEW_CAMERA, rendering_problem
+
+        camera = None
+        if args.frames:
+            problem = rendering_problem()
+            if problem:
+                print(f"  no frames: {problem}; set MUJOCO_GL=egl (or osmesa) where an offscreen GL exists")
+            else:
+                camera = OVERVIEW_CAMERA
+        executor = ArmExecutor(scene, gripper=args.arm, render_camera=camera)
+        how = f"carried out by the UR5e with the {args.arm} gripper in robosuite"
+    else:
+        executor, how = PhysicalExecutor(scene), "pick-and-place simulated in MuJoCo"
+    print(f"  planned episode (GP3 search on {what}, {how}):")
+    result = planner.run_episode(scene, _planner(args.oracle, 32), executor=executor, log=lambda m: print("    " + m))
     print(f"  {'success' if result.success else 'failure'} ({result.reason}): {result.pick_and_places} "
           f"pick-and-places, {result.collisions} collisions, plan times (s) "
           f"{[round(t, 3) for t in result.plan_seconds]}")
     with open(os.path.join(args.out, "episode.json"), "w") as f:
         json.dump(result.to_dict(), f, indent=1)
+    if args.arm and args.frames and camera is not None:
+        print("  wrote " + executor.save_frames(os.path.join(args.out, "arm_frames.png")))
     return 0
 
 
@@ -140,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="observe a scenario-2 scene, write its pictures and run a planned episode")
     p.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     p.add_argument("--oracle", action="store_true", help="search on exact geometric answers instead of ψ/φ")
+    p.add_argument("--arm", choices=("box", "robotiq"), help="carry the plan out with the UR5e of the robosuite "
+                   "LateralShelf environment and this gripper, instead of a floating gripper")
+    p.add_argument("--frames", action="store_true", help="with --arm: also write a strip of frames (needs GL)")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("observe", help="sample a scene, render its depth views and merged cloud to a folder")

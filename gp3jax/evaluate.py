@@ -184,7 +184,7 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     elif cfg.executor == "robosuite":
         from gp3jax.arm_execute import ArmExecutor
 
-        executor = ArmExecutor(scene, seed=cfg.seed + episode)
+        executor = ArmExecutor(scene, gripper=cfg.gripper, seed=cfg.seed + episode)
     p = make_planner(cfg, name, scene, current=None if executor is None else executor.current_scene)
     t0 = time.perf_counter()
     result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
@@ -193,7 +193,7 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     record = {"planner": name, "scenario": scenario, "episode": episode, "scene_seed": scene.seed,
               "num_objects": scene.num_objects, "target": scene.target,
               "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,
-              "gripper": {"physical": cfg.gripper, "robosuite": "robotiq"}.get(cfg.executor),
+              "gripper": cfg.gripper if cfg.executor != "kinematic" else None,
               "setting": cfg.setting, "success": result.success, "pick_and_places": result.pick_and_places,
               "collisions": result.collisions, "reason": result.reason, "moves": [list(m) for m in result.moves],
               "plan_seconds": [round(t, 4) for t in result.plan_seconds],
@@ -386,7 +386,8 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
                    help="physical: CPU MuJoCo pick-and-place with a floating gripper (default); robosuite: the "
                         "UR5e of the LateralShelf environment with its 2F-85; kinematic: geometric execution")
     p.add_argument("--gripper", choices=("robotiq", "box"), default="box",
-                   help="physical executor's gripper: robosuite's 2F-85, or the box gripper of the oracle's footprint")
+                   help="physical and robosuite executors' gripper: robosuite's 2F-85, or the box gripper of the "
+                        "oracle's footprint")
     p.add_argument("--setting", choices=SETTINGS, default="paper",
                    help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 views)")
     p.add_argument("--psi", choices=PSI_SOURCES, default="oracle", help="ψ of the -psi baselines")

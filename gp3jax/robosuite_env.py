@@ -12,13 +12,15 @@ Frames and units (metres, radians):
 * `shelf_to_world` (a 4 x 4 homogeneous matrix) maps shelf-frame points to the robosuite world: the shelf opens
   towards the robot, so shelf +y (into the shelf) is world +x and shelf +x (right, seen from the robot) is world -y.
 
-Cameras: `robot0_eye_in_hand` (the arm camera) and one fixed camera `view_<k>` per viewpoint of `viewpoints`, at the
-poses `gp3jax.sensing` uses. Instance segmentation values are robosuite instance ids + 1 (0 = arena and shelf);
-`LateralShelf.slot_of_instance` maps them to gp3jax object slots (-1 = not an object).
+Cameras: `robot0_eye_in_hand` (the arm camera), one fixed camera `view_<k>` per viewpoint of `viewpoints`, at the
+poses `gp3jax.sensing` uses, and `shelf_overview` (OVERVIEW_CAMERA), which shows the arm at work. Instance
+segmentation values are robosuite instance ids + 1 (0 = arena and shelf); `LateralShelf.slot_of_instance` maps
+them to gp3jax object slots (-1 = not an object).
 """
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from typing import Any
 
@@ -28,12 +30,14 @@ import robosuite
 from robosuite import macros
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import EmptyArena
+from robosuite.models.grippers import GripperModel, register_gripper
 from robosuite.models.objects import BoxObject, CylinderObject, MujocoObject
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import find_elements, new_geom
 from robosuite.utils.observables import Observable, sensor
 
-from gp3jax import scenes
+from gp3jax import grasp_world, scenes
+from gp3jax.geometry import ROBOTIQ_2F85
 from gp3jax.sensing import FOV_DEG, IMAGE_SIZE, PAPER_VIEWPOINTS, Viewpoints
 from gp3jax.types import SceneSpec
 from gp3jax.world import OBJECT_DENSITY
@@ -44,8 +48,11 @@ SHELF_FRONT_DISTANCE = 0.50
 """Metres from the robot base to the shelf's front edge along world +x. Nearer, the approach lines' starts in front
 of the shelf come too close to the UR5e's shoulder axis for its wrist; at 0.50 m its inverse kinematics reaches
 every point of every approach line of the three scenarios, the back wall included (checked in tests)."""
-SHELF_FLOOR_BELOW_BASE = 0.05
-"""Metres the shelf floor lies below the robot base, so that side grasps at object mid-height need no reach up."""
+SHELF_FLOOR_ABOVE_BASE = 0.05
+"""Metres the shelf floor lies above the robot base. With the shoulder this low the forearm reaches the back of
+the shelf under its top board; 5 cm lower the forearm hits the board's front edge on deep reaches."""
+OVERVIEW_CAMERA = "shelf_overview"
+"""A fixed camera above and to the right of the robot looking into the shelf: the arm's work in one picture."""
 SUPPORTED_MUJOCO = ((3, 0), (3, 10))
 """robosuite 1.5.x compiles and renders with MuJoCo [3.0, 3.10) only."""
 
@@ -60,6 +67,34 @@ def version_problem() -> str | None:
     if not lo <= mj < hi:
         return (f"robosuite {robosuite.__version__} needs mujoco >= {lo[0]}.{lo[1]} and < {hi[0]}.{hi[1]}, "
                 f"but mujoco {mujoco.__version__} is installed")
+    return None
+
+
+_RENDER_PROBE = (
+    "import mujoco\n"
+    "m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\".1\"/></worldbody></mujoco>')\n"
+    "r = mujoco.Renderer(m, 8, 8)\n"
+    "r.update_scene(mujoco.MjData(m))\n"
+    "assert r.render().shape == (8, 8, 3)\n"
+    "print('ok')\n"
+)
+
+
+def rendering_problem() -> str | None:
+    """Why offscreen rendering with this MUJOCO_GL (egl, osmesa, ...) fails here, or None when it works. Probed in
+    a subprocess, as a broken GL can abort the interpreter."""
+    import subprocess
+    import sys
+
+    gl = os.environ.get("MUJOCO_GL", "(unset)")
+    try:
+        res = subprocess.run([sys.executable, "-c", _RENDER_PROBE], capture_output=True, text=True, timeout=60,
+                             env={**os.environ})
+    except subprocess.TimeoutExpired:
+        return f"MUJOCO_GL={gl}: the render probe timed out"
+    if "ok" not in res.stdout:
+        last = (res.stderr.strip().splitlines() or ["no message"])[-1]
+        return f"MUJOCO_GL={gl} cannot render offscreen ({last[-200:]})"
     return None
 
 
@@ -92,6 +127,89 @@ def real_depth(sim: Any, buffer: np.ndarray) -> np.ndarray:
 
 # OpenCV camera axes (x right, y down, z forward) to MuJoCo's (x right, y up, looking along -z).
 _CV_TO_MJ_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+def box_gripper_xml() -> str:
+    """MJCF of `BoxGripper`: `grasp_world.add_box_gripper`'s palm and two sliding fingers (same sizes, masses,
+    friction and finger servo), its root at the back of the palm. Root frame: z = approach, y = closing axis."""
+    g, t = ROBOTIQ_2F85, ROBOTIQ_2F85.finger
+    palm, half_h = grasp_world.PALM_DEPTH, grasp_world.FINGER_HALF_HEIGHT
+    finger_len = grasp_world.GRASP_DEPTH + g.overshoot
+    contact = (f'friction="1.5 0.01 0.001" solref="{grasp_world.GRIPPER_SOLREF[0]} {grasp_world.GRIPPER_SOLREF[1]}" '
+               'rgba="0.3 0.3 0.3 1" group="0"')
+    fingers, actuators = [], []
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        fingers.append(
+            f'<body name="{side}_finger" pos="0 {sign * (g.opening / 2 + t / 2):.6f} {palm + finger_len / 2:.6f}">'
+            f'<inertial pos="0 0 0" mass="{grasp_world.FINGER_MASS}" diaginertia="1e-4 1e-4 1e-4"/>'
+            f'<joint name="{side}_finger_joint" type="slide" axis="0 {-sign:g} 0" range="0 {g.opening / 2:.6f}" '
+            f'damping="50" limited="true"/>'
+            f'<geom name="{side}_finger_collision" type="box" size="{half_h} {t / 2:.6f} {finger_len / 2:.6f}" '
+            f'{contact}/></body>')
+        actuators.append(
+            f'<position name="{side}_finger" joint="{side}_finger_joint" kp="{grasp_world.FINGER_KP}" '
+            f'ctrllimited="true" ctrlrange="0 {g.opening / 2:.6f}" forcelimited="true" '
+            f'forcerange="{-grasp_world.GRIP_FORCE} {grasp_world.GRIP_FORCE}"/>')
+    grip = palm + grasp_world.GRASP_DEPTH
+    return f"""<mujoco model="box_gripper">
+  <actuator>{"".join(actuators)}</actuator>
+  <contact>
+    <exclude body1="box_hand" body2="left_finger"/><exclude body1="box_hand" body2="right_finger"/>
+    <exclude body1="left_finger" body2="right_finger"/>
+  </contact>
+  <worldbody>
+    <body name="box_hand" pos="0 0 0">
+      <site name="ft_frame" pos="0 0 0" size="0.01" rgba="1 0 0 0" type="sphere" group="1"/>
+      <inertial pos="0 0 {palm / 2}" mass="0.2" diaginertia="1e-4 1e-4 1e-4"/>
+      <geom name="palm_collision" type="box" size="{half_h} {grasp_world.PALM_HALF_WIDTH} {palm / 2}"
+            pos="0 0 {palm / 2}" {contact}/>
+      <body name="eef" pos="0 0 {grip:.6f}">
+        <site name="grip_site" pos="0 0 0" size="0.01" rgba="1 0 0 0" type="sphere" group="1"/>
+        <site name="ee" pos="0 0 0" size="0.01" rgba="0 0 1 0" type="sphere" group="1"/>
+        <site name="ee_x" pos="0.1 0 0" size="0.005 .1" quat="0.707105 0 0.707108 0" rgba="1 0 0 0" type="cylinder" group="1"/>
+        <site name="ee_y" pos="0 0.1 0" size="0.005 .1" quat="0.707105 0.707108 0 0" rgba="0 1 0 0" type="cylinder" group="1"/>
+        <site name="ee_z" pos="0 0 0.1" size="0.005 .1" quat="1 0 0 0" rgba="0 0 1 0" type="cylinder" group="1"/>
+        <site name="grip_site_cylinder" pos="0 0 0" size="0.005 10" rgba="0 1 0 0" type="cylinder" group="1"/>
+      </body>
+      {"".join(fingers)}
+    </body>
+  </worldbody>
+  <sensor><force name="force_ee" site="ft_frame"/><torque name="torque_ee" site="ft_frame"/></sensor>
+</mujoco>
+"""
+
+
+@register_gripper
+class BoxGripper(GripperModel):
+    """The box gripper of `gp3jax.grasp_world` (the top view the oracle and the ψ labels assume) as a robosuite
+    gripper: `gripper_types="BoxGripper"`. One action in [-1, 1]: -1 fully open, +1 fully closed, linear in the
+    finger travel in between (so a preshape is a single action value)."""
+
+    def __init__(self, idn: int | str = 0) -> None:
+        import tempfile
+
+        path = os.path.join(tempfile.gettempdir(), f"gp3jax_box_gripper_{os.getpid()}.xml")
+        with open(path, "w") as f:
+            f.write(box_gripper_xml())
+        super().__init__(path, idn=idn)
+
+    def format_action(self, action: np.ndarray) -> np.ndarray:
+        assert len(action) == 1
+        self.current_action = np.clip(np.repeat(np.asarray(action, np.float64), 2), -1.0, 1.0)
+        return self.current_action
+
+    @property
+    def dof(self) -> int:
+        return 1
+
+    @property
+    def init_qpos(self) -> np.ndarray:
+        return np.zeros(2)
+
+    @property
+    def _important_geoms(self) -> dict[str, list[str]]:
+        return {"left_finger": ["left_finger_collision"], "right_finger": ["right_finger_collision"],
+                "left_fingerpad": ["left_finger_collision"], "right_fingerpad": ["right_finger_collision"]}
 
 
 class LateralShelf(ManipulationEnv):
@@ -142,7 +260,7 @@ class LateralShelf(ManipulationEnv):
         base_z = 0.912  # world z of the UR5e base on robosuite's RethinkMount in an empty arena
         t = np.eye(4)
         t[:3, :3] = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-        t[:3, 3] = [ROBOT_BASE_XY[0] + SHELF_FRONT_DISTANCE, ROBOT_BASE_XY[1], base_z - SHELF_FLOOR_BELOW_BASE]
+        t[:3, 3] = [ROBOT_BASE_XY[0] + SHELF_FRONT_DISTANCE, ROBOT_BASE_XY[1], base_z + SHELF_FLOOR_ABOVE_BASE]
         return t
 
     def to_world(self, points: np.ndarray) -> np.ndarray:
@@ -168,6 +286,15 @@ class LateralShelf(ManipulationEnv):
         rot = self.shelf_to_world[:3, :3]
         quat = np.array([_mat_to_quat(rot @ _quat_to_mat(q) @ _CV_TO_MJ_CAMERA) for q in quat_cv])
         return self.to_world(pos), quat
+
+    def _look_at(self, eye: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World position and MuJoCo camera quaternion of a camera at shelf-frame `eye` looking at `target`."""
+        e, t = self.to_world(eye), self.to_world(target)
+        f = (t - e) / np.linalg.norm(t - e)
+        x = np.cross(f, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        z = -f  # MuJoCo cameras look along their -z, y up
+        return e, _mat_to_quat(np.stack([x, np.cross(z, x), z], axis=1))
 
     def _shelf_boards(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Board name -> (centre in the shelf frame, half sizes along the shelf axes), as gp3jax.world builds them."""
@@ -203,6 +330,8 @@ class LateralShelf(ManipulationEnv):
         cam_pos, cam_quat = self.camera_poses_world()
         for name, p, q in zip(self.viewpoint_cameras, cam_pos, cam_quat):
             arena.set_camera(name, p, q, camera_attribs={"fovy": f"{self.camera_fovy:g}"})
+        arena.set_camera(OVERVIEW_CAMERA, *self._look_at(np.array([0.55, -0.75, 0.75]), np.array([0.0, 0.0, 0.1])),
+                         camera_attribs={"fovy": "60"})
 
         self.objects: list[MujocoObject] = []
         for k, o in enumerate(self.scene.objects):

@@ -1,5 +1,5 @@
-"""The UR5e arm executor of the robosuite LateralShelf environment: reach, one relocation against the floating
-2F-85, and bad input. CPU MuJoCo only (no rendering)."""
+"""The UR5e arm executor of the robosuite LateralShelf environment: reach, relocations with robosuite's 2F-85 and
+with the box gripper against the floating box gripper, and bad input. CPU MuJoCo only (no rendering)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from gp3jax import oracle, scenes
+from gp3jax.execute import PhysicalExecutor
 from gp3jax.geometry import PAPER_ANGLES
 from gp3jax.grasp_world import GRASP_DEPTH, plan_approach
 
@@ -34,7 +35,7 @@ wider fingers clear too."""
 
 def test_arm_starts_at_ready_and_reaches_every_approach_line(arm, scene) -> None:
     pos, rot = arm._ready_pose()
-    now, now_rot = arm._adapter_shelf()
+    now, now_rot = arm._hand_shelf()
     assert np.linalg.norm(now - pos) < 0.005
     assert np.abs(now_rot - rot).max() < 0.02
     q_ready = arm._q_goal.copy()
@@ -45,7 +46,7 @@ def test_arm_starts_at_ready_and_reaches_every_approach_line(arm, scene) -> None
             except ValueError:
                 continue
             line_rot = _quat_mat(plan.mocap_quat)
-            path = plan.mocap_pos + (GRASP_DEPTH - arm.geometry.grasp_depth) * np.r_[plan.direction, 0.0]
+            path = plan.mocap_pos + (GRASP_DEPTH - arm.grasp_depth) * np.r_[plan.direction, 0.0]
             q = q_ready
             for a in np.linspace(0.0, 1.0, 8):  # READY to the line's start, then along the line
                 q, ep, er = arm.ik(pos + a * (path[0] - pos), (1 - a) * rot + a * line_rot if a in (0, 1) else
@@ -85,3 +86,23 @@ def test_arm_rejects_bad_moves(arm, scene) -> None:
         arm(scene, np.ones(scene.num_objects, bool), 0, 7)
     with pytest.raises(ValueError, match="no frames"):
         arm.save_frames("/nonexistent/strip.png")
+
+
+def test_box_gripper_on_the_arm_does_what_the_floating_one_does(scene) -> None:
+    # Scene 2/0's oracle plan: three blockers, then the target deep in the shelf (y = 0.29 m of 0.35 m), where
+    # the forearm must pass under the shelf's top board.
+    moves = [(4, 0), (11, 6), (2, 5), (scene.target, 0)]
+    arm, floating = ArmExecutor(scene, gripper="box"), PhysicalExecutor(scene)
+    present = np.ones(scene.num_objects, bool)
+    for j, k in moves:
+        out, want = arm(scene, present, j, k), floating(scene, present, j, k)
+        assert (out.grasped, out.collided) == (want.grasped, want.collided) == (True, ()), (j, k)
+        assert arm.reached[-1] and arm.tracking[-1] < 0.005
+        present[j] = False
+    assert np.allclose(arm.object_positions()[present, :2], floating.world.object_positions()[present, :2],
+                       atol=0.005)
+
+
+def test_unknown_gripper_is_a_clear_error(scene) -> None:
+    with pytest.raises(ValueError, match="unknown gripper"):
+        ArmExecutor(scene, gripper="suction")

@@ -1,13 +1,11 @@
 """The robosuite LateralShelf environment: construction, object poses, versions, and images against gp3jax.sensing.
 
-Rendering needs an offscreen OpenGL (EGL here, OSMesa as fallback); the image test skips when neither works.
+Rendering needs an offscreen OpenGL (EGL here, OSMesa as fallback); the image tests skip when neither works.
 """
 
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # robosuite reads it once at import: headless rendering
 
@@ -16,29 +14,6 @@ import numpy as np
 import pytest
 
 from gp3jax import sensing
-
-_PROBE = (
-    "import mujoco\n"
-    "m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\".1\"/></worldbody></mujoco>')\n"
-    "r = mujoco.Renderer(m, 8, 8)\n"
-    "r.update_scene(mujoco.MjData(m))\n"
-    "assert r.render().shape == (8, 8, 3)\n"
-    "print('ok')\n"
-)
-
-
-def _rendering_problem() -> str | None:
-    """Why offscreen rendering with MUJOCO_GL fails here, or None. Probed in a subprocess, as a broken GL can
-    abort the interpreter."""
-    try:
-        res = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=60,
-                             env={**os.environ})
-    except subprocess.TimeoutExpired:
-        return f"MUJOCO_GL={os.environ['MUJOCO_GL']}: the render probe timed out"
-    if "ok" not in res.stdout:
-        return f"MUJOCO_GL={os.environ['MUJOCO_GL']} cannot render offscreen: {res.stderr.strip()[-300:]}"
-    return None
-
 
 def test_robosuite_mujoco_versions_compatible() -> None:
     try:
@@ -59,7 +34,7 @@ def rs_env():
 
     if gp3jax.robosuite_env.version_problem() is not None:
         pytest.skip(gp3jax.robosuite_env.version_problem())
-    problem = _rendering_problem()
+    problem = gp3jax.robosuite_env.rendering_problem()
     kw = dict(use_camera_obs=False, has_offscreen_renderer=False) if problem else dict(
         use_camera_obs=True, has_offscreen_renderer=True, camera_depths=True, camera_segmentations="instance")
     env = robosuite.make("LateralShelf", robots="UR5e", scenario=2, seed=0, has_renderer=False, **kw)
@@ -69,6 +44,8 @@ def rs_env():
 
 
 def test_env_builds_and_resets(rs_env) -> None:
+    import gp3jax.robosuite_env
+
     env, obs, _ = rs_env
     from gp3jax import scenes
 
@@ -78,7 +55,7 @@ def test_env_builds_and_resets(rs_env) -> None:
     assert not env._check_success()
     # shelf_to_world assumes the UR5e base height on its default mount.
     base = env.sim.data.body_xpos[env.sim.model.body_name2id("robot0_base")]
-    assert base[2] - env.shelf_to_world[2, 3] == pytest.approx(0.05, abs=1e-6)
+    assert env.shelf_to_world[2, 3] - base[2] == pytest.approx(gp3jax.robosuite_env.SHELF_FLOOR_ABOVE_BASE, abs=1e-6)
     cam = env.sim.model.camera_name2id("robot0_eye_in_hand")
     assert env.sim.model.cam_fovy[cam] == pytest.approx(sensing.FOV_DEG)
     for name in env.viewpoint_cameras:
