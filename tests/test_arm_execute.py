@@ -106,3 +106,19 @@ def test_box_gripper_on_the_arm_does_what_the_floating_one_does(scene) -> None:
 def test_unknown_gripper_is_a_clear_error(scene) -> None:
     with pytest.raises(ValueError, match="unknown gripper"):
         ArmExecutor(scene, gripper="suction")
+
+
+def test_frames_of_a_move(scene, tmp_path) -> None:
+    problem = robosuite_env.rendering_problem()
+    if problem:
+        pytest.skip(f"no offscreen rendering: {problem}")
+    arm = ArmExecutor(scene, gripper="box", render_camera=robosuite_env.OVERVIEW_CAMERA, frame_every=20,
+                      frame_size=64)
+    arm(scene, np.ones(scene.num_objects, bool), *CLEAR_MOVE)
+    assert len(arm.frames.images) >= 5
+    first, last = arm.frames.images[0], arm.frames.images[-1]
+    assert first.shape == (64, 64, 3) and np.abs(first.astype(int) - last.astype(int)).mean() > 1.0
+    import matplotlib.image
+
+    strip = matplotlib.image.imread(arm.save_frames(str(tmp_path / "strip.png"), columns=4))
+    assert strip.shape[0] % 64 == 0 and strip.shape[1] == 4 * 64

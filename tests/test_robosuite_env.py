@@ -1,13 +1,12 @@
 """The robosuite LateralShelf environment: construction, object poses, versions, and images against gp3jax.sensing.
 
-Rendering needs an offscreen OpenGL (EGL here, OSMesa as fallback); the image tests skip when neither works.
+Rendering needs an offscreen OpenGL through MUJOCO_GL (unset: GLFW; egl or osmesa on headless machines); the image
+tests skip, saying why, when the chosen one cannot render.
 """
 
 from __future__ import annotations
 
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # robosuite reads it once at import: headless rendering
 
 import mujoco
 import numpy as np
