@@ -44,7 +44,8 @@ PAPER_TABLE2 = {"gp3": (1.00, 3.80, 0.30), "lee-psi": (0.60, 4.33, 0.33), "rots-
 class EvalConfig:
     """One evaluation. planners: resolved names (`resolve_planners`); scenarios: subset of 1, 2, 3;
     weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations;
-    threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`)."""
+    threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`);
+    render: a folder for one picture per move (`viz.save_move`), one subfolder per episode, or None."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -61,6 +62,7 @@ class EvalConfig:
     num_points: int = 1024
     simulations: int = 32
     threshold: float = 0.5
+    render: str | None = None
 
 
 def _shown_path(path: str) -> str:
@@ -186,10 +188,14 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
 
         executor = ArmExecutor(scene, gripper=cfg.gripper, seed=cfg.seed + episode)
     p = make_planner(cfg, name, scene, current=None if executor is None else executor.current_scene)
+    on_move = None
+    if cfg.render:
+        on_move = _move_renderer(os.path.join(cfg.render, f"{name}_s{scenario}_e{episode:03d}"),
+                                 f"{name}, scenario {scenario}, episode {episode}", p.angles)
     t0 = time.perf_counter()
     result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
                                      max_collisions=cfg.max_collisions, num_points=cfg.num_points,
-                                     seed=cfg.seed + episode)
+                                     seed=cfg.seed + episode, on_move=on_move)
     record = {"planner": name, "scenario": scenario, "episode": episode, "scene_seed": scene.seed,
               "num_objects": scene.num_objects, "target": scene.target,
               "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,
@@ -204,6 +210,21 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
         record["arm_tracking_mm"] = [round(1000 * t, 2) for t in executor.tracking]
         record["arm_reached"] = list(executor.reached)
     return record
+
+
+def _move_renderer(folder: str, title: str, angles: Sequence[float]):
+    """An `on_move` for `planner.run_episode` that draws every move to folder/move_NN.png (`viz.save_move`)."""
+    from gp3jax import sensing, viz, world as world_mod
+
+    viewpoints = sensing.Viewpoints(tuple(angles))
+
+    def draw(mv) -> None:
+        w = world_mod.build(mv.truth)
+        world_mod.set_relocated(w, ~mv.present)
+        viz.save_move(os.path.join(folder, f"move_{mv.index + 1:02d}.png"), mv.truth, mv.present, mv.obj, mv.view,
+                      list(angles), sensing.observe(w, viewpoints), mv.cloud, title=f"{title}: move {mv.index + 1}")
+
+    return draw
 
 
 def _worker(args: tuple) -> dict[str, Any]:
@@ -366,7 +387,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                      planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
                      executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi, weights=args.weights,
                      workers=args.workers, max_moves=args.max_moves, simulations=args.simulations,
-                     threshold=args.threshold)
+                     threshold=args.threshold, render=args.render)
     result = evaluate(cfg, args.out)
     print(result["table"])
     print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
@@ -396,5 +417,7 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--max-moves", type=int, default=12)
     p.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
     p.add_argument("--threshold", type=float, default=0.5, help="ψ score above which GP3 counts a pair as passing")
+    p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
+                   "approach line, the planner's cloud) under DIR, one folder per episode")
     p.set_defaults(func=cmd_evaluate)
     return p

@@ -412,14 +412,31 @@ class EpisodeResult:
                 "plans": [p.to_dict() for p in self.plans]}
 
 
+@dataclass(frozen=True)
+class MoveView:
+    """What an episode knew when it chose a move: the move's number (0-based), the scene as it stood (`truth`: the
+    executor's current poses where it can tell them), the objects still on the shelf `present` [N], the move
+    (object, viewpoint index), the plan, and the merged cloud the planner saw (None for planners on ground truth)."""
+
+    index: int
+    truth: SceneSpec
+    present: np.ndarray
+    obj: int
+    view: int
+    plan: PlanResult
+    cloud: Cloud | None
+
+
 def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., MoveOutcome] | None = None,
                 max_moves: int = 12, max_collisions: int = 3, num_points: int = 1024, seed: int = 0,
-                log: Callable[[str], None] | None = None) -> EpisodeResult:
+                log: Callable[[str], None] | None = None,
+                on_move: Callable[[MoveView], None] | None = None) -> EpisodeResult:
     """Plan, relocate the first planned object, re-observe and re-plan until the target is retrieved, more than
     `max_collisions` collisions happened, the planner finds no plan, or `max_moves` pick-and-places were made.
 
     executor(scene, present [N] bool, obj, view, angles) -> MoveOutcome; default `kinematic_executor`.
-    Network planners observe the shelf (relocated objects are gone from it) and plan on the merged cloud."""
+    Network planners observe the shelf (relocated objects are gone from it) and plan on the merged cloud.
+    on_move(MoveView) is called before every move is executed (e.g. to draw it)."""
     import time
 
     from gp3jax import pointcloud, sensing, world as world_mod
@@ -456,6 +473,8 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
             say("no valid plan: the episode ends unsolved")
             return EpisodeResult(False, moves, collisions, "no plan", plans, times)
         obj, view = (plan.objects[0], plan.views[0]) if plan.objects else (scene.target, plan.target_view)
+        if on_move is not None:
+            on_move(MoveView(len(moves), truth, present.copy(), int(obj), int(view), plan, cloud))
         outcome = executor(scene, present, obj, view, planner.angles)
         moves.append((obj, view))
         collisions += len(outcome.collided)

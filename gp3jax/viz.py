@@ -65,3 +65,72 @@ def save_cloud(cloud: Cloud, scene: SceneSpec, out_dir: str, name: str = "cloud.
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def save_move(path: str, truth: SceneSpec, present: np.ndarray, obj: int, view: int, angles: "list[float]",
+              obs: Observation, cloud: Cloud | None = None, title: str = "") -> str:
+    """One move of an episode in one picture: the depth view from every viewpoint (the chosen one framed), the
+    shelf from above with every object still on it, the moved object and the straight approach line from the
+    chosen viewpoint to its centre, and the merged cloud the planner saw when there was one (target red, moved
+    object orange, the others blue). Returns the path.
+
+    truth: the scene as it stood (metres, world frame); present: [N] bool objects on the shelf; angles: degrees."""
+    from matplotlib.patches import Polygon, Rectangle
+
+    from gp3jax.geometry import footprint, viewpoint_xy
+
+    k = len(angles)
+    rows = 2
+    fig = plt.figure(figsize=(max(2.0 * k, 10), 7.5))
+    grid = fig.add_gridspec(rows, k, height_ratios=[1, 2.2])
+    for i in range(k):
+        ax = fig.add_subplot(grid[0, i])
+        ax.imshow(obs.depth[i], cmap="viridis")
+        ax.set_title(f"{angles[i]:+.0f}°", fontsize=9, color="r" if i == view else "k")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        if i == view:
+            for spine in ax.spines.values():
+                spine.set_edgecolor("r")
+                spine.set_linewidth(2.5)
+    half = k // 2 if cloud is not None else k
+    top = fig.add_subplot(grid[1, :half])
+    shelf = truth.shelf
+    top.add_patch(Rectangle((-shelf.width / 2, 0), shelf.width, shelf.depth, fill=False, lw=1.5))
+    for j, o in enumerate(truth.objects):
+        if not present[j]:
+            continue
+        face = "tab:red" if j == truth.target else ("tab:orange" if j == obj else "lightsteelblue")
+        top.add_patch(Polygon(footprint(o, truth.sides), closed=True, fc=face, ec="k", lw=0.8 if j == obj else 0.3))
+        top.text(o.x, o.y, str(j), ha="center", va="center", fontsize=7)
+    views = viewpoint_xy(shelf, angles)
+    top.plot(views[:, 0], views[:, 1], "k.", ms=6)
+    end = np.array([truth.objects[obj].x, truth.objects[obj].y])
+    top.annotate("", xy=end, xytext=views[view], arrowprops={"arrowstyle": "->", "color": "r", "lw": 1.5})
+    top.set_aspect("equal")
+    top.set_xlim(min(views[:, 0].min(), -shelf.width / 2) - 0.05, max(views[:, 0].max(), shelf.width / 2) + 0.05)
+    top.set_ylim(views[:, 1].min() - 0.05, shelf.depth + 0.05)
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y, into the shelf (m)")
+    top.set_title(f"relocate {'the target' if obj == truth.target else f'object {obj}'} from {angles[view]:+.0f}°",
+                  fontsize=10)
+    if cloud is not None:
+        ax = fig.add_subplot(grid[1, half:])
+        xyz = np.asarray(cloud.xyz)[np.asarray(cloud.valid)]
+        ids = np.asarray(cloud.obj)[np.asarray(cloud.valid)]
+        c = np.where(ids[:, None] >= 0, np.array([matplotlib.colors.to_rgba("steelblue")]),
+                     np.array([[0.75, 0.75, 0.75, 0.4]]))
+        c[ids == obj] = matplotlib.colors.to_rgba("tab:orange")
+        c[ids == truth.target] = matplotlib.colors.to_rgba("tab:red")
+        ax.scatter(xyz[:, 0], xyz[:, 2], s=2, c=c)
+        ax.set_aspect("equal")
+        ax.set_title("merged cloud the planner saw (top-down)", fontsize=10)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("z, along the front camera's axis (m)")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -45,6 +45,23 @@ def test_two_episodes_per_planner(tmp_path, monkeypatch):
     assert os.path.getsize(tmp_path / "table1.png") > 1000
 
 
+def test_render_draws_every_move(tmp_path, monkeypatch):
+    import matplotlib.image
+
+    import gp3jax.evaluate as ev
+    from gp3jax import scenes
+
+    monkeypatch.setattr(ev, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    cfg = EvalConfig(scenarios=(2,), episodes=1, planners=("lee",), executor="kinematic", workers=1,
+                     render=str(tmp_path / "moves"))
+    rec = evaluate(cfg, str(tmp_path), log=None)["records"][0]
+    folder = tmp_path / "moves" / "lee_s2_e000"
+    files = sorted(os.listdir(folder))
+    assert files == [f"move_{i + 1:02d}.png" for i in range(rec["pick_and_places"])]
+    img = matplotlib.image.imread(folder / files[0])
+    assert img.shape[0] > 400 and img.shape[1] > 800 and img[..., :3].std() > 0.05
+
+
 def test_summary_only_averages_successes():
     recs = [{"planner": "lee", "scenario": 1, "success": True, "pick_and_places": 3, "collisions": 1,
              "plan_seconds": [0.1], "reason": "target retrieved"},
