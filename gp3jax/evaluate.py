@@ -44,7 +44,8 @@ PAPER_TABLE2 = {"gp3": (1.00, 3.80, 0.30), "lee-psi": (0.60, 4.33, 0.33), "rots-
 class EvalConfig:
     """One evaluation. planners: resolved names (`resolve_planners`); scenarios: subset of 1, 2, 3;
     weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations;
-    threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`);
+    threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
+    lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`);
     render: a folder for one picture per move (`viz.save_move`), one subfolder per episode, or None."""
 
     scenarios: tuple[int, ...]
@@ -62,6 +63,7 @@ class EvalConfig:
     num_points: int = 1024
     simulations: int = 32
     threshold: float = 0.5
+    fallback: tuple[float, ...] = ()
     render: str | None = None
 
 
@@ -106,6 +108,10 @@ def check_config(cfg: EvalConfig) -> None:
         raise ValueError(f"episodes must be at least 1, got {cfg.episodes}")
     if not 0.0 < cfg.threshold < 1.0:
         raise ValueError(f"threshold must be in (0, 1), got {cfg.threshold}")
+    ladder = (cfg.threshold, *cfg.fallback)
+    if any(not 0.0 < t < 1.0 for t in cfg.fallback) or any(b >= a for a, b in zip(ladder, ladder[1:])):
+        raise ValueError(f"fallback thresholds must lie in (0, 1), each below the one before it and below the "
+                         f"threshold {cfg.threshold}, got {list(cfg.fallback)}")
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -154,10 +160,11 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     angles = _angles(cfg)
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, cfg.simulations, cfg.threshold, scene.shelf)
+        key = (name, angles, slots, cfg.simulations, cfg.threshold, cfg.fallback, scene.shelf)
         if key not in _GP3_CACHE:
             pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
-                                                                threshold=cfg.threshold), num_slots=slots)
+                                                                threshold=cfg.threshold), num_slots=slots,
+                                       fallback_thresholds=cfg.fallback)
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -387,7 +394,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                      planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
                      executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi, weights=args.weights,
                      workers=args.workers, max_moves=args.max_moves, simulations=args.simulations,
-                     threshold=args.threshold, render=args.render)
+                     threshold=args.threshold, fallback=tuple(args.fallback), render=args.render)
     result = evaluate(cfg, args.out)
     print(result["table"])
     print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
@@ -417,6 +424,8 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--max-moves", type=int, default=12)
     p.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
     p.add_argument("--threshold", type=float, default=0.5, help="ψ score above which GP3 counts a pair as passing")
+    p.add_argument("--fallback", type=float, nargs="*", default=[], metavar="T",
+                   help="lower ψ thresholds GP3 tries in turn when it finds no plan (e.g. 0.4 0.3)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
     p.set_defaults(func=cmd_evaluate)

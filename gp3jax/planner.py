@@ -10,6 +10,7 @@ Objects are identified by their slot (the index in `SceneSpec.objects`, which is
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 from dataclasses import dataclass, field
@@ -107,7 +108,9 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
 class PlannerConfig:
     """search: the MCTS parameters; num_slots: object capacity (scenes with more objects are refused);
     min_points: an object needs this many cloud points to be a candidate for a network planner;
-    prehensile_context / reuse_prehensile / chunk: how ψ states are built and evaluated (`network_evaluator`)."""
+    prehensile_context / reuse_prehensile / chunk: how ψ states are built and evaluated (`network_evaluator`);
+    fallback_thresholds: ψ thresholds tried in turn, each lower than the last, for the scenes a search at
+    `search.threshold` finds no plan for (the most confident plan there is, instead of none)."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -115,6 +118,13 @@ class PlannerConfig:
     prehensile_context: str = "pair"
     reuse_prehensile: bool = True
     chunk: int | None = None
+    fallback_thresholds: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        ladder = (self.search.threshold, *self.fallback_thresholds)
+        if any(not 0.0 < t < 1.0 for t in ladder) or any(b >= a for a, b in zip(ladder, ladder[1:])):
+            raise ValueError(f"fallback thresholds must lie in (0, 1) and fall below the search threshold "
+                             f"{self.search.threshold} and each other, got {self.fallback_thresholds}")
 
 
 @dataclass(frozen=True)
@@ -129,6 +139,7 @@ class PlanResult:
     found: bool
     value: float
     stats: dict[str, int]
+    threshold: float = 0.5
 
     @property
     def length(self) -> int:
@@ -136,14 +147,14 @@ class PlanResult:
 
     def to_dict(self, angles: Sequence[float] | None = None) -> dict[str, Any]:
         d = {"objects": self.objects, "views": self.views, "target_view": self.target_view, "found": self.found,
-             "value": round(self.value, 4), "stats": self.stats}
+             "value": round(self.value, 4), "stats": self.stats, "threshold": self.threshold}
         if angles is not None:
             d["view_angles"] = [float(angles[v]) for v in self.views]
             d["target_angle"] = float(angles[self.target_view]) if self.target_view >= 0 else None
         return d
 
 
-def _to_results(plan: mcts.Plan, ev: mcts.Evaluator) -> list[PlanResult]:
+def _to_results(plan: mcts.Plan, ev: mcts.Evaluator, threshold: float) -> list[PlanResult]:
     """Plain-Python plans; `states` counts ψ/φ network states: ψ once at the root (reused) or at every
     evaluated node, φ at every evaluated node."""
     p = jax.tree.map(np.asarray, plan)
@@ -157,6 +168,7 @@ def _to_results(plan: mcts.Plan, ev: mcts.Evaluator) -> list[PlanResult]:
             stats={"nodes": int(p.num_nodes[b]), "evaluations": evals,
                    "states": ev.prehensile_states * (1 if ev.reuse_prehensile else evals)
                    + ev.priority_states * evals},
+            threshold=threshold,
         ))
     return out
 
@@ -348,21 +360,36 @@ class Planner:
             inputs.append(mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(targets[k]),
                                            removed=jnp.asarray(rem), data=self._data(clouds[k], scene)))
         keys = jax.random.split(jax.random.key(seed), b)
-        batched, single = self._search
         shard_over = local_devices(devices)
+        results = self._search_all(self.config.search, inputs, keys, shard_over)
+        for threshold in self.config.fallback_thresholds:
+            again = [k for k, r in enumerate(results) if not r.found]
+            if not again:
+                break
+            cfg = dataclasses.replace(self.config.search, threshold=threshold)
+            for k, r in zip(again, self._search_all(cfg, [inputs[k] for k in again], keys[np.array(again)],
+                                                    shard_over)):
+                results[k] = r
+        return results
+
+    def _search_all(self, cfg: mcts.SearchConfig, inputs: list[mcts.SearchInput], keys: jax.Array,
+                    shard_over: tuple) -> list[PlanResult]:
+        b = len(inputs)
         if shard_over:
             # Pad with copies of the last scene so the batch divides evenly, then drop their plans.
             n = len(shard_over)
             pad = (-b) % n
             stacked = jax.tree.map(lambda *x: jnp.stack(x), *(inputs + [inputs[-1]] * pad))
             all_keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)]) if pad else keys
-            plan = _sharded_search(self.evaluator, self.config.search, shard_over)(self.params, stacked, all_keys)
+            plan = _sharded_search(self.evaluator, cfg, shard_over)(self.params, stacked, all_keys)
             plan = jax.tree.map(lambda x: x[:b], plan)
-        elif b == 1:
-            plan = single(self.params, inputs[0], keys[0])
         else:
-            plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
-        return _to_results(plan, self.evaluator)
+            batched, single = self._search if cfg == self.config.search else _compiled_search(self.evaluator, cfg)
+            if b == 1:
+                plan = single(self.params, inputs[0], keys[0])
+            else:
+                plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
+        return _to_results(plan, self.evaluator, cfg.threshold)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -255,3 +255,25 @@ def test_network_planner_bad_input(small_nets, small_cloud, scene2):
         planner.Planner(small_nets[0], None)
     with pytest.raises(ValueError, match="unknown prehensile context"):
         planner.network_evaluator(small_nets[0][1], small_nets[1][1], 12, 7, "everything")
+
+
+def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, small_cloud, scene2):
+    import jax
+
+    (psi, cfg), phi = small_nets
+    last = sorted(psi["head"])[-1]
+    unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
+    bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
+    unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = sigmoid(-0.2) = 0.45
+    search = mcts.SearchConfig(num_simulations=3, max_depth=4)
+    strict = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search))
+    assert not strict.plan(small_cloud, scene2.target).found
+    ladder = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.47, 0.4)))
+    plan = ladder.plan(small_cloud, scene2.target)
+    # Every pair passes at 0.4, not at 0.47: the target comes out directly, planned at the second fallback.
+    assert plan.found and plan.objects == [] and plan.threshold == pytest.approx(0.4)
+    both = ladder.plan_batch([small_cloud, small_cloud], [scene2.target, scene2.target])
+    assert [p.threshold for p in both] == [pytest.approx(0.4)] * 2
+    for bad in ((0.5,), (0.3, 0.4), (0.0,)):
+        with pytest.raises(ValueError, match="fallback thresholds"):
+            planner.PlannerConfig(search=search, fallback_thresholds=bad)
