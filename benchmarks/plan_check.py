@@ -1,0 +1,106 @@
+"""Open-loop check of GP3's plans with the shipped networks: plan once on the first observation of a scene, carry
+the whole plan out in CPU MuJoCo (`execute.PhysicalExecutor`, the box gripper of the training data), and count the
+scenes whose every move the simulator confirms: each planned object comes out, then the target, and nothing else
+is disturbed.
+
+  python benchmarks/plan_check.py                                  # 50 scenes per scenario, seeds from 5000
+  python benchmarks/plan_check.py --scenes 2 --scenario 2 --out /tmp/check.json
+
+The scenes (seeds SEED..SEED+N-1) lie outside those the shipped weights were trained on (see
+gp3jax/weights/RECIPE.json). Writes benchmarks/results/plan_check.json (DESIGN.md's results format) with every
+scene's plan and outcome.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from results_io import write_json  # noqa: E402
+
+from gp3jax import eval_nets, mcts, planner, pointcloud, scenes, sensing  # noqa: E402
+from gp3jax.execute import PhysicalExecutor  # noqa: E402
+
+
+def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int) -> dict:
+    """Plan `scene` once and execute the plan open loop -> the scene's record."""
+    obs = sensing.observe(scene)
+    cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed,
+                                              num_slots=gp3.config.num_slots)
+    t0 = time.perf_counter()
+    plan = gp3.plan(cloud, scene.target, seed=seed)
+    seconds = time.perf_counter() - t0
+    record = {"seed": scene.seed, "target": scene.target, "found": plan.found, "objects": plan.objects,
+              "threshold": plan.threshold, "plan_seconds": round(seconds, 3), "moves": []}
+    if not plan.found:
+        record["confirmed"] = False
+        return record
+    executor = PhysicalExecutor(scene)
+    present = np.ones(scene.num_objects, bool)
+    confirmed = True
+    for obj, view in [*zip(plan.objects, plan.views), (scene.target, plan.target_view)]:
+        out = executor(scene, present, obj, view, gp3.angles)
+        record["moves"].append({"obj": obj, "view": view, "grasped": out.grasped, "collided": list(out.collided)})
+        confirmed &= out.grasped and not out.collided
+        if not out.grasped:
+            break
+        present[obj] = False
+    record["confirmed"] = bool(confirmed)
+    return record
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--scenes", type=int, default=50, help="scenes per scenario")
+    ap.add_argument("--seed", type=int, default=5000, help="first scene seed")
+    ap.add_argument("--simulations", type=int, default=16)
+    ap.add_argument("--threshold", type=float, default=0.5)
+    ap.add_argument("--fallback", type=float, nargs="*", default=[])
+    ap.add_argument("--num-points", type=int, default=1024)
+    ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
+    ap.add_argument("--out", default="benchmarks/results/plan_check.json")
+    args = ap.parse_args(argv)
+    if args.scenes < 1:
+        ap.error("--scenes must be at least 1")
+    if bad := [s for s in args.scenario if s not in (1, 2, 3)]:
+        ap.error(f"unknown scenario {bad}: expected 1, 2 or 3")
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold),
+                                fallback_thresholds=tuple(args.fallback))
+    gp3 = planner.Planner.pretrained(cfg, weights=args.weights)
+    t0 = time.perf_counter()
+    runs = []
+    for scenario in args.scenario:
+        records = []
+        for n in range(args.scenes):
+            scene = scenes.sample(scenario, args.seed + n)
+            records.append(check_scene(gp3, scene, args.num_points, args.seed + n))
+            r = records[-1]
+            print(f"scenario {scenario} seed {scene.seed}: {'plan ' + str(r['objects']) if r['found'] else 'no plan'}"
+                  f" -> {'confirmed' if r['confirmed'] else 'not confirmed'} {r['moves']}", flush=True)
+        found = sum(r["found"] for r in records)
+        runs.append({"scenario": scenario, "scenes": len(records),
+                     "confirmed": sum(r["confirmed"] for r in records) / len(records),
+                     "found": found / len(records),
+                     "fallback_used": sum(r["found"] and r["threshold"] < args.threshold for r in records),
+                     "collided_scenes": sum(any(m["collided"] for m in r["moves"]) for r in records),
+                     "mean_plan_seconds": round(float(np.mean([r["plan_seconds"] for r in records])), 3),
+                     "records": records})
+        print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
+    doc = eval_nets.run_info(["python", *sys.argv])
+    doc.update({"weights": args.weights or "gp3jax/weights", "simulations": args.simulations,
+                "threshold": args.threshold, "fallback": args.fallback, "num_points": args.num_points,
+                "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
+    write_json(args.out, doc)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
