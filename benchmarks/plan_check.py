@@ -90,6 +90,10 @@ def main(argv: list[str] | None = None) -> int:
                      "confirmed": sum(r["confirmed"] for r in records) / len(records),
                      "found": found / len(records),
                      "fallback_used": sum(r["found"] and r["threshold"] < args.threshold for r in records),
+                     # The first search is the same with or without fallbacks: its plans alone are the run
+                     # without them.
+                     "confirmed_without_fallback": sum(r["confirmed"] and r["threshold"] >= args.threshold
+                                                       for r in records) / len(records),
                      "collided_scenes": sum(any(m["collided"] for m in r["moves"]) for r in records),
                      "mean_plan_seconds": round(float(np.mean([r["plan_seconds"] for r in records])), 3),
                      "records": records})
