@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from gp3jax import world as world_mod
-from gp3jax.execute import DISPLACEMENT_TOL, MoveRecord, gripper_geometry, move_collisions
+from gp3jax.execute import MoveRecord, gripper_geometry, inside_shelf, move_collisions
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
 from gp3jax.grasp_world import GRASP_DEPTH, PALM_DEPTH, build_rollout_model, held_at_end, plan_approach
 from gp3jax.planner import MoveOutcome
@@ -76,7 +76,8 @@ def make_env(scene: SceneSpec, gripper: str = "robotiq", render_camera: str | No
     """A `LateralShelf` environment of `scene` whose arm takes absolute joint-position targets [6] (rad), with
     gripper "robotiq" or "box" (`GRIPPERS`).
 
-    render_camera: also render this camera offscreen (needs MUJOCO_GL=egl or osmesa) for `ArmExecutor.frames`."""
+    render_camera: also render this camera offscreen for `ArmExecutor.frames` (needs a GL that renders offscreen:
+    `robosuite_env.rendering_problem()` says whether this one does)."""
     if gripper not in GRIPPERS:
         raise ValueError(f"unknown gripper {gripper!r}: expected one of {tuple(GRIPPERS)}")
     import robosuite
@@ -112,8 +113,8 @@ class _Frames:
 class ArmExecutor:
     """Pick-and-place moves of one episode with the UR5e; `__call__` is an executor of `planner.run_episode`.
 
-    scene: the episode's scene; env: a `make_env(scene)` environment (built when omitted); radius: viewpoint
-    distance (m); render_camera / frame_every: keep an image of that camera every `frame_every` control steps
+    scene: the episode's scene; gripper: "robotiq" or "box" (`GRIPPERS`); env: a `make_env(scene, gripper)`
+    environment (built when omitted); radius: viewpoint distance (m); seed: robosuite's seed; render_camera / frame_every: keep an image of that camera every `frame_every` control steps
     in `frames` (needs offscreen GL). records: a MoveRecord per move; tracking: per move, the largest distance (m)
     of the hand from the approach line while on it (in, lift, out); reached: per move, whether IK reached
     every waypoint (an unreachable one leaves the arm at the last reachable joints)."""
@@ -394,9 +395,8 @@ class ArmExecutor:
         moved[~on_shelf] = 0.0
         if grasped:
             moved[obj] = 0.0
-        shelf = scene.shelf
-        inside = (np.abs(end[:, 0]) < shelf.width / 2) & (end[:, 1] > 0.0) & (end[:, 1] < shelf.depth) & (end[:, 2] > 0)
-        for k in np.flatnonzero(~self._gone & ~inside):
+        # Objects pushed out of the shelf fall off its open front: they count (moved) and are taken away.
+        for k in np.flatnonzero(~self._gone & ~inside_shelf(scene.shelf, end)):
             self._take_away(int(k))
         collided, touched_objs = move_collisions(obj, grasped, touched[:n], moved, on_shelf)
         self.tracking.append(max(t for t, _ in legs[1:4]))
@@ -424,4 +424,4 @@ class ArmExecutor:
         return path
 
 
-__all__ = ["ArmExecutor", "make_env", "DISPLACEMENT_TOL"]
+__all__ = ["ArmExecutor", "GRIPPERS", "make_env"]

@@ -36,7 +36,7 @@ from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
 from gp3jax.grasp_world import (GRASP_DEPTH, PARK, TIMESTEP, ApproachPlan, RolloutModel, build_rollout_model,
                                 held_at_end, plan_approach)
 from gp3jax.planner import MoveOutcome
-from gp3jax.types import ObjectSpec, SceneSpec
+from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
 ROBOTIQ_TIMESTEP = 0.002  # s: the 2F-85's linkage needs a finer step than the box gripper
 SETTLE_STEPS = 60  # steps with the gripper parked after every move (and before the first): pushes come to rest
@@ -70,6 +70,12 @@ class MoveRecord:
                     [d for i, d in enumerate(self.displacement) if i != self.obj], default=0.0), 4),
                 "displacement": [round(d, 4) for d in self.displacement], "steps": self.steps,
                 "unstable": self.unstable}
+
+
+def inside_shelf(shelf: ShelfSpec, xyz: np.ndarray) -> np.ndarray:
+    """[N] bool: object centres xyz [N, 3] (world frame, metres) inside the shelf compartment, above its floor."""
+    return ((np.abs(xyz[:, 0]) < shelf.width / 2) & (xyz[:, 1] > 0.0) & (xyz[:, 1] < shelf.depth)
+            & (xyz[:, 2] > 0.0))
 
 
 def move_collisions(obj: int, grasped: bool, touched: np.ndarray, moved: np.ndarray, on_shelf: np.ndarray
@@ -292,10 +298,7 @@ class PhysicalExecutor:
     def _left_shelf(self) -> np.ndarray:
         """[N] bool: objects still in the world whose centre is no longer inside the shelf (pushed out of its open
         front, where nothing holds them, or through its floor)."""
-        shelf, xyz = self.scene.shelf, self.world.object_positions()
-        inside = ((np.abs(xyz[:, 0]) < shelf.width / 2) & (xyz[:, 1] > 0.0) & (xyz[:, 1] < shelf.depth)
-                  & (xyz[:, 2] > 0.0))
-        return ~self._gone & ~inside
+        return ~self._gone & ~inside_shelf(self.scene.shelf, self.world.object_positions())
 
     def _gripper_ctrl(self, travel: np.ndarray) -> np.ndarray:
         """Actuator ctrls [T, nu] for the plan's finger travel [T, 2] (m per finger): the box gripper takes it
