@@ -106,12 +106,9 @@ def check_config(cfg: EvalConfig) -> None:
 
     if cfg.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {cfg.episodes}")
-    if not 0.0 < cfg.threshold < 1.0:
-        raise ValueError(f"threshold must be in (0, 1), got {cfg.threshold}")
-    ladder = (cfg.threshold, *cfg.fallback)
-    if any(not 0.0 < t < 1.0 for t in cfg.fallback) or any(b >= a for a, b in zip(ladder, ladder[1:])):
-        raise ValueError(f"fallback thresholds must lie in (0, 1), each below the one before it and below the "
-                         f"threshold {cfg.threshold}, got {list(cfg.fallback)}")
+    from gp3jax.planner import check_thresholds
+
+    check_thresholds(cfg.threshold, cfg.fallback)
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]

@@ -121,10 +121,17 @@ class PlannerConfig:
     fallback_thresholds: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        ladder = (self.search.threshold, *self.fallback_thresholds)
-        if any(not 0.0 < t < 1.0 for t in ladder) or any(b >= a for a, b in zip(ladder, ladder[1:])):
-            raise ValueError(f"fallback thresholds must lie in (0, 1) and fall below the search threshold "
-                             f"{self.search.threshold} and each other, got {self.fallback_thresholds}")
+        check_thresholds(self.search.threshold, self.fallback_thresholds)
+
+
+def check_thresholds(threshold: float, fallback: Sequence[float] = ()) -> None:
+    """ValueError unless the ψ threshold and its fallbacks lie in (0, 1), each below the one before it."""
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"threshold must be in (0, 1), got {threshold}")
+    ladder = (threshold, *fallback)
+    if any(not 0.0 < t < 1.0 for t in fallback) or any(b >= a for a, b in zip(ladder, ladder[1:])):
+        raise ValueError(f"fallback thresholds must lie in (0, 1), each below the one before it and below the "
+                         f"threshold {threshold}, got {list(fallback)}")
 
 
 @dataclass(frozen=True)
