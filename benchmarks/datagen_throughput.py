@@ -73,14 +73,15 @@ def _jobs(scene_list: list, batch: int) -> list:
     return jobs[:batch]
 
 
-def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list) -> dict:
+def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devices: int | None = None) -> dict:
     """One batch of rollouts of many scenes: a first call compiles (warm_scenes), a second on other scenes is
-    timed end to end (host preparation, stepping, solo rollouts, labels)."""
+    timed end to end (host preparation, stepping, solo rollouts, labels). devices: shard the worlds over this
+    many local devices (`MjxRollouts(devices=...)`), None for one."""
     import jax
 
     from data_gen import mjx_backend
 
-    sim = mjx_backend.MjxRollouts(impl=impl, batch_size=batch)
+    sim = mjx_backend.MjxRollouts(impl=impl, batch_size=batch, devices=devices)
     t0 = time.perf_counter()
     sim.run_batch(_jobs(warm_scenes, batch))
     first_s, compile_s = time.perf_counter() - t0, sim.compile_seconds
