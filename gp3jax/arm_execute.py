@@ -37,6 +37,7 @@ from gp3jax.execute import MoveRecord, gripper_geometry, inside_shelf, move_coll
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
 from gp3jax.grasp_world import GRASP_DEPTH, PALM_DEPTH, build_rollout_model, held_at_end, plan_approach
 from gp3jax.planner import MoveOutcome
+from gp3jax.robosuite_env import mat_to_quat, quat_to_mat, version_problem
 from gp3jax.types import SceneSpec
 
 CONTROL_FREQ = 50  # Hz: a 0.02 s control period, 10 simulator steps of 2 ms
@@ -49,21 +50,6 @@ GRIP_STEP = 0.2  # robosuite's Robotiq85 gripper moves its action this much per 
 IK_TOL = 0.003  # m (and rad): a waypoint IK cannot reach closer than this is unreachable
 READY = np.array([0.0, -0.10, 0.17])
 """Shelf-frame grip point (m) between moves: in front of the shelf opening, at mid-height."""
-
-
-def _rotvec(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrix [3, 3] to an axis-angle vector [3] (rad), the OSC's absolute orientation input."""
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, np.float64).ravel())
-    v = np.zeros(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
-
-
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    m = np.zeros(9)
-    mujoco.mju_quat2Mat(m, np.asarray(q, np.float64))
-    return m.reshape(3, 3)
 
 
 GRIPPERS = {"robotiq": "Robotiq85Gripper", "box": "BoxGripper"}
@@ -83,9 +69,7 @@ def make_env(scene: SceneSpec, gripper: str = "robotiq", render_camera: str | No
     import robosuite
     from robosuite.controllers import load_composite_controller_config
 
-    from gp3jax import robosuite_env
-
-    problem = robosuite_env.version_problem()
+    problem = version_problem()
     if problem is not None:
         raise RuntimeError(problem)
     cfg = load_composite_controller_config(controller="BASIC", robot="UR5e")
@@ -186,8 +170,7 @@ class ArmExecutor:
         pos = self.object_positions()
         for k in range(self.scene.num_objects):
             adr = w.model.jnt_qposadr[w.model.body_jntadr[w.object_body[k]]]
-            q = np.zeros(4)
-            mujoco.mju_mat2Quat(q, (rot.T @ d.body_xmat[self.env.object_body_ids[k]].reshape(3, 3)).ravel())
+            q = mat_to_quat(rot.T @ d.body_xmat[self.env.object_body_ids[k]].reshape(3, 3))
             w.data.qpos[adr:adr + 3] = world_mod.RELOCATED_AT + [0.5 * k, 0, 0] if self._gone[k] else pos[k]
             w.data.qpos[adr + 3:adr + 7] = [1.0, 0, 0, 0] if self._gone[k] else q
         mujoco.mj_kinematics(w.model, w.data)
@@ -310,9 +293,7 @@ class ArmExecutor:
         the line on the way, and whether IK reached every waypoint."""
         p0, r0 = self._hand_shelf()
         n = max(int(np.ceil(np.linalg.norm(pos - p0) / (speed / CONTROL_FREQ))), 1)
-        q0, q1 = np.zeros(4), np.zeros(4)
-        mujoco.mju_mat2Quat(q0, np.ascontiguousarray(r0).ravel())
-        mujoco.mju_mat2Quat(q1, np.ascontiguousarray(rot).ravel())
+        q0, q1 = mat_to_quat(r0), mat_to_quat(rot)
         if np.dot(q0, q1) < 0:
             q1 = -q1
         u = (pos - p0) / max(float(np.linalg.norm(pos - p0)), 1e-9)
@@ -320,7 +301,7 @@ class ArmExecutor:
         for t in range(1, n + 1 + int(SETTLE_S * CONTROL_FREQ)):
             a = min(t / n, 1.0)
             q = (1 - a) * q0 + a * q1
-            goal, ep, er = self.ik(p0 + a * (pos - p0), _quat_mat(q / np.linalg.norm(q)), self._q_goal)
+            goal, ep, er = self.ik(p0 + a * (pos - p0), quat_to_mat(q / np.linalg.norm(q)), self._q_goal)
             if ep > IK_TOL or er > IK_TOL:
                 reached = False
             else:
@@ -346,7 +327,7 @@ class ArmExecutor:
 
     def _ready_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """READY for the hand (shelf frame): facing into the shelf, closing axis horizontal."""
-        rot = _quat_mat(np.array([0.5, -0.5, 0.5, 0.5]))  # local z = +y (into the shelf), local x = down
+        rot = quat_to_mat(np.array([0.5, -0.5, 0.5, 0.5]))  # local z = +y (into the shelf), local x = down
         return READY - self.grasp_depth * rot[:, 2], rot
 
     def _go_ready(self, touched: np.ndarray | None = None, obj: int = -1) -> tuple[float, bool]:
@@ -370,7 +351,7 @@ class ArmExecutor:
                                            touched=(), steps=0))
             return MoveOutcome(collided=(), grasped=True)
         plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=self.current_scene())
-        rot = _quat_mat(plan.mocap_quat)
+        rot = quat_to_mat(plan.mocap_quat)
         # Hand positions along the plan: the grasp point moves as the floating box gripper's does.
         path = plan.mocap_pos + (GRASP_DEPTH - self.grasp_depth) * np.r_[plan.direction, 0.0]
         start, on_shelf, steps0 = self.object_positions(), ~self._gone.copy(), self._steps

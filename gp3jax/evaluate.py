@@ -223,10 +223,13 @@ def _move_renderer(folder: str, title: str, angles: Sequence[float]):
     viewpoints = sensing.Viewpoints(tuple(angles))
 
     def draw(mv) -> None:
-        w = world_mod.build(mv.truth)
-        world_mod.set_relocated(w, ~mv.present)
+        obs = mv.observation
+        if obs is None:  # a planner on ground truth observed nothing: render the scene as it stood
+            w = world_mod.build(mv.truth)
+            world_mod.set_relocated(w, ~mv.present)
+            obs = sensing.observe(w, viewpoints)
         viz.save_move(os.path.join(folder, f"move_{mv.index + 1:02d}.png"), mv.truth, mv.present, mv.obj, mv.view,
-                      list(angles), sensing.observe(w, viewpoints), mv.cloud, title=f"{title}: move {mv.index + 1}")
+                      list(angles), obs, mv.cloud, title=f"{title}: move {mv.index + 1}")
 
     return draw
 

@@ -26,7 +26,7 @@ from gp3jax.geometry import PAPER_ANGLES
 from gp3jax.nets import prehensile as prehensile_net
 from gp3jax.nets import priority as priority_net
 from gp3jax.nets.pointnet2 import NetConfig, apply_batched
-from gp3jax.types import Cloud, SceneSpec, ShelfSpec
+from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
 
 
 def oracle_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
@@ -450,7 +450,8 @@ class EpisodeResult:
 class MoveView:
     """What an episode knew when it chose a move: the move's number (0-based), the scene as it stood (`truth`: the
     executor's current poses where it can tell them), the objects still on the shelf `present` [N], the move
-    (object, viewpoint index), the plan, and the merged cloud the planner saw (None for planners on ground truth)."""
+    (object, viewpoint index), the plan, and the observation and merged cloud the planner saw (None for planners on
+    ground truth)."""
 
     index: int
     truth: SceneSpec
@@ -459,6 +460,7 @@ class MoveView:
     view: int
     plan: PlanResult
     cloud: Cloud | None
+    observation: Observation | None = None
 
 
 def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., MoveOutcome] | None = None,
@@ -489,7 +491,7 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
     while True:
         if len(moves) >= max_moves:
             return EpisodeResult(False, moves, collisions, "move budget spent", plans, times)
-        cloud = None
+        cloud = obs = None
         if w is not None and not planner.needs_scene:
             if live is None:
                 world_mod.set_relocated(w, ~present)
@@ -508,7 +510,7 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
             return EpisodeResult(False, moves, collisions, "no plan", plans, times)
         obj, view = (plan.objects[0], plan.views[0]) if plan.objects else (scene.target, plan.target_view)
         if on_move is not None:
-            on_move(MoveView(len(moves), truth, present.copy(), int(obj), int(view), plan, cloud))
+            on_move(MoveView(len(moves), truth, present.copy(), int(obj), int(view), plan, cloud, obs))
         outcome = executor(scene, present, obj, view, planner.angles)
         moves.append((obj, view))
         collisions += len(outcome.collided)

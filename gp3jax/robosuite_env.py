@@ -20,6 +20,7 @@ them to gp3jax object slots (-1 = not an object).
 
 from __future__ import annotations
 
+import functools
 import os
 from collections import OrderedDict
 from typing import Any
@@ -103,13 +104,13 @@ def _yaw_rot(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _mat_to_quat(rot: np.ndarray) -> np.ndarray:
+def mat_to_quat(rot: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, np.float64).ravel())
     return q
 
 
-def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
+def quat_to_mat(quat: np.ndarray) -> np.ndarray:
     m = np.zeros(9)
     mujoco.mju_quat2Mat(m, np.asarray(quat, np.float64))
     return m.reshape(3, 3)
@@ -179,6 +180,17 @@ def box_gripper_xml() -> str:
 """
 
 
+@functools.lru_cache(maxsize=1)
+def _box_gripper_file() -> str:
+    """`box_gripper_xml()` written once per process to a temporary file (robosuite loads grippers from files)."""
+    import tempfile
+
+    path = os.path.join(tempfile.gettempdir(), f"gp3jax_box_gripper_{os.getpid()}.xml")
+    with open(path, "w") as f:
+        f.write(box_gripper_xml())
+    return path
+
+
 @register_gripper
 class BoxGripper(GripperModel):
     """The box gripper of `gp3jax.grasp_world` (the top view the oracle and the ψ labels assume) as a robosuite
@@ -186,12 +198,7 @@ class BoxGripper(GripperModel):
     finger travel in between (so a preshape is a single action value)."""
 
     def __init__(self, idn: int | str = 0) -> None:
-        import tempfile
-
-        path = os.path.join(tempfile.gettempdir(), f"gp3jax_box_gripper_{os.getpid()}.xml")
-        with open(path, "w") as f:
-            f.write(box_gripper_xml())
-        super().__init__(path, idn=idn)
+        super().__init__(_box_gripper_file(), idn=idn)
 
     def format_action(self, action: np.ndarray) -> np.ndarray:
         assert len(action) == 1
@@ -277,14 +284,14 @@ class LateralShelf(ManipulationEnv):
         """The SceneSpec's object poses in the robosuite world: centres [N, 3] and quaternions [N, 4] (w, x, y, z)."""
         rot = self.shelf_to_world[:3, :3]
         pos = self.to_world(np.array([[o.x, o.y, o.height / 2] for o in self.scene.objects]))
-        quat = np.array([_mat_to_quat(rot @ _yaw_rot(o.yaw)) for o in self.scene.objects])
+        quat = np.array([mat_to_quat(rot @ _yaw_rot(o.yaw)) for o in self.scene.objects])
         return pos, quat
 
     def camera_poses_world(self) -> tuple[np.ndarray, np.ndarray]:
         """Viewpoint camera positions [K, 3] and MuJoCo camera-to-world quaternions [K, 4] (w, x, y, z)."""
         pos, quat_cv = self.viewpoints.poses(self.scene.shelf)
         rot = self.shelf_to_world[:3, :3]
-        quat = np.array([_mat_to_quat(rot @ _quat_to_mat(q) @ _CV_TO_MJ_CAMERA) for q in quat_cv])
+        quat = np.array([mat_to_quat(rot @ quat_to_mat(q) @ _CV_TO_MJ_CAMERA) for q in quat_cv])
         return self.to_world(pos), quat
 
     def _look_at(self, eye: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -294,7 +301,7 @@ class LateralShelf(ManipulationEnv):
         x = np.cross(f, [0.0, 0.0, 1.0])
         x /= np.linalg.norm(x)
         z = -f  # MuJoCo cameras look along their -z, y up
-        return e, _mat_to_quat(np.stack([x, np.cross(z, x), z], axis=1))
+        return e, mat_to_quat(np.stack([x, np.cross(z, x), z], axis=1))
 
     def _shelf_boards(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Board name -> (centre in the shelf frame, half sizes along the shelf axes), as gp3jax.world builds them."""
@@ -322,7 +329,7 @@ class LateralShelf(ManipulationEnv):
         # The boards are static arena geoms, so instance segmentation reports them as background (0), like the
         # shelf's -1 in gp3jax.sensing.
         rot = self.shelf_to_world[:3, :3]
-        board_quat = _mat_to_quat(rot)
+        board_quat = mat_to_quat(rot)
         for name, (centre, half) in self._shelf_boards().items():
             arena.worldbody.append(new_geom(name=name, type="box", size=half, pos=self.to_world(centre),
                                             quat=board_quat, rgba=[0.75, 0.65, 0.5, 1], group=1,

@@ -80,9 +80,8 @@ def save_move(path: str, truth: SceneSpec, present: np.ndarray, obj: int, view: 
     from gp3jax.geometry import footprint, viewpoint_xy
 
     k = len(angles)
-    rows = 2
     fig = plt.figure(figsize=(max(2.0 * k, 10), 7.5))
-    grid = fig.add_gridspec(rows, k, height_ratios=[1, 2.2])
+    grid = fig.add_gridspec(2, k, height_ratios=[1, 2.2])
     for i in range(k):
         ax = fig.add_subplot(grid[0, i])
         ax.imshow(obs.depth[i], cmap="viridis")

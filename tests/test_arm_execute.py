@@ -15,7 +15,8 @@ robosuite_env = pytest.importorskip("gp3jax.robosuite_env")
 if robosuite_env.version_problem() is not None:
     pytest.skip(robosuite_env.version_problem(), allow_module_level=True)
 
-from gp3jax.arm_execute import IK_TOL, ArmExecutor, _quat_mat  # noqa: E402
+from gp3jax.arm_execute import IK_TOL, ArmExecutor  # noqa: E402
+from gp3jax.robosuite_env import quat_to_mat  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,7 @@ def test_arm_starts_at_ready_and_reaches_every_approach_line(arm, scene) -> None
                 plan = plan_approach(arm.rm, j, k)
             except ValueError:
                 continue
-            line_rot = _quat_mat(plan.mocap_quat)
+            line_rot = quat_to_mat(plan.mocap_quat)
             path = plan.mocap_pos + (GRASP_DEPTH - arm.grasp_depth) * np.r_[plan.direction, 0.0]
             q = q_ready
             for a in np.linspace(0.0, 1.0, 8):  # READY to the line's start, then along the line
