@@ -263,6 +263,8 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
     train_paths, eval_paths = split_folders([data_dir] if isinstance(data_dir, str) else list(data_dir),
                                             cfg.holdout)
     kind = cfg.net
+    # Made before any step runs, so that a missing output folder cannot discard a finished run at its first save.
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     reader = ShardReader(train_paths, kind, cfg.batch_size, seed=cfg.seed)
     held_samples = ShardReader(eval_paths, kind, 1, seed=cfg.seed + 1, shuffle=False).num_samples
     # A small held-out split is evaluated in smaller batches rather than refused.

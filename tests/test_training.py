@@ -74,7 +74,7 @@ def test_run_keeps_best_logs_and_resumes_like_an_unbroken_run(psi_data, tmp_path
 
 
 def test_time_limit_stops_after_one_evaluated_step(psi_data, tmp_path):
-    out = str(tmp_path / "quick.npz")
+    out = str(tmp_path / "new" / "folder" / "quick.npz")  # the output folder is made, not a crash at the save
     training.run(psi_data, out, _cfg(steps=1000, time_limit=1e-9), progress=False)
     assert [r["step"] for r in _rows(out)] == [1]
     assert os.path.exists(out)

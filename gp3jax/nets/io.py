@@ -94,8 +94,11 @@ def save_params(path: str | os.PathLike, params: Params, cfg: NetConfig, net: st
         "__net__": np.array(net),
         "__config__": np.array(cfg.to_json()),
     }
-    with open(path, "wb") as f:
+    # Through a temporary file and a rename: a save cut short leaves the previous weights intact.
+    tmp = os.fspath(path) + ".tmp"
+    with open(tmp, "wb") as f:
         np.savez(f, **flat, **meta)
+    os.replace(tmp, path)
 
 
 def load_params(path: str | os.PathLike, net: str, cfg: NetConfig | None = None) -> tuple[Params, NetConfig]:
