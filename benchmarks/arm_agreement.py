@@ -22,7 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import eval_nets  # noqa: E402
+from gp3jax import provenance  # noqa: E402
 from gp3jax.evaluate import EvalConfig, run_one  # noqa: E402
 
 EXECUTORS = {"arm-box": ("robosuite", "box"), "floating-box": ("physical", "box"),
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                      "other_collisions": sum(r[other]["collisions"] for r in episodes) / len(episodes),
                      "disagreeing_episodes": [r["episode"] for r, s in zip(episodes, same) if not s]})
         print(runs[-1], flush=True)
-    doc = eval_nets.run_info(["python", *sys.argv])
+    doc = provenance.stamp(["python", *sys.argv])
     doc.update({"scenario": args.scenario, "planner": args.planner, "seed": args.seed,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs, "episodes": episodes})
     write_json(args.out, doc)

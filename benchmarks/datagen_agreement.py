@@ -16,11 +16,9 @@ benchmarks/results/datagen_agreement.json (DESIGN.md's results format).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import multiprocessing
 import os
-import platform
 import sys
 import time
 
@@ -31,9 +29,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from benchmarks.datagen_throughput import _structured_scene, device_name  # noqa: E402
+from benchmarks.datagen_throughput import _structured_scene  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
-from gp3jax import oracle  # noqa: E402
+from gp3jax import oracle, provenance  # noqa: E402
+
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy")
 
 
 def _pairs(scene, count: int, seed: int) -> list[tuple[int, int]]:
@@ -101,15 +101,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.scenes <= 0 or args.batch <= 0 or args.pairs_per_scene < 0:
         p.error("--scenes and --batch must be positive, --pairs-per-scene >= 0")
     import jax
-    import mujoco
 
     if args.shards:
         run = compare_shards(args.shards, args.max_shards, args.workers)
         print(json.dumps(run), flush=True)
-        write_json(args.out, {"device": "cpu (regeneration)", "versions": {
-            "python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__,
-            "jax": jax.__version__}, "command": " ".join([sys.executable] + sys.argv),
-            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": [run]})
+        write_json(args.out, {**provenance.stamp([sys.executable] + sys.argv, PACKAGES),
+                              "device": f"cpu:{provenance.host()} (regeneration)", "runs": [run]})
         return 0
     from data_gen import mjx_backend
 
@@ -133,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     def agree(a: list[np.ndarray], b: list[np.ndarray]) -> float:
         return float(np.mean(np.concatenate([x == y for x, y in zip(a, b)])))
 
-    run = {"device": device_name(), "backend": "cpu+mjx", "impl": args.impl, "batch": args.batch,
+    run = {"device": provenance.device_name(), "backend": "cpu+mjx", "impl": args.impl, "batch": args.batch,
            "scenes": len(scene_list), "rollouts": len(mjx), "labels": int(sum(len(x) for x in mjx)),
            "identical_labels": agree(cpu, mjx),
            "identical_rollouts": float(np.mean([np.array_equal(x, y) for x, y in zip(cpu, mjx)])),
@@ -141,10 +138,7 @@ def main(argv: list[str] | None = None) -> int:
            "cpu_seconds": cpu_s, "mjx_seconds": mjx_s, "mjx_compile_seconds": sim.compile_seconds,
            "mjx_cpu_fallbacks": sim.cpu_fallbacks, "jax_device": str(jax.devices()[0])}
     print(json.dumps(run), flush=True)
-    versions = {"python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__,
-                "jax": jax.__version__}
-    result = {"device": run["device"], "versions": versions, "command": " ".join([sys.executable] + sys.argv),
-              "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": [run]}
+    result = {**provenance.stamp([sys.executable] + sys.argv, PACKAGES), "runs": [run]}
     write_json(args.out, result)
     return 0
 

@@ -14,11 +14,9 @@ Writes benchmarks/results/datagen.json (DESIGN.md).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import multiprocessing
 import os
-import platform
 import sys
 import time
 
@@ -30,7 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from data_gen.rollout import CpuRollouts  # noqa: E402
-from gp3jax import scenes  # noqa: E402
+from gp3jax import provenance, scenes  # noqa: E402
 
 
 def _cpu_scene(seed: int) -> tuple[int, int]:
@@ -98,18 +96,6 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
             "rollouts_per_hour": batch / dt * 3600, "jax_device": str(jax.devices()[0])}
 
 
-def device_name() -> str:
-    try:
-        import jax
-
-        d = jax.devices()[0]
-        if d.platform != "cpu":
-            return f"{d.device_kind} ({d.platform})"
-    except Exception:  # noqa: BLE001 - jax missing or broken: report the CPU
-        pass
-    return f"{platform.processor() or platform.machine()} x{os.cpu_count()} (cpu)"
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batches", type=int, nargs="+", default=[1024, 4096])
@@ -122,20 +108,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                  "datagen.json"))
     args = p.parse_args(argv)
-    import mujoco
-
-    versions = {"python": platform.python_version(), "mujoco": mujoco.__version__, "numpy": np.__version__}
-    try:
-        import jax
-
-        versions["jax"] = jax.__version__
-    except ImportError:
-        pass
-    device = device_name()
+    info = provenance.stamp([sys.executable] + sys.argv, ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))
+    device = info["device"]
     runs = []
     start = time.perf_counter()
     cpu = bench_cpu(args.cpu_scenes or 2 * args.workers, args.workers)
-    cpu["device"] = f"{platform.processor() or platform.machine()} x{args.workers} (cpu)"
+    cpu["device"] = f"cpu:{provenance.host()}, {args.workers} workers"
     runs.append(cpu)
     print(json.dumps(cpu), flush=True)
     if not args.no_mjx:
@@ -157,9 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             last = (b, r["first_call_seconds"] + r["seconds"])
             print(json.dumps(r), flush=True)
     best_mjx = max((r["rollouts_per_hour"] for r in runs if r["backend"] == "mjx"), default=None)
-    result = {"device": device, "versions": versions, "command": " ".join([sys.executable] + sys.argv),
-              "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": runs,
-              "mjx_over_cpu": None if best_mjx is None else best_mjx / cpu["rollouts_per_hour"]}
+    result = {**info, "runs": runs, "mjx_over_cpu": None if best_mjx is None else best_mjx / cpu["rollouts_per_hour"]}
     write_json(args.out, result)
     return 0
 

@@ -13,10 +13,8 @@ replaced.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -24,8 +22,6 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import jaxlib
-import numpy as np
 
 # Runnable from a bare checkout (e.g. a GPU machine with only JAX installed), not just an installed package.
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
@@ -33,7 +29,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
+from gp3jax import provenance  # noqa: E402
 from gp3jax.nets import NETS, NetConfig, get_config  # noqa: E402
+from gp3jax.provenance import device_name  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "leaf_eval.json")
 
@@ -56,11 +54,6 @@ def flops_per_state(cfg: NetConfig, net: str, num_points: int) -> int:
         + p2 * dense_flops(3 + cfg.sa2.mlp[-1], cfg.global_mlp)
         + dense_flops(cfg.global_mlp[-1], fc)
     )
-
-
-def device_name() -> str:
-    d = jax.devices()[0]
-    return f"{d.platform}:{d.device_kind}"
 
 
 def random_states(key: jax.Array, batch: int, num_points: int) -> tuple[jax.Array, jax.Array]:
@@ -110,11 +103,7 @@ def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[s
     new_keys = {k(r) for r in runs}
     kept = [r for r in doc.get("runs", []) if k(r) not in new_keys]
     doc.update(
-        device=device_name(),
-        versions={"jax": jax.__version__, "jaxlib": jaxlib.__version__, "numpy": np.__version__,
-                  "python": platform.python_version()},
-        command=command,
-        date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        **provenance.stamp([command], ("jax", "jaxlib", "numpy")),
         runs=sorted(kept + runs, key=lambda r: tuple(str(x) for x in k(r))),
     )
     return doc

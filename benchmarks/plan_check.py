@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import eval_nets, mcts, planner, pointcloud, scenes, sensing  # noqa: E402
+from gp3jax import mcts, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
 from gp3jax.execute import PhysicalExecutor  # noqa: E402
 
 
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
                      "mean_plan_seconds": round(float(np.mean([r["plan_seconds"] for r in records])), 3),
                      "records": records})
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
-    doc = eval_nets.run_info(["python", *sys.argv])
+    doc = provenance.stamp(["python", *sys.argv])
     doc.update({"weights": args.weights or "gp3jax/weights", "simulations": args.simulations,
                 "threshold": args.threshold, "fallback": args.fallback, "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})

@@ -36,10 +36,11 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from results_io import write_json  # noqa: E402
 
 import reference_mcts  # noqa: E402
-from leaf_eval import device_name, flops_per_state, merge_runs  # noqa: E402
+from leaf_eval import flops_per_state, merge_runs  # noqa: E402
 
 from gp3jax import mcts, oracle, planner, pointcloud, scenes, sensing  # noqa: E402
 from gp3jax.nets import get_config, prehensile, priority  # noqa: E402
+from gp3jax.provenance import device_name  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "plan_latency.json")
 S, K = 12, 7

@@ -30,10 +30,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from results_io import write_json  # noqa: E402
 
 import plan_latency  # noqa: E402
-from leaf_eval import device_name  # noqa: E402
 
 from gp3jax import mcts, planner  # noqa: E402
 from gp3jax.nets import get_config, prehensile, priority  # noqa: E402
+from gp3jax.provenance import device_name  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "scaling.json")
 

@@ -12,10 +12,8 @@ lines), the table and the bar plot go to --out (default out/table1_<executor>).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -23,6 +21,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
+from gp3jax import provenance  # noqa: E402
 from gp3jax.evaluate import PAPER_TABLE1, EvalConfig, evaluate  # noqa: E402
 
 PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
@@ -51,17 +50,13 @@ def main() -> int:
     ap.add_argument("--out", default=None)
     ap.add_argument("--result", default=os.path.join(os.path.dirname(__file__), "results", "table1.json"))
     args = ap.parse_args()
-    import jax
-    import mujoco
-
     cfg = EvalConfig(scenarios=(1, 2, 3), episodes=args.episodes, planners=PLANNERS, executor=args.executor,
                      gripper=args.gripper, workers=args.workers)
     result = evaluate(cfg, args.out or f"out/table1_{args.executor}")
     print(result["table"])
-    device = f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
-    versions = {"jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version()}
-    command = " ".join(["python"] + sys.argv)
-    date = datetime.date.today().isoformat()
+    info = provenance.stamp(["python"] + sys.argv, ("jax", "mujoco", "robosuite", "numpy"))
+    device, versions, command, date = (info[k] for k in ("device", "versions", "command", "date"))
+    device = f"{device} ({info['host']})"
     key = run_key(result["config"])
     run = {"key": key, "device": device, "versions": versions, "command": command, "date": date,
            "config": result["config"], "seconds": result["seconds"], "table": result["table"],

@@ -4,7 +4,9 @@ Stages, one module each: `rollout` (approach rollouts on CPU
 MuJoCo and their labels), `mjx_backend` (the same rollouts batched with MJX), `samples` (ψ samples and φ
 transitions of a scene), `shards` (atomic shard files and the manifest), `generate` (resumable generation),
 `reader` (shuffled fixed-size training batches) and `cli` (the `gp3 generate` sub-command).
-Data flows one way: data_gen imports gp3jax, never the reverse.
+Data flows one way: data_gen builds on gp3jax's stages up to the point clouds (scenes, world, sensing, grasp world,
+oracle), and only gp3jax's later stages — training, network evaluation and the command line — read what it
+writes (`gp3jax.training`, `gp3jax.eval_nets`, `gp3jax.cli`, each importing it where it is used).
 """
 
 GENERATOR_VERSION = "gp3-datagen-1"

@@ -12,39 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import subprocess
 import sys
-from datetime import datetime, timezone
 from typing import Any
 
+from gp3jax import provenance
+
 RECIPE = "RECIPE.json"
-
-
-def _versions() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def _device() -> dict[str, Any]:
-    import jax
-
-    d = jax.devices()[0]
-    info: dict[str, Any] = {"platform": d.platform, "kind": d.device_kind, "count": jax.device_count(),
-                            "host_cpus": os.cpu_count()}
-    try:
-        info["nvidia_smi"] = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total", "--format=csv,noheader"],
-                                            capture_output=True, text=True, timeout=20).stdout.strip()
-    except (OSError, subprocess.TimeoutExpired):
-        pass
-    return info
 
 
 def _data(folder: str) -> dict[str, Any]:
@@ -78,13 +51,13 @@ def recipe(dest: str, psi_data: list[str], phi_data: str, commands: str, gen_sec
     with open(commands) as f:
         cmds = [line.strip() for line in f if line.strip()]
     out = {
-        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "date": provenance.now(),
         "script": "data_gen/make_weights.sh",
         "commands": cmds,
         "generate_seconds": gen_seconds,
         "train_seconds": train_seconds,
-        "device": _device(),
-        "versions": _versions(),
+        "device": provenance.device_info(),
+        "versions": provenance.package_versions(),
         "data": {"prehensile": [_data(d) for d in psi_data], "priority": [_data(phi_data)]},
         "metrics": {net: _metrics(os.path.join(dest, f"{net}.npz.metrics.jsonl"))
                     for net in ("prehensile", "priority")},

@@ -205,7 +205,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval_nets(args: argparse.Namespace) -> int:
     import os
 
-    from gp3jax import eval_nets
+    from gp3jax import eval_nets, provenance
     from gp3jax.nets import io as nets_io
     from gp3jax.planner import WEIGHTS_DIR
 
@@ -215,7 +215,7 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
                                context=args.context, seed=args.seed)
     params, net_cfg = nets_io.load_params(path, "prehensile")
     command = ["gp3", "eval-nets", *getattr(args, "argv", [])]
-    result = {"weights": os.path.relpath(path), **eval_nets.run_info(command),
+    result = {"weights": os.path.relpath(path), **provenance.stamp(command),
               **eval_nets.evaluate(params, net_cfg, cfg)}
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)

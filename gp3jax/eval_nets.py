@@ -114,19 +114,6 @@ def scene_states(scenario: int, index: int, cfg: EvalConfig) -> dict[str, np.nda
             "oracle": table[j, i, k], "viewpoint": k, "is_target": i == j}
 
 
-def run_info(command: Sequence[str]) -> dict[str, Any]:
-    """device, versions, command and date of a results file."""
-    import platform
-    from datetime import datetime, timezone
-    from importlib import metadata
-
-    d = jax.devices()[0]
-    return {"device": f"{d.platform}:{d.device_kind}",
-            "versions": {"python": platform.python_version(), **{n: metadata.version(n) for n in
-                                                                   ("jax", "jaxlib", "mujoco", "numpy")}},
-            "command": " ".join(command), "date": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-
-
 def evaluate(params: Params, net_cfg: NetConfig, cfg: EvalConfig = EvalConfig(), progress: bool = True
              ) -> dict[str, Any]:
     """ψ's scores (`binary_metrics`) against simulator labels and the oracle: overall, per scenario, per
