@@ -2,7 +2,7 @@
 # GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (see README), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
-#   bash benchmarks/run_gpu.sh [leaf|plan-paper|plan-small|datagen]...
+#   bash benchmarks/run_gpu.sh [leaf|plan-paper|plan-small|datagen|agreement|weights]...
 set -uo pipefail
 cd "$(dirname "$0")/.."
 RESULTS=${RESULTS:-benchmarks/results}
@@ -31,6 +31,10 @@ for step in "${steps[@]}"; do
     agreement)
       timeout 240 python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 4096 --workers 16 \
         --out "$RESULTS/datagen_agreement.json" ;;
+    weights)  # retrain ψ and φ (data_gen/make_weights.sh; its settings come from the environment) into $RESULTS/weights
+      mkdir -p "$RESULTS/weights"
+      MJX_WORKERS=${MJX_WORKERS:-0} DEST="$RESULTS/weights" WORK=${WORK:-/tmp/gp3-weights} \
+        timeout $(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 )) bash data_gen/make_weights.sh ;;
     *) echo "unknown step $step" ;;
   esac
 done

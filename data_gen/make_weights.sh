@@ -6,6 +6,8 @@
 #   2. ψ and φ trained side by side on the GPU for TRAIN_S seconds each, the best held-out checkpoint kept;
 #   3. RECIPE.json beside the weights: these commands, the seeds, the device, versions, data counts, metrics.
 #   SEED=0 GEN_S=230 TRAIN_S=200 WORK=/tmp/gp3-weights DEST=gp3jax/weights bash data_gen/make_weights.sh
+# MJX_WORKERS=0 skips the MJX generator; PSI_EXTRA="DIR ..." adds ψ data made before (e.g. a long CPU run) to the
+# ψ training set and to the recipe.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 SEED=${SEED:-0} GEN_S=${GEN_S:-230} TRAIN_S=${TRAIN_S:-200} CONFIG=${CONFIG:-small} POINTS=${POINTS:-1024}
@@ -25,13 +27,13 @@ psi() {  # backend seed workers
   gp3 "$GEN_S" generate --kind prehensile --backend "$1" --scenes 1000000 --seed "$2" --num-points "$POINTS" \
     --workers "$3" --mjx-batch "$MJX_BATCH" --shard-size "$SHARD_SIZE" --out "$WORK/psi_$1" >"$WORK/gen_psi_$1.log" 2>&1
 }
-psi mjx "$SEED" "$MJX_WORKERS" &
+[ "$MJX_WORKERS" -gt 0 ] && psi mjx "$SEED" "$MJX_WORKERS" &
 JAX_PLATFORMS=cpu psi cpu $((SEED + 100)) "$PSI_WORKERS" &
 JAX_PLATFORMS=cpu gp3 "$GEN_S" generate --kind priority --scenes 1000000 --seed $((SEED + 1)) --num-points "$POINTS" \
   --workers "$PHI_WORKERS" --shard-size "$SHARD_SIZE" --out "$WORK/phi" >"$WORK/gen_phi.log" 2>&1 &
 wait
 for f in "$WORK"/gen_*.log; do echo "== $f"; tail -c 400 "$f"; echo; done
-PSI_DATA=$(for d in "$WORK"/psi_*; do [ -e "$d/shard_00001.npz" ] && echo "$d"; done)
+PSI_DATA=$(for d in "$WORK"/psi_* ${PSI_EXTRA:-}; do [ -e "$d/shard_00001.npz" ] && echo "$d"; done)
 
 train() {  # net out data...
   local net=$1 out=$2; shift 2
