@@ -2,7 +2,7 @@
 # GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (see README), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
-#   bash benchmarks/run_gpu.sh [leaf|plan-paper|plan-small|datagen|agreement|weights]...
+#   bash benchmarks/run_gpu.sh [leaf|leaf-key|plan-paper|plan-key|plan-small|datagen|agreement|weights]...
 set -uo pipefail
 cd "$(dirname "$0")/.."
 RESULTS=${RESULTS:-benchmarks/results}
@@ -19,6 +19,12 @@ for step in "${steps[@]}"; do
     leaf)
       timeout 70 python3 benchmarks/leaf_eval.py --configs small --repeats 3 --out "$RESULTS/leaf_eval.json"
       timeout 110 python3 benchmarks/leaf_eval.py --configs paper --repeats 3 --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
+    leaf-key)  # the issue's goal point only: both nets at M = 1024, a node's batch and more
+      timeout 90 python3 benchmarks/leaf_eval.py --configs paper small --points 1024 --batches 1008 4096 --repeats 3 \
+        --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
+    plan-key)  # one plan and batch 256 with the paper-size nets
+      timeout 150 python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
+        --max-states 4096 --repeats 2 --max-seconds 120 --out "$RESULTS/plan_latency.json" ;;
     plan-paper)
       timeout 130 python3 benchmarks/plan_latency.py --configs paper --batches 1 64 256 1024 --per-node-batches 1 \
         --max-states 4096 --repeats 2 --max-seconds 100 --out "$RESULTS/plan_latency.json" ;;
