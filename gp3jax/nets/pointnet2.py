@@ -18,6 +18,7 @@ Parameters are nested dicts of float32 arrays: `{"sa1": {"mlp0": {"w": [Cin, Cou
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -318,3 +319,40 @@ def apply_batched(
     else:
         out = jax.lax.map(one, (flat_p, flat_v), batch_size=chunk)
     return out.reshape(lead + out.shape[1:])
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# A scalar regressor: the backbone, then fully connected layers to one output. ψ and φ are both of this form and
+# differ only in their FC widths and in how the output is read (a logit, a value).
+
+
+def init_regressor(key: jax.Array, cfg: NetConfig, fc: tuple[int, ...]) -> Params:
+    """Params {"sa1", "sa2", "sa3", "head": {"fc0", ...}} with FC widths `fc` (the last one 1)."""
+    kb, kh = jax.random.split(key)
+    params = init_backbone(kb, cfg)
+    params["head"] = init_mlp(kh, cfg.global_mlp[-1], fc, "fc", last_gain=1.0)
+    return params
+
+
+def regressor_one(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig) -> jax.Array:
+    """Output (scalar) of one cloud: points [M, 4], valid [M]. No shape checks; use inside jit / vmap."""
+    return mlp(params["head"], backbone(params, points, valid, cfg), "fc", relu_last=False)[0]
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "chunk"))
+def _regressor(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig, chunk: int | None) -> jax.Array:
+    return apply_batched(functools.partial(regressor_one, cfg=cfg), params, points, valid, chunk)
+
+
+def regressor(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig, chunk: int | None = None
+              ) -> jax.Array:
+    """Outputs [...] of clouds points [..., M, 4] with validity [..., M] (any leading dims, none included), shapes
+    checked (ValueError). chunk: clouds evaluated at once (bounds memory for very large batches); None: all."""
+    check_inputs(points, valid, cfg)
+    return _regressor(params, points, valid, cfg, chunk)
+
+
+def check_batch(points: Any) -> None:
+    """ValueError unless points is one batch [B, M, D]."""
+    if len(jnp.shape(points)) != 3:
+        raise ValueError(f"apply_batch expects points [B, M, 4], got shape {jnp.shape(points)}")
