@@ -196,7 +196,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = training.RunConfig(net=args.net, config=args.config, steps=args.steps, batch_size=args.batch_size,
                              eval_every=args.eval_every, eval_batches=args.eval_batches, holdout=args.holdout,
                              context=args.context, seed=args.seed, learning_rate=args.lr,
-                             time_limit=args.time_limit)
+                             time_limit=args.time_limit, init=args.init)
     best = training.run(args.data, args.out, cfg)
     print(json.dumps({"out": args.out, "best": best}, indent=1, default=float))
     return 0
@@ -266,6 +266,7 @@ def _add_train_parser(sub) -> None:
     p.add_argument("--context", choices=("pair", "scene"), default="pair", help="ψ state context")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--init", default=None, help="weights file (same net and config) to fine-tune from")
     p.add_argument("--time-limit", type=float, default=None,
                    help="seconds: evaluate, keep the best and stop once training has run this long")
     p.set_defaults(func=cmd_train)

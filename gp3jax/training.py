@@ -45,7 +45,8 @@ class RunConfig:
     eval_batches: the schedule; holdout: fraction of shards held out for evaluation (at least one);
     num_slots: object capacity of the states; context: ψ state context; seed: data order and initialisation;
     time_limit: seconds of training after which the run evaluates, saves and stops early (None: no limit; a
-    resumed run gets the limit afresh)."""
+    resumed run gets the limit afresh); init: a weights file of the same net and config to start from
+    (fine-tuning): it is evaluated first, as step 0, and stays the kept best unless training beats it."""
 
     net: str = "prehensile"
     config: str = "small"
@@ -59,6 +60,7 @@ class RunConfig:
     seed: int = 0
     learning_rate: float = 1e-3
     time_limit: float | None = None
+    init: str | None = None
 
     def __post_init__(self) -> None:
         if self.net not in ("prehensile", "priority"):
@@ -240,7 +242,8 @@ def save_curve(rows: list[dict[str, Any]], path: str, net: str) -> None:
 
     steps = [r["step"] for r in rows]
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(steps, [r["train_loss"] for r in rows], label="train loss")
+    trained = [r for r in rows if r["train_loss"] is not None]  # a fine-tuning run's step 0 has none
+    ax.plot([r["step"] for r in trained], [r["train_loss"] for r in trained], label="train loss")
     key = "eval_accuracy" if net == "prehensile" else "eval_td_abs"
     ax.plot(steps, [r[key] for r in rows], label=key.replace("_", " "))
     ax.set_xlabel("step")
@@ -272,7 +275,11 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
     held_out = [raw for _, raw in zip(range(cfg.eval_batches), evaluator.epoch())]
     vq = viewpoint_transforms()
     train_cfg = TrainConfig(learning_rate=cfg.learning_rate)
-    state = create_train_state(jax.random.key(cfg.seed), kind, net_cfg, train_cfg)
+    start = None
+    if cfg.init is not None:
+        start, _ = nets_io.load_params(cfg.init, kind, net_cfg)
+        start = jax.tree.map(jnp.asarray, start)
+    state = create_train_state(jax.random.key(cfg.seed), kind, net_cfg, train_cfg, params=start)
     ckpt, log_path = out + ".ckpt.npz", out + ".metrics.jsonl"
     rng = np.random.default_rng(cfg.seed)
     best = -np.inf
@@ -283,6 +290,17 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
         if os.path.exists(log_path):
             with open(log_path) as f:
                 rows = [json.loads(line) for line in f if line.strip()]
+    def record(row: dict[str, Any]) -> None:
+        rows.append(row)
+        with open(log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    if start is not None and not rows:
+        row = {"step": 0, "train_loss": None, "seconds": 0.0,
+               **{f"eval_{k}": v for k, v in evaluate(state, held_out, vq, cfg).items()}, "init": cfg.init}
+        best = row["eval_accuracy"] if kind == "prehensile" else -row["eval_td_abs"]
+        nets_io.save_params(out, state.params, net_cfg, kind)
+        record({**row, "best": True})
     step_fn = prehensile_train_step if kind == "prehensile" else priority_train_step
     to_batch = ((lambda raw: prehensile_batch(raw, vq, cfg.num_slots, cfg.context, rng)) if kind == "prehensile"
                 else (lambda raw: priority_batch(raw, cfg.num_slots)))
@@ -307,9 +325,7 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
                 best = score
                 nets_io.save_params(out, state.params, net_cfg, kind)
             row["best"] = bool(score >= best)
-            rows.append(row)
-            with open(log_path, "a") as f:
-                f.write(json.dumps(row) + "\n")
+            record(row)
             _checkpoint_save(ckpt, state, best, rng.bit_generator.state)
             bar.set_postfix(loss=f"{row['train_loss']:.3f}", score=f"{score:.3f}")
         if out_of_time:

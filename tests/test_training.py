@@ -4,6 +4,7 @@
 import json
 import os
 
+import jax
 import numpy as np
 import pytest
 
@@ -102,3 +103,20 @@ def test_bad_runs_are_refused_clearly(psi_data, tmp_path, capsys):
     rc = cli.main(["train", "--net", "prehensile", "--data", str(tmp_path / "empty"), "--out", out,
                    "--config", "small"])
     assert rc == 2 and "no shards" in capsys.readouterr().err
+
+
+def test_fine_tuning_starts_from_init_and_never_keeps_worse(psi_data, tmp_path):
+    first = str(tmp_path / "first.npz")
+    training.run(psi_data, first, _cfg(steps=2), progress=False)
+    start, _ = nets_io.load_params(first, "prehensile")
+    tuned = str(tmp_path / "tuned.npz")
+    best = training.run(psi_data, tuned, _cfg(init=first, learning_rate=0.0), progress=False)
+    rows = _rows(tuned)
+    assert [r["step"] for r in rows] == [0, 2, 4] and rows[0]["init"] == first and rows[0]["train_loss"] is None
+    # With no learning the weights stay the init's: step 0's score is the best and the kept file is the init.
+    assert rows[0]["eval_accuracy"] == rows[1]["eval_accuracy"] == best["eval_accuracy"]
+    kept, _ = nets_io.load_params(tuned, "prehensile")
+    for a, b in zip(jax.tree.leaves(start), jax.tree.leaves(kept), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="first.npz"):  # another config: named, refused before any step
+        training.run(psi_data, str(tmp_path / "other.npz"), _cfg(init=first, config="small"), progress=False)
