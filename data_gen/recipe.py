@@ -2,9 +2,13 @@
 
   python -m data_gen.recipe --dest gp3jax/weights --psi-data DIR [DIR ...] --phi-data DIR --commands FILE
                             [--gen-seconds S] [--train-seconds S]
+  python -m data_gen.recipe --dest gp3jax/weights --fine-tuned prehensile --command "gp3 train ... --init ..."
+                            --data DIR [DIR ...] --metrics FILE
 
 Collects the commands that ran (one per line of FILE), the data seeds and counts from the shard manifests, the
-device and package versions, and the last and best held-out metrics of each net's `*.metrics.jsonl`.
+device and package versions, and the last and best held-out metrics of each net's `*.metrics.jsonl`. A later
+fine-tuning of one net (`gp3 train --init`) is appended to the recipe's "fine_tuning" list the same way, and its
+best metrics become that net's.
 """
 
 from __future__ import annotations
@@ -68,22 +72,58 @@ def recipe(dest: str, psi_data: list[str], phi_data: str, commands: str, gen_sec
     return out
 
 
+def fine_tuned(dest: str, net: str, command: str, data: list[str], metrics: str) -> dict[str, Any]:
+    """Append the fine-tuning of `net` in `dest` (the command, its data, device, versions and metrics file) to
+    dest/RECIPE.json, and return the recipe."""
+    path = os.path.join(dest, RECIPE)
+    with open(path) as f:
+        out = json.load(f)
+    stage = {"net": net, "command": command, "date": provenance.now(), "device": provenance.device_info(),
+             "versions": provenance.package_versions(), "data": [_data(d) for d in data],
+             "metrics_file": os.path.basename(metrics), "metrics": _metrics(metrics)}
+    if not stage["metrics"]:
+        raise ValueError(f"{metrics} holds no metrics rows")
+    out.setdefault("fine_tuning", []).append(stage)
+    out["metrics"][net] = stage["metrics"]
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(out, f, indent=1, default=float)
+        f.write("\n")
+    os.replace(tmp, path)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m data_gen.recipe", description=__doc__.splitlines()[0])
     p.add_argument("--dest", required=True)
-    p.add_argument("--psi-data", required=True, nargs="+")
-    p.add_argument("--phi-data", required=True)
-    p.add_argument("--commands", required=True)
+    p.add_argument("--psi-data", nargs="+")
+    p.add_argument("--phi-data")
+    p.add_argument("--commands")
     p.add_argument("--gen-seconds", type=float, default=None)
     p.add_argument("--train-seconds", type=float, default=None)
+    p.add_argument("--fine-tuned", choices=("prehensile", "priority"), help="append a fine-tuning of this net")
+    p.add_argument("--command", help="the fine-tuning command (with --fine-tuned)")
+    p.add_argument("--data", nargs="+", help="the fine-tuning data folders (with --fine-tuned)")
+    p.add_argument("--metrics", help="the fine-tuning's metrics file (with --fine-tuned)")
     a = p.parse_args(argv)
+    if a.fine_tuned:
+        if not (a.command and a.data and a.metrics):
+            p.error("--fine-tuned needs --command, --data and --metrics")
+    elif not (a.psi_data and a.phi_data and a.commands):
+        p.error("--psi-data, --phi-data and --commands are required")
     try:
-        r = recipe(a.dest, a.psi_data, a.phi_data, a.commands, a.gen_seconds, a.train_seconds)
+        if a.fine_tuned:
+            r = fine_tuned(a.dest, a.fine_tuned, a.command, a.data, a.metrics)
+        else:
+            r = recipe(a.dest, a.psi_data, a.phi_data, a.commands, a.gen_seconds, a.train_seconds)
     except (OSError, ValueError) as e:
         print(f"recipe: error: {e}", file=sys.stderr)
         return 2
+    data = dict(r["data"])
+    for stage in r.get("fine_tuning", []):
+        data[f"{stage['net']} fine-tuning"] = stage["data"]
     print(json.dumps({"data": {k: [(d["folder"], d["counts"]["samples"], d["labelled"]) for d in v]
-                               for k, v in r["data"].items()},
+                               for k, v in data.items()},
                       "metrics": {k: (v.get("best") or {}) for k, v in r["metrics"].items()}}, indent=1))
     return 0
 
