@@ -2,7 +2,7 @@
 
   python -m data_gen.recipe --dest gp3jax/weights --psi-data DIR [DIR ...] --phi-data DIR --commands FILE
                             [--gen-seconds S] [--train-seconds S]
-  python -m data_gen.recipe --dest gp3jax/weights --fine-tuned prehensile --command "gp3 train ... --init ..."
+  python -m data_gen.recipe --dest gp3jax/weights --fine-tuned prehensile --commands "gp3 generate ..." "gp3 train --init ..."
                             --data DIR [DIR ...] --metrics FILE
 
 Collects the commands that ran (one per line of FILE), the data seeds and counts from the shard manifests, the
@@ -72,13 +72,13 @@ def recipe(dest: str, psi_data: list[str], phi_data: str, commands: str, gen_sec
     return out
 
 
-def fine_tuned(dest: str, net: str, command: str, data: list[str], metrics: str) -> dict[str, Any]:
-    """Append the fine-tuning of `net` in `dest` (the command, its data, device, versions and metrics file) to
+def fine_tuned(dest: str, net: str, commands: list[str], data: list[str], metrics: str) -> dict[str, Any]:
+    """Append the fine-tuning of `net` in `dest` (the commands that made its data and ran it, the data, device, versions and metrics file) to
     dest/RECIPE.json, and return the recipe."""
     path = os.path.join(dest, RECIPE)
     with open(path) as f:
         out = json.load(f)
-    stage = {"net": net, "command": command, "date": provenance.now(), "device": provenance.device_info(),
+    stage = {"net": net, "commands": list(commands), "date": provenance.now(), "device": provenance.device_info(),
              "versions": provenance.package_versions(), "data": [_data(d) for d in data],
              "metrics_file": os.path.basename(metrics), "metrics": _metrics(metrics)}
     if not stage["metrics"]:
@@ -98,24 +98,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dest", required=True)
     p.add_argument("--psi-data", nargs="+")
     p.add_argument("--phi-data")
-    p.add_argument("--commands")
+    p.add_argument("--commands", nargs="+", help="a file of the commands that ran; with --fine-tuned, the commands")
     p.add_argument("--gen-seconds", type=float, default=None)
     p.add_argument("--train-seconds", type=float, default=None)
     p.add_argument("--fine-tuned", choices=("prehensile", "priority"), help="append a fine-tuning of this net")
-    p.add_argument("--command", help="the fine-tuning command (with --fine-tuned)")
     p.add_argument("--data", nargs="+", help="the fine-tuning data folders (with --fine-tuned)")
     p.add_argument("--metrics", help="the fine-tuning's metrics file (with --fine-tuned)")
     a = p.parse_args(argv)
     if a.fine_tuned:
-        if not (a.command and a.data and a.metrics):
-            p.error("--fine-tuned needs --command, --data and --metrics")
+        if not (a.commands and a.data and a.metrics):
+            p.error("--fine-tuned needs --commands, --data and --metrics")
     elif not (a.psi_data and a.phi_data and a.commands):
         p.error("--psi-data, --phi-data and --commands are required")
     try:
         if a.fine_tuned:
-            r = fine_tuned(a.dest, a.fine_tuned, a.command, a.data, a.metrics)
+            r = fine_tuned(a.dest, a.fine_tuned, a.commands, a.data, a.metrics)
         else:
-            r = recipe(a.dest, a.psi_data, a.phi_data, a.commands, a.gen_seconds, a.train_seconds)
+            r = recipe(a.dest, a.psi_data, a.phi_data, a.commands[0], a.gen_seconds, a.train_seconds)
     except (OSError, ValueError) as e:
         print(f"recipe: error: {e}", file=sys.stderr)
         return 2

@@ -33,13 +33,13 @@ def test_fine_tuning_is_appended_and_its_best_metrics_become_the_nets(data, tmp_
     tune_log = tmp_path / "tuned.metrics.jsonl"
     _rows(tune_log, [{"step": 0, "eval_accuracy": 0.9, "best": True}, {"step": 400, "eval_accuracy": 0.95,
                                                                          "best": True}])
-    rc = recipe.main(["--dest", str(dest), "--fine-tuned", "prehensile", "--command", "gp3 train --init x",
+    rc = recipe.main(["--dest", str(dest), "--fine-tuned", "prehensile", "--commands", "gp3 generate y", "gp3 train --init x",
                       "--data", data, "--metrics", str(tune_log)])
     assert rc == 0
     with open(dest / recipe.RECIPE) as f:
         now = json.load(f)
     (stage,) = now["fine_tuning"]
-    assert stage["command"] == "gp3 train --init x" and stage["data"][0]["seed"] == 5
+    assert stage["commands"] == ["gp3 generate y", "gp3 train --init x"] and stage["data"][0]["seed"] == 5
     assert now["metrics"]["prehensile"]["best"]["eval_accuracy"] == 0.95
     assert now["commands"] == first["commands"]  # the first training's record is kept
 
@@ -48,5 +48,5 @@ def test_bad_recipe_calls_are_refused(data, tmp_path, capsys):
     with pytest.raises(SystemExit):
         recipe.main(["--dest", str(tmp_path), "--fine-tuned", "prehensile"])
     assert "--fine-tuned needs" in capsys.readouterr().err
-    assert recipe.main(["--dest", str(tmp_path), "--fine-tuned", "prehensile", "--command", "c", "--data", data,
+    assert recipe.main(["--dest", str(tmp_path), "--fine-tuned", "prehensile", "--commands", "c", "--data", data,
                         "--metrics", str(tmp_path / "none.jsonl")]) == 2  # no RECIPE.json there yet
