@@ -290,6 +290,10 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
         if os.path.exists(log_path):
             with open(log_path) as f:
                 rows = [json.loads(line) for line in f if line.strip()]
+
+    def score_of(row: dict[str, Any]) -> float:  # higher is better: ψ accuracy, φ's negated TD error
+        return row["eval_accuracy"] if kind == "prehensile" else -row["eval_td_abs"]
+
     def record(row: dict[str, Any]) -> None:
         rows.append(row)
         with open(log_path, "a") as f:
@@ -298,7 +302,7 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
     if start is not None and not rows:
         row = {"step": 0, "train_loss": None, "seconds": 0.0,
                **{f"eval_{k}": v for k, v in evaluate(state, held_out, vq, cfg).items()}, "init": cfg.init}
-        best = row["eval_accuracy"] if kind == "prehensile" else -row["eval_td_abs"]
+        best = score_of(row)
         nets_io.save_params(out, state.params, net_cfg, kind)
         record({**row, "best": True})
     step_fn = prehensile_train_step if kind == "prehensile" else priority_train_step
@@ -320,7 +324,7 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
             row = {"step": step + 1, "train_loss": float(np.mean(losses)), "seconds": time.perf_counter() - t0,
                    **{f"eval_{k}": v for k, v in evaluate(state, held_out, vq, cfg).items()}}
             losses = []
-            score = row["eval_accuracy"] if kind == "prehensile" else -row["eval_td_abs"]
+            score = score_of(row)
             if score > best:
                 best = score
                 nets_io.save_params(out, state.params, net_cfg, kind)
@@ -332,9 +336,7 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
             break
     if rows:
         save_curve(rows, out + ".curve.png", kind)
-    best_row = max(rows, key=lambda r: r["eval_accuracy"] if kind == "prehensile" else -r["eval_td_abs"]) if rows \
-        else {}
-    return best_row
+    return max(rows, key=score_of) if rows else {}
 
 
 def evaluate(state: TrainState, held_out: list[dict[str, np.ndarray]], vq: jax.Array, cfg: RunConfig
