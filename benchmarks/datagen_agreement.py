@@ -33,8 +33,6 @@ from benchmarks.datagen_throughput import _structured_scene  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
 from gp3jax import oracle, provenance  # noqa: E402
 
-PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy")
-
 
 def _pairs(scene, count: int, seed: int) -> list[tuple[int, int]]:
     pairs = [(j, k) for j in range(scene.num_objects) for k in range(7)]
@@ -105,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.shards:
         run = compare_shards(args.shards, args.max_shards, args.workers)
         print(json.dumps(run), flush=True)
-        write_json(args.out, {**provenance.stamp([sys.executable] + sys.argv, PACKAGES),
+        write_json(args.out, {**provenance.stamp([sys.executable] + sys.argv),
                               "device": f"cpu:{provenance.host()} (regeneration)", "runs": [run]})
         return 0
     from data_gen import mjx_backend
@@ -138,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
            "cpu_seconds": cpu_s, "mjx_seconds": mjx_s, "mjx_compile_seconds": sim.compile_seconds,
            "mjx_cpu_fallbacks": sim.cpu_fallbacks, "jax_device": str(jax.devices()[0])}
     print(json.dumps(run), flush=True)
-    result = {**provenance.stamp([sys.executable] + sys.argv, PACKAGES), "runs": [run]}
+    result = {**provenance.stamp([sys.executable] + sys.argv), "runs": [run]}
     write_json(args.out, result)
     return 0
 

@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                  "datagen.json"))
     args = p.parse_args(argv)
-    info = provenance.stamp([sys.executable] + sys.argv, ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))
+    info = provenance.stamp([sys.executable] + sys.argv)
     device = info["device"]
     runs = []
     start = time.perf_counter()

@@ -31,7 +31,6 @@ from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
 from gp3jax.nets import NETS, NetConfig, get_config  # noqa: E402
-from gp3jax.provenance import device_name  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "leaf_eval.json")
 
@@ -78,7 +77,7 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
         times.append(time.perf_counter() - start)
     sec = statistics.median(times)
     return {
-        "device": device_name(),
+        "device": provenance.device_name(),
         "config": cfg.name,
         "net": net,
         "num_points": num_points,
@@ -103,7 +102,7 @@ def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[s
     new_keys = {k(r) for r in runs}
     kept = [r for r in doc.get("runs", []) if k(r) not in new_keys]
     doc.update(
-        **provenance.stamp([command], ("jax", "jaxlib", "numpy")),
+        **provenance.stamp([command]),
         runs=sorted(kept + runs, key=lambda r: tuple(str(x) for x in k(r))),
     )
     return doc

@@ -54,7 +54,7 @@ def main() -> int:
                      gripper=args.gripper, workers=args.workers)
     result = evaluate(cfg, args.out or f"out/table1_{args.executor}")
     print(result["table"])
-    info = provenance.stamp(["python"] + sys.argv, ("jax", "mujoco", "robosuite", "numpy"))
+    info = provenance.stamp(["python"] + sys.argv)
     device, versions, command, date = (info[k] for k in ("device", "versions", "command", "date"))
     device = f"{device} ({info['host']})"
     key = run_key(result["config"])

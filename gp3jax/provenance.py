@@ -12,7 +12,8 @@ import subprocess
 from datetime import datetime, timezone
 from typing import Any, Sequence
 
-PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax")
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "robosuite")
+"""The distributions every stamp names: the project's dependencies whose versions change its numbers."""
 
 
 def package_versions(names: Sequence[str] = PACKAGES) -> dict[str, str]:
