@@ -9,7 +9,8 @@ priority.npz; refused when they are missing), "gp3-oracle" GP3's search on the g
 estimates; "lee-psi", "rots-psi" the same with ψ choosing the approach angle, ψ from `--psi oracle` (exact
 answers from the scene, until weights ship) or `--psi network` (the ψ weights). Episode e of a scenario is the
 scene `scenes.sample(scenario, seed + e)` (or `scenes.real_setting` with `--setting real`), the same for every
-planner. Outputs in DIR: episodes.jsonl (one JSON object per episode), summary.json, table.txt, table1.png.
+planner. Outputs in DIR: episodes.jsonl (one JSON object per episode), summary.json, table.txt, table1.png, and
+run.json (the run's settings: the same command run again resumes where it stopped).
 """
 
 from __future__ import annotations
@@ -346,18 +347,92 @@ def save_plot(summary: dict, path: str) -> str:
 # The whole run
 
 
+RUN_FILE = "run.json"
+# Settings that do not change what one episode records: a run may add episodes, scenarios or planners to a folder.
+_NOT_IDENTITY = ("workers", "render", "episodes", "scenarios", "planners")
+
+
+def run_identity(cfg: EvalConfig) -> dict[str, Any]:
+    """What makes two runs' episodes interchangeable: the config less what only chooses or schedules episodes, plus
+    a digest of the weight files the planners read (so that retrained weights do not mix with old episodes)."""
+    ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items() if k not in _NOT_IDENTITY}
+    ident["weights"] = _shown_path(cfg.weights)
+    if "gp3" in cfg.planners or (cfg.psi == "network" and any(n.endswith("-psi") for n in cfg.planners)):
+        import hashlib
+
+        ident["weights_sha256"] = {}
+        for n in ("prehensile", "priority"):
+            with open(os.path.join(cfg.weights, f"{n}.npz"), "rb") as f:
+                ident["weights_sha256"][n] = hashlib.sha256(f.read()).hexdigest()[:16]
+    return ident
+
+
+def _finished_episodes(out: str, ident: dict[str, Any]) -> list[dict]:
+    """The records an earlier run of the same identity left in out/episodes.jsonl, one per (planner, scenario,
+    episode); a line cut off by a kill is dropped and its episode re-run. ValueError when the folder holds
+    episodes of a different run."""
+    path, run_path = os.path.join(out, "episodes.jsonl"), os.path.join(out, RUN_FILE)
+    if not os.path.exists(path) or os.path.getsize(path) == 0:
+        return []
+    if not os.path.exists(run_path):
+        raise ValueError(f"{path} holds episodes of a run whose settings were not recorded ({RUN_FILE} is "
+                         "missing): choose another --out folder, or move that one away")
+    try:
+        with open(run_path) as f:
+            before = json.load(f)["identity"]
+    except (json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{run_path} is not a run record ({e}): choose another --out folder, or move that one "
+                         "away") from None
+    differ = sorted(k for k in set(before) | set(ident) if before.get(k) != ident.get(k))
+    if differ:
+        shown = ", ".join(f"{k}: {before.get(k)!r} there, {ident.get(k)!r} now" for k in differ)
+        raise ValueError(f"{out} holds episodes of a different run ({shown}): choose another --out folder, or "
+                         "move that one away")
+    records, seen = [], set()
+    with open(path) as f:
+        for line in f:
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            key = (r.get("planner"), r.get("scenario"), r.get("episode"))
+            if None not in key and key not in seen:
+                seen.add(key)
+                records.append(r)
+    return records
+
+
 def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     """Run every (planner, scenario, episode), write DIR/episodes.jsonl, summary.json, table.txt, table1.png and
-    return {"config", "summary", "table", "records", "seconds"}."""
+    return {"config", "summary", "table", "records", "seconds"}.
+
+    Episodes are appended to episodes.jsonl as they finish, and DIR/run.json records the run's identity
+    (`run_identity`): the same command run again after an interruption keeps the finished episodes and runs
+    only the rest; a folder holding another run's episodes is refused, never overwritten."""
     check_config(cfg)
     os.makedirs(out, exist_ok=True)
     tasks = [(cfg, n, s, e) for n in cfg.planners for s in cfg.scenarios for e in range(cfg.episodes)]
-    workers = cfg.workers or min(os.cpu_count() or 1, len(tasks))
-    t0 = time.perf_counter()
-    records: list[dict] = []
+    ident = run_identity(cfg)
+    kept = _finished_episodes(out, ident)
+    wanted = {(n, s, e) for _, n, s, e in tasks}
+    records = [r for r in kept if (r["planner"], r["scenario"], r["episode"]) in wanted]
+    done = {(r["planner"], r["scenario"], r["episode"]) for r in records}
+    tasks = [t for t in tasks if (t[1], t[2], t[3]) not in done]
+    if records and log:
+        log(f"  {len(records)} of these episodes are already in {out}: running the other {len(tasks)}")
     path = os.path.join(out, "episodes.jsonl")
-    with open(path, "w") as f:
-        if workers <= 1:
+    # Rewrite what is kept first (dropping a cut-off line), atomically, then append.
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in kept)
+    os.replace(tmp, path)
+    with open(os.path.join(out, RUN_FILE), "w") as f:
+        json.dump({"identity": ident}, f, indent=1)
+    workers = cfg.workers or min(os.cpu_count() or 1, max(1, len(tasks)))
+    t0 = time.perf_counter()
+    total = len(records) + len(tasks)
+    with open(path, "a") as f:
+        if workers <= 1 or not tasks:
             results = map(_worker, tasks)
             pool = None
         else:
@@ -369,8 +444,8 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
                 records.append(r)
                 f.write(json.dumps(r) + "\n")
                 f.flush()
-                if log and len(records) % max(1, len(tasks) // 20) == 0:
-                    log(f"  {len(records)}/{len(tasks)} episodes ({time.perf_counter() - t0:.0f} s)")
+                if log and len(records) % max(1, total // 20) == 0:
+                    log(f"  {len(records)}/{total} episodes ({time.perf_counter() - t0:.0f} s)")
         finally:
             if pool is not None:
                 pool.close()

@@ -109,3 +109,43 @@ def test_cli_errors(tmp_path, capsys):
     with pytest.raises(ValueError, match="unknown planner"):
         args.func(args)
     assert "evaluate" in cli.build_parser().format_help()
+
+
+def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
+    import gp3jax.evaluate as ev
+    from gp3jax import scenes
+
+    monkeypatch.setattr(ev, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    calls = []
+    run_one = ev.run_one
+    monkeypatch.setattr(ev, "run_one", lambda *a: calls.append(a[1:]) or run_one(*a))
+    cfg = EvalConfig(scenarios=(1,), episodes=3, planners=("lee",), executor="kinematic", workers=1)
+    full = evaluate(cfg, str(tmp_path / "full"), log=None)
+
+    # A run killed after two episodes, the second line cut off mid-write: re-running re-runs episodes 1 and 2 only.
+    out = tmp_path / "cut"
+    evaluate(EvalConfig(**{**cfg.__dict__, "episodes": 2}), str(out), log=None)
+    lines = open(out / "episodes.jsonl").read().splitlines()
+    with open(out / "episodes.jsonl", "w") as f:
+        f.write(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])
+    calls.clear()
+    again = evaluate(cfg, str(out), log=None)
+    assert calls == [("lee", 1, 1), ("lee", 1, 2)]
+    strip = lambda rs: [{k: v for k, v in r.items() if not k.endswith("seconds")} for r in rs]
+    assert strip(again["records"]) == strip(full["records"])
+    assert len(open(out / "episodes.jsonl").read().splitlines()) == 3
+    assert again["summary"]["lee"]["scenario_1"]["episodes"] == 3
+
+    # Fewer episodes asked of the same folder: nothing runs, nothing is dropped from the file.
+    calls.clear()
+    one = evaluate(EvalConfig(**{**cfg.__dict__, "episodes": 1}), str(out), log=None)
+    assert calls == [] and len(one["records"]) == 1
+    assert len(open(out / "episodes.jsonl").read().splitlines()) == 3
+
+    # Another setting in the same folder: refused, and the episodes stay.
+    with pytest.raises(ValueError, match="different run.*max_moves"):
+        evaluate(EvalConfig(**{**cfg.__dict__, "max_moves": 5}), str(out), log=None)
+    assert len(open(out / "episodes.jsonl").read().splitlines()) == 3
+    (out / "run.json").unlink()
+    with pytest.raises(ValueError, match="not recorded"):
+        evaluate(cfg, str(out), log=None)
