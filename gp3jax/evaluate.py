@@ -436,9 +436,9 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
             results = map(_worker, tasks)
             pool = None
         else:
-            # spawn: JAX's threads do not survive fork.
+            # spawn: JAX's threads do not survive fork. One episode per task, so each is written when it ends.
             pool = mp.get_context("spawn").Pool(workers)
-            results = pool.imap_unordered(_worker, tasks, chunksize=max(1, len(tasks) // (8 * workers)))
+            results = pool.imap_unordered(_worker, tasks)
         try:
             for r in results:
                 records.append(r)
