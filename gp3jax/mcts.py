@@ -77,12 +77,15 @@ class Evaluator:
 @dataclass(frozen=True)
 class SearchInput:
     """One scene's input to the search. valid: [S] bool object slots in use; target: int slot;
-    removed: [S] bool slots already gone at the root; data: whatever the evaluator reads (cloud, tables)."""
+    removed: [S] bool slots already gone at the root; data: whatever the evaluator reads (cloud, tables);
+    threshold: this scene's ψ pass mark (float32 scalar), or None for `SearchConfig.threshold`. As an input it is
+    traced, so one compiled search serves every threshold (a fallback ladder costs no recompilation)."""
 
     valid: jax.Array
     target: jax.Array
     removed: jax.Array
     data: Any
+    threshold: jax.Array | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -143,7 +146,8 @@ def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, re
     when the evaluator reuses them, every other node."""
     scores = root_scores if (ev.reuse_prehensile or is_root) else ev.prehensile(params, inp.data, removed)
     present = inp.valid & ~removed
-    ok, _, best = decide_all(scores, present, cfg.decision, cfg.threshold)
+    threshold = cfg.threshold if inp.threshold is None else inp.threshold
+    ok, _, best = decide_all(scores, present, cfg.decision, threshold)
     prio = ev.priority(params, inp.data, removed, scores, present, inp.target)
     slots = jnp.arange(present.shape[0])
     movable = present & (slots != inp.target) & ok

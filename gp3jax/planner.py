@@ -180,6 +180,12 @@ def _to_results(plan: mcts.Plan, ev: mcts.Evaluator, threshold: float) -> list[P
     return out
 
 
+def _traced_threshold(cfg: mcts.SearchConfig) -> mcts.SearchConfig:
+    """The config a planner compiles its search for: the planner passes the ψ threshold in each SearchInput, so
+    configs that differ only in threshold share one compiled search."""
+    return dataclasses.replace(cfg, threshold=mcts.SearchConfig.threshold)
+
+
 @functools.lru_cache(maxsize=32)
 def _sharded_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig, devices: tuple) -> Callable:
     """The batched search split over `devices`: each device plans its own slice of the scene batch (no
@@ -271,7 +277,7 @@ class Planner:
         self.config = config
         self.angles = tuple(float(a) for a in angles)
         self.needs_scene = needs_scene
-        self._search = _compiled_search(evaluator, config.search)
+        self._search = _compiled_search(evaluator, _traced_threshold(config.search))
 
     @classmethod
     def pretrained(cls, config: PlannerConfig = PlannerConfig(), weights: str | None = None,
@@ -368,35 +374,36 @@ class Planner:
                                            removed=jnp.asarray(rem), data=self._data(clouds[k], scene)))
         keys = jax.random.split(jax.random.key(seed), b)
         shard_over = local_devices(devices)
-        results = self._search_all(self.config.search, inputs, keys, shard_over)
+        results = self._search_all(self.config.search.threshold, inputs, keys, shard_over)
         for threshold in self.config.fallback_thresholds:
             again = [k for k, r in enumerate(results) if not r.found]
             if not again:
                 break
-            cfg = dataclasses.replace(self.config.search, threshold=threshold)
-            for k, r in zip(again, self._search_all(cfg, [inputs[k] for k in again], keys[np.array(again)],
+            for k, r in zip(again, self._search_all(threshold, [inputs[k] for k in again], keys[np.array(again)],
                                                     shard_over)):
                 results[k] = r
         return results
 
-    def _search_all(self, cfg: mcts.SearchConfig, inputs: list[mcts.SearchInput], keys: jax.Array,
+    def _search_all(self, threshold: float, inputs: list[mcts.SearchInput], keys: jax.Array,
                     shard_over: tuple) -> list[PlanResult]:
         b = len(inputs)
+        inputs = [dataclasses.replace(x, threshold=jnp.float32(threshold)) for x in inputs]
         if shard_over:
             # Pad with copies of the last scene so the batch divides evenly, then drop their plans.
             n = len(shard_over)
             pad = (-b) % n
             stacked = jax.tree.map(lambda *x: jnp.stack(x), *(inputs + [inputs[-1]] * pad))
             all_keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)]) if pad else keys
-            plan = _sharded_search(self.evaluator, cfg, shard_over)(self.params, stacked, all_keys)
+            plan = _sharded_search(self.evaluator, _traced_threshold(self.config.search), shard_over)(
+                self.params, stacked, all_keys)
             plan = jax.tree.map(lambda x: x[:b], plan)
         else:
-            batched, single = self._search if cfg == self.config.search else _compiled_search(self.evaluator, cfg)
+            batched, single = self._search
             if b == 1:
                 plan = single(self.params, inputs[0], keys[0])
             else:
                 plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
-        return _to_results(plan, self.evaluator, cfg.threshold)
+        return _to_results(plan, self.evaluator, threshold)
 
 
 # ---------------------------------------------------------------------------------------------------------------

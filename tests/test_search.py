@@ -258,6 +258,8 @@ def test_network_planner_bad_input(small_nets, small_cloud, scene2):
 
 
 def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, small_cloud, scene2):
+    import dataclasses
+
     import jax
 
     (psi, cfg), phi = small_nets
@@ -268,12 +270,21 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     search = mcts.SearchConfig(num_simulations=3, max_depth=4)
     strict = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search))
     assert not strict.plan(small_cloud, scene2.target).found
+    batched, single = strict._search
+    compiled = single._cache_size(), batched._cache_size()
     ladder = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.47, 0.4)))
     plan = ladder.plan(small_cloud, scene2.target)
     # Every pair passes at 0.4, not at 0.47: the target comes out directly, planned at the second fallback.
     assert plan.found and plan.objects == [] and plan.threshold == pytest.approx(0.4)
     both = ladder.plan_batch([small_cloud, small_cloud], [scene2.target, scene2.target])
     assert [p.threshold for p in both] == [pytest.approx(0.4)] * 2
+    at_04 = planner.PlannerConfig(search=dataclasses.replace(search, threshold=0.4))
+    loose = planner.Planner((unsure, cfg), phi, at_04)
+    assert loose.plan(small_cloud, scene2.target).objects == []
+    # The threshold is an input of the compiled search: every threshold above ran on the one compiled single-scene
+    # search, and the batch of two compiled once.
+    assert ladder._search is loose._search is strict._search
+    assert single._cache_size() == compiled[0] and batched._cache_size() <= compiled[1] + 1
     for bad in ((0.5,), (0.3, 0.4), (0.0,)):
         with pytest.raises(ValueError, match="fallback thresholds"):
             planner.PlannerConfig(search=search, fallback_thresholds=bad)
