@@ -3,6 +3,8 @@
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
 #   bash benchmarks/run_gpu.sh [leaf|leaf-key|plan-paper|plan-key|plan-small|datagen|agreement|weights]...
+# BUDGET_S=N skips every step whose time limit no longer fits in N seconds from the start, so that a job with a
+# hard wall-clock limit finishes the steps it starts instead of losing the last one half-way.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 RESULTS=${RESULTS:-benchmarks/results}
@@ -14,33 +16,40 @@ fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 steps=("$@")
 [ ${#steps[@]} -eq 0 ] && steps=(leaf plan-paper)
+declare -A limit=([leaf]=180 [leaf-key]=90 [plan-key]=150 [plan-paper]=130 [plan-small]=160 [datagen]=330
+                  [agreement]=240 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 )))
 for step in "${steps[@]}"; do
+  t=${limit[$step]:-0}
+  if [ -n "${BUDGET_S:-}" ] && [ $(( BUDGET_S - SECONDS )) -lt "$t" ]; then
+    echo "skipping $step: its $t s limit does not fit in the $(( BUDGET_S - SECONDS )) s left"
+    continue
+  fi
   case $step in
     leaf)
       timeout 70 python3 benchmarks/leaf_eval.py --configs small --repeats 3 --out "$RESULTS/leaf_eval.json"
       timeout 110 python3 benchmarks/leaf_eval.py --configs paper --repeats 3 --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
     leaf-key)  # the issue's goal point only: both nets at M = 1024, a node's batch and more
-      timeout 90 python3 benchmarks/leaf_eval.py --configs paper small --points 1024 --batches 1008 4096 --repeats 3 \
+      timeout $t python3 benchmarks/leaf_eval.py --configs paper small --points 1024 --batches 1008 4096 --repeats 3 \
         --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
     plan-key)  # one plan and batch 256 with the paper-size nets
-      timeout 150 python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
+      timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
         --max-states 4096 --repeats 2 --max-seconds 120 --out "$RESULTS/plan_latency.json" ;;
     plan-paper)
-      timeout 130 python3 benchmarks/plan_latency.py --configs paper --batches 1 64 256 1024 --per-node-batches 1 \
+      timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 64 256 1024 --per-node-batches 1 \
         --max-states 4096 --repeats 2 --max-seconds 100 --out "$RESULTS/plan_latency.json" ;;
     plan-small)
-      timeout 160 python3 benchmarks/plan_latency.py --configs small --batches 1 64 256 1024 --per-node-batches 1 16 \
+      timeout $t python3 benchmarks/plan_latency.py --configs small --batches 1 64 256 1024 --per-node-batches 1 16 \
         --max-states 65536 --repeats 2 --max-seconds 130 --out "$RESULTS/plan_latency.json" ;;
     datagen)
-      timeout 330 python3 benchmarks/datagen_throughput.py --batches 1024 4096 --max-seconds 290 --workers 16 \
+      timeout $t python3 benchmarks/datagen_throughput.py --batches 1024 4096 --max-seconds 290 --workers 16 \
         --out "$RESULTS/datagen.json" ;;
     agreement)
-      timeout 240 python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 4096 --workers 16 \
+      timeout $t python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 4096 --workers 16 \
         --out "$RESULTS/datagen_agreement.json" ;;
     weights)  # retrain ψ and φ (data_gen/make_weights.sh; its settings come from the environment) into $RESULTS/weights
       mkdir -p "$RESULTS/weights"
       MJX_WORKERS=${MJX_WORKERS:-0} DEST="$RESULTS/weights" WORK=${WORK:-/tmp/gp3-weights} \
-        timeout $(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 )) bash data_gen/make_weights.sh ;;
+        timeout $t bash data_gen/make_weights.sh ;;
     *) echo "unknown step $step" ;;
   esac
 done
