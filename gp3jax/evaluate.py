@@ -181,7 +181,7 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
 
 def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str, Any]:
     """One episode of planner `name` on scene (scenario, episode) -> its JSON record."""
-    from gp3jax import planner as planner_mod
+    from gp3jax import planner as planner_mod, sensing
     from gp3jax.execute import PhysicalExecutor
 
     scene = make_scene(cfg, scenario, episode)
@@ -198,9 +198,11 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
         on_move = _move_renderer(os.path.join(cfg.render, f"{name}_s{scenario}_e{episode:03d}"),
                                  f"{name}, scenario {scenario}, episode {episode}", p.angles)
     t0 = time.perf_counter()
+    # The Table II set-up observes through a structured-light camera's depth noise, as the real robot did.
+    noise = sensing.DepthNoise() if cfg.setting == "real" else None
     result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
                                      max_collisions=cfg.max_collisions, num_points=cfg.num_points,
-                                     seed=cfg.seed + episode, on_move=on_move)
+                                     seed=cfg.seed + episode, on_move=on_move, noise=noise)
     record = {"planner": name, "scenario": scenario, "episode": episode, "scene_seed": scene.seed,
               "num_objects": scene.num_objects, "target": scene.target,
               "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,
@@ -492,7 +494,7 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
                    help="physical and robosuite executors' gripper: robosuite's 2F-85, or the box gripper of the "
                         "oracle's footprint")
     p.add_argument("--setting", choices=SETTINGS, default="paper",
-                   help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 views)")
+                   help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 views, depth noise)")
     p.add_argument("--psi", choices=PSI_SOURCES, default="oracle", help="ψ of the -psi baselines")
     p.add_argument("--weights", default=DEFAULT_WEIGHTS, help="folder with prehensile.npz and priority.npz")
     p.add_argument("--workers", type=int, default=0, help="processes (default: one per core)")

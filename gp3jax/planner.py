@@ -473,13 +473,15 @@ class MoveView:
 def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., MoveOutcome] | None = None,
                 max_moves: int = 12, max_collisions: int = 3, num_points: int = 1024, seed: int = 0,
                 log: Callable[[str], None] | None = None,
-                on_move: Callable[[MoveView], None] | None = None) -> EpisodeResult:
+                on_move: Callable[[MoveView], None] | None = None,
+                noise: sensing.DepthNoise | None = None) -> EpisodeResult:
     """Plan, relocate the first planned object, re-observe and re-plan until the target is retrieved, more than
     `max_collisions` collisions happened, the planner finds no plan, or `max_moves` pick-and-places were made.
 
     executor(scene, present [N] bool, obj, view, angles) -> MoveOutcome; default `kinematic_executor`.
     Network planners observe the shelf (relocated objects are gone from it) and plan on the merged cloud.
-    on_move(MoveView) is called before every move is executed (e.g. to draw it)."""
+    on_move(MoveView) is called before every move is executed (e.g. to draw it). noise: depth noise of every
+    observation (`sensing.DepthNoise`, drawn afresh per observation from seed + move number), None for exact depth."""
     import time
 
     from gp3jax import pointcloud, sensing, world as world_mod
@@ -502,7 +504,7 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
         if w is not None and not planner.needs_scene:
             if live is None:
                 world_mod.set_relocated(w, ~present)
-            obs = sensing.observe(w, viewpoints)
+            obs = sensing.observe(w, viewpoints, noise=noise, seed=seed + len(moves))
             cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed + len(moves),
                                                       num_slots=planner.config.num_slots)
         t0 = time.perf_counter()

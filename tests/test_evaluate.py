@@ -149,3 +149,19 @@ def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
     (out / "run.json").unlink()
     with pytest.raises(ValueError, match="not recorded"):
         evaluate(cfg, str(out), log=None)
+
+
+def test_real_setting_observes_with_depth_noise(tmp_path, monkeypatch):
+    from gp3jax import sensing
+
+    seen = []
+    observe = sensing.observe
+    monkeypatch.setattr(sensing, "observe", lambda *a, **k: seen.append(k.get("noise")) or observe(*a, **k))
+    for setting in ("real", "paper"):
+        cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("lee",), executor="kinematic", workers=1,
+                         setting=setting, max_moves=1)
+        rec = evaluate(cfg, str(tmp_path / setting), log=None)["records"][0]
+        assert rec["setting"] == setting and (setting != "real" or rec["num_objects"] == 8)
+        noises = seen[:]
+        seen.clear()
+        assert noises and all((n is not None) == (setting == "real") for n in noises)
