@@ -1,6 +1,11 @@
-"""Table I on CPU: 3 scenarios x N episodes x 5 planners -> benchmarks/results/table1.json.
+"""Table I on CPU: 3 scenarios x N episodes x the planners -> benchmarks/results/table1.json.
 
     .venv/bin/python benchmarks/table1.py [--episodes 100] [--executor physical|kinematic] [--gripper robotiq|box]
+        [--planners gp3,gp3-oracle,lee,rots,lee-psi,rots-psi] [--psi oracle|network] [--simulations 16]
+        [--fallback 0.4 0.3 ...] [--out DIR]
+
+--out names the `gp3 evaluate` folder the episodes go to: a folder holding some of them already (a GP3 run made
+by `gp3 evaluate` with the same settings) is resumed, so only the missing episodes run.
 
 The file is {"device", "versions", "command", "date", "runs": [...]}: one run per (executor, gripper) key, the
 latest replacing an earlier one of the same key and the others kept, each with its own device, versions, command,
@@ -22,14 +27,16 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
-from gp3jax.evaluate import PAPER_TABLE1, EvalConfig, evaluate  # noqa: E402
+from gp3jax.evaluate import PAPER_TABLE1, EvalConfig, evaluate, resolve_planners  # noqa: E402
 
 PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
 def run_key(config: dict) -> str:
-    """"kinematic", or "physical-<gripper>": runs of different executors are kept side by side."""
-    return "kinematic" if config["executor"] == "kinematic" else f"physical-{config['gripper']}"
+    """"kinematic", or "physical-<gripper>", with "-psi-network" where the -psi baselines ran on the ψ network:
+    runs of different executors and ψ sources are kept side by side."""
+    key = "kinematic" if config["executor"] == "kinematic" else f"physical-{config['gripper']}"
+    return key + ("-psi-network" if config.get("psi") == "network" else "")
 
 
 def previous_runs(path: str) -> list[dict]:
@@ -46,12 +53,19 @@ def main() -> int:
     ap.add_argument("--executor", default="physical", choices=("physical", "kinematic"))
     ap.add_argument("--gripper", default="box", choices=("robotiq", "box"),
                     help="physical executor's gripper: box (the model ψ labels come from) or robotiq (wider)")
+    ap.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated planner names")
+    ap.add_argument("--psi", default="oracle", choices=("oracle", "network"), help="ψ of the -psi baselines")
+    ap.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
+    ap.add_argument("--threshold", type=float, default=0.5)
+    ap.add_argument("--fallback", type=float, nargs="*", default=[])
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--out", default=None)
     ap.add_argument("--result", default=os.path.join(os.path.dirname(__file__), "results", "table1.json"))
     args = ap.parse_args()
-    cfg = EvalConfig(scenarios=(1, 2, 3), episodes=args.episodes, planners=PLANNERS, executor=args.executor,
-                     gripper=args.gripper, workers=args.workers)
+    planners = resolve_planners(args.planners, psi=args.psi)
+    cfg = EvalConfig(scenarios=(1, 2, 3), episodes=args.episodes, planners=planners, executor=args.executor,
+                     gripper=args.gripper, psi=args.psi, workers=args.workers, simulations=args.simulations,
+                     threshold=args.threshold, fallback=tuple(args.fallback))
     result = evaluate(cfg, args.out or f"out/table1_{args.executor}")
     print(result["table"])
     info = provenance.stamp(["python"] + sys.argv)

@@ -350,46 +350,47 @@ def save_plot(summary: dict, path: str) -> str:
 
 
 RUN_FILE = "run.json"
-# Settings that do not change what one episode records: a run may add episodes, scenarios or planners to a folder.
-_NOT_IDENTITY = ("workers", "render", "episodes", "scenarios", "planners")
+# What every planner's episodes depend on, and what only some planners read.
+_EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max_collisions", "num_points")
+_SEARCH_SETTINGS = ("simulations", "threshold", "fallback")
 
 
-def run_identity(cfg: EvalConfig) -> dict[str, Any]:
-    """What makes two runs' episodes interchangeable: the config less what only chooses or schedules episodes, plus
-    a digest of the weight files the planners read (so that retrained weights do not mix with old episodes)."""
-    ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items() if k not in _NOT_IDENTITY}
-    ident["weights"] = _shown_path(cfg.weights)
-    if "gp3" in cfg.planners or (cfg.psi == "network" and any(n.endswith("-psi") for n in cfg.planners)):
-        import hashlib
+def _digest(path: str) -> str:
+    import hashlib
 
-        ident["weights_sha256"] = {}
-        for n in ("prehensile", "priority"):
-            with open(os.path.join(cfg.weights, f"{n}.npz"), "rb") as f:
-                ident["weights_sha256"][n] = hashlib.sha256(f.read()).hexdigest()[:16]
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()[:16]
+
+
+def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
+    """What planner `name`'s episodes depend on under `cfg`: the episode settings, the settings that planner
+    reads, and a digest of the weight files it loads (so that retrained weights never mix with old episodes).
+    Two runs whose identities agree record the same episodes, whatever their episode counts or workers."""
+    keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if name.startswith("gp3") else ()) + (
+        ("psi",) if name.endswith("-psi") else ())
+    ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items() if k in keys}
+    nets = ("prehensile", "priority") if name == "gp3" else ("prehensile",) if (
+        name.endswith("-psi") and cfg.psi == "network") else ()
+    if nets:
+        ident["weights_sha256"] = {n: _digest(os.path.join(cfg.weights, f"{n}.npz")) for n in nets}
     return ident
 
 
-def _finished_episodes(out: str, ident: dict[str, Any]) -> list[dict]:
-    """The records an earlier run of the same identity left in out/episodes.jsonl, one per (planner, scenario,
-    episode); a line cut off by a kill is dropped and its episode re-run. ValueError when the folder holds
-    episodes of a different run."""
+def _finished_episodes(out: str, cfg: EvalConfig) -> tuple[list[dict], dict[str, dict]]:
+    """The records an earlier run left in out/episodes.jsonl, one per (planner, scenario, episode) (a line cut
+    off by a kill is dropped and its episode re-run), and the planner identities of out/run.json. ValueError
+    when the folder holds episodes of one of cfg's planners under other settings."""
     path, run_path = os.path.join(out, "episodes.jsonl"), os.path.join(out, RUN_FILE)
+    recorded: dict[str, dict] = {}
+    if os.path.exists(run_path):
+        try:
+            with open(run_path) as f:
+                recorded = dict(json.load(f)["planners"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{run_path} is not a run record ({e}): choose another --out folder, or move that "
+                             "one away") from None
     if not os.path.exists(path) or os.path.getsize(path) == 0:
-        return []
-    if not os.path.exists(run_path):
-        raise ValueError(f"{path} holds episodes of a run whose settings were not recorded ({RUN_FILE} is "
-                         "missing): choose another --out folder, or move that one away")
-    try:
-        with open(run_path) as f:
-            before = json.load(f)["identity"]
-    except (json.JSONDecodeError, KeyError, TypeError) as e:
-        raise ValueError(f"{run_path} is not a run record ({e}): choose another --out folder, or move that one "
-                         "away") from None
-    differ = sorted(k for k in set(before) | set(ident) if before.get(k) != ident.get(k))
-    if differ:
-        shown = ", ".join(f"{k}: {before.get(k)!r} there, {ident.get(k)!r} now" for k in differ)
-        raise ValueError(f"{out} holds episodes of a different run ({shown}): choose another --out folder, or "
-                         "move that one away")
+        return [], recorded
     records, seen = [], set()
     with open(path) as f:
         for line in f:
@@ -401,21 +402,31 @@ def _finished_episodes(out: str, ident: dict[str, Any]) -> list[dict]:
             if None not in key and key not in seen:
                 seen.add(key)
                 records.append(r)
-    return records
+    for name in sorted({r["planner"] for r in records} & set(cfg.planners)):
+        before, now = recorded.get(name), planner_identity(cfg, name)
+        if before is None:
+            raise ValueError(f"{path} holds {name} episodes whose settings were not recorded in {RUN_FILE}: "
+                             "choose another --out folder, or move that one away")
+        if before != now:
+            differ = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+            shown = ", ".join(f"{k}: {before.get(k)!r} there, {now.get(k)!r} now" for k in differ)
+            raise ValueError(f"{out} holds {name} episodes of other settings ({shown}): choose another --out "
+                             "folder, or move that one away")
+    return records, recorded
 
 
 def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     """Run every (planner, scenario, episode), write DIR/episodes.jsonl, summary.json, table.txt, table1.png and
     return {"config", "summary", "table", "records", "seconds"}.
 
-    Episodes are appended to episodes.jsonl as they finish, and DIR/run.json records the run's identity
-    (`run_identity`): the same command run again after an interruption keeps the finished episodes and runs
-    only the rest; a folder holding another run's episodes is refused, never overwritten."""
+    Episodes are appended to episodes.jsonl as they finish, and DIR/run.json records each planner's identity
+    (`planner_identity`): the same command run again after an interruption keeps the finished episodes and runs
+    only the rest, and a run may add episodes, scenarios or planners to a folder; a folder holding a planner's
+    episodes of other settings is refused, never overwritten."""
     check_config(cfg)
     os.makedirs(out, exist_ok=True)
     tasks = [(cfg, n, s, e) for n in cfg.planners for s in cfg.scenarios for e in range(cfg.episodes)]
-    ident = run_identity(cfg)
-    kept = _finished_episodes(out, ident)
+    kept, identities = _finished_episodes(out, cfg)
     wanted = {(n, s, e) for _, n, s, e in tasks}
     records = [r for r in kept if (r["planner"], r["scenario"], r["episode"]) in wanted]
     done = {(r["planner"], r["scenario"], r["episode"]) for r in records}
@@ -428,8 +439,10 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     with open(tmp, "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in kept)
     os.replace(tmp, path)
-    with open(os.path.join(out, RUN_FILE), "w") as f:
-        json.dump({"identity": ident}, f, indent=1)
+    identities.update({n: planner_identity(cfg, n) for n in cfg.planners})
+    with open(os.path.join(out, RUN_FILE) + ".tmp", "w") as f:
+        json.dump({"planners": identities}, f, indent=1)
+    os.replace(os.path.join(out, RUN_FILE) + ".tmp", os.path.join(out, RUN_FILE))
     workers = cfg.workers or min(os.cpu_count() or 1, max(1, len(tasks)))
     t0 = time.perf_counter()
     total = len(records) + len(tasks)

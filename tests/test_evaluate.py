@@ -142,10 +142,17 @@ def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
     assert calls == [] and len(one["records"]) == 1
     assert len(open(out / "episodes.jsonl").read().splitlines()) == 3
 
-    # Another setting in the same folder: refused, and the episodes stay.
-    with pytest.raises(ValueError, match="different run.*max_moves"):
+    # A setting lee's episodes depend on, changed in the same folder: refused, and the episodes stay. One that
+    # only the search reads is no reason to re-run lee, and a planner may join the folder.
+    with pytest.raises(ValueError, match="lee episodes of other settings.*max_moves"):
         evaluate(EvalConfig(**{**cfg.__dict__, "max_moves": 5}), str(out), log=None)
     assert len(open(out / "episodes.jsonl").read().splitlines()) == 3
+    calls.clear()
+    more = EvalConfig(**{**cfg.__dict__, "planners": ("lee", "rots"), "simulations": 8})
+    assert len(evaluate(more, str(out), log=None)["records"]) == 6 and calls == [("rots", 1, e) for e in range(3)]
+    with pytest.raises(ValueError, match="lee episodes of other settings.*seed"):
+        evaluate(EvalConfig(**{**more.__dict__, "seed": 1}), str(out), log=None)
+    assert len(open(out / "episodes.jsonl").read().splitlines()) == 6
     (out / "run.json").unlink()
     with pytest.raises(ValueError, match="not recorded"):
         evaluate(cfg, str(out), log=None)
