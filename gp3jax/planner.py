@@ -56,8 +56,9 @@ PREHENSILE_CONTEXTS = ("scene", "pair")
 
 
 def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
-                        chunk: int | None) -> jax.Array:
-    """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call.
+                        chunk: int | None, rows: jax.Array | None = None) -> jax.Array:
+    """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call; with rows ([R] int
+    slots j), only those: [R, S, K].
 
     context "scene": the paper's states, every other object of the node at feature -1; "pair": only j, i and the
     background, so the answer does not depend on the node and is exactly reusable across the tree."""
@@ -74,7 +75,7 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
             return jax.vmap(lambda i: pair_states(j, i))(slots)
         return states.prehensile_states(cloud, removed, j, vq)
 
-    points, valid = jax.vmap(for_target)(slots)  # [S, S, K, M, 4], [S, S, K, M]
+    points, valid = jax.vmap(for_target)(slots if rows is None else rows)  # [S|R, S, K, M, 4], [S|R, S, K, M]
     return jax.nn.sigmoid(apply_batched(functools.partial(prehensile_net.logit_one, cfg=cfg), params["psi"],
                                         points, valid, chunk))
 
@@ -104,13 +105,25 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
     )
 
 
+NETWORK_FALLBACK = (0.4, 0.3, 0.2, 0.1, 0.05, 0.02)
+"""The ψ thresholds a network planner retries a scene at, in turn, when the search at its threshold finds no plan
+(those below the threshold). A ψ that wrongly calls one approach blocked otherwise ends an episode that one
+relocation would solve; a plan on a less confident pair may collide, but it is the most confident plan there is."""
+
+
+def default_fallback(threshold: float) -> tuple[float, ...]:
+    """`NETWORK_FALLBACK` below `threshold`."""
+    return tuple(t for t in NETWORK_FALLBACK if t < threshold)
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """search: the MCTS parameters; num_slots: object capacity (scenes with more objects are refused);
     min_points: an object needs this many cloud points to be a candidate for a network planner;
     prehensile_context / reuse_prehensile / chunk: how ψ states are built and evaluated (`network_evaluator`);
     fallback_thresholds: ψ thresholds tried in turn, each lower than the last, for the scenes a search at
-    `search.threshold` finds no plan for (the most confident plan there is, instead of none)."""
+    `search.threshold` finds no plan for (the most confident plan there is, instead of none); None (the default)
+    for `default_fallback(search.threshold)`, () for none. The oracle planner has none (its answers are 0 or 1)."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -118,9 +131,12 @@ class PlannerConfig:
     prehensile_context: str = "pair"
     reuse_prehensile: bool = True
     chunk: int | None = None
-    fallback_thresholds: tuple[float, ...] = ()
+    fallback_thresholds: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.fallback_thresholds is None:
+            object.__setattr__(self, "fallback_thresholds", default_fallback(self.search.threshold))
+        object.__setattr__(self, "fallback_thresholds", tuple(float(t) for t in self.fallback_thresholds))
         check_thresholds(self.search.threshold, self.fallback_thresholds)
 
 
@@ -292,6 +308,8 @@ class Planner:
                     ) -> "Planner":
         """The same search on exact geometric answers (a perfect ψ) and `oracle_priority` (a φ stand-in)."""
         planner = cls.__new__(cls)
+        # Oracle answers are 0 or 1: a lower threshold cannot change a plan, so a fallback would only repeat it.
+        config = dataclasses.replace(config, fallback_thresholds=())
         planner._setup(ORACLE_EVALUATOR, None, config, angles, needs_scene=True)
         return planner
 

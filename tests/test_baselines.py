@@ -131,3 +131,26 @@ def test_psi_view_without_a_free_viewpoint_takes_the_fewest_predicted_touches():
     scores[0, 1, 3] = 1.0  # now viewpoint 3 has one blocker as well: the larger worst-case score decides
     scores[0, 2, 3] = 0.4
     assert psi_view(scores, present, 0) == 3
+
+
+def test_network_psi_scores_only_the_rows_asked_for_and_equal_the_full_table():
+    import jax
+
+    from gp3jax.baselines import NetworkPsi
+    from gp3jax.nets import prehensile
+    from tiny_nets import TINY
+
+    objs = (ObjectSpec("cylinder", 0.0, 0.28, 0.0, (0.03, 0.03), 0.15, round=True),
+            ObjectSpec("cylinder", 0.0, 0.15, 0.0, (0.03, 0.03), 0.15, round=True),
+            ObjectSpec("square", 0.2, 0.2, 0.3, (0.05, 0.05), 0.15))
+    scene = SceneSpec(SHELF, objs, target=0)
+    cloud = pointcloud.cloud_from_observation(sensing.observe(scene), SHELF, num_points=256, seed=0, num_slots=12)
+    psi = NetworkPsi((prehensile.init(jax.random.key(0), TINY), TINY), sensing.PAPER_VIEWPOINTS, SHELF, 12)
+    removed = np.zeros(3, bool)
+    full = psi(cloud, removed)
+    some = psi(cloud, removed, rows=[1, 0, 1])
+    assert full.shape == some.shape == (12, 12, 7) and np.isfinite(full).all()
+    np.testing.assert_allclose(some[[0, 1]], full[[0, 1]], rtol=1e-5, atol=1e-6)
+    assert np.isnan(some[2:]).all()
+    plan = BaselinePlanner("lee", SHELF, psi=psi).plan(cloud, 0)
+    assert plan.found and plan.objects[:1] == [1] and 0 <= plan.views[0] < 7

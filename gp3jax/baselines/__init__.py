@@ -11,9 +11,11 @@ trained weights exist, `NetworkPsi` runs trained ψ weights.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -25,8 +27,9 @@ from gp3jax.planner import PlanResult, network_evaluator
 from gp3jax.types import Cloud, SceneSpec, ShelfSpec
 
 METHODS = ("lee", "rots")
-PsiSource = Callable[[Cloud, np.ndarray], np.ndarray]
-"""psi(cloud, removed [S] bool) -> scores [S, S, K] in [0, 1]: ψ(P_{j,i}^{X_{q_k}}) for every (j, i, k)."""
+PsiSource = Callable[..., np.ndarray]
+"""psi(cloud, removed [S] bool, rows=None) -> scores [S, S, K] in [0, 1]: ψ(P_{j,i}^{X_{q_k}}) for every (j, i, k),
+or at least for the rows j named in `rows`."""
 
 
 class OraclePsi:
@@ -48,7 +51,7 @@ class OraclePsi:
         scores[: table.shape[0], : table.shape[1]] = table
         return scores
 
-    def __call__(self, cloud: Cloud, removed: np.ndarray) -> np.ndarray:
+    def __call__(self, cloud: Cloud, removed: np.ndarray, rows: Sequence[int] | None = None) -> np.ndarray:
         return self._table(self.current()) if self.current is not None else self.scores
 
 
@@ -66,11 +69,26 @@ class NetworkPsi:
         self._params = {"psi": params}
         self._num_slots = num_slots
 
-    def __call__(self, cloud: Cloud, removed: np.ndarray) -> np.ndarray:
+    def __call__(self, cloud: Cloud, removed: np.ndarray, rows: Sequence[int] | None = None) -> np.ndarray:
+        """Scores [S, S, K]; with rows (slots j), only those rows are scored (the others are NaN): a baseline
+        needs ψ only for the objects it chose, 1/S of the states each."""
         data = {"cloud": cloud, "vq": self._vq}
         rem = np.zeros(self._num_slots, bool)
         rem[: len(removed)] = removed
-        return np.asarray(self._ev.prehensile(self._params, data, jnp.asarray(rem)))
+        rem = jnp.asarray(rem)
+        score = _compiled_prehensile(self._ev)
+        if rows is None:
+            return np.asarray(score(self._params, data, rem))
+        out = np.full((self._num_slots, self._num_slots, self._vq.shape[0]), np.nan, np.float32)
+        for j in dict.fromkeys(int(r) for r in rows):  # one compiled call per row, whatever their number
+            out[j] = np.asarray(score(self._params, data, rem, rows=jnp.array([j])))[0]
+        return out
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_prehensile(ev: Any) -> Callable:
+    """The evaluator's ψ scoring, compiled once per evaluator (run eagerly, one plan took ~13 s on 2 CPU cores)."""
+    return jax.jit(ev.prehensile)
 
 
 def psi_view(scores: np.ndarray, present: np.ndarray, j: int, threshold: float = 0.5) -> int:
@@ -143,7 +161,7 @@ class BaselinePlanner:
             if moves is None:
                 return PlanResult([], [], -1, False, 0.0, stats)
         if self.psi is not None:
-            scores = np.asarray(self.psi(cloud, rem))
+            scores = np.asarray(self.psi(cloud, rem, rows=[o for o, _ in moves]))
             now = present.copy()
             chosen = []
             for obj, _ in moves:
