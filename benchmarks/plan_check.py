@@ -63,7 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=5000, help="first scene seed")
     ap.add_argument("--simulations", type=int, default=16)
     ap.add_argument("--threshold", type=float, default=0.5)
-    ap.add_argument("--fallback", type=float, nargs="*", default=[])
+    ap.add_argument("--fallback", type=float, nargs="*", default=None,
+                    help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
     ap.add_argument("--num-points", type=int, default=1024)
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     if bad := [s for s in args.scenario if s not in (1, 2, 3)]:
         ap.error(f"unknown scenario {bad}: expected 1, 2 or 3")
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold),
-                                fallback_thresholds=tuple(args.fallback))
+                                fallback_thresholds=None if args.fallback is None else tuple(args.fallback))
     gp3 = planner.Planner.pretrained(cfg, weights=args.weights)
     t0 = time.perf_counter()
     runs = []
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
     doc.update({"weights": args.weights or "gp3jax/weights", "simulations": args.simulations,
-                "threshold": args.threshold, "fallback": args.fallback, "num_points": args.num_points,
+                "threshold": args.threshold, "fallback": list(cfg.fallback_thresholds), "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)
     return 0

@@ -57,7 +57,8 @@ def main() -> int:
     ap.add_argument("--psi", default="oracle", choices=("oracle", "network"), help="ψ of the -psi baselines")
     ap.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
     ap.add_argument("--threshold", type=float, default=0.5)
-    ap.add_argument("--fallback", type=float, nargs="*", default=[])
+    ap.add_argument("--fallback", type=float, nargs="*", default=None,
+                    help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--out", default=None)
     ap.add_argument("--result", default=os.path.join(os.path.dirname(__file__), "results", "table1.json"))
@@ -65,7 +66,7 @@ def main() -> int:
     planners = resolve_planners(args.planners, psi=args.psi)
     cfg = EvalConfig(scenarios=(1, 2, 3), episodes=args.episodes, planners=planners, executor=args.executor,
                      gripper=args.gripper, psi=args.psi, workers=args.workers, simulations=args.simulations,
-                     threshold=args.threshold, fallback=tuple(args.fallback))
+                     threshold=args.threshold, fallback=None if args.fallback is None else tuple(args.fallback))
     result = evaluate(cfg, args.out or f"out/table1_{args.executor}")
     print(result["table"])
     info = provenance.stamp(["python"] + sys.argv)

@@ -46,7 +46,8 @@ class EvalConfig:
     """One evaluation. planners: resolved names (`resolve_planners`); scenarios: subset of 1, 2, 3;
     weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations;
     threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
-    lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`);
+    lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
+    for `planner.default_fallback(threshold)`);
     render: a folder for one picture per move (`viz.save_move`), one subfolder per episode, or None."""
 
     scenarios: tuple[int, ...]
@@ -64,7 +65,7 @@ class EvalConfig:
     num_points: int = 1024
     simulations: int = 32
     threshold: float = 0.5
-    fallback: tuple[float, ...] = ()
+    fallback: tuple[float, ...] | None = None
     render: str | None = None
 
 
@@ -109,7 +110,7 @@ def check_config(cfg: EvalConfig) -> None:
         raise ValueError(f"episodes must be at least 1, got {cfg.episodes}")
     from gp3jax.planner import check_thresholds
 
-    check_thresholds(cfg.threshold, cfg.fallback)
+    check_thresholds(cfg.threshold, fallback_of(cfg))
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -151,6 +152,13 @@ def _load_nets(weights: str):
     return load_weights(weights)
 
 
+def fallback_of(cfg: EvalConfig) -> tuple[float, ...]:
+    """GP3's fallback thresholds under `cfg`, the default ladder resolved."""
+    from gp3jax.planner import default_fallback
+
+    return default_fallback(cfg.threshold) if cfg.fallback is None else tuple(cfg.fallback)
+
+
 def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
     from gp3jax import baselines, mcts, planner, sensing
@@ -158,11 +166,11 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     angles = _angles(cfg)
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, cfg.simulations, cfg.threshold, cfg.fallback, scene.shelf)
+        key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), scene.shelf)
         if key not in _GP3_CACHE:
             pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
                                                                 threshold=cfg.threshold), num_slots=slots,
-                                       fallback_thresholds=cfg.fallback)
+                                       fallback_thresholds=fallback_of(cfg))
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -369,6 +377,8 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
     keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if name.startswith("gp3") else ()) + (
         ("psi",) if name.endswith("-psi") else ())
     ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items() if k in keys}
+    if "fallback" in ident:
+        ident["fallback"] = list(fallback_of(cfg))
     nets = ("prehensile", "priority") if name == "gp3" else ("prehensile",) if (
         name.endswith("-psi") and cfg.psi == "network") else ()
     if nets:
@@ -469,7 +479,7 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     summary = summarise(records)
     summary = {n: summary[n] for n in cfg.planners if n in summary}
     table = format_table(summary, cfg.setting)
-    config = dict(cfg.__dict__, weights=_shown_path(cfg.weights))
+    config = dict(cfg.__dict__, weights=_shown_path(cfg.weights), fallback=list(fallback_of(cfg)))
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump({"config": config, "summary": summary}, f, indent=1)
     with open(os.path.join(out, "table.txt"), "w") as f:
@@ -484,7 +494,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                      planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
                      executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi, weights=args.weights,
                      workers=args.workers, max_moves=args.max_moves, simulations=args.simulations,
-                     threshold=args.threshold, fallback=tuple(args.fallback), render=args.render)
+                     threshold=args.threshold, fallback=None if args.fallback is None else tuple(args.fallback),
+                     render=args.render)
     result = evaluate(cfg, args.out)
     print(result["table"])
     print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
@@ -514,8 +525,9 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--max-moves", type=int, default=12)
     p.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
     p.add_argument("--threshold", type=float, default=0.5, help="ψ score above which GP3 counts a pair as passing")
-    p.add_argument("--fallback", type=float, nargs="*", default=[], metavar="T",
-                   help="lower ψ thresholds GP3 tries in turn when it finds no plan (e.g. 0.4 0.3)")
+    p.add_argument("--fallback", type=float, nargs="*", default=None, metavar="T",
+                   help="lower ψ thresholds GP3 tries in turn when it finds no plan (default: those of "
+                        "planner.NETWORK_FALLBACK below --threshold; the flag alone: none)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
     p.set_defaults(func=cmd_evaluate)

@@ -268,8 +268,11 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = sigmoid(-0.2) = 0.45
     search = mcts.SearchConfig(num_simulations=3, max_depth=4)
-    strict = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search))
+    strict = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=()))
     assert not strict.plan(small_cloud, scene2.target).found
+    # By default a network planner falls back down planner.NETWORK_FALLBACK: 0.4 is the first that lets ψ = 0.45 pass.
+    assert planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search)).plan(
+        small_cloud, scene2.target).threshold == pytest.approx(0.4)
     batched, single = strict._search
     compiled = single._cache_size(), batched._cache_size()
     ladder = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.47, 0.4)))
@@ -288,3 +291,6 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     for bad in ((0.5,), (0.3, 0.4), (0.0,)):
         with pytest.raises(ValueError, match="fallback thresholds"):
             planner.PlannerConfig(search=search, fallback_thresholds=bad)
+    low = planner.PlannerConfig(search=dataclasses.replace(search, threshold=0.25))
+    assert low.fallback_thresholds == (0.2, 0.1, 0.05, 0.02)
+    assert planner.Planner.with_oracle(low).config.fallback_thresholds == ()
