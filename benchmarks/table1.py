@@ -74,7 +74,8 @@ def main() -> int:
     device = f"{device} ({info['host']})"
     key = run_key(result["config"])
     run = {"key": key, "device": device, "versions": versions, "command": command, "date": date,
-           "config": result["config"], "seconds": result["seconds"], "table": result["table"],
+           "config": result["config"], "seconds": result["seconds"], "resumed_episodes": result["resumed"],
+           "table": result["table"],
            "summary": result["summary"],
            "paper": {n: {f"scenario_{s}": dict(zip(("success_rate", "pick_and_places", "collisions"), v))
                          for s, v in t.items()} for n, t in PAPER_TABLE1.items()}}

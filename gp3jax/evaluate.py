@@ -427,7 +427,8 @@ def _finished_episodes(out: str, cfg: EvalConfig) -> tuple[list[dict], dict[str,
 
 def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     """Run every (planner, scenario, episode), write DIR/episodes.jsonl, summary.json, table.txt, table1.png and
-    return {"config", "summary", "table", "records", "seconds"}.
+    return {"config", "summary", "table", "records", "seconds", "resumed"} (resumed: episodes an earlier run had
+    left in DIR; seconds covers this run's alone).
 
     Episodes are appended to episodes.jsonl as they finish, and DIR/run.json records each planner's identity
     (`planner_identity`): the same command run again after an interruption keeps the finished episodes and runs
@@ -486,7 +487,7 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
         f.write(table)
     save_plot(summary, os.path.join(out, "table1.png"))
     return {"config": config, "summary": summary, "table": table, "records": records,
-            "seconds": round(time.perf_counter() - t0, 2)}
+            "seconds": round(time.perf_counter() - t0, 2), "resumed": total - len(tasks)}
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:

@@ -130,7 +130,7 @@ def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
         f.write(lines[0] + "\n" + lines[1][: len(lines[1]) // 2])
     calls.clear()
     again = evaluate(cfg, str(out), log=None)
-    assert calls == [("lee", 1, 1), ("lee", 1, 2)]
+    assert calls == [("lee", 1, 1), ("lee", 1, 2)] and again["resumed"] == 1
     strip = lambda rs: [{k: v for k, v in r.items() if not k.endswith("seconds")} for r in rs]
     assert strip(again["records"]) == strip(full["records"])
     assert len(open(out / "episodes.jsonl").read().splitlines()) == 3
