@@ -1,8 +1,9 @@
-"""Table I on CPU: 3 scenarios x N episodes x the planners -> benchmarks/results/table1.json.
+"""Table I on CPU: 3 scenarios x N episodes x the planners -> benchmarks/results/table1.json; with --setting real,
+the Table II set-up in simulation -> benchmarks/results/table2_sim.json.
 
     .venv/bin/python benchmarks/table1.py [--episodes 100] [--executor physical|kinematic] [--gripper robotiq|box]
         [--planners gp3,gp3-oracle,lee,rots,lee-psi,rots-psi] [--psi oracle|network] [--simulations 16]
-        [--fallback 0.4 0.3 ...] [--out DIR]
+        [--fallback 0.4 0.3 ...] [--setting paper|real] [--scenarios 1 2 3] [--out DIR]
 
 --out names the `gp3 evaluate` folder the episodes go to: a folder holding some of them already (a GP3 run made
 by `gp3 evaluate` with the same settings) is resumed, so only the missing episodes run.
@@ -27,16 +28,26 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
-from gp3jax.evaluate import PAPER_TABLE1, EvalConfig, evaluate, resolve_planners  # noqa: E402
+from gp3jax.evaluate import PAPER_TABLE1, PAPER_TABLE2, EvalConfig, evaluate, resolve_planners  # noqa: E402
 
 PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
 def run_key(config: dict) -> str:
-    """"kinematic", or "physical-<gripper>", with "-psi-network" where the -psi baselines ran on the ψ network:
-    runs of different executors and ψ sources are kept side by side."""
+    """"kinematic", or "physical-<gripper>", with "-psi-network" where the -psi baselines ran on the ψ network and
+    "real-" before it for the Table II set-up: runs of different executors, ψ sources and set-ups are kept side by
+    side."""
     key = "kinematic" if config["executor"] == "kinematic" else f"physical-{config['gripper']}"
-    return key + ("-psi-network" if config.get("psi") == "network" else "")
+    return ("real-" if config.get("setting") == "real" else "") + key + (
+        "-psi-network" if config.get("psi") == "network" else "")
+
+
+def paper_numbers(real: bool) -> dict:
+    """The paper's Table II (real robot, one set-up) or Table I (per scenario), as {planner: {...}}."""
+    fields = ("success_rate", "pick_and_places", "collisions")
+    if real:
+        return {n: dict(zip(fields, v)) for n, v in PAPER_TABLE2.items()}
+    return {n: {f"scenario_{s}": dict(zip(fields, v)) for s, v in t.items()} for n, t in PAPER_TABLE1.items()}
 
 
 def previous_runs(path: str) -> list[dict]:
@@ -59,15 +70,22 @@ def main() -> int:
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--fallback", type=float, nargs="*", default=None,
                     help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
+    ap.add_argument("--setting", default="paper", choices=("paper", "real"),
+                    help="paper: Table I; real: the Table II set-up (40 x 28 cm, 8 objects, 5 views, depth noise)")
+    ap.add_argument("--scenarios", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--out", default=None)
-    ap.add_argument("--result", default=os.path.join(os.path.dirname(__file__), "results", "table1.json"))
+    ap.add_argument("--result", default=None, help="default: results/table1.json, or table2_sim.json for real")
     args = ap.parse_args()
+    real = args.setting == "real"
+    result_path = args.result or os.path.join(os.path.dirname(__file__), "results",
+                                              "table2_sim.json" if real else "table1.json")
     planners = resolve_planners(args.planners, psi=args.psi)
-    cfg = EvalConfig(scenarios=(1, 2, 3), episodes=args.episodes, planners=planners, executor=args.executor,
+    cfg = EvalConfig(scenarios=tuple(args.scenarios), episodes=args.episodes, planners=planners,
+                     executor=args.executor, setting=args.setting,
                      gripper=args.gripper, psi=args.psi, workers=args.workers, simulations=args.simulations,
                      threshold=args.threshold, fallback=None if args.fallback is None else tuple(args.fallback))
-    result = evaluate(cfg, args.out or f"out/table1_{args.executor}")
+    result = evaluate(cfg, args.out or f"out/table{2 if real else 1}_{args.executor}")
     print(result["table"])
     info = provenance.stamp(["python"] + sys.argv)
     device, versions, command, date = (info[k] for k in ("device", "versions", "command", "date"))
@@ -77,11 +95,10 @@ def main() -> int:
            "config": result["config"], "seconds": result["seconds"], "resumed_episodes": result["resumed"],
            "table": result["table"],
            "summary": result["summary"],
-           "paper": {n: {f"scenario_{s}": dict(zip(("success_rate", "pick_and_places", "collisions"), v))
-                         for s, v in t.items()} for n, t in PAPER_TABLE1.items()}}
-    runs = [r for r in previous_runs(args.result) if r.get("key") != key] + [run]
+           "paper": paper_numbers(real)}
+    runs = [r for r in previous_runs(result_path) if r.get("key") != key] + [run]
     doc = {"device": device, "versions": versions, "command": command, "date": date, "runs": runs}
-    write_json(args.result, doc)
+    write_json(result_path, doc)
     return 0
 
 
