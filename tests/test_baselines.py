@@ -12,6 +12,10 @@ from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
 SHELF = ShelfSpec()
 VIEWS = viewpoint_xy(SHELF, PAPER_ANGLES)
+# The target (0) behind one cylinder (1), a box off to the side (2).
+BLOCKED = (ObjectSpec("cylinder", 0.0, 0.28, 0.0, (0.03, 0.03), 0.15, round=True),
+           ObjectSpec("cylinder", 0.0, 0.15, 0.0, (0.03, 0.03), 0.15, round=True),
+           ObjectSpec("square", 0.2, 0.2, 0.3, (0.05, 0.05), 0.15))
 
 
 def _cyl(rows):
@@ -78,14 +82,11 @@ def test_rots_finds_a_minimal_removal_set():
 
 
 def test_estimates_and_planner_on_a_scene():
-    objs = (ObjectSpec("cylinder", 0.0, 0.28, 0.0, (0.03, 0.03), 0.15, round=True),
-            ObjectSpec("cylinder", 0.0, 0.15, 0.0, (0.03, 0.03), 0.15, round=True),
-            ObjectSpec("square", 0.2, 0.2, 0.3, (0.05, 0.05), 0.15))
-    scene = SceneSpec(SHELF, objs, target=0)
+    scene = SceneSpec(SHELF, BLOCKED, target=0)
     cloud = pointcloud.cloud_from_observation(sensing.observe(scene), SHELF, num_points=1024, seed=0, num_slots=12)
     cyl = estimate_cylinders(cloud, SHELF, sensing.PAPER_VIEWPOINTS, 12)
     assert cyl.seen[:3].all() and not cyl.seen[3:].any()
-    truth = np.array([[o.x, o.y] for o in objs])
+    truth = np.array([[o.x, o.y] for o in BLOCKED])
     assert np.abs(cyl.centre[:3] - truth).max() < 0.015
     assert abs(cyl.radius[0] - 0.03) < 0.008
     for method in ("lee", "rots"):
@@ -140,10 +141,7 @@ def test_network_psi_scores_only_the_rows_asked_for_and_equal_the_full_table():
     from gp3jax.nets import prehensile
     from tiny_nets import TINY
 
-    objs = (ObjectSpec("cylinder", 0.0, 0.28, 0.0, (0.03, 0.03), 0.15, round=True),
-            ObjectSpec("cylinder", 0.0, 0.15, 0.0, (0.03, 0.03), 0.15, round=True),
-            ObjectSpec("square", 0.2, 0.2, 0.3, (0.05, 0.05), 0.15))
-    scene = SceneSpec(SHELF, objs, target=0)
+    scene = SceneSpec(SHELF, BLOCKED, target=0)
     cloud = pointcloud.cloud_from_observation(sensing.observe(scene), SHELF, num_points=256, seed=0, num_slots=12)
     psi = NetworkPsi((prehensile.init(jax.random.key(0), TINY), TINY), sensing.PAPER_VIEWPOINTS, SHELF, 12)
     removed = np.zeros(3, bool)
