@@ -386,10 +386,10 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
     return ident
 
 
-def _finished_episodes(out: str, cfg: EvalConfig) -> tuple[list[dict], dict[str, dict]]:
+def _finished_episodes(out: str, identities: dict[str, dict]) -> tuple[list[dict], dict[str, dict]]:
     """The records an earlier run left in out/episodes.jsonl, one per (planner, scenario, episode) (a line cut
     off by a kill is dropped and its episode re-run), and the planner identities of out/run.json. ValueError
-    when the folder holds episodes of one of cfg's planners under other settings."""
+    when the folder holds episodes of one of the planners in `identities` (this run's) under other settings."""
     path, run_path = os.path.join(out, "episodes.jsonl"), os.path.join(out, RUN_FILE)
     recorded: dict[str, dict] = {}
     if os.path.exists(run_path):
@@ -412,8 +412,8 @@ def _finished_episodes(out: str, cfg: EvalConfig) -> tuple[list[dict], dict[str,
             if None not in key and key not in seen:
                 seen.add(key)
                 records.append(r)
-    for name in sorted({r["planner"] for r in records} & set(cfg.planners)):
-        before, now = recorded.get(name), planner_identity(cfg, name)
+    for name in sorted({r["planner"] for r in records} & set(identities)):
+        before, now = recorded.get(name), identities[name]
         if before is None:
             raise ValueError(f"{path} holds {name} episodes whose settings were not recorded in {RUN_FILE}: "
                              "choose another --out folder, or move that one away")
@@ -437,7 +437,8 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     check_config(cfg)
     os.makedirs(out, exist_ok=True)
     tasks = [(cfg, n, s, e) for n in cfg.planners for s in cfg.scenarios for e in range(cfg.episodes)]
-    kept, identities = _finished_episodes(out, cfg)
+    identities = {n: planner_identity(cfg, n) for n in cfg.planners}
+    kept, recorded = _finished_episodes(out, identities)
     wanted = {(n, s, e) for _, n, s, e in tasks}
     records = [r for r in kept if (r["planner"], r["scenario"], r["episode"]) in wanted]
     done = {(r["planner"], r["scenario"], r["episode"]) for r in records}
@@ -450,9 +451,8 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     with open(tmp, "w") as f:
         f.writelines(json.dumps(r) + "\n" for r in kept)
     os.replace(tmp, path)
-    identities.update({n: planner_identity(cfg, n) for n in cfg.planners})
     with open(os.path.join(out, RUN_FILE) + ".tmp", "w") as f:
-        json.dump({"planners": identities}, f, indent=1)
+        json.dump({"planners": {**recorded, **identities}}, f, indent=1)
     os.replace(os.path.join(out, RUN_FILE) + ".tmp", os.path.join(out, RUN_FILE))
     workers = cfg.workers or min(os.cpu_count() or 1, max(1, len(tasks)))
     t0 = time.perf_counter()
