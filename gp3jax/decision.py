@@ -5,9 +5,13 @@ untouched (i != j), or that j can be grasped at that angle at all (i == j). Obje
 
   physical (default):  there is one viewpoint k from which every object i still in X passes  (∃k ∀i);
   literal:             every object i passes from some viewpoint, not necessarily the same   (∀i ∃k),
+  joint:               there is one viewpoint k whose product of scores over every object i passes (∃k Π_i),
 
-the second being eq. (2) as printed. A gripper follows one straight line, so only the first is physically sound;
-the literal reading is kept as an option. The self term i == j always takes part.
+the second being eq. (2) as printed. A gripper follows one straight line, so only the first and third are physically
+sound; the literal reading is kept as an option. "joint" reads calibrated scores as independent probabilities that
+each pair stays untouched, so the product is the probability that the whole move is collision-free: two neighbours
+at 0.6 each pass "physical" but not "joint" (0.36). Where scores are 0 or 1 (the oracle) it equals "physical", and it
+never passes a move that "physical" rejects. The self term i == j always takes part.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-MODES = ("physical", "literal")
+MODES = ("physical", "literal", "joint")
 
 
 def decide(scores: jax.Array, present: jax.Array, j: jax.Array, mode: str = "physical",
@@ -24,16 +28,21 @@ def decide(scores: jax.Array, present: jax.Array, j: jax.Array, mode: str = "phy
 
     scores: [S, K] scores[i, k] for this j; present: [S] bool slots in the node; j: int slot.
     Returns (prehensile: bool, views: [K] bool viewpoints free of every present object, best: int viewpoint with
-    the largest worst-case margin, preferring free viewpoints).
+    the largest worst-case margin ("joint": the largest product), preferring free viewpoints).
     """
     if mode not in MODES:
         raise ValueError(f"unknown decision mode {mode!r}: expected one of {MODES}")
     slots = jnp.arange(scores.shape[0])
     relevant = (present | (slots == j))[:, None]
-    passed = (scores > threshold) | ~relevant  # [S, K]
-    views = passed.all(axis=0)
-    ok = views.any() if mode == "physical" else passed.any(axis=1).all()
-    margin = jnp.where(relevant, scores, jnp.inf).min(axis=0)  # [K]
+    if mode == "joint":
+        margin = jnp.where(relevant, scores, 1.0).prod(axis=0)  # [K]
+        views = margin > threshold
+        ok = views.any()
+    else:
+        passed = (scores > threshold) | ~relevant  # [S, K]
+        views = passed.all(axis=0)
+        ok = views.any() if mode == "physical" else passed.any(axis=1).all()
+        margin = jnp.where(relevant, scores, jnp.inf).min(axis=0)  # [K]
     best = jnp.argmax(jnp.where(views, margin + 2.0, margin))
     return ok & present[j], views & present[j], best.astype(jnp.int32)
 

@@ -47,7 +47,7 @@ class EvalConfig:
     weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations;
     threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
     lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
-    for `planner.default_fallback(threshold)`);
+    for `planner.default_fallback(threshold)`); decision: GP3's reading of eq. (2) (`gp3jax.decision.MODES`);
     render: a folder for one picture per move (`viz.save_move`), one subfolder per episode, or None."""
 
     scenarios: tuple[int, ...]
@@ -66,6 +66,7 @@ class EvalConfig:
     simulations: int = 32
     threshold: float = 0.5
     fallback: tuple[float, ...] | None = None
+    decision: str = "physical"
     render: str | None = None
 
 
@@ -111,6 +112,10 @@ def check_config(cfg: EvalConfig) -> None:
     from gp3jax.planner import check_thresholds
 
     check_thresholds(cfg.threshold, fallback_of(cfg))
+    from gp3jax.decision import MODES
+
+    if cfg.decision not in MODES:
+        raise ValueError(f"unknown decision {cfg.decision!r}: expected one of {', '.join(MODES)}")
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -166,11 +171,11 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     angles = _angles(cfg)
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), scene.shelf)
+        key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf)
         if key not in _GP3_CACHE:
             pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
-                                                                threshold=cfg.threshold), num_slots=slots,
-                                       fallback_thresholds=fallback_of(cfg))
+                                                                threshold=cfg.threshold, decision=cfg.decision),
+                                       num_slots=slots, fallback_thresholds=fallback_of(cfg))
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -360,7 +365,9 @@ def save_plot(summary: dict, path: str) -> str:
 RUN_FILE = "run.json"
 # What every planner's episodes depend on, and what only some planners read.
 _EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max_collisions", "num_points")
-_SEARCH_SETTINGS = ("simulations", "threshold", "fallback")
+_SEARCH_SETTINGS = ("simulations", "threshold", "fallback", "decision")
+# Settings added after run records existed: a record without one ran with this value.
+_LATER_SETTINGS = {"decision": "physical"}
 
 
 def _digest(path: str) -> str:
@@ -417,6 +424,7 @@ def _finished_episodes(out: str, identities: dict[str, dict]) -> tuple[list[dict
         if before is None:
             raise ValueError(f"{path} holds {name} episodes whose settings were not recorded in {RUN_FILE}: "
                              "choose another --out folder, or move that one away")
+        before = {**{k: v for k, v in _LATER_SETTINGS.items() if k in now}, **before}
         if before != now:
             differ = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
             shown = ", ".join(f"{k}: {before.get(k)!r} there, {now.get(k)!r} now" for k in differ)
@@ -496,7 +504,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                      executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi, weights=args.weights,
                      workers=args.workers, max_moves=args.max_moves, simulations=args.simulations,
                      threshold=args.threshold, fallback=None if args.fallback is None else tuple(args.fallback),
-                     render=args.render)
+                     decision=args.decision, render=args.render)
     result = evaluate(cfg, args.out)
     print(result["table"])
     print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
@@ -529,6 +537,9 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--fallback", type=float, nargs="*", default=None, metavar="T",
                    help="lower ψ thresholds GP3 tries in turn when it finds no plan (default: those of "
                         "planner.NETWORK_FALLBACK below --threshold; the flag alone: none)")
+    p.add_argument("--decision", default="physical",
+                   help="GP3's reading of eq. (2): physical (one viewpoint every pair passes), joint (one viewpoint "
+                        "whose product of pair scores passes), literal (as printed)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
     p.set_defaults(func=cmd_evaluate)

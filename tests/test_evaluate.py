@@ -105,6 +105,9 @@ def test_cli_errors(tmp_path, capsys):
     args = parser.parse_args(["evaluate", "--threshold", "1.5", "--planners", "lee", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="threshold"):
         args.func(args)
+    args = parser.parse_args(["evaluate", "--decision", "sometimes", "--planners", "lee", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="unknown decision 'sometimes'"):
+        args.func(args)
     args = parser.parse_args(["evaluate", "--planners", "nope", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="unknown planner"):
         args.func(args)
@@ -156,6 +159,20 @@ def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
     (out / "run.json").unlink()
     with pytest.raises(ValueError, match="not recorded"):
         evaluate(cfg, str(out), log=None)
+
+
+def test_run_records_older_than_a_setting_read_as_its_default(tmp_path):
+    import gp3jax.evaluate as ev
+
+    cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",))
+    old = {k: v for k, v in ev.planner_identity(cfg, "gp3-oracle").items() if k != "decision"}
+    (tmp_path / "run.json").write_text(json.dumps({"planners": {"gp3-oracle": old}}))
+    (tmp_path / "episodes.jsonl").write_text(json.dumps({"planner": "gp3-oracle", "scenario": 1, "episode": 0}) + "\n")
+    records, _ = ev._finished_episodes(str(tmp_path), {"gp3-oracle": ev.planner_identity(cfg, "gp3-oracle")})
+    assert len(records) == 1
+    joint = EvalConfig(**{**cfg.__dict__, "decision": "joint"})
+    with pytest.raises(ValueError, match="decision: 'physical' there, 'joint' now"):
+        ev._finished_episodes(str(tmp_path), {"gp3-oracle": ev.planner_identity(joint, "gp3-oracle")})
 
 
 def test_real_setting_observes_with_depth_noise(tmp_path, monkeypatch):

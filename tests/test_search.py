@@ -137,6 +137,35 @@ def test_decision_readings_differ_as_documented():
         decision.decide(scores, present, 0, "sometimes")
 
 
+def test_joint_reading_multiplies_the_pair_scores():
+    # two neighbours at 0.6 from view 0 pass one by one (physical) but not together (0.9 * 0.6 * 0.6 < 0.5);
+    # view 1 has one weak neighbour only and passes both readings
+    scores = jnp.array([[0.9, 0.9], [0.6, 0.95], [0.6, 0.7]])
+    present = jnp.array([True, True, True])
+    ok_phys, views_phys, best_phys = decision.decide(scores, present, 0, "physical")
+    ok_joint, views_joint, best_joint = decision.decide(scores, present, 0, "joint")
+    assert views_phys.tolist() == [True, True] and views_joint.tolist() == [False, True]
+    assert bool(ok_joint) and int(best_joint) == 1
+    # without view 1 the joint reading rejects the move; with object 2 gone it passes from view 0 as well
+    assert not bool(decision.decide(scores[:, :1], present, 0, "joint")[0])
+    assert bool(decision.decide(scores[:, :1], present.at[2].set(False), 0, "joint")[0])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.05, 0.95))
+def test_joint_reading_is_physical_on_oracle_scores_and_never_looser(seed, threshold):
+    rng = np.random.default_rng(seed)
+    s, k = 5, 3
+    probs = jnp.asarray(rng.uniform(size=(s, s, k)), jnp.float32)
+    binary = (probs > 0.3).astype(jnp.float32)
+    present = jnp.asarray(rng.uniform(size=s) > 0.3)
+    phys_bin = decision.decide_all(binary, present, "physical", threshold)
+    joint_bin = decision.decide_all(binary, present, "joint", threshold)
+    assert phys_bin[0].tolist() == joint_bin[0].tolist() and phys_bin[1].tolist() == joint_bin[1].tolist()
+    phys, joint = (decision.decide_all(probs, present, m, threshold) for m in ("physical", "joint"))
+    assert not bool((joint[1] & ~phys[1]).any())
+
+
 def test_literal_mode_plans_are_literal_valid(random_scenes):
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(decision="literal", num_simulations=8))
     spec = random_scenes[3]
