@@ -3,7 +3,9 @@ the Table II set-up in simulation -> benchmarks/results/table2_sim.json.
 
     .venv/bin/python benchmarks/table1.py [--episodes 100] [--executor physical|kinematic] [--gripper robotiq|box]
         [--planners gp3,gp3-oracle,lee,rots,lee-psi,rots-psi] [--psi oracle|network] [--simulations 16]
-        [--fallback 0.4 0.3 ...] [--setting paper|real] [--scenarios 1 2 3] [--out DIR]
+        [--fallback 0.4 0.3 ...] [--setting paper|real] [--scenarios 1 2 3] [--out DIR] [--result FILE]
+
+It takes every option of `gp3 evaluate` (the same parser), with all planners but GP3 by default and --out optional.
 
 --out names the `gp3 evaluate` folder the episodes go to: a folder holding some of them already (a GP3 run made
 by `gp3 evaluate` with the same settings) is resumed, so only the missing episodes run.
@@ -28,16 +30,17 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
-from gp3jax.evaluate import PAPER_TABLE1, PAPER_TABLE2, EvalConfig, evaluate, resolve_planners  # noqa: E402
+from gp3jax.evaluate import (PAPER_TABLE1, PAPER_TABLE2, add_config_arguments, config_from_args,  # noqa: E402
+                             evaluate)
 
 PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
 def run_key(config: dict) -> str:
-    """"kinematic", or "physical-<gripper>", with "-psi-network" where the -psi baselines ran on the ψ network and
+    """"kinematic", or "<executor>-<gripper>" (physical or robosuite), with "-psi-network" where the -psi baselines ran on the ψ network and
     "real-" before it for the Table II set-up: runs of different executors, ψ sources and set-ups are kept side by
     side."""
-    key = "kinematic" if config["executor"] == "kinematic" else f"physical-{config['gripper']}"
+    key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
     return ("real-" if config.get("setting") == "real" else "") + key + (
         "-psi-network" if config.get("psi") == "network" else "")
 
@@ -60,31 +63,15 @@ def previous_runs(path: str) -> list[dict]:
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--executor", default="physical", choices=("physical", "kinematic"))
-    ap.add_argument("--gripper", default="box", choices=("robotiq", "box"),
-                    help="physical executor's gripper: box (the model ψ labels come from) or robotiq (wider)")
-    ap.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated planner names")
-    ap.add_argument("--psi", default="oracle", choices=("oracle", "network"), help="ψ of the -psi baselines")
-    ap.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
-    ap.add_argument("--threshold", type=float, default=0.5)
-    ap.add_argument("--fallback", type=float, nargs="*", default=None,
-                    help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
-    ap.add_argument("--setting", default="paper", choices=("paper", "real"),
-                    help="paper: Table I; real: the Table II set-up (40 x 28 cm, 8 objects, 5 views, depth noise)")
-    ap.add_argument("--scenarios", type=int, nargs="+", default=[1, 2, 3])
-    ap.add_argument("--workers", type=int, default=0)
-    ap.add_argument("--out", default=None)
+    add_config_arguments(ap)
+    ap.set_defaults(planners=",".join(PLANNERS))
+    ap.add_argument("--out", default=None, help="the gp3 evaluate folder (default: out/table1_<executor>)")
     ap.add_argument("--result", default=None, help="default: results/table1.json, or table2_sim.json for real")
     args = ap.parse_args()
     real = args.setting == "real"
     result_path = args.result or os.path.join(os.path.dirname(__file__), "results",
                                               "table2_sim.json" if real else "table1.json")
-    planners = resolve_planners(args.planners, psi=args.psi)
-    cfg = EvalConfig(scenarios=tuple(args.scenarios), episodes=args.episodes, planners=planners,
-                     executor=args.executor, setting=args.setting,
-                     gripper=args.gripper, psi=args.psi, workers=args.workers, simulations=args.simulations,
-                     threshold=args.threshold, fallback=None if args.fallback is None else tuple(args.fallback))
+    cfg = config_from_args(args)
     result = evaluate(cfg, args.out or f"out/table{2 if real else 1}_{args.executor}")
     print(result["table"])
     info = provenance.stamp(["python"] + sys.argv)

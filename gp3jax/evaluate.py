@@ -498,28 +498,32 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
             "seconds": round(time.perf_counter() - t0, 2), "resumed": total - len(tasks)}
 
 
+def config_from_args(args: argparse.Namespace) -> EvalConfig:
+    """The EvalConfig of arguments parsed with `add_config_arguments`."""
+    return EvalConfig(scenarios=tuple(args.scenario), episodes=args.episodes,
+                      planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
+                      executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi,
+                      weights=args.weights, workers=args.workers, max_moves=args.max_moves,
+                      simulations=args.simulations, threshold=args.threshold,
+                      fallback=None if args.fallback is None else tuple(args.fallback), decision=args.decision,
+                      render=args.render)
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    cfg = EvalConfig(scenarios=tuple(args.scenario), episodes=args.episodes,
-                     planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
-                     executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi, weights=args.weights,
-                     workers=args.workers, max_moves=args.max_moves, simulations=args.simulations,
-                     threshold=args.threshold, fallback=None if args.fallback is None else tuple(args.fallback),
-                     decision=args.decision, render=args.render)
-    result = evaluate(cfg, args.out)
+    result = evaluate(config_from_args(args), args.out)
     print(result["table"])
     print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
     return 0
 
 
-def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add `gp3 evaluate` to the CLI's subparsers."""
-    p = subparsers.add_parser("evaluate", help="Table I: run scenarios x episodes x planners and summarise")
-    p.add_argument("--scenario", type=int, nargs="+", default=[1, 2, 3], help="scenarios (1 2 3)")
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of an evaluation (all of EvalConfig), for `gp3 evaluate` and benchmarks/table1.py."""
+    p.add_argument("--scenario", "--scenarios", dest="scenario", type=int, nargs="+", default=[1, 2, 3],
+                   help="scenarios (1 2 3)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per scenario and planner")
     p.add_argument("--planners", default="gp3-oracle,lee,rots,lee-psi,rots-psi",
                    help=f"comma-separated, from {','.join(PLANNERS)} ('gp3' needs trained weights)")
     p.add_argument("--seed", type=int, default=0, help="episode e uses scene seed SEED + e")
-    p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--executor", choices=EXECUTORS, default="physical",
                    help="physical: CPU MuJoCo pick-and-place with a floating gripper (default); robosuite: the "
                         "UR5e of the LateralShelf environment with its 2F-85; kinematic: geometric execution")
@@ -542,5 +546,12 @@ def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
                         "whose product of pair scores passes), literal (as printed)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
+
+
+def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add `gp3 evaluate` to the CLI's subparsers."""
+    p = subparsers.add_parser("evaluate", help="Table I: run scenarios x episodes x planners and summarise")
+    add_config_arguments(p)
+    p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=cmd_evaluate)
     return p
