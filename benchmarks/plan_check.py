@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import mcts, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
+from gp3jax import decision, mcts, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
 from gp3jax.execute import PhysicalExecutor  # noqa: E402
 
 
@@ -65,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threshold", type=float, default=0.5)
     ap.add_argument("--fallback", type=float, nargs="*", default=None,
                     help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
+    ap.add_argument("--decision", default="physical", choices=decision.MODES, help="GP3's reading of eq. (2)")
     ap.add_argument("--num-points", type=int, default=1024)
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
@@ -73,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--scenes must be at least 1")
     if bad := [s for s in args.scenario if s not in (1, 2, 3)]:
         ap.error(f"unknown scenario {bad}: expected 1, 2 or 3")
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold),
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold,
+                                                         decision=args.decision),
                                 fallback_thresholds=None if args.fallback is None else tuple(args.fallback))
     gp3 = planner.Planner.pretrained(cfg, weights=args.weights)
     t0 = time.perf_counter()
@@ -101,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
     doc.update({"weights": args.weights or "gp3jax/weights", "simulations": args.simulations,
-                "threshold": args.threshold, "fallback": list(cfg.fallback_thresholds), "num_points": args.num_points,
+                "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds), "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)
     return 0
