@@ -365,7 +365,9 @@ def save_plot(summary: dict, path: str) -> str:
 RUN_FILE = "run.json"
 # What every planner's episodes depend on, and what only some planners read.
 _EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max_collisions", "num_points")
-_SEARCH_SETTINGS = ("simulations", "threshold", "fallback", "decision")
+_SEARCH_SETTINGS = ("simulations", "decision")
+# ψ pass marks only matter to network scores: the oracle's are 0 or 1, and its planner has no fallback.
+_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback")
 # Settings added after run records existed: a record without one ran with this value.
 _LATER_SETTINGS = {"decision": "physical"}
 
@@ -382,7 +384,7 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
     reads, and a digest of the weight files it loads (so that retrained weights never mix with old episodes).
     Two runs whose identities agree record the same episodes, whatever their episode counts or workers."""
     keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if name.startswith("gp3") else ()) + (
-        ("psi",) if name.endswith("-psi") else ())
+        _NETWORK_SEARCH_SETTINGS if name == "gp3" else ()) + (("psi",) if name.endswith("-psi") else ())
     ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items() if k in keys}
     if "fallback" in ident:
         ident["fallback"] = list(fallback_of(cfg))
@@ -424,9 +426,10 @@ def _finished_episodes(out: str, identities: dict[str, dict]) -> tuple[list[dict
         if before is None:
             raise ValueError(f"{path} holds {name} episodes whose settings were not recorded in {RUN_FILE}: "
                              "choose another --out folder, or move that one away")
-        before = {**{k: v for k, v in _LATER_SETTINGS.items() if k in now}, **before}
+        # A recorded setting this planner no longer reads is no reason to refuse its episodes.
+        before = {k: before.get(k, _LATER_SETTINGS.get(k)) for k in now}
         if before != now:
-            differ = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k))
+            differ = sorted(k for k in now if before[k] != now[k])
             shown = ", ".join(f"{k}: {before.get(k)!r} there, {now.get(k)!r} now" for k in differ)
             raise ValueError(f"{out} holds {name} episodes of other settings ({shown}): choose another --out "
                              "folder, or move that one away")

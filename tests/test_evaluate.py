@@ -161,11 +161,15 @@ def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
         evaluate(cfg, str(out), log=None)
 
 
-def test_run_records_older_than_a_setting_read_as_its_default(tmp_path):
+def test_run_records_older_than_a_setting_or_with_unread_ones_resume(tmp_path):
     import gp3jax.evaluate as ev
 
     cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",))
-    old = {k: v for k, v in ev.planner_identity(cfg, "gp3-oracle").items() if k != "decision"}
+    # An older record: no decision yet, and ψ pass marks that the oracle's 0/1 scores never read.
+    old = {**{k: v for k, v in ev.planner_identity(cfg, "gp3-oracle").items() if k != "decision"},
+           "threshold": 0.5, "fallback": [0.4]}
+    assert "threshold" in ev.planner_identity(cfg, "gp3") and "threshold" not in ev.planner_identity(cfg, "gp3-oracle")
+    cfg = EvalConfig(**{**cfg.__dict__, "threshold": 0.7})
     (tmp_path / "run.json").write_text(json.dumps({"planners": {"gp3-oracle": old}}))
     (tmp_path / "episodes.jsonl").write_text(json.dumps({"planner": "gp3-oracle", "scenario": 1, "episode": 0}) + "\n")
     records, _ = ev._finished_episodes(str(tmp_path), {"gp3-oracle": ev.planner_identity(cfg, "gp3-oracle")})
