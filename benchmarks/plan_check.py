@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", type=int, default=50, help="scenes per scenario")
     ap.add_argument("--seed", type=int, default=5000, help="first scene seed")
     ap.add_argument("--simulations", type=int, default=16)
-    ap.add_argument("--threshold", type=float, default=0.5)
+    ap.add_argument("--threshold", type=float, default=mcts.SearchConfig.threshold)
     ap.add_argument("--fallback", type=float, nargs="*", default=None,
                     help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
     ap.add_argument("--decision", default="physical", choices=decision.MODES, help="GP3's reading of eq. (2)")

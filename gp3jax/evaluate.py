@@ -64,7 +64,7 @@ class EvalConfig:
     max_collisions: int = 3
     num_points: int = 1024
     simulations: int = 32
-    threshold: float = 0.5
+    threshold: float = 0.7  # mcts.SearchConfig's default
     fallback: tuple[float, ...] | None = None
     decision: str = "physical"
     render: str | None = None
@@ -540,7 +540,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=0, help="processes (default: one per core)")
     p.add_argument("--max-moves", type=int, default=12)
     p.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
-    p.add_argument("--threshold", type=float, default=0.5, help="ψ score above which GP3 counts a pair as passing")
+    p.add_argument("--threshold", type=float, default=EvalConfig.threshold,
+                   help="ψ score above which GP3 counts a pair as passing (default %(default)s; eq. (2) uses 0.5)")
     p.add_argument("--fallback", type=float, nargs="*", default=None, metavar="T",
                    help="lower ψ thresholds GP3 tries in turn when it finds no plan (default: those of "
                         "planner.NETWORK_FALLBACK below --threshold; the flag alone: none)")

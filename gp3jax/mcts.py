@@ -35,7 +35,11 @@ class SearchConfig:
     prune_below:     δ: actions whose φ value is below it are pruned (unless all of a node's would be).
     step:            the value a parent loses to its best child (0.1 in eq. (4)).
     decision:        "physical" (∃k ∀i) or "literal" (∀i ∃k) reading of eq. (2).
-    threshold:       ψ score above which a pair passes.
+    threshold:       ψ score above which a pair passes. Eq. (2) uses 0.5; the default is stricter because a false
+                     "prehensile" costs a collision while a false "blocked" costs at most a relocation (or, with a
+                     planner's fallback thresholds, a second search): on Table I's scenario 1 it cut GP3's
+                     collisions from 0.35 to 0.18 per episode at the same success (gp3_networks.json). The
+                     oracle's 0/1 scores give the same plans at any threshold.
     """
 
     num_simulations: int = 32
@@ -44,7 +48,7 @@ class SearchConfig:
     prune_below: float = 0.0
     step: float = 0.1
     decision: str = "physical"
-    threshold: float = 0.5
+    threshold: float = 0.7
 
     def __post_init__(self) -> None:
         if self.num_simulations < 0:

@@ -169,6 +169,9 @@ def test_run_records_older_than_a_setting_or_with_unread_ones_resume(tmp_path):
     old = {**{k: v for k, v in ev.planner_identity(cfg, "gp3-oracle").items() if k != "decision"},
            "threshold": 0.5, "fallback": [0.4]}
     assert "threshold" in ev.planner_identity(cfg, "gp3") and "threshold" not in ev.planner_identity(cfg, "gp3-oracle")
+    from gp3jax import mcts
+
+    assert cfg.threshold == mcts.SearchConfig.threshold  # the harness plans at the search's default
     cfg = EvalConfig(**{**cfg.__dict__, "threshold": 0.7})
     (tmp_path / "run.json").write_text(json.dumps({"planners": {"gp3-oracle": old}}))
     (tmp_path / "episodes.jsonl").write_text(json.dumps({"planner": "gp3-oracle", "scenario": 1, "episode": 0}) + "\n")

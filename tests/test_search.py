@@ -296,7 +296,7 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = sigmoid(-0.2) = 0.45
-    search = mcts.SearchConfig(num_simulations=3, max_depth=4)
+    search = mcts.SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
     strict = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=()))
     assert not strict.plan(small_cloud, scene2.target).found
     # By default a network planner falls back down planner.NETWORK_FALLBACK: 0.4 is the first that lets ψ = 0.45 pass.
