@@ -30,19 +30,23 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
-from gp3jax.evaluate import (PAPER_TABLE1, PAPER_TABLE2, add_config_arguments, config_from_args,  # noqa: E402
-                             evaluate)
+from gp3jax.evaluate import (PAPER_TABLE1, PAPER_TABLE2, EvalConfig, add_config_arguments,  # noqa: E402
+                             config_from_args, evaluate)
 
 PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
 def run_key(config: dict) -> str:
     """"kinematic", or "<executor>-<gripper>" (physical or robosuite), with "-psi-network" where the -psi baselines ran on the ψ network and
-    "real-" before it for the Table II set-up: runs of different executors, ψ sources and set-ups are kept side by
-    side."""
+    "real-" before it for the Table II set-up, and "-threshold-T" where GP3 ran at another ψ threshold than the
+    default: runs of different executors, ψ sources, set-ups and GP3 thresholds are kept side by side (a run from
+    before the default became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
-    return ("real-" if config.get("setting") == "real" else "") + key + (
+    key = ("real-" if config.get("setting") == "real" else "") + key + (
         "-psi-network" if config.get("psi") == "network" else "")
+    if "gp3" in config["planners"] and config.get("threshold", 0.5) != EvalConfig.threshold:
+        key += f"-threshold-{config.get('threshold', 0.5)}"
+    return key
 
 
 def paper_numbers(real: bool) -> dict:
