@@ -37,9 +37,10 @@ class SearchConfig:
     decision:        "physical" (∃k ∀i) or "literal" (∀i ∃k) reading of eq. (2).
     threshold:       ψ score above which a pair passes. Eq. (2) uses 0.5; the default is stricter because a false
                      "prehensile" costs a collision while a false "blocked" costs at most a relocation (or, with a
-                     planner's fallback thresholds, a second search): on Table I's scenario 1 it cut GP3's
-                     collisions from 0.35 to 0.18 per episode at the same success (gp3_networks.json). The
-                     oracle's 0/1 scores give the same plans at any threshold.
+                     planner's fallback thresholds, a second search): in Table I it cut GP3's collisions
+                     from 0.44 / 0.39 / 0.40 to 0.25 / 0.20 / 0.27 per episode, success 0.99 / 0.98 / 0.97
+                     against 0.99 / 0.97 / 0.99 (benchmarks/results/table1.json). The oracle's 0/1 scores give
+                     the same plans at any threshold.
     """
 
     num_simulations: int = 32
