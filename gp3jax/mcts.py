@@ -34,7 +34,7 @@ class SearchConfig:
     exploration:     c of eq. (5).
     prune_below:     δ: actions whose φ value is below it are pruned (unless all of a node's would be).
     step:            the value a parent loses to its best child (0.1 in eq. (4)).
-    decision:        "physical" (∃k ∀i) or "literal" (∀i ∃k) reading of eq. (2).
+    decision:        "physical" (∃k ∀i), "literal" (∀i ∃k) or "joint" (∃k Π_i) reading of eq. (2).
     threshold:       ψ score above which a pair passes. Eq. (2) uses 0.5; the default is stricter because a false
                      "prehensile" costs a collision while a false "blocked" costs at most a relocation (or, with a
                      planner's fallback thresholds, a second search): in Table I it cut GP3's collisions
