@@ -89,7 +89,7 @@ def test_bad_input(tmp_path):
     with pytest.raises(ValueError, match="scenario"):
         evaluate(EvalConfig(scenarios=(4,), episodes=1, planners=("lee",)), str(tmp_path), log=None)
     with pytest.raises(ValueError, match="fallback thresholds"):
-        evaluate(EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",), fallback=(0.6,)), str(tmp_path),
+        evaluate(EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",), fallback=(0.8,)), str(tmp_path),
                  log=None)
     assert set(ALL) < set(PLANNERS)
 
