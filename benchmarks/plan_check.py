@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
     doc.update({"weights": args.weights or "gp3jax/weights", "simulations": args.simulations,
-                "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds), "num_points": args.num_points,
+                "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds),
+                "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)
     return 0
