@@ -39,8 +39,8 @@ PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 def run_key(config: dict) -> str:
     """"kinematic", or "<executor>-<gripper>" (physical or robosuite), with "-psi-network" where the -psi
     baselines ran on the ψ network, "real-" before it for the Table II set-up, and "-threshold-T" where GP3 ran at
-    another ψ threshold than the default: runs of different executors, ψ sources, set-ups and GP3 thresholds are kept side by side (a run from
-    before the default became 0.7 ran at 0.5)."""
+    another ψ threshold than the default: runs of different executors, ψ sources, set-ups and GP3 thresholds are
+    kept side by side (a run from before the default became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
     key = ("real-" if config.get("setting") == "real" else "") + key + (
         "-psi-network" if config.get("psi") == "network" else "")
