@@ -44,8 +44,8 @@ def run_key(config: dict) -> str:
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
     key = ("real-" if config.get("setting") == "real" else "") + key + (
         "-psi-network" if config.get("psi") == "network" else "")
-    if "gp3" in config["planners"] and config.get("threshold", 0.5) != EvalConfig.threshold:
-        key += f"-threshold-{config.get('threshold', 0.5)}"
+    if "gp3" in config["planners"] and config["threshold"] != EvalConfig.threshold:
+        key += f"-threshold-{config['threshold']}"
     return key
 
 
