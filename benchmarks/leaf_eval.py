@@ -44,12 +44,18 @@ def dense_flops(din: int, widths: tuple[int, ...]) -> int:
 
 
 def flops_per_state(cfg: NetConfig, net: str, num_points: int) -> int:
-    """Dense-layer FLOPs of one forward pass on one state of `num_points` points."""
+    """Dense-layer FLOPs of one forward pass on one state of `num_points` points, as `pointnet2.set_abstraction`
+    computes them: a sampled level's first layer runs once per input point and centroid, the rest per member."""
     p1, p2 = min(cfg.sa1.npoint, num_points), min(cfg.sa2.npoint, cfg.sa1.npoint, num_points)
     fc = cfg.prehensile_fc if net == "prehensile" else cfg.priority_fc
+
+    def sampled(rows_in: int, centroids: int, nsample: int, din: int, widths: tuple[int, ...]) -> int:
+        first = 2 * (rows_in * din + centroids * 3) * widths[0]
+        return first + centroids * nsample * dense_flops(widths[0], widths[1:])
+
     return (
-        p1 * cfg.sa1.nsample * dense_flops(cfg.point_dim, cfg.sa1.mlp)
-        + p2 * cfg.sa2.nsample * dense_flops(3 + cfg.sa1.mlp[-1], cfg.sa2.mlp)
+        sampled(num_points, p1, cfg.sa1.nsample, cfg.point_dim, cfg.sa1.mlp)
+        + sampled(p1, p2, cfg.sa2.nsample, 3 + cfg.sa1.mlp[-1], cfg.sa2.mlp)
         + p2 * dense_flops(3 + cfg.sa2.mlp[-1], cfg.global_mlp)
         + dense_flops(cfg.global_mlp[-1], fc)
     )

@@ -51,20 +51,20 @@ def _bench_prehensile(params, data, removed, cfg, context, chunk):
     return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
 
 
-def _bench_priority(params, data, removed, scores, present, target, cfg):
-    phi = planner._network_priority(params, data, removed, scores, present, target, cfg, None)
+def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
+    phi = planner._network_priority(params, data, removed, scores, present, target, cfg, chunk)
     return planner.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
 
 
 @functools.lru_cache(maxsize=32)
 def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None) -> mcts.Evaluator:
-    """chunk: ψ states of one scene evaluated at once (under the batch vmap, chunk x batch states run together),
-    which bounds memory: the paper network holds about 16 MB of activations per state."""
+    """chunk: ψ (and φ) states of one scene evaluated at once (under the batch vmap, chunk x batch states run
+    together), which bounds memory: the paper network holds about 16 MB of activations per state."""
     cfg = get_config(cfg_name)
     reuse = mode == "reuse"
     return mcts.Evaluator(
         prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk),
-        priority=functools.partial(_bench_priority, cfg=cfg),
+        priority=functools.partial(_bench_priority, cfg=cfg, chunk=None if chunk is None else min(chunk, S)),
         reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
     )
 
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--per-node-batches", nargs="+", type=int, default=[1, 16],
                     help="batches for the per-node mode (it scores every node: far more work)")
     ap.add_argument("--max-states", type=int, default=0,
-                    help="ψ states in flight at once (0: no chunking); sets the per-scene chunk as max-states / batch")
+                    help="ψ or φ states in flight at once (0: no chunking); sets the per-scene chunk as max-states / batch")
     ap.add_argument("--points", type=int, default=1024)
     ap.add_argument("--simulations", type=int, default=32)
     ap.add_argument("--scenes", type=int, default=8)

@@ -17,7 +17,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 steps=("$@")
 [ ${#steps[@]} -eq 0 ] && steps=(leaf plan-paper)
 declare -A limit=([leaf]=180 [leaf-key]=90 [plan-key]=150 [plan-paper]=130 [plan-small]=160 [datagen]=330
-                  [agreement]=240 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 )))
+                  [agreement]=330 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 )))
 for step in "${steps[@]}"; do
   t=${limit[$step]:-0}
   if [ -n "${BUDGET_S:-}" ] && [ $(( BUDGET_S - SECONDS )) -lt "$t" ]; then
@@ -33,10 +33,10 @@ for step in "${steps[@]}"; do
         --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
     plan-key)  # one plan and batch 256 with the paper-size nets
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
-        --max-states 4096 --repeats 2 --max-seconds 120 --out "$RESULTS/plan_latency.json" ;;
+        --max-states 1024 --repeats 2 --max-seconds 120 --out "$RESULTS/plan_latency.json" ;;
     plan-paper)
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 64 256 1024 --per-node-batches 1 \
-        --max-states 4096 --repeats 2 --max-seconds 100 --out "$RESULTS/plan_latency.json" ;;
+        --max-states 1024 --repeats 2 --max-seconds 100 --out "$RESULTS/plan_latency.json" ;;
     plan-small)
       timeout $t python3 benchmarks/plan_latency.py --configs small --batches 1 64 256 1024 --per-node-batches 1 16 \
         --max-states 65536 --repeats 2 --max-seconds 130 --out "$RESULTS/plan_latency.json" ;;
@@ -44,7 +44,7 @@ for step in "${steps[@]}"; do
       timeout $t python3 benchmarks/datagen_throughput.py --batches 1024 4096 --max-seconds 290 --workers 16 \
         --out "$RESULTS/datagen.json" ;;
     agreement)
-      timeout $t python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 4096 --workers 16 \
+      timeout $t python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 1024 --workers 16 \
         --out "$RESULTS/datagen_agreement.json" ;;
     weights)  # retrain ψ and φ (data_gen/make_weights.sh; its settings come from the environment) into $RESULTS/weights
       mkdir -p "$RESULTS/weights"

@@ -251,15 +251,39 @@ def masked_max_pool(h: jax.Array, gvalid: jax.Array) -> jax.Array:
     return jnp.where(jnp.any(gvalid, axis=-1)[..., None], pooled, 0.0)
 
 
+def grouped_first_layer(
+    layer: Params, xyz: jax.Array, feat: jax.Array, centroids: jax.Array, idx: jax.Array, scale: float = 1.0
+) -> jax.Array:
+    """The first shared layer's pre-activation on every group member, [P, nsample, Cout]; equals
+    `group_points(...) @ w + b`.
+
+    That layer is linear in [scale (x_j - c), f_j], so it is applied once per point ([M] rows) and per centroid
+    ([P] rows) and the result gathered, instead of once per group member ([P * nsample] rows): the same numbers
+    with a 1 / nsample share of that layer's work and no grouped copy of the inputs.
+    """
+    w_xyz, w_feat = layer["w"][:3] * scale, layer["w"][3:]
+    per_point = xyz @ w_xyz + feat @ w_feat  # [M, Cout]
+    per_centroid = centroids @ w_xyz - layer["b"]  # [P, Cout]
+    return per_point[idx] - per_centroid[:, None, :]
+
+
 def set_abstraction(
     layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array, sa: SAConfig, normalize_xyz: bool = True
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """One SA level: sample and group, shared MLP on every member, masked max pool per group.
 
+    Same result as the shared MLP on `sample_and_group`'s groups; its first layer runs per point
+    (`grouped_first_layer`).
+
     Returns new_xyz [P, 3] metres, new_feat [P, mlp[-1]] (0 at invalid centroids) and new_valid [P].
     """
-    new_xyz, new_valid, grouped, gvalid = sample_and_group(xyz, feat, valid, sa, normalize_xyz)
-    return new_xyz, masked_max_pool(mlp(layers, grouped, "mlp"), gvalid), new_valid
+    cidx, new_valid = farthest_point_sample(xyz, valid, sa.npoint)
+    new_xyz = xyz[cidx]
+    idx, gvalid = ball_query(xyz, valid, new_xyz, new_valid, sa.radius, sa.nsample)
+    h = grouped_first_layer(layers["mlp0"], xyz, feat, new_xyz, idx, 1.0 / sa.radius if normalize_xyz else 1.0)
+    for i in range(1, len(layers)):
+        h = jax.nn.relu(h) @ layers[f"mlp{i}"]["w"] + layers[f"mlp{i}"]["b"]
+    return new_xyz, masked_max_pool(jax.nn.relu(h), gvalid), new_valid
 
 
 def set_abstraction_all(layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array) -> jax.Array:
