@@ -16,7 +16,7 @@ fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 steps=("$@")
 [ ${#steps[@]} -eq 0 ] && steps=(leaf plan-paper)
-declare -A limit=([leaf]=180 [leaf-key]=90 [plan-key]=150 [plan-paper]=130 [plan-small]=160 [datagen]=330
+declare -A limit=([leaf]=180 [leaf-key]=90 [plan-key]=280 [plan-paper]=130 [plan-small]=160 [datagen]=330
                   [agreement]=330 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 )))
 for step in "${steps[@]}"; do
   t=${limit[$step]:-0}
@@ -33,7 +33,7 @@ for step in "${steps[@]}"; do
         --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
     plan-key)  # one plan and batch 256 with the paper-size nets
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
-        --max-states 1024 --repeats 2 --max-seconds 120 --out "$RESULTS/plan_latency.json" ;;
+        --max-states 1024 --repeats 1 --max-seconds 250 --out "$RESULTS/plan_latency.json" ;;
     plan-paper)
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 64 256 1024 --per-node-batches 1 \
         --max-states 1024 --repeats 2 --max-seconds 100 --out "$RESULTS/plan_latency.json" ;;
