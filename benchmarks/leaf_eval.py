@@ -18,7 +18,7 @@ import os
 import statistics
 import sys
 import time
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
-from gp3jax.nets import NETS, NetConfig, get_config  # noqa: E402
+from gp3jax.nets import NETS, NetConfig, get_config, pointnet2  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "leaf_eval.json")
 
@@ -71,17 +71,38 @@ def random_states(key: jax.Array, batch: int, num_points: int) -> tuple[jax.Arra
     return jnp.concatenate([xyz, feat], -1), valid
 
 
-def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int, chunk: int | None) -> dict[str, Any]:
-    module = NETS[net]
-    params = module.init(jax.random.key(0), cfg)
-    points, valid = random_states(jax.random.key(1), batch, num_points)
-    module.apply(params, points, valid, cfg, chunk).block_until_ready()
+def sampling_indices(points: jax.Array, valid: jax.Array, cfg: NetConfig) -> jax.Array:
+    """The index work of one forward pass alone (FPS and ball query of both sampled levels), reduced to one
+    number so that none of it is dead code."""
+    xyz = points[:, :3]
+    total = jnp.zeros((), jnp.int32)
+    for sa in (cfg.sa1, cfg.sa2):
+        cidx, cvalid = pointnet2.farthest_point_sample(xyz, valid, sa.npoint)
+        idx, _ = pointnet2.ball_query(xyz, valid, xyz[cidx], cvalid, sa.radius, sa.nsample)
+        total = total + jnp.sum(idx)
+        xyz, valid = xyz[cidx], cvalid
+    return total
+
+
+def median_seconds(fn: Callable[[], jax.Array], repeats: int) -> float:
+    fn().block_until_ready()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        module.apply(params, points, valid, cfg, chunk).block_until_ready()
+        fn().block_until_ready()
         times.append(time.perf_counter() - start)
-    sec = statistics.median(times)
+    return statistics.median(times)
+
+
+def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int, chunk: int | None) -> dict[str, Any]:
+    """One (config, net, M, batch) point: the whole forward pass, and its sampling and grouping indices alone."""
+    module = NETS[net]
+    params = module.init(jax.random.key(0), cfg)
+    points, valid = random_states(jax.random.key(1), batch, num_points)
+    sec = median_seconds(lambda: module.apply(params, points, valid, cfg, chunk), repeats)
+    sampling = jax.jit(lambda p, v: pointnet2.apply_batched(lambda _, a, b: sampling_indices(a, b, cfg), None, p, v,
+                                                            chunk))
+    sampling_sec = median_seconds(lambda: sampling(points, valid), repeats)
     return {
         "device": provenance.device_name(),
         "config": cfg.name,
@@ -91,6 +112,7 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
         "states_per_s": batch / sec,
         "flops_per_state": flops_per_state(cfg, net, num_points),
         "ms_per_batch": 1e3 * sec,
+        "sampling_ms_per_batch": 1e3 * sampling_sec,
     }
 
 
@@ -145,7 +167,8 @@ def main(argv: list[str] | None = None) -> None:
                     runs.append(run)
                     save(args.out, [run], argv)
                     print(f"{cfg.name:6s} {net:10s} M={m:5d} B={b:5d}  {run['states_per_s']:12.1f} states/s  "
-                          f"{run['ms_per_batch']:10.2f} ms/batch  {run['flops_per_state'] / 1e6:9.1f} MFLOP/state",
+                          f"{run['ms_per_batch']:10.2f} ms/batch (sampling {run['sampling_ms_per_batch']:8.2f})  "
+                          f"{run['flops_per_state'] / 1e6:9.1f} MFLOP/state",
                           flush=True)
     print(f"wrote {len(runs)} runs to {args.out}")
 

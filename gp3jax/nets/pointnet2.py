@@ -147,9 +147,12 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tupl
     dist = jnp.where(valid, jnp.inf, -1.0).astype(jnp.float32).at[first].set(-1.0)
     idx = jnp.full((npoint,), first, jnp.int32)
 
+    planes = xyz.T  # [3, M]: distances as three [M] passes, not a reduction over a minor axis of 3
+
     def body(k, carry):
         idx, dist = carry
-        d = jnp.sum((xyz - xyz[idx[k - 1]]) ** 2, axis=-1)
+        last = xyz[idx[k - 1]]
+        d = sum((planes[c] - last[c]) ** 2 for c in range(3))
         dist = jnp.minimum(dist, d)
         nxt = jnp.where(k < num_valid, jnp.argmax(dist).astype(jnp.int32), first)
         return idx.at[k].set(nxt), dist.at[nxt].set(-1.0)
@@ -169,7 +172,7 @@ def ball_query(
 
     Returns idx [P, nsample] int32 and group-member validity [P, nsample] bool.
     """
-    d2 = jnp.sum((centroids[:, None, :] - xyz[None, :, :]) ** 2, axis=-1)  # [P, M]
+    d2 = sum((centroids[:, None, c] - xyz[None, :, c]) ** 2 for c in range(3))  # [P, M], one [P, M] pass per axis
     hit = (d2 < radius * radius) & valid[None, :] & cvalid[:, None]
     count = jnp.cumsum(hit, axis=-1, dtype=jnp.int32)  # non-decreasing per row: the k-th hit is where it reaches k
     rank = jnp.arange(1, nsample + 1, dtype=jnp.int32)
