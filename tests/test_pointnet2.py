@@ -135,6 +135,19 @@ def test_ball_query_matches_numpy(jitted, seed, frac, radius, nsample):
     assert valid[idx[ok]].all(), "a padded point entered a group"
 
 
+@pytest.mark.parametrize("m,n,density", [(1, 3, 1.0), (31, 8, 0.5), (32, 40, 0.9), (33, 5, 0.05), (1024, 32, 0.02),
+                                          (70, 16, 0.0)])
+def test_first_hits_are_the_first_trues_in_column_order(m, n, density):
+    rng = np.random.default_rng(m + n)
+    hit = rng.uniform(size=(6, m)) < density
+    idx, total = map(np.asarray, jax.jit(pn.first_hits, static_argnums=1)(hit, n))
+    for row, cols, count in zip(hit, idx, total):
+        want = np.flatnonzero(row)
+        assert count == len(want)
+        k = min(n, len(want))
+        np.testing.assert_array_equal(cols[:k], want[:k])
+
+
 def test_ball_query_pads_with_first_hit(jitted):
     xyz = np.full((M, 3), 9.0, np.float32)
     xyz[[3, 7, 20]] = [[0, 0, 0], [0.05, 0, 0], [0, 0.05, 0]]

@@ -174,13 +174,36 @@ def ball_query(
     """
     d2 = sum((centroids[:, None, c] - xyz[None, :, c]) ** 2 for c in range(3))  # [P, M], one [P, M] pass per axis
     hit = (d2 < radius * radius) & valid[None, :] & cvalid[:, None]
-    count = jnp.cumsum(hit, axis=-1, dtype=jnp.int32)  # non-decreasing per row: the k-th hit is where it reaches k
-    rank = jnp.arange(1, nsample + 1, dtype=jnp.int32)
-    idx = jax.vmap(lambda c: jnp.searchsorted(c, rank, side="left"))(count).astype(jnp.int32)
-    total = count[:, -1:]
-    idx = jnp.where(rank[None, :] <= total, idx, idx[:, :1])
-    has_hit = total > 0
+    idx, total = first_hits(hit, nsample)
+    idx = jnp.where(jnp.arange(nsample)[None, :] < total[:, None], idx, idx[:, :1])
+    has_hit = total[:, None] > 0
     return jnp.where(has_hit, idx, 0), jnp.broadcast_to(has_hit, idx.shape)
+
+
+def first_hits(hit: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
+    """Column of the r-th True of each row of hit [P, M] bool for r = 0 .. n - 1 ([P, n] int32; unspecified where
+    the row has r or fewer), and the row's number of Trues [P] int32.
+
+    Each row is packed into 32-bit words: the word holding the r-th hit is found among M / 32 word counts and the
+    bit within it by a 5-step binary search on popcounts, instead of a running count over all M columns.
+    """
+    rows, m = hit.shape
+    num_words = -(-m // 32)
+    packed = jnp.pad(hit, ((0, 0), (0, num_words * 32 - m))).reshape(rows, num_words, 32).astype(jnp.uint32)
+    words = jnp.sum(packed << jnp.arange(32, dtype=jnp.uint32), axis=-1, dtype=jnp.uint32)  # distinct bits: sum = or
+    counts = jax.lax.population_count(words).astype(jnp.int32)  # [P, W]
+    ends = jnp.cumsum(counts, axis=-1)
+    before = ends - counts  # hits in the words before each word
+    rank = jnp.arange(n, dtype=jnp.int32)
+    # The r-th hit lies in the last word with fewer than r + 1 hits before it.
+    w = jax.vmap(lambda b: jnp.searchsorted(b, rank, side="right"))(before).astype(jnp.int32) - 1
+    word = jnp.take_along_axis(words, w, axis=-1)
+    k = rank[None, :] - jnp.take_along_axis(before, w, axis=-1)  # its rank among the word's set bits
+    pos = jnp.zeros_like(w)
+    for step in (16, 8, 4, 2, 1):  # largest pos with at most k set bits below it: the k-th set bit
+        below = jax.lax.population_count(word & ((jnp.uint32(1) << (pos + step).astype(jnp.uint32)) - 1))
+        pos = jnp.where(below.astype(jnp.int32) <= k, pos + step, pos)
+    return w * 32 + pos, ends[:, -1]
 
 
 def group_points(
