@@ -121,18 +121,18 @@ RUN_KEY = ("device", "config", "net", "num_points", "batch")
 
 def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[str, ...] = RUN_KEY) -> dict[str, Any]:
     """Read the results file `path` (if any), replace its runs that match a new run on every field of `key`, keep
-    all others (other devices' runs included), and stamp device, versions, command and date."""
+    all others (other devices' runs included), and stamp device, versions, command and date: on the file (the
+    latest run's) and on each new run, since one file holds runs of several machines."""
     doc: dict[str, Any] = {}
     if os.path.exists(path):
         with open(path) as f:
             doc = json.load(f)
     k = lambda r: tuple(r.get(f) for f in key)
+    stamp = provenance.stamp([command])
+    runs = [{**r, **{f: stamp[f] for f in ("host", "versions", "command", "date")}} for r in runs]
     new_keys = {k(r) for r in runs}
     kept = [r for r in doc.get("runs", []) if k(r) not in new_keys]
-    doc.update(
-        **provenance.stamp([command]),
-        runs=sorted(kept + runs, key=lambda r: tuple(str(x) for x in k(r))),
-    )
+    doc.update(**stamp, runs=sorted(kept + runs, key=lambda r: tuple(str(x) for x in k(r))))
     return doc
 
 
