@@ -24,8 +24,7 @@ from gp3jax import mcts, oracle, pointcloud, sensing, states
 from gp3jax.decision import decide_all
 from gp3jax.geometry import PAPER_ANGLES
 from gp3jax.nets import prehensile as prehensile_net
-from gp3jax.nets import priority as priority_net
-from gp3jax.nets.pointnet2 import NetConfig, apply_batched
+from gp3jax.nets.pointnet2 import NetConfig, apply_batched, regressor_shared
 from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
 
 
@@ -70,21 +69,24 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
         keep = (slots == j) | (slots == i)
         return jax.vmap(lambda q: states.prehensile_state(cloud, ~keep, j, i, q))(vq)
 
-    def for_target(j):
-        if context == "pair":
-            return jax.vmap(lambda i: pair_states(j, i))(slots)
-        return states.prehensile_states(cloud, removed, j, vq)
-
-    points, valid = jax.vmap(for_target)(slots if rows is None else rows)  # [S|R, S, K, M, 4], [S|R, S, K, M]
+    targets = slots if rows is None else rows
+    if context == "scene":  # one geometry per viewpoint: FPS and ball query once for all (j, i) of a k
+        xyz, valid, feats = states.shared_prehensile_states(cloud, removed, targets, vq)
+        flat = feats.reshape((-1,) + feats.shape[2:])
+        per_view = None if chunk is None else max(1, chunk // vq.shape[0])
+        out = jax.vmap(lambda x: regressor_shared(params["psi"], x, valid, flat, cfg, per_view))(xyz)  # [K, R*S]
+        return jax.nn.sigmoid(out.T.reshape(feats.shape[:2] + (vq.shape[0],)))
+    points, valid = jax.vmap(lambda j: jax.vmap(lambda i: pair_states(j, i))(slots))(targets)  # [R, S, K, M, 4]
     return jax.nn.sigmoid(apply_batched(functools.partial(prehensile_net.logit_one, cfg=cfg), params["psi"],
                                         points, valid, chunk))
 
 
 def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
                       target: jax.Array, cfg: NetConfig, chunk: int | None) -> jax.Array:
-    """φ(Q_{t,i}^X) [S] for every slot i of a node in one batched call."""
-    points, valid = states.priority_states(data["cloud"], removed, target)
-    return apply_batched(functools.partial(priority_net.value_one, cfg=cfg), params["phi"], points, valid, chunk)
+    """φ(Q_{t,i}^X) [S] for every slot i of a node in one batched call; the S states share their points, so FPS
+    and ball query run once."""
+    xyz, valid, feats = states.shared_priority_states(data["cloud"], removed, target)
+    return regressor_shared(params["phi"], xyz, valid, feats, cfg, chunk)
 
 
 @functools.lru_cache(maxsize=32)

@@ -75,3 +75,25 @@ def priority_states(cloud: Cloud, removed: jax.Array, t: jax.Array | int) -> tup
     slots = jnp.arange(removed.shape[-1], dtype=jnp.int32)
     points, valid = jax.vmap(conditioned_state, in_axes=(None, None, None, 0))(cloud, removed, t, slots)
     return points, jnp.broadcast_to(valid, points.shape[:-1])
+
+
+def shared_priority_states(cloud: Cloud, removed: jax.Array, t: jax.Array | int
+                           ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`priority_states` as one geometry and S feature columns: xyz [M, 3] (metres, front-view frame), valid [M]
+    and features [S, M, 1]; row i with xyz and valid is Q_{t,i}^X."""
+    x = remove(cloud, removed)
+    slots = jnp.arange(removed.shape[-1], dtype=jnp.int32)
+    feats = jax.vmap(lambda i: point_features(x.obj, t, i))(slots)
+    return x.xyz.astype(jnp.float32), x.valid, feats[..., None]
+
+
+def shared_prehensile_states(cloud: Cloud, removed: jax.Array, targets: jax.Array, vq: jax.Array
+                             ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`prehensile_states` of the targets [R] as one geometry per viewpoint and R * S feature columns: xyz
+    [K, M, 3] (metres, viewpoint k's frame), valid [M] and features [R, S, M, 1]; (xyz[k], valid, features[r, i])
+    is P_{targets[r],i}^{X_{q_k}}."""
+    x = remove(cloud, removed)
+    slots = jnp.arange(removed.shape[-1], dtype=jnp.int32)
+    xyz = jax.vmap(lambda q: transform(x.xyz.astype(jnp.float32), q.astype(jnp.float32)))(vq)
+    feats = jax.vmap(lambda t: jax.vmap(lambda i: point_features(x.obj, t, i))(slots))(targets)
+    return xyz, x.valid, feats[..., None]

@@ -245,3 +245,17 @@ def test_masked_max_pool_empty_and_negative():
     h = jnp.array([[[-3.0, -1.0], [-2.0, -5.0]], [[1.0, 2.0], [3.0, 4.0]]])
     ok = jnp.array([[True, True], [False, False]])
     np.testing.assert_array_equal(np.asarray(pn.masked_max_pool(h, ok)), [[-2.0, -1.0], [0.0, 0.0]])
+
+
+@pytest.mark.parametrize("chunk", [None, 2])
+def test_regressor_shared_equals_each_state_alone(chunk):
+    cfg = pn.NetConfig(name="t", sa1=pn.SAConfig(16, 0.3, 8, (8, 16)), sa2=pn.SAConfig(8, 0.6, 8, (16, 16)),
+                       global_mlp=(16, 32), prehensile_fc=(8, 1), priority_fc=(8, 1))
+    params = pn.init_regressor(jax.random.key(0), cfg, cfg.prehensile_fc)
+    xyz, _, valid = random_cloud(4)
+    feats = np.random.default_rng(4).choice([-1.0, 0.0, 1.0], size=(5, len(xyz), 1)).astype(np.float32)
+    got = np.asarray(jax.jit(pn.regressor_shared, static_argnames=("cfg", "chunk"))(
+        params, xyz, valid, feats, cfg=cfg, chunk=chunk))
+    want = [float(pn.regressor_one(params, np.concatenate([xyz, f], -1), valid, cfg)) for f in feats]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert np.ptp(want) > 0  # the feature sets give different outputs

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from gp3jax.pointcloud import quat_to_mat
-from gp3jax.states import conditioned_state, point_features, prehensile_state, prehensile_states, priority_states
+from gp3jax.states import (conditioned_state, point_features, prehensile_state, prehensile_states, priority_states,
+                           shared_prehensile_states, shared_priority_states)
 from gp3jax.types import Cloud
 
 M, S, K = 96, 5, 3
@@ -106,3 +107,21 @@ def test_traced_target(scene):
     cloud, removed, _ = scene
     pts, _ = jax.jit(priority_states)(cloud, removed, jnp.int32(3))
     np.testing.assert_array_equal(np.asarray(pts[0, :, 3]), expected_feature(np.asarray(cloud.obj), 3, 0))
+
+
+def test_shared_states_are_the_states_with_one_geometry(scene, built):
+    cloud, removed, vq = scene
+    xyz, valid, feats = jax.jit(shared_prehensile_states)(cloud, removed, jnp.array([1, 3]), vq)
+    points, pvalid = built["pre"]  # target 1: [S, K, M, 4]
+    for k in range(K):
+        np.testing.assert_array_equal(np.asarray(xyz[k]), np.asarray(points[0, k, :, :3]))
+        for i in range(S):
+            np.testing.assert_array_equal(np.asarray(feats[0, i, :, 0]), np.asarray(points[i, k, :, 3]))
+            np.testing.assert_array_equal(np.asarray(valid), np.asarray(pvalid[i, k]))
+    np.testing.assert_array_equal(np.asarray(feats[1, :, :, 0]),
+                                  np.asarray(jax.vmap(lambda i: point_features(cloud.obj, 3, i))(jnp.arange(S))))
+    xyz, valid, feats = jax.jit(shared_priority_states)(cloud, removed, 1)
+    qpoints, qvalid = built["pri"]
+    np.testing.assert_array_equal(np.asarray(xyz), np.asarray(qpoints[0, :, :3]))
+    np.testing.assert_array_equal(np.asarray(feats[..., 0]), np.asarray(qpoints[..., 3]))
+    np.testing.assert_array_equal(np.broadcast_to(np.asarray(valid), qvalid.shape), np.asarray(qvalid))

@@ -141,6 +141,7 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tupl
 
     Returns idx [npoint] int32 and centroid validity [npoint] bool.
     """
+    xyz, valid = jnp.asarray(xyz), jnp.asarray(valid)  # numpy inputs cannot be indexed by the loop's tracers
     num_valid = jnp.sum(valid, dtype=jnp.int32)
     first = jnp.argmax(valid).astype(jnp.int32)
     # Chosen and invalid points hold -1: min(-1, d >= 0) keeps them below every candidate.
@@ -293,23 +294,43 @@ def grouped_first_layer(
     return per_point[idx] - per_centroid[:, None, :]
 
 
+def sample_level(xyz: jax.Array, valid: jax.Array, sa: SAConfig) -> dict[str, jax.Array]:
+    """The index work of one sampled SA level, which depends on xyz and validity only (not on features): FPS
+    centroids and their ball-query groups.
+
+    Returns {"centroids": [P, 3] metres, "cvalid": [P], "idx": [P, nsample], "gvalid": [P, nsample]}.
+    """
+    cidx, cvalid = farthest_point_sample(xyz, valid, sa.npoint)
+    centroids = xyz[cidx]
+    idx, gvalid = ball_query(xyz, valid, centroids, cvalid, sa.radius, sa.nsample)
+    return {"centroids": centroids, "cvalid": cvalid, "idx": idx, "gvalid": gvalid}
+
+
+def abstract_level(
+    layers: Params, xyz: jax.Array, feat: jax.Array, level: dict[str, jax.Array], sa: SAConfig,
+    normalize_xyz: bool = True,
+) -> jax.Array:
+    """The feature work of one sampled SA level on groups from `sample_level`: shared MLP on every member
+    (the first layer per point, `grouped_first_layer`), masked max pool per group -> [P, mlp[-1]] (0 at invalid
+    centroids)."""
+    scale = 1.0 / sa.radius if normalize_xyz else 1.0
+    h = grouped_first_layer(layers["mlp0"], xyz, feat, level["centroids"], level["idx"], scale)
+    for i in range(1, len(layers)):
+        h = jax.nn.relu(h) @ layers[f"mlp{i}"]["w"] + layers[f"mlp{i}"]["b"]
+    return masked_max_pool(jax.nn.relu(h), level["gvalid"])
+
+
 def set_abstraction(
     layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array, sa: SAConfig, normalize_xyz: bool = True
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """One SA level: sample and group, shared MLP on every member, masked max pool per group.
 
-    Same result as the shared MLP on `sample_and_group`'s groups; its first layer runs per point
-    (`grouped_first_layer`).
+    Same result as the shared MLP on `sample_and_group`'s groups.
 
     Returns new_xyz [P, 3] metres, new_feat [P, mlp[-1]] (0 at invalid centroids) and new_valid [P].
     """
-    cidx, new_valid = farthest_point_sample(xyz, valid, sa.npoint)
-    new_xyz = xyz[cidx]
-    idx, gvalid = ball_query(xyz, valid, new_xyz, new_valid, sa.radius, sa.nsample)
-    h = grouped_first_layer(layers["mlp0"], xyz, feat, new_xyz, idx, 1.0 / sa.radius if normalize_xyz else 1.0)
-    for i in range(1, len(layers)):
-        h = jax.nn.relu(h) @ layers[f"mlp{i}"]["w"] + layers[f"mlp{i}"]["b"]
-    return new_xyz, masked_max_pool(jax.nn.relu(h), gvalid), new_valid
+    level = sample_level(xyz, valid, sa)
+    return level["centroids"], abstract_level(layers, xyz, feat, level, sa, normalize_xyz), level["cvalid"]
 
 
 def set_abstraction_all(layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array) -> jax.Array:
@@ -332,12 +353,26 @@ def init_backbone(key: jax.Array, cfg: NetConfig) -> Params:
     }
 
 
+def sample_backbone(xyz: jax.Array, valid: jax.Array, cfg: NetConfig) -> list[dict[str, jax.Array]]:
+    """`sample_level` of both sampled levels for one cloud (xyz [M, 3] metres, valid [M]): everything of a forward
+    pass that does not depend on the point features, so states that differ only in features can share it."""
+    first = sample_level(xyz, valid, cfg.sa1)
+    return [first, sample_level(first["centroids"], first["cvalid"], cfg.sa2)]
+
+
+def backbone_features(params: Params, xyz: jax.Array, valid: jax.Array, feat: jax.Array,
+                      levels: list[dict[str, jax.Array]], cfg: NetConfig) -> jax.Array:
+    """Global feature [global_mlp[-1]] of one cloud from its `sample_backbone` levels and point features [M, C]."""
+    feat1 = abstract_level(params["sa1"], xyz, feat, levels[0], cfg.sa1, cfg.normalize_xyz)
+    xyz2 = levels[0]["centroids"]
+    feat2 = abstract_level(params["sa2"], xyz2, feat1, levels[1], cfg.sa2, cfg.normalize_xyz)
+    return set_abstraction_all(params["sa3"], levels[1]["centroids"], feat2, levels[1]["cvalid"])
+
+
 def backbone(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig) -> jax.Array:
     """Global feature [global_mlp[-1]] of one cloud: points [M, 3 + in_features] (xyz metres, features), valid [M]."""
     xyz, feat = points[:, :3], points[:, 3:]
-    xyz, feat, valid = set_abstraction(params["sa1"], xyz, feat, valid, cfg.sa1, cfg.normalize_xyz)
-    xyz, feat, valid = set_abstraction(params["sa2"], xyz, feat, valid, cfg.sa2, cfg.normalize_xyz)
-    return set_abstraction_all(params["sa3"], xyz, feat, valid)
+    return backbone_features(params, xyz, valid, feat, sample_backbone(xyz, valid, cfg), cfg)
 
 
 def check_inputs(points: Any, valid: Any, cfg: NetConfig) -> None:
@@ -387,6 +422,18 @@ def init_regressor(key: jax.Array, cfg: NetConfig, fc: tuple[int, ...]) -> Param
 def regressor_one(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig) -> jax.Array:
     """Output (scalar) of one cloud: points [M, 4], valid [M]. No shape checks; use inside jit / vmap."""
     return mlp(params["head"], backbone(params, points, valid, cfg), "fc", relu_last=False)[0]
+
+
+def regressor_shared(params: Params, xyz: jax.Array, valid: jax.Array, feats: jax.Array, cfg: NetConfig,
+                     chunk: int | None = None) -> jax.Array:
+    """Outputs [N] of N states that share xyz [M, 3] (metres) and valid [M] and differ in features [N, M, C]:
+    equal to `regressor_one` on each state, with FPS and ball query run once for all N. No shape checks; use
+    inside jit / vmap. chunk: feature sets evaluated at once (lax.map); None: all together."""
+    levels = sample_backbone(xyz, valid, cfg)
+    one = lambda f: mlp(params["head"], backbone_features(params, xyz, valid, f, levels, cfg), "fc", relu_last=False)[0]
+    if chunk is None or chunk >= feats.shape[0]:
+        return jax.vmap(one)(feats)
+    return jax.lax.map(one, feats, batch_size=chunk)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "chunk"))
