@@ -76,9 +76,37 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
         per_view = None if chunk is None else max(1, chunk // vq.shape[0])
         out = jax.vmap(lambda x: regressor_shared(params["psi"], x, valid, flat, cfg, per_view))(xyz)  # [K, R*S]
         return jax.nn.sigmoid(out.T.reshape(feats.shape[:2] + (vq.shape[0],)))
-    points, valid = jax.vmap(lambda j: jax.vmap(lambda i: pair_states(j, i))(slots))(targets)  # [R, S, K, M, 4]
-    return jax.nn.sigmoid(apply_batched(functools.partial(prehensile_net.logit_one, cfg=cfg), params["psi"],
-                                        points, valid, chunk))
+    if rows is not None:
+        points, valid = jax.vmap(lambda j: jax.vmap(lambda i: pair_states(j, i))(slots))(targets)  # [R, S, K, M, 4]
+        return jax.nn.sigmoid(apply_batched(functools.partial(prehensile_net.logit_one, cfg=cfg), params["psi"],
+                                            points, valid, chunk))
+    return jax.nn.sigmoid(_pair_logits(params["psi"], cloud, vq, s, cfg, chunk))
+
+
+def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None) -> jax.Array:
+    """ψ logits [S, S, K] of every pair-context state. P_{j,i} and P_{i,j} show the same points (j, i and the
+    background) with swapped features, so each unordered pair's FPS and ball query run once per viewpoint."""
+    slots = jnp.arange(s)
+
+    def pair(j: jax.Array, i: jax.Array) -> jax.Array:  # logits [K, 2] of (j, i) and (i, j)
+        keep = (slots == j) | (slots == i)
+        xyz, valid, feats = states.shared_prehensile_states(cloud, ~keep, jnp.stack([j, i]), vq)
+        both = jnp.stack([feats[0, i], feats[1, j]])
+        return jax.vmap(lambda x: regressor_shared(psi, x, valid, both, cfg))(xyz)
+
+    def alone(j: jax.Array) -> jax.Array:  # logits [K] of (j, j)
+        xyz, valid, feats = states.shared_prehensile_states(cloud, slots != j, j[None], vq)
+        return jax.vmap(lambda x: regressor_shared(psi, x, valid, feats[0, j][None], cfg))(xyz)[:, 0]
+
+    a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
+    per_call = None if chunk is None else max(1, chunk // (2 * vq.shape[0]))
+    if per_call is None:
+        off, diag = jax.vmap(pair)(a, b), jax.vmap(alone)(slots)
+    else:
+        off = jax.lax.map(lambda ab: pair(*ab), (a, b), batch_size=per_call)
+        diag = jax.lax.map(alone, slots, batch_size=per_call)
+    out = jnp.zeros((s, s, vq.shape[0]), off.dtype).at[a, b].set(off[..., 0]).at[b, a].set(off[..., 1])
+    return out.at[slots, slots].set(diag)
 
 
 def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
