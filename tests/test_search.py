@@ -266,6 +266,28 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
     assert jax.tree.leaves(gp3.params)
 
 
+@pytest.mark.parametrize("context", ["pair", "scene"])
+def test_network_scores_of_a_node_equal_those_of_its_rows_one_by_one(small_nets, small_cloud, context):
+    """The node-wide ψ call (shared sampling across states with the same points) gives each target's scores as
+    the per-target call does, with and without chunking."""
+    import jax
+
+    from gp3jax.nets import prehensile
+
+    (_, cfg), (phi, _) = small_nets
+    params = {"psi": prehensile.init(jax.random.key(2), cfg), "phi": phi}  # unscaled: scores away from 0 and 1
+    data = planner.Planner(*small_nets)._data(small_cloud, None)
+    removed = jnp.zeros(12, bool).at[5].set(True)
+    score = jax.jit(planner._network_prehensile, static_argnames=("cfg", "context", "chunk"))
+    whole = np.asarray(score(params, data, removed, cfg=cfg, context=context, chunk=None))
+    chunked = np.asarray(score(params, data, removed, cfg=cfg, context=context, chunk=30))
+    rows = np.stack([np.asarray(score(params, data, removed, cfg=cfg, context=context, chunk=None,
+                                      rows=jnp.array([j])))[0] for j in (0, 3, 11)])
+    np.testing.assert_allclose(whole[[0, 3, 11]], rows, atol=1e-5)
+    np.testing.assert_allclose(chunked, whole, atol=1e-5)
+    assert whole.std() > 1e-3
+
+
 def test_network_planner_bad_input(small_nets, small_cloud, scene2):
     from dataclasses import replace
 
