@@ -191,6 +191,16 @@ def test_grouped_first_layer_equals_layer_on_grouped_inputs(sa_params):
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
+def test_set_abstraction_equals_the_shared_mlp_on_sampled_groups(sa_params):
+    xyz, feat, valid = random_cloud(5, frac_valid=0.4)
+    new_xyz, new_valid, grouped, gvalid = pn.sample_and_group(xyz, feat, valid, SA)
+    want = pn.masked_max_pool(pn.mlp(sa_params, grouped, "mlp"), gvalid)
+    got_xyz, got, got_valid = pn.set_abstraction(sa_params, xyz, feat, valid, SA)
+    np.testing.assert_array_equal(np.asarray(got_valid), np.asarray(new_valid))
+    np.testing.assert_array_equal(np.asarray(got_xyz), np.asarray(new_xyz))
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-6)
+
+
 def test_set_abstraction_all_matches_numpy_and_ignores_padding(jitted, sa_params):
     xyz, feat, valid = random_cloud(7)
     out = np.asarray(jitted["sa_all"](sa_params, xyz, feat, valid))
