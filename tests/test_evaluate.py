@@ -196,3 +196,15 @@ def test_real_setting_observes_with_depth_noise(tmp_path, monkeypatch):
         noises = seen[:]
         seen.clear()
         assert noises and all((n is not None) == (setting == "real") for n in noises)
+
+
+def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
+    from benchmarks.table1 import run_key
+
+    base = dict(executor="physical", gripper="box", psi="network", planners=["gp3", "lee"], threshold=0.7,
+                decision="physical")
+    assert run_key(base) == "physical-box-psi-network"
+    assert run_key({**base, "decision": "joint"}) == "physical-box-psi-network-decision-joint"
+    assert run_key({**base, "threshold": 0.5}) == "physical-box-psi-network-threshold-0.5"
+    assert run_key({**base, "planners": ["gp3-oracle"], "decision": "joint"}).endswith("-decision-joint")
+    assert run_key({**base, "planners": ["lee"], "decision": "joint"}) == "physical-box-psi-network"
