@@ -72,16 +72,9 @@ def random_states(key: jax.Array, batch: int, num_points: int) -> tuple[jax.Arra
 
 
 def sampling_indices(points: jax.Array, valid: jax.Array, cfg: NetConfig) -> jax.Array:
-    """The index work of one forward pass alone (FPS and ball query of both sampled levels), reduced to one
-    number so that none of it is dead code."""
-    xyz = points[:, :3]
-    total = jnp.zeros((), jnp.int32)
-    for sa in (cfg.sa1, cfg.sa2):
-        cidx, cvalid = pointnet2.farthest_point_sample(xyz, valid, sa.npoint)
-        idx, _ = pointnet2.ball_query(xyz, valid, xyz[cidx], cvalid, sa.radius, sa.nsample)
-        total = total + jnp.sum(idx)
-        xyz, valid = xyz[cidx], cvalid
-    return total
+    """The index work of one forward pass alone (`pointnet2.sample_backbone`: FPS and ball query of both sampled
+    levels), reduced to one number so that none of it is dead code."""
+    return sum(jnp.sum(level["idx"]) for level in pointnet2.sample_backbone(points[:, :3], valid, cfg))
 
 
 def median_seconds(fn: Callable[[], jax.Array], repeats: int) -> float:
