@@ -118,7 +118,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--per-node-batches", nargs="+", type=int, default=[1, 16],
                     help="batches for the per-node mode (it scores every node: far more work)")
     ap.add_argument("--max-states", type=int, default=0,
-                    help="ψ or φ states in flight at once (0: no chunking); sets the per-scene chunk as max-states / batch")
+                    help="ψ or φ states in flight at once (0: no chunking); sets the per-scene chunk as "
+                         "max-states / batch")
     ap.add_argument("--points", type=int, default=1024)
     ap.add_argument("--simulations", type=int, default=32)
     ap.add_argument("--scenes", type=int, default=8)

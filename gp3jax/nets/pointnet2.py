@@ -225,11 +225,9 @@ def sample_and_group(
 
     Returns new_xyz [P, 3] metres, new_valid [P], grouped [P, nsample, 3 + C] and group validity [P, nsample].
     """
-    cidx, new_valid = farthest_point_sample(xyz, valid, sa.npoint)
-    new_xyz = xyz[cidx]
-    idx, gvalid = ball_query(xyz, valid, new_xyz, new_valid, sa.radius, sa.nsample)
-    grouped = group_points(xyz, feat, new_xyz, idx, 1.0 / sa.radius if normalize_xyz else 1.0)
-    return new_xyz, new_valid, grouped, gvalid
+    level = sample_level(xyz, valid, sa)
+    grouped = group_points(xyz, feat, level["centroids"], level["idx"], 1.0 / sa.radius if normalize_xyz else 1.0)
+    return level["centroids"], level["cvalid"], grouped, level["gvalid"]
 
 
 def sample_and_group_all(
