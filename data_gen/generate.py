@@ -191,7 +191,7 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     bar = tqdm(total=share, initial=scenes_done, unit="world", disable=not progress,
                desc=f"generate {kind}")
     pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_host_worker) if workers > 1 else None
-    mjx_sim, mjx_inputs = None, None
+    mjx_sim, mjx_inputs, cpu_records = None, None, None
     t0, made_samples, written = time.perf_counter(), 0, 0
     try:
         for batch in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards):
@@ -222,14 +222,18 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
                 if backend == "mjx":
                     records = [by_index[i] for i in indices]
                 else:
-                    jobs: Iterable = ((kind, seed, i, cfg) for i in indices)
-                    it = pool.imap(_scene_record_star, jobs) if pool else map(_scene_record_star, jobs)
-                    records = []
-                    for rec in it:
-                        records.append(rec)
-                        made_samples += len(rec["arrays"]["target"])
-                        bar.update(1)
-                        bar.set_postfix(samples_per_s=f"{made_samples / (time.perf_counter() - t0):.1f}")
+                    if cpu_records is None:
+                        # Scenes of the next shards queue behind the current one, so that no worker idles at a
+                        # shard's end; shards are still written whole and in order.
+                        depth = max(2, -(-2 * workers // shard_size))
+                        cpu_records = _ahead(pool, _scene_record_star, (
+                            [(kind, seed, i, cfg) for i in _shard_indices(s, shard_size, num_scenes)]
+                            for b in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards)
+                            for s in b), depth=depth)
+                    records = next(cpu_records)
+                    made_samples += sum(len(rec["arrays"]["target"]) for rec in records)
+                    bar.update(len(records))
+                    bar.set_postfix(samples_per_s=f"{made_samples / (time.perf_counter() - t0):.1f}")
                 arrays = assemble_shard(kind, s, records)
                 name = shards.shard_name(s)
                 shards.write_shard(os.path.join(out, name), arrays)

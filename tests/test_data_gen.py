@@ -109,6 +109,22 @@ def test_interrupted_run_resumes_to_the_same_samples(tmp_path):
         generate.generate("prehensile", 3, part, seed=6, shard_size=1, cfg=TINY, progress=False)
 
 
+def test_worker_pool_writes_the_serial_run_shards(tmp_path):
+    # Workers run ahead into the next shards; what lands must still be the serial run's shards, whole and in
+    # order, also when the run stops after a shard and resumes.
+    serial, pooled = str(tmp_path / "serial"), str(tmp_path / "pooled")
+    generate.generate("prehensile", 4, serial, seed=7, shard_size=1, cfg=TINY, progress=False)
+    generate.generate("prehensile", 4, pooled, seed=7, shard_size=1, cfg=TINY, progress=False, workers=2,
+                      max_shards=1)
+    assert shards.read_manifest(pooled)["counts"]["shards"] == 1
+    generate.generate("prehensile", 4, pooled, seed=7, shard_size=1, cfg=TINY, progress=False, workers=2)
+    (ms, a), (mp, b) = shard_arrays(serial), shard_arrays(pooled)
+    assert ms["counts"] == mp["counts"] and [s["index"] for s in mp["shards"]] == [0, 1, 2, 3]
+    for x, y in zip(a, b):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+
+
 def test_shard_writes_are_atomic(tmp_path, monkeypatch):
     path = str(tmp_path / "shard_00000.npz")
 
