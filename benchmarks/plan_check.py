@@ -35,7 +35,7 @@ def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int) -> dict
     cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed,
                                               num_slots=gp3.config.num_slots)
     t0 = time.perf_counter()
-    plan = gp3.plan(cloud, scene.target, seed=seed)
+    plan = gp3.plan(cloud, scene.target, scene=scene, seed=seed)
     seconds = time.perf_counter() - t0
     record = {"seed": scene.seed, "target": scene.target, "found": plan.found, "objects": plan.objects,
               "threshold": plan.threshold, "plan_seconds": round(seconds, 3), "moves": []}
@@ -68,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--decision", default="physical", choices=decision.MODES, help="GP3's reading of eq. (2)")
     ap.add_argument("--num-points", type=int, default=1024)
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
+    ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),
+                    help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
     args = ap.parse_args(argv)
     if args.scenes < 1:
@@ -77,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold,
                                                          decision=args.decision),
                                 fallback_thresholds=None if args.fallback is None else tuple(args.fallback))
-    gp3 = planner.Planner.pretrained(cfg, weights=args.weights)
+    gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
+           else planner.Planner.pretrained(cfg, weights=args.weights))
     t0 = time.perf_counter()
     runs = []
     for scenario in args.scenario:
@@ -102,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
                      "records": records})
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
-    doc.update({"weights": args.weights or "gp3jax/weights", "simulations": args.simulations,
+    doc.update({"planner": args.planner,
+                "weights": None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights", "simulations": args.simulations,
                 "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
