@@ -31,7 +31,7 @@ for step in "${steps[@]}"; do
       timeout 70 python3 benchmarks/leaf_eval.py --configs small --repeats 3 --out "$RESULTS/leaf_eval.json"
       timeout 110 python3 benchmarks/leaf_eval.py --configs paper --repeats 3 --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
     leaf-key)  # the goal point only: both nets at M = 1024, a node's batch and more
-      timeout $t python3 benchmarks/leaf_eval.py --configs paper small --points 1024 --batches 1008 4096 --repeats 3 \
+      timeout $t python3 benchmarks/leaf_eval.py --configs ${LEAF_CONFIGS:-paper small} --points 1024 --batches 1008 4096 --repeats 3 \
         --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
     plan-key)  # one plan and batch 256 with the paper-size nets
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \

@@ -4,7 +4,7 @@
 #      time-bounded run keeps every complete shard, and re-running resumes it;
 #   2. for TRAIN_S seconds on the GPU, ψ fine-tuned from INIT (default: the shipped weights) on every ψ folder
 #      under $GEN, the best held-out checkpoint kept at $DEST/prehensile.npz with its metrics and curve;
-#   3. beside it, commands.log (what ran) and data/<folder>/manifest.json (seeds, counts, label statistics), from
+#   3. beside it, commands.log (what ran) and <folder>.manifest.json (seeds, counts, label statistics), from
 #      which `python -m data_gen.recipe --fine-tuned prehensile` records the stage in RECIPE.json.
 #   SEED=300 GEN_S=300 TRAIN_S=200 GEN=.gen/psi DEST=out/psi bash data_gen/grow_psi.sh
 # GEN_S=0 or TRAIN_S=0 skips that part. The rollouts run on CPU cores because MJX made 0.21× their rollouts per
@@ -29,7 +29,8 @@ if [ "$GEN_S" -gt 0 ]; then
   tail -c 300 "$GEN/gen_cpu_$SEED.log"; echo
 fi
 DATA=$(for d in "$GEN"/*/; do [ -e "$d/shard_00001.npz" ] && echo "${d%/}"; done)
-for d in $DATA; do mkdir -p "$DEST/data/$(basename "$d")" && cp "$d/manifest.json" "$DEST/data/$(basename "$d")/"; done
+for d in $DATA; do cp "$d/manifest.json" "$DEST/$(basename "$d").manifest.json"; done
+python3 -c "import json, sys; [print(f, json.load(open(f))['counts']) for f in sys.argv[1:]]" "$DEST"/*.manifest.json
 if [ "$TRAIN_S" -gt 0 ] && [ -n "$DATA" ]; then
   gp3 $((TRAIN_S + 120)) train --net prehensile --data $DATA --init "$INIT" --out "$DEST/prehensile.npz" \
     --config small --steps 1000000 --batch-size "$BATCH" --eval-every 500 --eval-batches 32 --lr "$LR" \
