@@ -4,8 +4,8 @@
 #      time-bounded run keeps every complete shard, and re-running resumes it;
 #   2. for TRAIN_S seconds on the GPU, ψ fine-tuned from INIT (default: the shipped weights) on every ψ folder
 #      under $GEN, the best held-out checkpoint kept at $DEST/prehensile.npz with its metrics and curve;
-#   3. beside it, commands.log (what ran) and <folder>.manifest.json (seeds, counts, label statistics), from
-#      which `python -m data_gen.recipe --fine-tuned prehensile` records the stage in RECIPE.json.
+#   3. beside it, commands.log (what ran), <folder>.manifest.json (seeds, counts, label statistics) and
+#      stage.json, the fine-tuning as RECIPE.json records it (`python -m data_gen.recipe --append-stage`).
 #   SEED=300 GEN_S=300 TRAIN_S=200 GEN=.gen/psi DEST=out/psi bash data_gen/grow_psi.sh
 # GEN_S=0 or TRAIN_S=0 skips that part. The rollouts run on CPU cores because MJX made 0.21× their rollouts per
 # hour on the same host (benchmarks/results/datagen.json); the GPU trains.
@@ -36,4 +36,9 @@ if [ "$TRAIN_S" -gt 0 ] && [ -n "$DATA" ]; then
     --config small --steps 1000000 --batch-size "$BATCH" --eval-every 500 --eval-batches 32 --lr "$LR" \
     --time-limit "$TRAIN_S" --seed 0 >"$DEST/train.log" 2>&1
   tail -c 1500 "$DEST/train.log"; echo
+fi
+if [ -s "$DEST/prehensile.npz.metrics.jsonl" ]; then  # the stage, with this machine's device and versions
+  mapfile -t CMDS < <(sed "s#$DEST/##g" "$LOG")
+  python3 -m data_gen.recipe --dest "$DEST" --fine-tuned prehensile --commands "${CMDS[@]}" --data $DATA \
+    --metrics "$DEST/prehensile.npz.metrics.jsonl" --stage-out "$DEST/stage.json"
 fi

@@ -50,3 +50,27 @@ def test_bad_recipe_calls_are_refused(data, tmp_path, capsys):
     assert "--fine-tuned needs" in capsys.readouterr().err
     assert recipe.main(["--dest", str(tmp_path), "--fine-tuned", "prehensile", "--commands", "c", "--data", data,
                         "--metrics", str(tmp_path / "none.jsonl")]) == 2  # no RECIPE.json there yet
+
+
+def test_a_stage_written_where_it_trained_is_appended_elsewhere(data, tmp_path):
+    dest = tmp_path / "weights"
+    dest.mkdir()
+    (dest / "cmds").write_text("gp3 train --net prehensile ...\n")
+    _rows(dest / "prehensile.npz.metrics.jsonl", [{"step": 10, "eval_accuracy": 0.9, "best": True}])
+    recipe.recipe(str(dest), [data], data, str(dest / "cmds"))
+    log = tmp_path / "grow.metrics.jsonl"
+    _rows(log, [{"step": 0, "eval_accuracy": 0.91, "best": True}, {"step": 500, "eval_accuracy": 0.93, "best": True}])
+    out = tmp_path / "stage.json"
+    assert recipe.main(["--dest", str(tmp_path), "--fine-tuned", "prehensile", "--commands", "gp3 train --init a",
+                        "--data", data, "--metrics", str(log), "--stage-out", str(out)]) == 0
+    with open(dest / recipe.RECIPE) as f:
+        assert "fine_tuning" not in json.load(f)  # writing a stage appends nothing
+    assert recipe.main(["--dest", str(dest), "--append-stage", str(out)]) == 0
+    with open(dest / recipe.RECIPE) as f:
+        now = json.load(f)
+    (one,) = now["fine_tuning"]
+    assert one["commands"] == ["gp3 train --init a"] and one["metrics_file"] == "grow.metrics.jsonl"
+    assert now["metrics"]["prehensile"]["best"]["eval_accuracy"] == 0.93
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"net": "prehensile"}))
+    assert recipe.main(["--dest", str(dest), "--append-stage", str(bad)]) == 2
