@@ -8,6 +8,10 @@ Each (config, net, M, batch) is compiled and run once before timing; the reporte
 layer sizes (2 per multiply-add of every dense layer; FPS, ball query and pooling are not counted). Results go
 to `--out` (JSON): runs measured on another device are kept, runs of this device with the same key are
 replaced.
+
+`--node pair scene` times what the planner does with a node instead: one 12-slot scene's root, ψ over every
+(j, i, k) state in that context (`planner._network_prehensile`: "pair" samples each unordered pair's points once
+per viewpoint, "scene" each viewpoint's once) and φ over its slots, on the scenes of benchmarks/plan_latency.py.
 """
 
 from __future__ import annotations
@@ -109,7 +113,27 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
     }
 
 
-RUN_KEY = ("device", "config", "net", "num_points", "batch")
+def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk: int | None) -> dict[str, Any]:
+    """One root node of a 12-slot scene, as the planner evaluates it: ψ over its S x S x K states, then φ over its
+    S slots (random weights: the time does not depend on them)."""
+    from plan_latency import K, S, make_inputs
+
+    from gp3jax import planner
+    from gp3jax.nets import prehensile, priority
+
+    params = {"psi": prehensile.init(jax.random.key(0), cfg), "phi": priority.init(jax.random.key(1), cfg)}
+    node = make_inputs(1, num_points)[0]
+    psi = jax.jit(lambda p, d, r: planner._network_prehensile(p, d, r, cfg, context, chunk))
+    phi = jax.jit(lambda p, d, r, t: planner._network_priority(p, d, r, None, None, t, cfg, chunk))
+    psi_sec = median_seconds(lambda: psi(params, node.data, node.removed), repeats)
+    phi_sec = median_seconds(lambda: phi(params, node.data, node.removed, node.target), repeats)
+    return {"device": provenance.device_name(), "config": cfg.name, "net": "node", "context": context,
+            "num_points": num_points, "batch": S * S * K, "states_per_s": S * S * K / psi_sec,
+            "node_ms": 1e3 * (psi_sec + phi_sec), "psi_ms": 1e3 * psi_sec, "phi_ms": 1e3 * phi_sec,
+            "flops_per_state": flops_per_state(cfg, "prehensile", num_points)}
+
+
+RUN_KEY = ("device", "config", "net", "num_points", "batch", "context")
 
 
 def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[str, ...] = RUN_KEY) -> dict[str, Any]:
@@ -145,9 +169,23 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--chunk", type=int, default=None, help="states per lax.map chunk (bounds memory)")
     ap.add_argument("--out", default=DEFAULT_OUT)
+    ap.add_argument("--node", nargs="+", default=None, choices=("pair", "scene"),
+                    help="time a planner's root node in these ψ contexts instead of random batches")
     args = ap.parse_args(argv)
     cfgs = [get_config(name) for name in args.configs]
     runs = []
+    if args.node:
+        for cfg in cfgs:
+            for m in args.points:
+                for context in args.node:
+                    run = time_node(cfg, context, m, args.repeats, args.chunk)
+                    runs.append(run)
+                    save(args.out, [run], argv)
+                    print(f"{cfg.name:6s} node ({context}) M={m:5d}  {run['node_ms']:9.2f} ms a node (ψ "
+                          f"{run['psi_ms']:.2f}, φ {run['phi_ms']:.2f}), {run['states_per_s']:10.1f} ψ states/s",
+                          flush=True)
+        print(f"wrote {len(runs)} runs to {args.out}")
+        return
     for cfg in cfgs:
         for net in args.nets:
             for m in args.points:
