@@ -89,6 +89,8 @@ def stage(net: str, commands: list[str], data: list[str], metrics: str) -> dict[
 def append_stage(dest: str, one: dict[str, Any]) -> dict[str, Any]:
     """Append a `stage` to dest/RECIPE.json's "fine_tuning" list (its best metrics become its net's) and return
     the recipe. ValueError when the stage lacks a field."""
+    if not isinstance(one, dict):
+        raise ValueError(f"a stage is a JSON object, got {type(one).__name__}")
     missing = {"net", "commands", "device", "versions", "data", "metrics_file", "metrics"} - one.keys()
     if missing:
         raise ValueError(f"the stage lacks {sorted(missing)}")
@@ -135,8 +137,9 @@ def main(argv: list[str] | None = None) -> int:
             with open(a.append_stage) as f:
                 r = append_stage(a.dest, json.load(f))
         elif a.fine_tuned and a.stage_out:
+            one = stage(a.fine_tuned, a.commands, a.data, a.metrics)  # before the file is opened: no empty file
             with open(a.stage_out, "w") as f:
-                json.dump(stage(a.fine_tuned, a.commands, a.data, a.metrics), f, indent=1, default=float)
+                json.dump(one, f, indent=1, default=float)
                 f.write("\n")
             print(f"wrote {a.stage_out}")
             return 0

@@ -71,6 +71,9 @@ def test_a_stage_written_where_it_trained_is_appended_elsewhere(data, tmp_path):
     (one,) = now["fine_tuning"]
     assert one["commands"] == ["gp3 train --init a"] and one["metrics_file"] == "grow.metrics.jsonl"
     assert now["metrics"]["prehensile"]["best"]["eval_accuracy"] == 0.93
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"net": "prehensile"}))
-    assert recipe.main(["--dest", str(dest), "--append-stage", str(bad)]) == 2
+    for wrong in ({"net": "prehensile"}, ["not", "a", "stage"]):
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps(wrong))
+        assert recipe.main(["--dest", str(dest), "--append-stage", str(bad)]) == 2
+    with open(dest / recipe.RECIPE) as f:
+        assert len(json.load(f)["fine_tuning"]) == 1  # refused stages leave the recipe as it was
