@@ -105,8 +105,8 @@ def main(argv: list[str] | None = None) -> int:
                      "records": records})
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
-    doc.update({"planner": args.planner,
-                "weights": None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights", "simulations": args.simulations,
+    weights = None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights"
+    doc.update({"planner": args.planner, "weights": weights, "simulations": args.simulations,
                 "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
