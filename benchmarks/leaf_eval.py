@@ -110,6 +110,7 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
         "flops_per_state": flops_per_state(cfg, net, num_points),
         "ms_per_batch": 1e3 * sec,
         "sampling_ms_per_batch": 1e3 * sampling_sec,
+        "fps": pointnet2.fps_impl(),
     }
 
 
@@ -130,10 +131,10 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
     return {"device": provenance.device_name(), "config": cfg.name, "net": "node", "context": context,
             "num_points": num_points, "batch": S * S * K, "states_per_s": S * S * K / psi_sec,
             "node_ms": 1e3 * (psi_sec + phi_sec), "psi_ms": 1e3 * psi_sec, "phi_ms": 1e3 * phi_sec,
-            "flops_per_state": flops_per_state(cfg, "prehensile", num_points)}
+            "flops_per_state": flops_per_state(cfg, "prehensile", num_points), "fps": pointnet2.fps_impl()}
 
 
-RUN_KEY = ("device", "config", "net", "num_points", "batch", "context")
+RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps")
 
 
 def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[str, ...] = RUN_KEY) -> dict[str, Any]:
@@ -171,7 +172,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--node", nargs="+", default=None, choices=("pair", "scene"),
                     help="time a planner's root node in these ψ contexts instead of random batches")
+    ap.add_argument("--fps", default="auto", choices=pointnet2.FPS_IMPLS,
+                    help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
     args = ap.parse_args(argv)
+    pointnet2.set_fps_impl(args.fps)
     cfgs = [get_config(name) for name in args.configs]
     runs = []
     if args.node:

@@ -39,7 +39,7 @@ import reference_mcts  # noqa: E402
 from leaf_eval import flops_per_state, merge_runs  # noqa: E402
 
 from gp3jax import mcts, oracle, planner, pointcloud, scenes, sensing  # noqa: E402
-from gp3jax.nets import get_config, prehensile, priority  # noqa: E402
+from gp3jax.nets import get_config, pointnet2, prehensile, priority  # noqa: E402
 from gp3jax.provenance import device_name  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "plan_latency.json")
@@ -86,6 +86,18 @@ def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
     return out
 
 
+def plan_digest(plan: Any) -> str:
+    """Short hash of the planned object sequences and viewpoints of a (batch of) plan(s): equal digests, equal
+    plans, so two runs of the same scenes and keys (other FPS, other chunking) can be compared for identity."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in ("objects", "views", "length", "target_view", "found"):
+        if hasattr(plan, name):
+            h.update(np.ascontiguousarray(np.asarray(getattr(plan, name))).tobytes())
+    return h.hexdigest()[:16]
+
+
 def timed(fn, repeats: int) -> float:
     jax.block_until_ready(fn())
     times = []
@@ -105,7 +117,7 @@ def matmul_tflops(n: int = 8192) -> float:
 def save(path: str, runs: list[dict[str, Any]], peak: float) -> None:
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
-                     key=("device", "config", "mode", "batch", "num_points", "simulations"))
+                     key=("device", "config", "mode", "batch", "num_points", "simulations", "fps"))
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
     write_json(path, doc)
 
@@ -127,7 +139,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=1e9, help="skip the remaining configurations after this")
     ap.add_argument("--out", default=DEFAULT_OUT)
+    ap.add_argument("--fps", default="auto", choices=pointnet2.FPS_IMPLS,
+                    help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
     args = ap.parse_args(argv)
+    pointnet2.set_fps_impl(args.fps)
     start = time.perf_counter()
     cfg = mcts.SearchConfig(num_simulations=args.simulations)
     inputs = make_inputs(args.scenes, args.points)
@@ -184,7 +199,8 @@ def main(argv: list[str] | None = None) -> None:
                            network_tflops=round(b * states_per_plan * fps / sec / 1e12, 4),
                            fraction_of_matmul=round(b * states_per_plan * fps / sec / 1e12 / peak, 4),
                            reference_ms_per_plan=round(ref_s * 1e3, 2),
-                           speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2))
+                           speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.fps_impl(),
+                           plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)
                 save(args.out, [run], peak)

@@ -119,6 +119,43 @@ def test_fps_duplicate_points_are_distinct_indices(jitted):
     assert sorted(idx) == [0, 1, 2, 3] and cvalid.all()
 
 
+@pytest.fixture(scope="module")
+def kernel_fps():
+    from gp3jax.nets import fps_kernel
+
+    return {g: jax.jit(lambda x, v, n, g=g: fps_kernel.farthest_point_sample(x, v, n, interpret=True, gather=g),
+                       static_argnums=2) for g in fps_kernel.GATHERS}
+
+
+@pytest.mark.parametrize("m,seed,frac,npoint", [(64, 0, 0.7, 16), (64, 3, 0.05, 8), (50, 5, 0.9, 24), (5, 6, 1.0, 12)])
+@pytest.mark.parametrize("gather", ["load", "sum"])
+def test_fps_kernel_matches_numpy(kernel_fps, m, seed, frac, npoint, gather):
+    """The GPU kernel (through the Pallas interpreter) follows the same rule, on sizes that are not powers of two,
+    with more centroids than valid points."""
+    xyz, _, valid = random_cloud(seed, m=m, frac_valid=frac)
+    idx, cvalid = kernel_fps[gather](xyz, valid, npoint)
+    ref_idx, ref_valid = np_fps(xyz, valid, npoint)
+    np.testing.assert_array_equal(np.asarray(idx), ref_idx)
+    np.testing.assert_array_equal(np.asarray(cvalid), ref_valid)
+
+
+def test_fps_kernel_vmaps_and_handles_empty_clouds(kernel_fps):
+    xyz = np.stack([random_cloud(s)[0] for s in range(3)])
+    valid = np.stack([random_cloud(s)[2] for s in range(3)])
+    valid[1] = False
+    idx, cvalid = map(np.asarray, jax.vmap(kernel_fps["load"], in_axes=(0, 0, None))(xyz, valid, 16))
+    for b in range(3):
+        ref_idx, ref_valid = np_fps(xyz[b], valid[b], 16)
+        np.testing.assert_array_equal(idx[b], ref_idx)
+        np.testing.assert_array_equal(cvalid[b], ref_valid)
+
+
+def test_fps_impl_is_checked():
+    with pytest.raises(ValueError, match="unknown FPS implementation"):
+        pn.set_fps_impl("cuda")
+    assert pn.fps_impl() in ("xla", "pallas")
+
+
 @pytest.mark.parametrize("seed,frac,radius,nsample", [(0, 0.7, 0.25, 8), (1, 1.0, 0.4, 16), (2, 0.3, 0.1, 4)])
 def test_ball_query_matches_numpy(jitted, seed, frac, radius, nsample):
     xyz, _, valid = random_cloud(seed, frac_valid=frac)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import os
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -132,15 +133,47 @@ def get_config(name: str) -> NetConfig:
 # Sampling and grouping
 
 
+FPS_IMPLS = ("auto", "xla", "pallas")
+_fps_impl = os.environ.get("GP3JAX_FPS", "auto")
+
+
+def set_fps_impl(name: str) -> None:
+    """Choose how `farthest_point_sample` runs: "xla" (a `lax.fori_loop`, any backend), "pallas" (one GPU kernel
+    per cloud, `fps_kernel`) or "auto" (pallas on a GPU, xla elsewhere; the default, or $GP3JAX_FPS). Read when a
+    function is traced: functions jit-compiled before the change keep the implementation they were traced with."""
+    global _fps_impl
+    if name not in FPS_IMPLS:
+        raise ValueError(f"unknown FPS implementation {name!r}; choose one of {FPS_IMPLS}")
+    _fps_impl = name
+
+
+def fps_impl() -> str:
+    """The implementation `farthest_point_sample` traces now: "xla" or "pallas" ("auto" resolved)."""
+    if _fps_impl not in FPS_IMPLS:
+        raise ValueError(f"GP3JAX_FPS={_fps_impl!r} is not one of {FPS_IMPLS}")
+    if _fps_impl == "auto":
+        return "pallas" if jax.default_backend() == "gpu" else "xla"
+    return _fps_impl
+
+
 def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tuple[jax.Array, jax.Array]:
     """Farthest point sampling of `npoint` centroid indices among the valid points.
 
     xyz: [M, 3] metres; valid: [M] bool. Starts from the first valid point, then repeatedly takes the valid,
     not yet chosen point farthest from the chosen set (ties: lowest index). Once every valid point is chosen
-    the remaining slots repeat the first chosen index and are marked invalid.
+    the remaining slots repeat the first chosen index and are marked invalid. Runs as `fps_impl()` says.
 
     Returns idx [npoint] int32 and centroid validity [npoint] bool.
     """
+    if fps_impl() == "pallas":
+        from gp3jax.nets import fps_kernel  # Pallas is imported only where it runs
+
+        return fps_kernel.farthest_point_sample(xyz, valid, npoint)
+    return farthest_point_sample_xla(xyz, valid, npoint)
+
+
+def farthest_point_sample_xla(xyz: jax.Array, valid: jax.Array, npoint: int) -> tuple[jax.Array, jax.Array]:
+    """`farthest_point_sample` as a `lax.fori_loop` over the npoint steps (any backend)."""
     xyz, valid = jnp.asarray(xyz), jnp.asarray(valid)  # numpy inputs cannot be indexed by the loop's tracers
     num_valid = jnp.sum(valid, dtype=jnp.int32)
     first = jnp.argmax(valid).astype(jnp.int32)
