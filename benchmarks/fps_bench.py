@@ -42,14 +42,16 @@ def two_levels(fps: Any, xyz: jax.Array, valid: jax.Array) -> jax.Array:
     return jnp.concatenate([idx1, idx2])
 
 
-def implementations(impls: list[str], gathers: list[str]) -> dict[str, Any]:
+def implementations(impls: list[str], gathers: list[str], warps: list[int]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for impl in impls:
         if impl == "xla":
             out["xla"] = pointnet2.farthest_point_sample_xla
         else:
             for g in gathers:
-                out[f"pallas-{g}"] = functools.partial(fps_kernel.farthest_point_sample, gather=g)
+                for w in warps:
+                    out[f"pallas-{g}-w{w}"] = functools.partial(fps_kernel.farthest_point_sample, gather=g,
+                                                                num_warps=w)
     return out
 
 
@@ -57,12 +59,13 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--impls", nargs="+", default=["xla", "pallas"], choices=("xla", "pallas"))
     ap.add_argument("--gathers", nargs="+", default=list(fps_kernel.GATHERS), choices=fps_kernel.GATHERS)
+    ap.add_argument("--warps", nargs="+", type=int, default=[1, 4, 8])
     ap.add_argument("--points", nargs="+", type=int, default=[512, 1024, 2048])
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 12, 84, 1008])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=DEFAULT_OUT)
     args = ap.parse_args(argv)
-    impls = implementations(args.impls, args.gathers)
+    impls = implementations(args.impls, args.gathers, args.warps)
     command = "python benchmarks/fps_bench.py " + " ".join(sys.argv[1:] if argv is None else argv)
     runs: list[dict[str, Any]] = []
     for m in args.points:

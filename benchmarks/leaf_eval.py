@@ -17,6 +17,7 @@ per viewpoint, "scene" each viewpoint's once) and φ over its slots, on the scen
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -111,6 +112,7 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
         "ms_per_batch": 1e3 * sec,
         "sampling_ms_per_batch": 1e3 * sampling_sec,
         "fps": pointnet2.fps_impl(),
+        "compute_dtype": cfg.compute_dtype,
     }
 
 
@@ -131,10 +133,11 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
     return {"device": provenance.device_name(), "config": cfg.name, "net": "node", "context": context,
             "num_points": num_points, "batch": S * S * K, "states_per_s": S * S * K / psi_sec,
             "node_ms": 1e3 * (psi_sec + phi_sec), "psi_ms": 1e3 * psi_sec, "phi_ms": 1e3 * phi_sec,
-            "flops_per_state": flops_per_state(cfg, "prehensile", num_points), "fps": pointnet2.fps_impl()}
+            "flops_per_state": flops_per_state(cfg, "prehensile", num_points), "fps": pointnet2.fps_impl(),
+            "compute_dtype": cfg.compute_dtype}
 
 
-RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps")
+RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps", "compute_dtype")
 
 
 def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[str, ...] = RUN_KEY) -> dict[str, Any]:
@@ -174,9 +177,11 @@ def main(argv: list[str] | None = None) -> None:
                     help="time a planner's root node in these ψ contexts instead of random batches")
     ap.add_argument("--fps", default="auto", choices=pointnet2.FPS_IMPLS,
                     help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
+    ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
+                    help="compute dtype of the grouped layers (NetConfig.compute_dtype)")
     args = ap.parse_args(argv)
     pointnet2.set_fps_impl(args.fps)
-    cfgs = [get_config(name) for name in args.configs]
+    cfgs = [dataclasses.replace(get_config(name), compute_dtype=args.dtype) for name in args.configs]
     runs = []
     if args.node:
         for cfg in cfgs:

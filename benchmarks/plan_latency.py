@@ -18,6 +18,7 @@ is measured in the same run, to say what fraction of it the search's network wor
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
@@ -57,10 +58,11 @@ def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
 
 
 @functools.lru_cache(maxsize=32)
-def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None) -> mcts.Evaluator:
+def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32") -> mcts.Evaluator:
     """chunk: ψ (and φ) states of one scene evaluated at once (under the batch vmap, chunk x batch states run
-    together), which bounds memory: the paper network holds about 16 MB of activations per state."""
-    cfg = get_config(cfg_name)
+    together), which bounds memory: the paper network holds about 16 MB of activations per state. dtype: the
+    networks' compute dtype (NetConfig.compute_dtype)."""
+    cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode == "reuse"
     return mcts.Evaluator(
         prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk),
@@ -117,7 +119,8 @@ def matmul_tflops(n: int = 8192) -> float:
 def save(path: str, runs: list[dict[str, Any]], peak: float) -> None:
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
-                     key=("device", "config", "mode", "batch", "num_points", "simulations", "fps"))
+                     key=("device", "config", "mode", "batch", "num_points", "simulations", "fps",
+                          "compute_dtype"))
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
     write_json(path, doc)
 
@@ -141,8 +144,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--fps", default="auto", choices=pointnet2.FPS_IMPLS,
                     help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
+    ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
+                    help="compute dtype of the networks' grouped layers (NetConfig.compute_dtype)")
     args = ap.parse_args(argv)
     pointnet2.set_fps_impl(args.fps)
+    dtype = args.dtype
     start = time.perf_counter()
     cfg = mcts.SearchConfig(num_simulations=args.simulations)
     inputs = make_inputs(args.scenes, args.points)
@@ -155,7 +161,7 @@ def main(argv: list[str] | None = None) -> None:
         fps = flops_per_state(net_cfg, "prehensile", args.points)
         # Sequential reference: per-node ψ and φ, Python tree, scenes one after another.
         ref_chunk = None if not args.max_states or args.max_states >= S * S * K else args.max_states
-        ref_eval = reference_mcts.make_node_eval(bench_evaluator(cfg_name, "per-node", ref_chunk), cfg)
+        ref_eval = reference_mcts.make_node_eval(bench_evaluator(cfg_name, "per-node", ref_chunk, dtype), cfg)
         jax.block_until_ready(ref_eval(params, inputs[0], jnp.zeros(S, bool)))
         t0 = time.perf_counter()
         ref_states = 0
@@ -172,7 +178,7 @@ def main(argv: list[str] | None = None) -> None:
                     break
                 chunk = max(1, args.max_states // b) if args.max_states else None
                 chunk = None if chunk is not None and chunk >= S * S * K else chunk
-                ev = bench_evaluator(cfg_name, mode, chunk)
+                ev = bench_evaluator(cfg_name, mode, chunk, dtype)
                 batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
                 single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
                 keys = jax.random.split(jax.random.key(0), b)
@@ -200,6 +206,7 @@ def main(argv: list[str] | None = None) -> None:
                            fraction_of_matmul=round(b * states_per_plan * fps / sec / 1e12 / peak, 4),
                            reference_ms_per_plan=round(ref_s * 1e3, 2),
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.fps_impl(),
+                           compute_dtype=dtype,
                            plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -214,8 +215,9 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
                                pairs_per_scene=args.pairs_per_scene, num_points=args.num_points,
                                context=args.context, seed=args.seed)
     params, net_cfg = nets_io.load_params(path, "prehensile")
+    net_cfg = dataclasses.replace(net_cfg, compute_dtype=args.compute_dtype)
     command = ["gp3", "eval-nets", *getattr(args, "argv", [])]
-    result = {"weights": os.path.relpath(path), **provenance.stamp(command),
+    result = {"weights": os.path.relpath(path), "compute_dtype": net_cfg.compute_dtype, **provenance.stamp(command),
               **eval_nets.evaluate(params, net_cfg, cfg)}
     if args.out:
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
@@ -246,6 +248,8 @@ def _add_eval_nets_parser(sub) -> None:
     p.add_argument("--pairs-per-scene", type=int, default=12, help="approaches (j, k) rolled out per scene; 0 = all")
     p.add_argument("--num-points", type=int, default=1024)
     p.add_argument("--context", choices=("pair", "scene"), default="pair")
+    p.add_argument("--compute-dtype", choices=("float32", "bfloat16"), default="float32",
+                   help="dtype of ψ's grouped layers (NetConfig.compute_dtype)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="write the full results as JSON here")
     p.set_defaults(func=cmd_eval_nets)

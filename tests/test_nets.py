@@ -55,6 +55,22 @@ def test_outputs_shapes_and_ranges(params):
     assert len(set(np.round(v, 6))) == 3, "different clouds should give different values"
 
 
+def test_bfloat16_compute_is_close_to_float32(params):
+    """bfloat16 grouped layers move ψ's probabilities and φ's values by a little, and only by that: the same
+    clouds, features and padding give the same ranking of states."""
+    bf16 = dataclasses.replace(TINY, compute_dtype="bfloat16")
+    pts, valid = states(7, b=8)
+    for module, tol in ((prehensile, 0.02), (priority, 0.05)):
+        a = np.asarray(module.apply(params[module.NET_NAME], pts, valid, TINY))
+        b = np.asarray(module.apply(params[module.NET_NAME], pts, valid, bf16))
+        assert b.dtype == np.float32
+        assert np.abs(a - b).max() < tol * max(1.0, np.abs(a).max())
+        assert not np.array_equal(a, b), "bfloat16 was not used"
+    with pytest.raises(ValueError, match="compute_dtype"):
+        dataclasses.replace(TINY, compute_dtype="float16")
+    assert '"compute_dtype"' not in bf16.to_json() and NetConfig.from_json(bf16.to_json()) == TINY
+
+
 def test_leading_dims_and_chunking(params):
     """ψ: one unbatched cloud equals its row of the batch; φ: a [2, 3] grid and lax.map chunks equal the batch."""
     pts, valid = states(1, b=6)

@@ -49,6 +49,14 @@ def test_config_from_file_when_not_given(tmp_path, psi):
     assert cfg == SMALL
 
 
+def test_compute_dtype_is_not_part_of_the_file(tmp_path, psi):
+    save_params(tmp_path / "w.npz", psi, dataclasses.replace(SMALL, compute_dtype="bfloat16"), "prehensile")
+    _, cfg = load_params(tmp_path / "w.npz", "prehensile")
+    assert cfg == SMALL
+    _, cfg = load_params(tmp_path / "w.npz", "prehensile", dataclasses.replace(SMALL, compute_dtype="bfloat16"))
+    assert cfg.compute_dtype == "bfloat16" and dataclasses.replace(cfg, compute_dtype="float32") == SMALL
+
+
 def test_bad_files(tmp_path, psi):
     good = tmp_path / "good.npz"
     save_params(good, psi, SMALL, "prehensile")

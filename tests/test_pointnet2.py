@@ -150,6 +150,24 @@ def test_fps_kernel_vmaps_and_handles_empty_clouds(kernel_fps):
         np.testing.assert_array_equal(cvalid[b], ref_valid)
 
 
+def test_fps_kernel_lowers_for_a_gpu():
+    """Lowered for CUDA on this machine (no GPU needed), a vmapped, chunked ψ with the kernel becomes Triton
+    custom calls: a primitive the Triton backend lacks fails here, not on the first GPU run."""
+    from gp3jax.nets import get_config, prehensile
+
+    cfg = get_config("small")
+    params = jax.eval_shape(lambda: prehensile.init(jax.random.key(0), cfg))
+    pts, valid = jax.ShapeDtypeStruct((6, 100, 4), jnp.float32), jax.ShapeDtypeStruct((6, 100), jnp.bool_)
+    saved = pn._fps_impl
+    try:
+        pn.set_fps_impl("pallas")
+        fn = jax.jit(lambda p, x, v: prehensile.apply(p, x, v, cfg, 2))
+        text = fn.trace(params, pts, valid).lower(lowering_platforms=("cuda",)).as_text()
+    finally:
+        pn.set_fps_impl(saved)
+    assert "__gpu$xla.gpu.triton" in text and text.count("farthest_point_sample") >= 2
+
+
 def test_fps_impl_is_checked():
     with pytest.raises(ValueError, match="unknown FPS implementation"):
         pn.set_fps_impl("cuda")

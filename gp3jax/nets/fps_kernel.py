@@ -15,6 +15,10 @@ import functools
 import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as plt
+
+NUM_WARPS = 4
+"""Warps per cloud's program: more share a step's elementwise work, fewer make its reductions cheaper."""
 
 
 def _next_pow2(n: int) -> int:
@@ -40,8 +44,8 @@ def _fps_kernel(x_ref, y_ref, z_ref, valid_ref, idx_ref, *, npoint: int, gather:
     def pick(i):
         sel = ar == i
         if gather == "load":
-            at = pl.ds(i, 1)
-            return sel, x_ref[at][0], y_ref[at][0], z_ref[at][0]
+            at = pl.ds(i, 1)  # a one-element block, reduced to a scalar (Triton has no slicing of values)
+            return sel, jnp.sum(x_ref[at]), jnp.sum(y_ref[at]), jnp.sum(z_ref[at])
         return sel, jnp.sum(jnp.where(sel, x, 0.0)), jnp.sum(jnp.where(sel, y, 0.0)), jnp.sum(jnp.where(sel, z, 0.0))
 
     sel, lx, ly, lz = pick(first)
@@ -61,13 +65,13 @@ def _fps_kernel(x_ref, y_ref, z_ref, valid_ref, idx_ref, *, npoint: int, gather:
     idx_ref[...] = idx
 
 
-@functools.partial(jax.jit, static_argnames=("npoint", "interpret", "gather"))
+@functools.partial(jax.jit, static_argnames=("npoint", "interpret", "gather", "num_warps"))
 def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int, interpret: bool = False,
-                          gather: str = "load") -> tuple[jax.Array, jax.Array]:
+                          gather: str = "load", num_warps: int = NUM_WARPS) -> tuple[jax.Array, jax.Array]:
     """FPS of one cloud: xyz [M, 3] metres, valid [M] bool -> idx [npoint] int32, centroid validity [npoint] bool.
 
     M and npoint are padded to powers of two (the kernel's block shapes); padded points are invalid, so they are
-    never chosen. interpret: run the kernel through the Pallas interpreter (CPU, tests). gather: see `GATHERS`."""
+    never chosen. interpret: run the kernel through the Pallas interpreter (CPU, tests). gather: see `GATHERS`. num_warps: see `NUM_WARPS`."""
     if gather not in GATHERS:
         raise ValueError(f"unknown gather {gather!r}; choose one of {GATHERS}")
     m = xyz.shape[0]
@@ -78,6 +82,8 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int, interpr
         functools.partial(_fps_kernel, npoint=npoint, gather=gather),
         out_shape=jax.ShapeDtypeStruct((npp,), jnp.int32),
         interpret=interpret,
+        # Named Triton params pick the Triton backend (Mosaic GPU cannot take a vmapped grid).
+        compiler_params=plt.CompilerParams(num_warps=num_warps, num_stages=1),
         name="farthest_point_sample",
     )(planes[0], planes[1], planes[2], valid_i)
     num_valid = jnp.sum(valid_i)

@@ -7,6 +7,7 @@ Nothing is pickled. `load_params` checks every entry against the network's own i
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -104,7 +105,8 @@ def save_params(path: str | os.PathLike, params: Params, cfg: NetConfig, net: st
 def load_params(path: str | os.PathLike, net: str, cfg: NetConfig | None = None) -> tuple[Params, NetConfig]:
     """Read a file written by `save_params`. Returns (params as numpy float32 arrays, the file's config).
 
-    net: the expected network name. cfg: if given, the file's config must equal it. Raises ValueError naming
+    net: the expected network name. cfg: if given, the file's config must equal it (`compute_dtype` aside: the
+    returned config keeps the caller's). Raises ValueError naming
     the file on an unreadable / truncated file, a different format version or net, or keys / shapes that do not
     fit the config.
     """
@@ -134,9 +136,11 @@ def load_params(path: str | os.PathLike, net: str, cfg: NetConfig | None = None)
         file_cfg = NetConfig.from_json(str(entries["__config__"]))
     except (ValueError, KeyError, TypeError, json.JSONDecodeError) as e:
         raise ValueError(f"{where}: bad __config__ entry: {type(e).__name__}: {e}") from e
-    if cfg is not None and file_cfg != cfg:
+    if cfg is not None and dataclasses.replace(file_cfg, compute_dtype=cfg.compute_dtype) != cfg:
         raise ValueError(f"{where}: config {file_cfg.name!r} in the file differs from the requested config "
                          f"{cfg.name!r}: file {file_cfg.to_json()} vs requested {cfg.to_json()}")
     flat = {k: v for k, v in entries.items() if k not in _META}
     _check_against(where, flat, net, file_cfg)
+    if cfg is not None:  # the caller's way of running them (compute_dtype) stays
+        file_cfg = dataclasses.replace(file_cfg, compute_dtype=cfg.compute_dtype)
     return unflatten_params(flat), file_cfg

@@ -40,6 +40,9 @@ class SAConfig:
     mlp: tuple[int, ...]
 
 
+COMPUTE_DTYPES = ("float32", "bfloat16")
+
+
 @dataclass(frozen=True)
 class NetConfig:
     """Sizes of ψ and φ: two sampled SA levels, a group-all SA level, and one FC head per network.
@@ -49,6 +52,11 @@ class NetConfig:
     in_features:   per-point features after xyz (1: the paper's 1 / 0 / -1 object feature).
     normalize_xyz: divide the relative xyz of a group by the ball radius, so the first layer sees O(1) inputs
                    whatever the scene scale (metres here, a unit sphere in the reference).
+    compute_dtype: "float32" or "bfloat16": the dtype of the grouped layers after the first one and of the
+                   group-all level, where nearly all the work and activation memory is. The first layer (on
+                   absolute xyz, where bfloat16 would lose the centimetres that matter inside a ball), sampling and
+                   the head stay float32. How the weights are run, not what they are: not stored in weight files,
+                   and files load under either.
     """
 
     name: str
@@ -59,6 +67,7 @@ class NetConfig:
     priority_fc: tuple[int, ...]
     in_features: int = 1
     normalize_xyz: bool = True
+    compute_dtype: str = "float32"
 
     def __post_init__(self) -> None:
         for sa in (self.sa1, self.sa2):
@@ -74,14 +83,24 @@ class NetConfig:
             raise ValueError("the last FC layer of each head must have width 1")
         if self.in_features < 0:
             raise ValueError(f"in_features must be >= 0, got {self.in_features}")
+        if self.compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"compute_dtype must be one of {COMPUTE_DTYPES}, got {self.compute_dtype!r}")
 
     @property
     def point_dim(self) -> int:
         """Last dimension of the input points: xyz + features."""
         return 3 + self.in_features
 
+    @property
+    def dtype(self) -> Any:
+        """`compute_dtype` as a JAX dtype."""
+        return jnp.dtype(self.compute_dtype)
+
     def to_json(self) -> str:
-        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+        """The sizes as JSON (what a weight file stores: `compute_dtype` is left out)."""
+        d = dataclasses.asdict(self)
+        del d["compute_dtype"]
+        return json.dumps(d, sort_keys=True)
 
     @staticmethod
     def from_json(text: str) -> "NetConfig":
@@ -292,12 +311,17 @@ def init_mlp(key: jax.Array, din: int, widths: tuple[int, ...], prefix: str, las
     return layers
 
 
-def mlp(layers: Params, x: jax.Array, prefix: str, relu_last: bool = True) -> jax.Array:
-    """Apply `layers` (from `init_mlp`) to the last axis of x; ReLU after each layer (and the last if relu_last)."""
+def dense(layer: Params, x: jax.Array, dtype: Any = jnp.float32) -> jax.Array:
+    """x @ w + b with inputs, weights and result in `dtype` (matmuls accumulate in float32 either way)."""
+    return x.astype(dtype) @ layer["w"].astype(dtype) + layer["b"].astype(dtype)
+
+
+def mlp(layers: Params, x: jax.Array, prefix: str, relu_last: bool = True, dtype: Any = jnp.float32) -> jax.Array:
+    """Apply `layers` (from `init_mlp`) to the last axis of x in `dtype`; ReLU after each layer (and the last if
+    relu_last)."""
     n = len(layers)
     for i in range(n):
-        layer = layers[f"{prefix}{i}"]
-        x = x @ layer["w"] + layer["b"]
+        x = dense(layers[f"{prefix}{i}"], x, dtype)
         if i < n - 1 or relu_last:
             x = jax.nn.relu(x)
     return x
@@ -339,16 +363,16 @@ def sample_level(xyz: jax.Array, valid: jax.Array, sa: SAConfig) -> dict[str, ja
 
 def abstract_level(
     layers: Params, xyz: jax.Array, feat: jax.Array, level: dict[str, jax.Array], sa: SAConfig,
-    normalize_xyz: bool = True,
+    normalize_xyz: bool = True, dtype: Any = jnp.float32,
 ) -> jax.Array:
     """The feature work of one sampled SA level on groups from `sample_level`: shared MLP on every member
-    (the first layer per point, `grouped_first_layer`), masked max pool per group -> [P, mlp[-1]] (0 at invalid
-    centroids)."""
+    (the first layer per point in float32, `grouped_first_layer`; the others in `dtype`), masked max pool per
+    group -> [P, mlp[-1]] float32 (0 at invalid centroids)."""
     scale = 1.0 / sa.radius if normalize_xyz else 1.0
-    h = grouped_first_layer(layers["mlp0"], xyz, feat, level["centroids"], level["idx"], scale)
+    h = grouped_first_layer(layers["mlp0"], xyz, feat.astype(jnp.float32), level["centroids"], level["idx"], scale)
     for i in range(1, len(layers)):
-        h = jax.nn.relu(h) @ layers[f"mlp{i}"]["w"] + layers[f"mlp{i}"]["b"]
-    return masked_max_pool(jax.nn.relu(h), level["gvalid"])
+        h = dense(layers[f"mlp{i}"], jax.nn.relu(h), dtype)
+    return masked_max_pool(jax.nn.relu(h), level["gvalid"]).astype(jnp.float32)
 
 
 def set_abstraction(
@@ -364,10 +388,12 @@ def set_abstraction(
     return level["centroids"], abstract_level(layers, xyz, feat, level, sa, normalize_xyz), level["cvalid"]
 
 
-def set_abstraction_all(layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array) -> jax.Array:
-    """The group-all SA level: shared MLP on [xyz, feat] of every point, masked max pool -> [mlp[-1]]."""
+def set_abstraction_all(layers: Params, xyz: jax.Array, feat: jax.Array, valid: jax.Array,
+                        dtype: Any = jnp.float32) -> jax.Array:
+    """The group-all SA level: shared MLP (in `dtype`) on [xyz, feat] of every point, masked max pool ->
+    [mlp[-1]] float32."""
     _, _, grouped, gvalid = sample_and_group_all(xyz, feat, valid)
-    return masked_max_pool(mlp(layers, grouped, "mlp"), gvalid)[0]
+    return masked_max_pool(mlp(layers, grouped, "mlp", dtype=dtype), gvalid)[0].astype(jnp.float32)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -394,10 +420,10 @@ def sample_backbone(xyz: jax.Array, valid: jax.Array, cfg: NetConfig) -> list[di
 def backbone_features(params: Params, xyz: jax.Array, valid: jax.Array, feat: jax.Array,
                       levels: list[dict[str, jax.Array]], cfg: NetConfig) -> jax.Array:
     """Global feature [global_mlp[-1]] of one cloud from its `sample_backbone` levels and point features [M, C]."""
-    feat1 = abstract_level(params["sa1"], xyz, feat, levels[0], cfg.sa1, cfg.normalize_xyz)
+    feat1 = abstract_level(params["sa1"], xyz, feat, levels[0], cfg.sa1, cfg.normalize_xyz, cfg.dtype)
     xyz2 = levels[0]["centroids"]
-    feat2 = abstract_level(params["sa2"], xyz2, feat1, levels[1], cfg.sa2, cfg.normalize_xyz)
-    return set_abstraction_all(params["sa3"], levels[1]["centroids"], feat2, levels[1]["cvalid"])
+    feat2 = abstract_level(params["sa2"], xyz2, feat1, levels[1], cfg.sa2, cfg.normalize_xyz, cfg.dtype)
+    return set_abstraction_all(params["sa3"], levels[1]["centroids"], feat2, levels[1]["cvalid"], cfg.dtype)
 
 
 def backbone(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig) -> jax.Array:
