@@ -111,7 +111,7 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
         "flops_per_state": flops_per_state(cfg, net, num_points),
         "ms_per_batch": 1e3 * sec,
         "sampling_ms_per_batch": 1e3 * sampling_sec,
-        "fps": pointnet2.fps_impl(),
+        "fps": pointnet2.impl("fps"), "sa": pointnet2.impl("sa"),
         "compute_dtype": cfg.compute_dtype,
     }
 
@@ -133,11 +133,12 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
     return {"device": provenance.device_name(), "config": cfg.name, "net": "node", "context": context,
             "num_points": num_points, "batch": S * S * K, "states_per_s": S * S * K / psi_sec,
             "node_ms": 1e3 * (psi_sec + phi_sec), "psi_ms": 1e3 * psi_sec, "phi_ms": 1e3 * phi_sec,
-            "flops_per_state": flops_per_state(cfg, "prehensile", num_points), "fps": pointnet2.fps_impl(),
+            "flops_per_state": flops_per_state(cfg, "prehensile", num_points), "fps": pointnet2.impl("fps"),
+            "sa": pointnet2.impl("sa"),
             "compute_dtype": cfg.compute_dtype}
 
 
-RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps", "compute_dtype")
+RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps", "sa", "compute_dtype")
 
 
 def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[str, ...] = RUN_KEY) -> dict[str, Any]:
@@ -175,12 +176,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--node", nargs="+", default=None, choices=("pair", "scene"),
                     help="time a planner's root node in these ψ contexts instead of random batches")
-    ap.add_argument("--fps", default="auto", choices=pointnet2.FPS_IMPLS,
+    ap.add_argument("--fps", default="auto", choices=pointnet2.IMPLS,
                     help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
+    ap.add_argument("--sa", default="xla", choices=pointnet2.IMPLS,
+                    help="grouped layers and pool of a sampled level: XLA ops, a Pallas GPU kernel, or auto")
     ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
                     help="compute dtype of the grouped layers (NetConfig.compute_dtype)")
     args = ap.parse_args(argv)
-    pointnet2.set_fps_impl(args.fps)
+    pointnet2.set_impl("fps", args.fps)
+    pointnet2.set_impl("sa", args.sa)
     cfgs = [dataclasses.replace(get_config(name), compute_dtype=args.dtype) for name in args.configs]
     runs = []
     if args.node:

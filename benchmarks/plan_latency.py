@@ -120,7 +120,7 @@ def save(path: str, runs: list[dict[str, Any]], peak: float) -> None:
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "batch", "num_points", "simulations", "fps",
-                          "compute_dtype"))
+                          "sa", "compute_dtype"))
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
     write_json(path, doc)
 
@@ -142,12 +142,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=1e9, help="skip the remaining configurations after this")
     ap.add_argument("--out", default=DEFAULT_OUT)
-    ap.add_argument("--fps", default="auto", choices=pointnet2.FPS_IMPLS,
+    ap.add_argument("--fps", default="auto", choices=pointnet2.IMPLS,
                     help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
+    ap.add_argument("--sa", default="xla", choices=pointnet2.IMPLS,
+                    help="grouped layers and pool of a sampled level: XLA ops, a Pallas GPU kernel, or auto")
     ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
                     help="compute dtype of the networks' grouped layers (NetConfig.compute_dtype)")
     args = ap.parse_args(argv)
-    pointnet2.set_fps_impl(args.fps)
+    pointnet2.set_impl("fps", args.fps)
+    pointnet2.set_impl("sa", args.sa)
     dtype = args.dtype
     start = time.perf_counter()
     cfg = mcts.SearchConfig(num_simulations=args.simulations)
@@ -205,7 +208,8 @@ def main(argv: list[str] | None = None) -> None:
                            network_tflops=round(b * states_per_plan * fps / sec / 1e12, 4),
                            fraction_of_matmul=round(b * states_per_plan * fps / sec / 1e12 / peak, 4),
                            reference_ms_per_plan=round(ref_s * 1e3, 2),
-                           speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.fps_impl(),
+                           speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
+                           sa=pointnet2.impl("sa"),
                            compute_dtype=dtype,
                            plan_digest=plan_digest(plan))
                 runs.append(run)

@@ -1,5 +1,7 @@
 """PointNet++ blocks against plain-numpy references; masking and ordering properties."""
 
+import contextlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -119,6 +121,17 @@ def test_fps_duplicate_points_are_distinct_indices(jitted):
     assert sorted(idx) == [0, 1, 2, 3] and cvalid.all()
 
 
+@contextlib.contextmanager
+def pallas_kernels():
+    saved = dict(pn._impl)
+    try:
+        pn.set_impl("fps", "pallas")
+        pn.set_impl("sa", "pallas")
+        yield
+    finally:
+        pn._impl.update(saved)
+
+
 @pytest.fixture(scope="module")
 def kernel_fps():
     from gp3jax.nets import fps_kernel
@@ -150,28 +163,66 @@ def test_fps_kernel_vmaps_and_handles_empty_clouds(kernel_fps):
         np.testing.assert_array_equal(cvalid[b], ref_valid)
 
 
-def test_fps_kernel_lowers_for_a_gpu():
-    """Lowered for CUDA on this machine (no GPU needed), a vmapped, chunked ψ with the kernel becomes Triton
+def test_kernels_lower_for_a_gpu(monkeypatch):
+    """Lowered for CUDA on this machine (no GPU needed), a vmapped, chunked ψ with both kernels becomes Triton
     custom calls: a primitive the Triton backend lacks fails here, not on the first GPU run."""
     from gp3jax.nets import get_config, prehensile
 
     cfg = get_config("small")
     params = jax.eval_shape(lambda: prehensile.init(jax.random.key(0), cfg))
     pts, valid = jax.ShapeDtypeStruct((6, 100, 4), jnp.float32), jax.ShapeDtypeStruct((6, 100), jnp.bool_)
-    saved = pn._fps_impl
-    try:
-        pn.set_fps_impl("pallas")
+    monkeypatch.setattr(pn, "_interpret", lambda: False)  # compiled kernels, not the interpreter of a CPU host
+    with pallas_kernels():
         fn = jax.jit(lambda p, x, v: prehensile.apply(p, x, v, cfg, 2))
         text = fn.trace(params, pts, valid).lower(lowering_platforms=("cuda",)).as_text()
-    finally:
-        pn.set_fps_impl(saved)
-    assert "__gpu$xla.gpu.triton" in text and text.count("farthest_point_sample") >= 2
+    assert "__gpu$xla.gpu.triton" in text
+    assert text.count("farthest_point_sample") >= 2 and text.count("grouped_mlp_pool") >= 2
 
 
-def test_fps_impl_is_checked():
-    with pytest.raises(ValueError, match="unknown FPS implementation"):
-        pn.set_fps_impl("cuda")
-    assert pn.fps_impl() in ("xla", "pallas")
+SA_K = pn.SAConfig(npoint=16, radius=0.25, nsample=8, mlp=(16, 16, 32))  # sizes the SA kernel takes
+
+
+@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
+def test_sa_kernel_matches_xla_values_and_gradients(dtype):
+    """A sampled level through the SA kernel (Pallas interpreter) equals the XLA level, forward and backward,
+    with an all-invalid group and padded points in the cloud."""
+    from gp3jax.nets import sa_kernel
+
+    xyz, feat, valid = random_cloud(9)
+    valid[40:] = False
+    layers = pn.init_mlp(jax.random.key(2), 3 + 2, SA_K.mlp, "mlp")
+    level = pn.sample_level(jnp.asarray(xyz), jnp.asarray(valid), SA_K)
+    level["gvalid"] = level["gvalid"].at[3].set(False)
+    dt = jnp.dtype(dtype)
+
+    def run(stage_impl, layers):
+        saved = dict(pn._impl)
+        try:
+            pn.set_impl("sa", stage_impl)
+            return pn.abstract_level(layers, jnp.asarray(xyz), jnp.asarray(feat), level, SA_K, True, dt)
+        finally:
+            pn._impl.update(saved)
+
+    assert sa_kernel.supported(SA_K.npoint, SA_K.nsample, SA_K.mlp)
+    a, b = run("pallas", layers), run("xla", layers)
+    assert a.dtype == b.dtype == jnp.float32 and a.shape == (SA_K.npoint, 32)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-2 if dtype == "bfloat16" else 1e-5,
+                               atol=2e-2 if dtype == "bfloat16" else 1e-5)
+    assert not np.asarray(a)[3].any(), "a group without a valid member pools to 0"
+    ga = jax.grad(lambda p: jnp.sum(run("pallas", p) ** 2))(layers)
+    gb = jax.grad(lambda p: jnp.sum(run("xla", p) ** 2))(layers)
+    for x, y in zip(jax.tree.leaves(ga), jax.tree.leaves(gb)):  # bfloat16 rounding may move a pool's argmax
+        rel = np.linalg.norm(np.asarray(x) - np.asarray(y)) / max(np.linalg.norm(np.asarray(y)), 1e-6)
+        assert rel < (0.05 if dtype == "bfloat16" else 1e-4), rel
+    assert not sa_kernel.supported(16, 8, (8, 16)), "dots narrower than 16 are left to XLA"
+
+
+def test_impl_is_checked():
+    with pytest.raises(ValueError, match="unknown implementation 'cuda' for fps"):
+        pn.set_impl("fps", "cuda")
+    with pytest.raises(ValueError, match="unknown stage"):
+        pn.set_impl("ball_query", "xla")
+    assert pn.impl("fps") in ("xla", "pallas") and pn.impl("sa") in ("xla", "pallas")
 
 
 @pytest.mark.parametrize("seed,frac,radius,nsample", [(0, 0.7, 0.25, 8), (1, 1.0, 0.4, 16), (2, 0.3, 0.1, 4)])

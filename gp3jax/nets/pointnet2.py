@@ -152,27 +152,36 @@ def get_config(name: str) -> NetConfig:
 # Sampling and grouping
 
 
-FPS_IMPLS = ("auto", "xla", "pallas")
-_fps_impl = os.environ.get("GP3JAX_FPS", "auto")
+IMPLS = ("auto", "xla", "pallas")
+_impl = {"fps": os.environ.get("GP3JAX_FPS", "auto"), "sa": os.environ.get("GP3JAX_SA", "xla")}
+"""How two stages run: "fps" (`farthest_point_sample`: `fps_kernel` or a `lax.fori_loop`) and "sa" (the grouped
+layers and pool of a sampled level: `sa_kernel` or XLA ops)."""
 
 
-def set_fps_impl(name: str) -> None:
-    """Choose how `farthest_point_sample` runs: "xla" (a `lax.fori_loop`, any backend), "pallas" (one GPU kernel
-    per cloud, `fps_kernel`) or "auto" (pallas on a GPU, xla elsewhere; the default, or $GP3JAX_FPS). Read when a
-    function is traced: functions jit-compiled before the change keep the implementation they were traced with."""
-    global _fps_impl
-    if name not in FPS_IMPLS:
-        raise ValueError(f"unknown FPS implementation {name!r}; choose one of {FPS_IMPLS}")
-    _fps_impl = name
+def set_impl(stage: str, name: str) -> None:
+    """Choose how `stage` ("fps" or "sa") runs: "xla" (plain JAX, any backend), "pallas" (its GPU kernel; on
+    other backends through the Pallas interpreter, for tests) or "auto" (pallas on a GPU, xla elsewhere). The
+    defaults: "auto" for fps, "xla" for sa, or $GP3JAX_FPS / $GP3JAX_SA. Read when a function is traced: functions jit-compiled before the
+    change keep what they were traced with. Both choices give the same results (up to float rounding in "sa")."""
+    if stage not in _impl:
+        raise ValueError(f"unknown stage {stage!r}; choose one of {sorted(_impl)}")
+    if name not in IMPLS:
+        raise ValueError(f"unknown implementation {name!r} for {stage}; choose one of {IMPLS}")
+    _impl[stage] = name
 
 
-def fps_impl() -> str:
-    """The implementation `farthest_point_sample` traces now: "xla" or "pallas" ("auto" resolved)."""
-    if _fps_impl not in FPS_IMPLS:
-        raise ValueError(f"GP3JAX_FPS={_fps_impl!r} is not one of {FPS_IMPLS}")
-    if _fps_impl == "auto":
+def impl(stage: str) -> str:
+    """The implementation `stage` ("fps" or "sa") traces now: "xla" or "pallas" ("auto" resolved)."""
+    name = _impl[stage]
+    if name not in IMPLS:
+        raise ValueError(f"GP3JAX_{stage.upper()}={name!r} is not one of {IMPLS}")
+    if name == "auto":
         return "pallas" if jax.default_backend() == "gpu" else "xla"
-    return _fps_impl
+    return name
+
+
+def _interpret() -> bool:
+    return jax.default_backend() != "gpu"
 
 
 def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tuple[jax.Array, jax.Array]:
@@ -180,14 +189,14 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tupl
 
     xyz: [M, 3] metres; valid: [M] bool. Starts from the first valid point, then repeatedly takes the valid,
     not yet chosen point farthest from the chosen set (ties: lowest index). Once every valid point is chosen
-    the remaining slots repeat the first chosen index and are marked invalid. Runs as `fps_impl()` says.
+    the remaining slots repeat the first chosen index and are marked invalid. Runs as `impl("fps")` says.
 
     Returns idx [npoint] int32 and centroid validity [npoint] bool.
     """
-    if fps_impl() == "pallas":
+    if impl("fps") == "pallas":
         from gp3jax.nets import fps_kernel  # Pallas is imported only where it runs
 
-        return fps_kernel.farthest_point_sample(xyz, valid, npoint)
+        return fps_kernel.farthest_point_sample(xyz, valid, npoint, interpret=_interpret())
     return farthest_point_sample_xla(xyz, valid, npoint)
 
 
@@ -343,10 +352,16 @@ def grouped_first_layer(
     ([P] rows) and the result gathered, instead of once per group member ([P * nsample] rows): the same numbers
     with a 1 / nsample share of that layer's work and no grouped copy of the inputs.
     """
-    w_xyz, w_feat = layer["w"][:3] * scale, layer["w"][3:]
-    per_point = xyz @ w_xyz + feat @ w_feat  # [M, Cout]
-    per_centroid = centroids @ w_xyz - layer["b"]  # [P, Cout]
+    per_point, per_centroid = first_layer_terms(layer, xyz, feat, centroids, scale)
     return per_point[idx] - per_centroid[:, None, :]
+
+
+def first_layer_terms(layer: Params, xyz: jax.Array, feat: jax.Array, centroids: jax.Array, scale: float = 1.0
+                      ) -> tuple[jax.Array, jax.Array]:
+    """The two terms of `grouped_first_layer`: per point [M, Cout] and per centroid [P, Cout] (bias folded in),
+    a member's pre-activation being per_point[member] - per_centroid[group]."""
+    w_xyz, w_feat = layer["w"][:3] * scale, layer["w"][3:]
+    return xyz @ w_xyz + feat @ w_feat, centroids @ w_xyz - layer["b"]
 
 
 def sample_level(xyz: jax.Array, valid: jax.Array, sa: SAConfig) -> dict[str, jax.Array]:
@@ -369,6 +384,13 @@ def abstract_level(
     (the first layer per point in float32, `grouped_first_layer`; the others in `dtype`), masked max pool per
     group -> [P, mlp[-1]] float32 (0 at invalid centroids)."""
     scale = 1.0 / sa.radius if normalize_xyz else 1.0
+    if impl("sa") == "pallas":
+        from gp3jax.nets import sa_kernel  # Pallas is imported only where it runs
+
+        if sa_kernel.supported(level["idx"].shape[0], sa.nsample, sa.mlp):
+            pp, pc = first_layer_terms(layers["mlp0"], xyz, feat.astype(jnp.float32), level["centroids"], scale)
+            weights = tuple((layers[f"mlp{i}"]["w"], layers[f"mlp{i}"]["b"]) for i in range(1, len(layers)))
+            return sa_kernel.grouped_mlp_pool(pp, pc, level["idx"], level["gvalid"], weights, dtype, _interpret())
     h = grouped_first_layer(layers["mlp0"], xyz, feat.astype(jnp.float32), level["centroids"], level["idx"], scale)
     for i in range(1, len(layers)):
         h = dense(layers[f"mlp{i}"], jax.nn.relu(h), dtype)

@@ -1,0 +1,114 @@
+"""A sampled set-abstraction level's shared MLP and max pool as one GPU kernel (Pallas, Triton backend).
+
+XLA runs that work as a gather, then one GEMM per layer and a reduction, each writing its [P, nsample, C]
+activations to GPU memory and reading them back: for the paper network about 30 MB a state, which bounds a
+node's evaluation by memory bandwidth, not by the tensor cores. Here one program takes `G` centroids' groups
+(`G * nsample` member rows), gathers their first-layer rows, runs every further layer and the pool in on-chip
+memory, and writes only the pooled [G, C] features.
+
+Same result as `pointnet2.abstract_level` after its first layer (up to float rounding: the dots run on tensor
+cores, TF32 for float32). Gradients come from the XLA formulation (`jax.custom_vjp`), so training can use it.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as plt
+
+ROWS = 128
+"""Member rows per program (G = ROWS / nsample centroids): a tile of the dots, and what one program holds."""
+
+NUM_WARPS = 4
+
+
+def _is_pow2(n: int) -> bool:
+    return n > 0 and n & (n - 1) == 0
+
+
+def supported(num_centroids: int, nsample: int, widths: tuple[int, ...]) -> bool:
+    """Whether the kernel takes this level: Triton blocks need power-of-two sizes, a dot at least 16 per side,
+    and the centroids must split into whole programs."""
+    rows = max(ROWS, nsample)
+    return (_is_pow2(nsample) and all(_is_pow2(w) and w >= 16 for w in widths)
+            and num_centroids % (rows // nsample) == 0)
+
+
+def _kernel(pp_ref, pc_ref, idx_ref, gv_ref, *refs, nsample: int, dtype: Any) -> None:
+    *wb, out_ref = refs
+    rows = idx_ref.shape[0]
+    g = rows // nsample
+    ids = idx_ref[...]
+    ok = gv_ref[...] != 0
+    cid = pl.program_id(0) * g + jax.lax.broadcasted_iota(jnp.int32, (rows,), 0) // nsample
+    h = pp_ref[ids, :] - pc_ref[cid, :]  # the first layer's pre-activation on every member row
+    for n in range(len(wb) // 2):
+        w, b = wb[2 * n][...], wb[2 * n + 1][...]
+        h = jnp.dot(jnp.maximum(h, 0.0).astype(dtype), w.astype(dtype), preferred_element_type=jnp.float32) + b
+    h = jnp.where(ok[:, None], jnp.maximum(h, 0.0), -jnp.inf)
+    pooled = jnp.max(h.reshape(g, nsample, h.shape[-1]), axis=1)
+    any_ok = jnp.max(ok.astype(jnp.int32).reshape(g, nsample), axis=1) > 0
+    out_ref[...] = jnp.where(any_ok[:, None], pooled, 0.0)
+
+
+def _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret):
+    p, nsample = idx.shape
+    rows = max(ROWS, nsample)
+    g = rows // nsample
+    whole = lambda a: pl.BlockSpec(a.shape, lambda i: (0,) * a.ndim)
+    flat = pl.BlockSpec((rows,), lambda i: (i,))
+    c_out = weights[-1][0].shape[1]
+    args = [per_point, per_centroid, idx.reshape(-1), gvalid.reshape(-1).astype(jnp.int32)]
+    args += [a for wb in weights for a in wb]
+    return pl.pallas_call(
+        functools.partial(_kernel, nsample=nsample, dtype=dtype),
+        out_shape=jax.ShapeDtypeStruct((p, c_out), jnp.float32),
+        grid=(p // g,),
+        in_specs=[whole(per_point), whole(per_centroid), flat, flat] + [whole(a) for a in args[4:]],
+        out_specs=pl.BlockSpec((g, c_out), lambda i: (i, 0)),
+        interpret=interpret,
+        compiler_params=plt.CompilerParams(num_warps=NUM_WARPS, num_stages=1),
+        name="grouped_mlp_pool",
+    )(*args)
+
+
+def reference(per_point, per_centroid, idx, gvalid, weights, dtype):
+    """The same numbers in plain JAX ([P, C] float32): what the kernel computes and how its gradient is taken."""
+    h = per_point[idx] - per_centroid[:, None, :]
+    for w, b in weights:
+        h = jnp.dot(jnp.maximum(h, 0.0).astype(dtype), w.astype(dtype), preferred_element_type=jnp.float32) + b
+    h = jnp.where(gvalid[..., None], jnp.maximum(h, 0.0), -jnp.inf)
+    return jnp.where(jnp.any(gvalid, axis=-1)[:, None], jnp.max(h, axis=1), 0.0)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6))
+def grouped_mlp_pool(per_point: jax.Array, per_centroid: jax.Array, idx: jax.Array, gvalid: jax.Array,
+                     weights: tuple[tuple[jax.Array, jax.Array], ...], dtype: Any = jnp.float32,
+                     interpret: bool = False) -> jax.Array:
+    """Max-pooled features [P, C] float32 of P groups: member rows relu(per_point[idx] - per_centroid) through
+    the layers `weights` ((w [Cin, Cout], b [Cout]) each, ReLU after every one, dots in `dtype` accumulating in
+    float32), max over the valid members (gvalid [P, nsample]); 0 for a group without one.
+
+    per_point: [M, C0] first-layer rows of the points; per_centroid: [P, C0] its centroid term (bias folded in);
+    idx: [P, nsample] int32 rows of per_point. Check `supported` first. interpret: the Pallas interpreter (CPU).
+    """
+    return _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret)
+
+
+def _fwd(per_point, per_centroid, idx, gvalid, weights, dtype, interpret):
+    out = _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret)
+    return out, (per_point, per_centroid, idx, gvalid, weights)
+
+
+def _bwd(dtype, interpret, res, g):
+    per_point, per_centroid, idx, gvalid, weights = res
+    _, vjp = jax.vjp(lambda a, c, w: reference(a, c, idx, gvalid, w, dtype), per_point, per_centroid, weights)
+    d_pp, d_pc, d_w = vjp(g)
+    return d_pp, d_pc, None, None, d_w
+
+
+grouped_mlp_pool.defvjp(_fwd, _bwd)
