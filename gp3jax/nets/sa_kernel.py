@@ -21,7 +21,11 @@ from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
 
 ROWS = 128
-"""Member rows per program (G = ROWS / nsample centroids): a tile of the dots, and what one program holds."""
+"""Most member rows per program (G = rows / nsample centroids): a tile of the dots."""
+
+MAX_TILE = 16384
+"""Most elements of one program's widest activation tile (rows x width, 64 KiB in float32), so that the tile
+stays in registers: a level with 256-wide layers runs 64 rows a program."""
 
 NUM_WARPS = 4
 
@@ -30,12 +34,17 @@ def _is_pow2(n: int) -> bool:
     return n > 0 and n & (n - 1) == 0
 
 
+def rows_per_program(nsample: int, widths: tuple[int, ...]) -> int:
+    """Member rows of one program: whole groups, at most ROWS and MAX_TILE / widest layer (never below a group)."""
+    return max(nsample, min(ROWS, MAX_TILE // max(widths)))
+
+
 def supported(num_centroids: int, nsample: int, widths: tuple[int, ...]) -> bool:
-    """Whether the kernel takes this level: Triton blocks need power-of-two sizes, a dot at least 16 per side,
-    and the centroids must split into whole programs."""
-    rows = max(ROWS, nsample)
-    return (_is_pow2(nsample) and all(_is_pow2(w) and w >= 16 for w in widths)
-            and num_centroids % (rows // nsample) == 0)
+    """Whether the kernel takes this level (widths: every layer's, the first included): Triton blocks need
+    power-of-two sizes, a dot at least 16 per side, and the centroids must split into whole programs."""
+    if not (_is_pow2(nsample) and all(_is_pow2(w) and w >= 16 for w in widths)):
+        return False
+    return num_centroids % (rows_per_program(nsample, widths) // nsample) == 0
 
 
 def _kernel(pp_ref, pc_ref, idx_ref, gv_ref, *refs, nsample: int, dtype: Any) -> None:
@@ -57,7 +66,7 @@ def _kernel(pp_ref, pc_ref, idx_ref, gv_ref, *refs, nsample: int, dtype: Any) ->
 
 def _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret):
     p, nsample = idx.shape
-    rows = max(ROWS, nsample)
+    rows = rows_per_program(nsample, (per_point.shape[1],) + tuple(w.shape[1] for w, _ in weights))
     g = rows // nsample
     whole = lambda a: pl.BlockSpec(a.shape, lambda i: (0,) * a.ndim)
     flat = pl.BlockSpec((rows,), lambda i: (i,))
