@@ -138,6 +138,21 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
             "compute_dtype": cfg.compute_dtype}
 
 
+def add_kernel_args(ap: argparse.ArgumentParser) -> None:
+    """--fps, --sa (`pointnet2.set_impl`) and --dtype (NetConfig.compute_dtype): how the networks run."""
+    ap.add_argument("--fps", default="auto", choices=pointnet2.IMPLS,
+                    help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
+    ap.add_argument("--sa", default="xla", choices=pointnet2.IMPLS,
+                    help="grouped layers and pool of a sampled level: XLA ops, a Pallas GPU kernel, or auto")
+    ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
+                    help="compute dtype of the grouped layers (NetConfig.compute_dtype)")
+
+
+def use_kernel_args(args: argparse.Namespace) -> None:
+    pointnet2.set_impl("fps", args.fps)
+    pointnet2.set_impl("sa", args.sa)
+
+
 RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps", "sa", "compute_dtype")
 
 
@@ -176,15 +191,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--node", nargs="+", default=None, choices=("pair", "scene"),
                     help="time a planner's root node in these ψ contexts instead of random batches")
-    ap.add_argument("--fps", default="auto", choices=pointnet2.IMPLS,
-                    help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
-    ap.add_argument("--sa", default="xla", choices=pointnet2.IMPLS,
-                    help="grouped layers and pool of a sampled level: XLA ops, a Pallas GPU kernel, or auto")
-    ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
-                    help="compute dtype of the grouped layers (NetConfig.compute_dtype)")
+    add_kernel_args(ap)
     args = ap.parse_args(argv)
-    pointnet2.set_impl("fps", args.fps)
-    pointnet2.set_impl("sa", args.sa)
+    use_kernel_args(args)
     cfgs = [dataclasses.replace(get_config(name), compute_dtype=args.dtype) for name in args.configs]
     runs = []
     if args.node:

@@ -37,7 +37,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from results_io import write_json  # noqa: E402
 
 import reference_mcts  # noqa: E402
-from leaf_eval import flops_per_state, merge_runs  # noqa: E402
+from leaf_eval import add_kernel_args, flops_per_state, merge_runs, use_kernel_args  # noqa: E402
 
 from gp3jax import mcts, oracle, planner, pointcloud, scenes, sensing  # noqa: E402
 from gp3jax.nets import get_config, pointnet2, prehensile, priority  # noqa: E402
@@ -142,15 +142,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=1e9, help="skip the remaining configurations after this")
     ap.add_argument("--out", default=DEFAULT_OUT)
-    ap.add_argument("--fps", default="auto", choices=pointnet2.IMPLS,
-                    help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
-    ap.add_argument("--sa", default="xla", choices=pointnet2.IMPLS,
-                    help="grouped layers and pool of a sampled level: XLA ops, a Pallas GPU kernel, or auto")
-    ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
-                    help="compute dtype of the networks' grouped layers (NetConfig.compute_dtype)")
+    add_kernel_args(ap)
     args = ap.parse_args(argv)
-    pointnet2.set_impl("fps", args.fps)
-    pointnet2.set_impl("sa", args.sa)
+    use_kernel_args(args)
     dtype = args.dtype
     start = time.perf_counter()
     cfg = mcts.SearchConfig(num_simulations=args.simulations)
