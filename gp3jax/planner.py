@@ -327,11 +327,13 @@ class Planner:
 
     @classmethod
     def pretrained(cls, config: PlannerConfig = PlannerConfig(), weights: str | None = None,
-                   viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS, shelf: ShelfSpec = ShelfSpec()
-                   ) -> "Planner":
-        """GP3 on the ψ/φ weights in `weights` (default: the package's `gp3jax/weights/`)."""
-        psi, phi = load_weights(weights)
-        return cls(psi, phi, config, viewpoints, shelf)
+                   viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS, shelf: ShelfSpec = ShelfSpec(),
+                   compute_dtype: str = "float32") -> "Planner":
+        """GP3 on the ψ/φ weights in `weights` (default: the package's `gp3jax/weights/`), their grouped layers
+        run in `compute_dtype` (NetConfig.compute_dtype: "bfloat16" halves their activation memory on a GPU)."""
+        (psi, psi_cfg), (phi, phi_cfg) = load_weights(weights)
+        run = lambda cfg: dataclasses.replace(cfg, compute_dtype=compute_dtype)
+        return cls((psi, run(psi_cfg)), (phi, run(phi_cfg)), config, viewpoints, shelf)
 
     @classmethod
     def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES

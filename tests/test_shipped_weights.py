@@ -5,6 +5,7 @@ import os
 
 import jax
 import numpy as np
+import pytest
 
 from gp3jax import mcts, pointcloud, scenes, sensing
 from gp3jax.nets import SMALL
@@ -43,3 +44,11 @@ def test_pretrained_planner_plans_a_scene_on_cpu():
     assert plan.found
     assert scene.target not in plan.objects and len(set(plan.objects)) == len(plan.objects)
     assert all(0 <= o < scene.num_objects for o in plan.objects) and 0 <= plan.target_view < 7
+
+
+def test_pretrained_planner_takes_a_compute_dtype():
+    planner = Planner.pretrained(compute_dtype="bfloat16")
+    assert planner.evaluator.prehensile.keywords["cfg"].compute_dtype == "bfloat16"
+    assert planner.evaluator.priority.keywords["cfg"].compute_dtype == "bfloat16"
+    with pytest.raises(ValueError, match="compute_dtype"):
+        Planner.pretrained(compute_dtype="float16")
