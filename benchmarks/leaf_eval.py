@@ -9,6 +9,9 @@ layer sizes (2 per multiply-add of every dense layer; FPS, ball query and poolin
 to `--out` (JSON): runs measured on another device are kept, runs of this device with the same key are
 replaced.
 
+`--fps`, `--sa` and `--dtype` choose the Pallas kernels or XLA for farthest point sampling and for the grouped
+layers, and the compute dtype (README, "GPU kernels and compute dtype"); each run records its choices.
+
 `--node pair scene` times what the planner does with a node instead: one 12-slot scene's root, ψ over every
 (j, i, k) state in that context (`planner._network_prehensile`: "pair" samples each unordered pair's points once
 per viewpoint, "scene" each viewpoint's once) and φ over its slots, on the scenes of benchmarks/plan_latency.py.
