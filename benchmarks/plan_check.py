@@ -70,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
     ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),
                     help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
+    ap.add_argument("--compute-dtype", default="float32", choices=("float32", "bfloat16"),
+                    help="dtype of the networks' grouped layers (NetConfig.compute_dtype)")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
     args = ap.parse_args(argv)
     if args.scenes < 1:
@@ -80,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                                                          decision=args.decision),
                                 fallback_thresholds=None if args.fallback is None else tuple(args.fallback))
     gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
-           else planner.Planner.pretrained(cfg, weights=args.weights))
+           else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype))
     t0 = time.perf_counter()
     runs = []
     for scenario in args.scenario:
@@ -107,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     doc = provenance.stamp(["python", *sys.argv])
     weights = None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights"
     doc.update({"planner": args.planner, "weights": weights, "simulations": args.simulations,
-                "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds),
+                "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)
