@@ -109,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     doc = provenance.stamp(["python", *sys.argv])
     weights = None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights"
     doc.update({"planner": args.planner, "weights": weights, "simulations": args.simulations,
-                "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision, "fallback": list(cfg.fallback_thresholds),
+                "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision,
+                "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)

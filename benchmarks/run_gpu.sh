@@ -2,7 +2,7 @@
 # GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (see README), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
-#   bash benchmarks/run_gpu.sh [install|leaf|leaf-key|leaf-node|plan-paper|plan-key|plan-small|datagen|agreement|weights|psi-grow]...
+#   bash benchmarks/run_gpu.sh [install|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-key|plan-small|datagen|agreement|weights|psi-grow]...
 # BUDGET_S=N skips every step whose time limit no longer fits in N seconds from the start, so that a job with a
 # hard wall-clock limit finishes the steps it starts instead of losing the last one half-way.
 set -uo pipefail
@@ -17,7 +17,7 @@ fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 steps=("$@")
 [ ${#steps[@]} -eq 0 ] && steps=(leaf plan-paper)
-declare -A limit=([leaf]=180 [leaf-key]=90 [leaf-node]=120 [plan-key]=280 [plan-paper]=130 [plan-small]=160 [datagen]=330
+declare -A limit=([leaf]=180 [leaf-key]=90 [leaf-node]=120 [kernels]=420 [plan-key]=280 [plan-paper]=130 [plan-small]=160 [datagen]=330
                   [agreement]=330 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 ))
                   [psi-grow]=$(( ${GEN_S:-300} + ${TRAIN_S:-200} + 150 )) [install]=0)
 for step in "${steps[@]}"; do
@@ -36,6 +36,17 @@ for step in "${steps[@]}"; do
     leaf-node)  # the goal's node as the planner evaluates it: a 12-slot root, ψ in both contexts, then φ
       timeout $t python3 benchmarks/leaf_eval.py --configs paper --points 1024 --node pair scene --repeats 3 \
         --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
+    kernels)  # the Pallas kernels and bfloat16 against XLA float32, most telling first (README, "GPU kernels")
+      le="python3 benchmarks/leaf_eval.py --configs paper --nets prehensile --points 1024 --repeats 3 --chunk 1024"
+      pl="python3 benchmarks/plan_latency.py --configs paper --modes reuse --max-states 1024 --reference-scenes 1"
+      timeout 45 python3 benchmarks/fps_bench.py --points 1024 --batches 1 84 1008 --warps 1 4 --out "$RESULTS/fps.json"
+      for flags in "--fps xla" "--fps pallas" "--fps pallas --sa pallas" "--fps pallas --sa pallas --dtype bfloat16"; do
+        timeout 40 $le --batches 84 1008 4096 $flags --out "$RESULTS/leaf_eval.json"
+      done
+      for flags in "--fps pallas" "--fps pallas --sa pallas --dtype bfloat16"; do
+        timeout 50 $pl --batches 1 --repeats 3 $flags --out "$RESULTS/plan_latency.json"
+      done
+      timeout 90 $pl --batches 256 --repeats 1 --fps pallas --sa pallas --dtype bfloat16 --out "$RESULTS/plan_latency.json" ;;
     plan-key)  # one plan and batch 256 with the paper-size nets
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
         --max-states 1024 --repeats 1 --max-seconds 250 --out "$RESULTS/plan_latency.json" ;;

@@ -3,9 +3,9 @@ inside one program, so a step costs a few vector instructions instead of the ker
 trip of the loop condition) that XLA's while loop pays per step. FPS is sequential in `npoint`, so at small
 batches that launch overhead, not arithmetic, was what a PointNet++ forward pass waited on.
 
-Same rule and result as `pointnet2.farthest_point_sample` (which dispatches here on a GPU): start from the first
-valid point, take the valid not yet chosen point farthest from the chosen set (ties: lowest index), repeat the
-first index once every valid point is chosen. `vmap` adds grid axes (one program per cloud).
+Same rule and result as `pointnet2.farthest_point_sample` (which dispatches here as `pointnet2.set_impl` says):
+start from the first valid point, take the valid not yet chosen point farthest from the chosen set (ties: lowest
+index), repeat the first index once every valid point is chosen. `vmap` adds grid axes (one program per cloud).
 """
 
 from __future__ import annotations
@@ -71,7 +71,8 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int, interpr
     """FPS of one cloud: xyz [M, 3] metres, valid [M] bool -> idx [npoint] int32, centroid validity [npoint] bool.
 
     M and npoint are padded to powers of two (the kernel's block shapes); padded points are invalid, so they are
-    never chosen. interpret: run the kernel through the Pallas interpreter (CPU, tests). gather: see `GATHERS`. num_warps: see `NUM_WARPS`."""
+    never chosen. interpret: run the kernel through the Pallas interpreter (CPU, tests). gather: see `GATHERS`.
+    num_warps: see `NUM_WARPS`."""
     if gather not in GATHERS:
         raise ValueError(f"unknown gather {gather!r}; choose one of {GATHERS}")
     m = xyz.shape[0]

@@ -153,7 +153,7 @@ def get_config(name: str) -> NetConfig:
 
 
 IMPLS = ("auto", "xla", "pallas")
-_impl = {"fps": os.environ.get("GP3JAX_FPS", "auto"), "sa": os.environ.get("GP3JAX_SA", "xla")}
+_impl = {"fps": os.environ.get("GP3JAX_FPS", "xla"), "sa": os.environ.get("GP3JAX_SA", "xla")}
 """How two stages run: "fps" (`farthest_point_sample`: `fps_kernel` or a `lax.fori_loop`) and "sa" (the grouped
 layers and pool of a sampled level: `sa_kernel` or XLA ops)."""
 
@@ -161,8 +161,9 @@ layers and pool of a sampled level: `sa_kernel` or XLA ops)."""
 def set_impl(stage: str, name: str) -> None:
     """Choose how `stage` ("fps" or "sa") runs: "xla" (plain JAX, any backend), "pallas" (its GPU kernel; on
     other backends through the Pallas interpreter, for tests) or "auto" (pallas on a GPU, xla elsewhere). The
-    defaults: "auto" for fps, "xla" for sa, or $GP3JAX_FPS / $GP3JAX_SA. Read when a function is traced: functions jit-compiled before the
-    change keep what they were traced with. Both choices give the same results (up to float rounding in "sa")."""
+    default is "xla" (or $GP3JAX_FPS / $GP3JAX_SA) until the kernels are timed on a GPU. Read when a function is
+    traced: functions jit-compiled before the change keep what they were traced with. Both choices give the same
+    results (up to float rounding in "sa")."""
     if stage not in _impl:
         raise ValueError(f"unknown stage {stage!r}; choose one of {sorted(_impl)}")
     if name not in IMPLS:
