@@ -201,6 +201,11 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tupl
     return farthest_point_sample_xla(xyz, valid, npoint)
 
 
+FPS_UNROLL = 4
+"""Steps of the XLA loop per iteration: fewer iterations to pay for, and XLA fuses across the unrolled steps
+(2-core CPU, 1008 clouds of 512 points to 128: 105 ms at 1, 83 at 2, 82 at 4; 84 clouds: 14.6 / 9.0 / 8.3 ms)."""
+
+
 def farthest_point_sample_xla(xyz: jax.Array, valid: jax.Array, npoint: int) -> tuple[jax.Array, jax.Array]:
     """`farthest_point_sample` as a `lax.fori_loop` over the npoint steps (any backend)."""
     xyz, valid = jnp.asarray(xyz), jnp.asarray(valid)  # numpy inputs cannot be indexed by the loop's tracers
@@ -220,7 +225,7 @@ def farthest_point_sample_xla(xyz: jax.Array, valid: jax.Array, npoint: int) -> 
         nxt = jnp.where(k < num_valid, jnp.argmax(dist).astype(jnp.int32), first)
         return idx.at[k].set(nxt), dist.at[nxt].set(-1.0)
 
-    idx, _ = jax.lax.fori_loop(1, npoint, body, (idx, dist))
+    idx, _ = jax.lax.fori_loop(1, npoint, body, (idx, dist), unroll=FPS_UNROLL)
     return idx, jnp.arange(npoint) < num_valid
 
 
