@@ -287,13 +287,14 @@ def test_set_abstraction_matches_numpy(jitted, sa_params, seed, frac):
     assert np.abs(new_feat[new_valid]).sum() > 0
 
 
-def test_grouped_first_layer_equals_layer_on_grouped_inputs(sa_params):
+def test_first_layer_terms_equal_the_layer_on_grouped_inputs(sa_params):
     xyz, feat, valid = random_cloud(3)
     centroids = xyz[:8]
     idx, _ = pn.ball_query(xyz, valid, centroids, np.ones(8, bool), 0.3, 5)
     layer = sa_params["mlp0"]
     want = np.asarray(pn.group_points(xyz, feat, centroids, idx, 2.5)) @ np.asarray(layer["w"]) + np.asarray(layer["b"])
-    got = np.asarray(pn.grouped_first_layer(layer, xyz, feat, centroids, idx, 2.5))
+    per_point, per_centroid = pn.first_layer_terms(layer, xyz, feat, centroids, 2.5)
+    got = np.asarray(per_point[idx] - per_centroid[:, None, :])
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 

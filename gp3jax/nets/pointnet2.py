@@ -348,24 +348,15 @@ def masked_max_pool(h: jax.Array, gvalid: jax.Array) -> jax.Array:
     return jnp.where(jnp.any(gvalid, axis=-1)[..., None], pooled, 0.0)
 
 
-def grouped_first_layer(
-    layer: Params, xyz: jax.Array, feat: jax.Array, centroids: jax.Array, idx: jax.Array, scale: float = 1.0
-) -> jax.Array:
-    """The first shared layer's pre-activation on every group member, [P, nsample, Cout]; equals
-    `group_points(...) @ w + b`.
+def first_layer_terms(layer: Params, xyz: jax.Array, feat: jax.Array, centroids: jax.Array, scale: float = 1.0
+                      ) -> tuple[jax.Array, jax.Array]:
+    """The first shared layer of a sampled level as two terms, per point [M, Cout] and per centroid [P, Cout]
+    (bias folded in): a member's pre-activation, `group_points(...) @ w + b`, is per_point[member] -
+    per_centroid[group].
 
     That layer is linear in [scale (x_j - c), f_j], so it is applied once per point ([M] rows) and per centroid
     ([P] rows) and the result gathered, instead of once per group member ([P * nsample] rows): the same numbers
-    with a 1 / nsample share of that layer's work and no grouped copy of the inputs.
-    """
-    per_point, per_centroid = first_layer_terms(layer, xyz, feat, centroids, scale)
-    return per_point[idx] - per_centroid[:, None, :]
-
-
-def first_layer_terms(layer: Params, xyz: jax.Array, feat: jax.Array, centroids: jax.Array, scale: float = 1.0
-                      ) -> tuple[jax.Array, jax.Array]:
-    """The two terms of `grouped_first_layer`: per point [M, Cout] and per centroid [P, Cout] (bias folded in),
-    a member's pre-activation being per_point[member] - per_centroid[group]."""
+    with a 1 / nsample share of that layer's work and no grouped copy of the inputs."""
     w_xyz, w_feat = layer["w"][:3] * scale, layer["w"][3:]
     return xyz @ w_xyz + feat @ w_feat, centroids @ w_xyz - layer["b"]
 
@@ -387,20 +378,31 @@ def abstract_level(
     normalize_xyz: bool = True, dtype: Any = jnp.float32,
 ) -> jax.Array:
     """The feature work of one sampled SA level on groups from `sample_level`: shared MLP on every member
-    (the first layer per point in float32, `grouped_first_layer`; the others in `dtype`), masked max pool per
+    (the first layer per point in float32, `first_layer_terms`; the others in `dtype`), masked max pool per
     group -> [P, mlp[-1]] float32 (0 at invalid centroids)."""
     scale = 1.0 / sa.radius if normalize_xyz else 1.0
+    pp, pc = first_layer_terms(layers["mlp0"], xyz, feat.astype(jnp.float32), level["centroids"], scale)
+    weights = tuple((layers[f"mlp{i}"]["w"], layers[f"mlp{i}"]["b"]) for i in range(1, len(layers)))
     if impl("sa") == "pallas":
         from gp3jax.nets import sa_kernel  # Pallas is imported only where it runs
 
         if sa_kernel.supported(level["idx"].shape[0], sa.nsample, sa.mlp):
-            pp, pc = first_layer_terms(layers["mlp0"], xyz, feat.astype(jnp.float32), level["centroids"], scale)
-            weights = tuple((layers[f"mlp{i}"]["w"], layers[f"mlp{i}"]["b"]) for i in range(1, len(layers)))
             return sa_kernel.grouped_mlp_pool(pp, pc, level["idx"], level["gvalid"], weights, dtype, _interpret())
-    h = grouped_first_layer(layers["mlp0"], xyz, feat.astype(jnp.float32), level["centroids"], level["idx"], scale)
-    for i in range(1, len(layers)):
-        h = dense(layers[f"mlp{i}"], jax.nn.relu(h), dtype)
-    return masked_max_pool(jax.nn.relu(h), level["gvalid"]).astype(jnp.float32)
+    return grouped_mlp_pool(pp, pc, level["idx"], level["gvalid"], weights, dtype)
+
+
+def grouped_mlp_pool(per_point: jax.Array, per_centroid: jax.Array, idx: jax.Array, gvalid: jax.Array,
+                     weights: tuple[tuple[jax.Array, jax.Array], ...], dtype: Any = jnp.float32) -> jax.Array:
+    """Max-pooled features [P, C] float32 of P groups: member rows relu(per_point[idx] - per_centroid) through
+    the layers `weights` ((w [Cin, Cout], b [Cout]) each, ReLU after every one, dots in `dtype` accumulating and
+    adding the bias in float32), max over the valid members (gvalid [P, nsample]); 0 for a group without one.
+
+    per_point [M, C0] and per_centroid [P, C0] from `first_layer_terms`; idx [P, nsample] rows of per_point.
+    `sa_kernel.grouped_mlp_pool` computes the same in one GPU kernel (and takes its gradient from this one)."""
+    h = per_point[idx] - per_centroid[:, None, :]
+    for w, b in weights:
+        h = jnp.dot(jax.nn.relu(h).astype(dtype), w.astype(dtype), preferred_element_type=jnp.float32) + b
+    return masked_max_pool(jax.nn.relu(h), gvalid)
 
 
 def set_abstraction(

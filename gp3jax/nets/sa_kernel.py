@@ -6,8 +6,8 @@ node's evaluation by memory bandwidth, not by the tensor cores. Here one program
 (`G * nsample` member rows), gathers their first-layer rows, runs every further layer and the pool in on-chip
 memory, and writes only the pooled [G, C] features.
 
-Same result as `pointnet2.abstract_level` after its first layer (up to float rounding: the dots run on tensor
-cores, TF32 for float32). Gradients come from the XLA formulation (`jax.custom_vjp`), so training can use it.
+Same result as `pointnet2.grouped_mlp_pool`, the XLA form (up to float rounding: the dots run on tensor cores, TF32
+for float32). Gradients come from the XLA form (`jax.custom_vjp`), so training can use the kernel.
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
+
+from gp3jax.nets import pointnet2
 
 ROWS = 128
 """Most member rows per program (G = rows / nsample centroids): a tile of the dots."""
@@ -85,26 +87,12 @@ def _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret):
     )(*args)
 
 
-def reference(per_point, per_centroid, idx, gvalid, weights, dtype):
-    """The same numbers in plain JAX ([P, C] float32): what the kernel computes and how its gradient is taken."""
-    h = per_point[idx] - per_centroid[:, None, :]
-    for w, b in weights:
-        h = jnp.dot(jnp.maximum(h, 0.0).astype(dtype), w.astype(dtype), preferred_element_type=jnp.float32) + b
-    h = jnp.where(gvalid[..., None], jnp.maximum(h, 0.0), -jnp.inf)
-    return jnp.where(jnp.any(gvalid, axis=-1)[:, None], jnp.max(h, axis=1), 0.0)
-
-
 @functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6))
 def grouped_mlp_pool(per_point: jax.Array, per_centroid: jax.Array, idx: jax.Array, gvalid: jax.Array,
                      weights: tuple[tuple[jax.Array, jax.Array], ...], dtype: Any = jnp.float32,
                      interpret: bool = False) -> jax.Array:
-    """Max-pooled features [P, C] float32 of P groups: member rows relu(per_point[idx] - per_centroid) through
-    the layers `weights` ((w [Cin, Cout], b [Cout]) each, ReLU after every one, dots in `dtype` accumulating in
-    float32), max over the valid members (gvalid [P, nsample]); 0 for a group without one.
-
-    per_point: [M, C0] first-layer rows of the points; per_centroid: [P, C0] its centroid term (bias folded in);
-    idx: [P, nsample] int32 rows of per_point. Check `supported` first. interpret: the Pallas interpreter (CPU).
-    """
+    """`pointnet2.grouped_mlp_pool` in one GPU kernel: max-pooled features [P, C] float32 of P groups. Check
+    `supported` first. interpret: run through the Pallas interpreter (CPU, tests)."""
     return _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret)
 
 
@@ -115,7 +103,8 @@ def _fwd(per_point, per_centroid, idx, gvalid, weights, dtype, interpret):
 
 def _bwd(dtype, interpret, res, g):
     per_point, per_centroid, idx, gvalid, weights = res
-    _, vjp = jax.vjp(lambda a, c, w: reference(a, c, idx, gvalid, w, dtype), per_point, per_centroid, weights)
+    xla = lambda a, c, w: pointnet2.grouped_mlp_pool(a, c, idx, gvalid, w, dtype)
+    _, vjp = jax.vjp(xla, per_point, per_centroid, weights)
     d_pp, d_pc, d_w = vjp(g)
     return d_pp, d_pc, None, None, d_w
 
