@@ -399,10 +399,18 @@ def grouped_mlp_pool(per_point: jax.Array, per_centroid: jax.Array, idx: jax.Arr
 
     per_point [M, C0] and per_centroid [P, C0] from `first_layer_terms`; idx [P, nsample] rows of per_point.
     `sa_kernel.grouped_mlp_pool` computes the same in one GPU kernel (and takes its gradient from this one)."""
-    h = per_point[idx] - per_centroid[:, None, :]
+    return masked_max_pool(jax.nn.relu(member_layers(per_point[idx] - per_centroid[:, None, :], weights, dtype)),
+                           gvalid)
+
+
+def member_layers(h: jax.Array, weights: tuple[tuple[jax.Array, jax.Array], ...], dtype: Any = jnp.float32
+                  ) -> jax.Array:
+    """The layers after the first on member pre-activations h [..., C0]: ReLU, then each (w, b) with the dot in
+    `dtype` accumulating and adding the bias in float32 -> the last layer's pre-activation [..., C] float32.
+    Shared by `grouped_mlp_pool` and the SA kernel, so the two compute one formula."""
     for w, b in weights:
         h = jnp.dot(jax.nn.relu(h).astype(dtype), w.astype(dtype), preferred_element_type=jnp.float32) + b
-    return masked_max_pool(jax.nn.relu(h), gvalid)
+    return h
 
 
 def set_abstraction(

@@ -57,9 +57,8 @@ def _kernel(pp_ref, pc_ref, idx_ref, gv_ref, *refs, nsample: int, dtype: Any) ->
     ok = gv_ref[...] != 0
     cid = pl.program_id(0) * g + jax.lax.broadcasted_iota(jnp.int32, (rows,), 0) // nsample
     h = pp_ref[ids, :] - pc_ref[cid, :]  # the first layer's pre-activation on every member row
-    for n in range(len(wb) // 2):
-        w, b = wb[2 * n][...], wb[2 * n + 1][...]
-        h = jnp.dot(jnp.maximum(h, 0.0).astype(dtype), w.astype(dtype), preferred_element_type=jnp.float32) + b
+    weights = tuple((wb[2 * n][...], wb[2 * n + 1][...]) for n in range(len(wb) // 2))
+    h = pointnet2.member_layers(h, weights, dtype)
     h = jnp.where(ok[:, None], jnp.maximum(h, 0.0), -jnp.inf)
     pooled = jnp.max(h.reshape(g, nsample, h.shape[-1]), axis=1)
     any_ok = jnp.max(ok.astype(jnp.int32).reshape(g, nsample), axis=1) > 0
