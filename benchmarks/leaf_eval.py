@@ -143,9 +143,9 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
 
 def add_kernel_args(ap: argparse.ArgumentParser) -> None:
     """--fps, --sa (`pointnet2.set_impl`) and --dtype (NetConfig.compute_dtype): how the networks run."""
-    ap.add_argument("--fps", default="xla", choices=pointnet2.IMPLS,
+    ap.add_argument("--fps", default="auto", choices=pointnet2.IMPLS,
                     help="farthest point sampling: XLA loop, Pallas GPU kernel, or auto (the kernel on a GPU)")
-    ap.add_argument("--sa", default="xla", choices=pointnet2.IMPLS,
+    ap.add_argument("--sa", default="auto", choices=pointnet2.IMPLS,
                     help="grouped layers and pool of a sampled level: XLA ops, a Pallas GPU kernel, or auto")
     ap.add_argument("--dtype", default="float32", choices=pointnet2.COMPUTE_DTYPES,
                     help="compute dtype of the grouped layers (NetConfig.compute_dtype)")

@@ -153,15 +153,16 @@ def get_config(name: str) -> NetConfig:
 
 
 IMPLS = ("auto", "xla", "pallas")
-_impl = {"fps": os.environ.get("GP3JAX_FPS", "xla"), "sa": os.environ.get("GP3JAX_SA", "xla")}
+_impl = {"fps": os.environ.get("GP3JAX_FPS", "auto"), "sa": os.environ.get("GP3JAX_SA", "auto")}
 """How two stages run: "fps" (`farthest_point_sample`: `fps_kernel` or a `lax.fori_loop`) and "sa" (the grouped
 layers and pool of a sampled level: `sa_kernel` or XLA ops)."""
 
 
 def set_impl(stage: str, name: str) -> None:
     """Choose how `stage` ("fps" or "sa") runs: "xla" (plain JAX, any backend), "pallas" (its GPU kernel; on
-    other backends through the Pallas interpreter, for tests) or "auto" (pallas on a GPU, xla elsewhere). The
-    default is "xla" (or $GP3JAX_FPS / $GP3JAX_SA) until the kernels are timed on a GPU. Read when a function is
+    other backends through the Pallas interpreter, for tests) or "auto" (pallas on a GPU, xla elsewhere), the
+    default (or $GP3JAX_FPS / $GP3JAX_SA): on one H100 the kernels took a 1008-state paper-ψ batch from 20,460 to
+    24,117 states/s (benchmarks/results/leaf_eval.json) with identical sampled indices. Read when a function is
     traced: functions jit-compiled before the change keep what they were traced with. Both choices give the same
     results (up to float rounding in "sa")."""
     if stage not in _impl:
