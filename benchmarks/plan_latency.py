@@ -110,18 +110,21 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def matmul_tflops(n: int = 8192) -> float:
-    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
-    f = jax.jit(lambda x: x @ x)
+def matmul_tflops(n: int = 8192, dtype: str = "float32") -> float:
+    """Measured TFLOP/s of an [n, n] @ [n, n] product in `dtype` (the compute dtype of the networks' grouped
+    layers, so that bfloat16 runs are measured against bfloat16 matmuls), accumulating in float32."""
+    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32).astype(dtype)
+    f = jax.jit(lambda x: jnp.matmul(x, x, preferred_element_type=jnp.float32))
     return 2 * n ** 3 / timed(lambda: f(a), 5) / 1e12
 
 
-def save(path: str, runs: list[dict[str, Any]], peak: float) -> None:
+def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float32") -> None:
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "batch", "num_points", "simulations", "fps",
                           "sa", "compute_dtype"))
-    doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), device_name(): round(peak, 2)}
+    name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
+    doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
     write_json(path, doc)
 
 
@@ -149,8 +152,8 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     cfg = mcts.SearchConfig(num_simulations=args.simulations)
     inputs = make_inputs(args.scenes, args.points)
-    peak = matmul_tflops() if jax.devices()[0].platform == "gpu" else matmul_tflops(2048)
-    print(f"device {device_name()}: f32 matmul {peak:.1f} TFLOP/s", flush=True)
+    peak = matmul_tflops(8192 if jax.devices()[0].platform == "gpu" else 2048, dtype)
+    print(f"device {device_name()}: {dtype} matmul {peak:.1f} TFLOP/s", flush=True)
     runs: list[dict[str, Any]] = []
     for cfg_name in args.configs:
         net_cfg = get_config(cfg_name)
@@ -201,6 +204,7 @@ def main(argv: list[str] | None = None) -> None:
                            states_per_plan=round(states_per_plan, 1), flops_per_state=fps,
                            network_tflops=round(b * states_per_plan * fps / sec / 1e12, 4),
                            fraction_of_matmul=round(b * states_per_plan * fps / sec / 1e12 / peak, 4),
+                           matmul_tflops=round(peak, 2),
                            reference_ms_per_plan=round(ref_s * 1e3, 2),
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
                            sa=pointnet2.impl("sa"),
@@ -208,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
                            plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)
-                save(args.out, [run], peak)
+                save(args.out, [run], peak, dtype)
     print(f"wrote {len(runs)} runs to {args.out}")
 
 
