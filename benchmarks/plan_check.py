@@ -33,12 +33,12 @@ def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int) -> dict
     """Plan `scene` once and execute the plan open loop -> the scene's record."""
     obs = sensing.observe(scene)
     cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed,
-                                              num_slots=gp3.config.num_slots)
+                                              num_slots=gp3.config.num_slots, samples=gp3.config.cloud_samples)
     t0 = time.perf_counter()
     plan = gp3.plan(cloud, scene.target, scene=scene, seed=seed)
     seconds = time.perf_counter() - t0
     record = {"seed": scene.seed, "target": scene.target, "found": plan.found, "objects": plan.objects,
-              "threshold": plan.threshold, "plan_seconds": round(seconds, 3), "moves": []}
+              "threshold": plan.threshold, "pessimism": plan.pessimism, "plan_seconds": round(seconds, 3), "moves": []}
     if not plan.found:
         record["confirmed"] = False
         return record
@@ -67,6 +67,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
     ap.add_argument("--decision", default="physical", choices=decision.MODES, help="GP3's reading of eq. (2)")
     ap.add_argument("--num-points", type=int, default=1024)
+    ap.add_argument("--samples", type=int, default=planner.PlannerConfig.cloud_samples,
+                    help="samplings of each observation that ψ is scored on (PlannerConfig.cloud_samples)")
+    ap.add_argument("--aggregate", default=planner.PlannerConfig.psi_aggregate, choices=planner.AGGREGATES,
+                    help="how the samplings' ψ scores combine (PlannerConfig.psi_aggregate)")
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
     ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),
                     help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
@@ -76,11 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.scenes < 1:
         ap.error("--scenes must be at least 1")
+    if args.samples < 1:
+        ap.error("--samples must be at least 1")
     if bad := [s for s in args.scenario if s not in (1, 2, 3)]:
         ap.error(f"unknown scenario {bad}: expected 1, 2 or 3")
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold,
                                                          decision=args.decision),
-                                fallback_thresholds=None if args.fallback is None else tuple(args.fallback))
+                                fallback_thresholds=None if args.fallback is None else tuple(args.fallback),
+                                cloud_samples=args.samples, psi_aggregate=args.aggregate)
     gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
            else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype))
     t0 = time.perf_counter()
@@ -111,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     doc.update({"planner": args.planner, "weights": weights, "simulations": args.simulations,
                 "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision,
                 "fallback": list(cfg.fallback_thresholds),
-                "num_points": args.num_points,
+                "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)
     return 0

@@ -89,7 +89,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
         obs = sensing.observe(scene, sensing.Viewpoints(p.angles))
         cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=1024, seed=args.seed,
-                                                  num_slots=p.config.num_slots)
+                                                  num_slots=p.config.num_slots, samples=p.config.cloud_samples)
         truth = None
     t0 = time.perf_counter()
     plan = p.plan(cloud, scene.target, scene=truth, seed=args.seed)

@@ -48,7 +48,8 @@ class EvalConfig:
     threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
     lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
     for `planner.default_fallback(threshold)`); decision: GP3's reading of eq. (2) (`gp3jax.decision.MODES`);
-    render: a folder for one picture per move (`viz.save_move`), one subfolder per episode, or None."""
+    cloud_samples / psi_aggregate: GP3's samplings of each observation and how their ψ scores combine
+    (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per episode, or None."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -67,6 +68,8 @@ class EvalConfig:
     threshold: float = 0.7  # mcts.SearchConfig's default
     fallback: tuple[float, ...] | None = None
     decision: str = "physical"
+    cloud_samples: int = 4  # planner.PlannerConfig's defaults
+    psi_aggregate: str = "min-mean"
     render: str | None = None
 
 
@@ -116,6 +119,9 @@ def check_config(cfg: EvalConfig) -> None:
 
     if cfg.decision not in MODES:
         raise ValueError(f"unknown decision {cfg.decision!r}: expected one of {', '.join(MODES)}")
+    from gp3jax.planner import PlannerConfig
+
+    PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate)  # raises for bad values
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -171,11 +177,13 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     angles = _angles(cfg)
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf)
+        key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf,
+               cfg.cloud_samples, cfg.psi_aggregate)
         if key not in _GP3_CACHE:
             pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
                                                                 threshold=cfg.threshold, decision=cfg.decision),
-                                       num_slots=slots, fallback_thresholds=fallback_of(cfg))
+                                       num_slots=slots, fallback_thresholds=fallback_of(cfg),
+                                       cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate)
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -367,9 +375,9 @@ RUN_FILE = "run.json"
 _EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max_collisions", "num_points")
 _SEARCH_SETTINGS = ("simulations", "decision")
 # ψ pass marks only matter to network scores: the oracle's are 0 or 1, and its planner has no fallback.
-_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback")
+_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate")
 # Settings added after run records existed: a record without one ran with this value.
-_LATER_SETTINGS = {"decision": "physical"}
+_LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean"}
 
 
 def _digest(path: str) -> str:
@@ -509,7 +517,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                       weights=args.weights, workers=args.workers, max_moves=args.max_moves,
                       simulations=args.simulations, threshold=args.threshold,
                       fallback=None if args.fallback is None else tuple(args.fallback), decision=args.decision,
-                      render=args.render)
+                      cloud_samples=args.cloud_samples, psi_aggregate=args.psi_aggregate, render=args.render)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -548,6 +556,10 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--decision", default="physical",
                    help="GP3's reading of eq. (2): physical (one viewpoint every pair passes), joint (one viewpoint "
                         "whose product of pair scores passes), literal (as printed)")
+    p.add_argument("--cloud-samples", type=int, default=EvalConfig.cloud_samples,
+                   help="samplings of each observation GP3 scores ψ on (PlannerConfig.cloud_samples)")
+    p.add_argument("--psi-aggregate", default=EvalConfig.psi_aggregate, choices=("mean", "min", "min-mean"),
+                   help="how GP3 combines the samplings' ψ scores (PlannerConfig.psi_aggregate)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
 

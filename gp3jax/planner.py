@@ -54,14 +54,27 @@ ORACLE_EVALUATOR = mcts.Evaluator(prehensile=_oracle_table, priority=oracle_prio
 PREHENSILE_CONTEXTS = ("scene", "pair")
 
 
+def aggregate_samples(scores: jax.Array, pessimism: jax.Array | float) -> jax.Array:
+    """ψ scores of several samplings of one observation [N, ...] -> [...]: (1 - w) mean + w min, w = pessimism.
+    The mean averages ψ over inputs that differ only in which points were drawn; the minimum passes a move only
+    where every sampling does."""
+    return (1.0 - pessimism) * scores.mean(axis=0) + pessimism * scores.min(axis=0)
+
+
 def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
                         chunk: int | None, rows: jax.Array | None = None) -> jax.Array:
     """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call; with rows ([R] int
     slots j), only those: [R, S, K].
 
     context "scene": the paper's states, every other object of the node at feature -1; "pair": only j, i and the
-    background, so the answer does not depend on the node and is exactly reusable across the tree."""
-    cloud, vq = data["cloud"], data["vq"]
+    background, so the answer does not depend on the node and is exactly reusable across the tree.
+    A cloud with a leading samples axis ([N, M, ...]: several samplings of one observation) is scored per sampling
+    and the scores combined by `aggregate_samples` with data["pessimism"] (0 when absent)."""
+    cloud = data["cloud"]
+    if cloud.xyz.ndim == 3:
+        one = lambda c: _network_prehensile(params, dict(data, cloud=c), removed, cfg, context, chunk, rows)
+        return aggregate_samples(jax.vmap(one)(cloud), data.get("pessimism", 0.0))
+    vq = data["vq"]
     s = removed.shape[0]
     slots = jnp.arange(s)
 
@@ -112,8 +125,11 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
 def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
                       target: jax.Array, cfg: NetConfig, chunk: int | None) -> jax.Array:
     """φ(Q_{t,i}^X) [S] for every slot i of a node in one batched call; the S states share their points, so FPS
-    and ball query run once."""
-    xyz, valid, feats = states.shared_priority_states(data["cloud"], removed, target)
+    and ball query run once. Of several samplings ([N, M, ...]) φ reads the first."""
+    cloud = data["cloud"]
+    if cloud.xyz.ndim == 3:
+        cloud = jax.tree.map(lambda x: x[0], cloud)
+    xyz, valid, feats = states.shared_priority_states(cloud, removed, target)
     return regressor_shared(params["phi"], xyz, valid, feats, cfg, chunk)
 
 
@@ -135,6 +151,28 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
     )
 
 
+def _tabled_prehensile(params: Any, data: Any, removed: jax.Array) -> jax.Array:
+    return aggregate_samples(data["psi"], data["pessimism"])
+
+
+@functools.lru_cache(maxsize=32)
+def tabled_evaluator(ev: mcts.Evaluator) -> mcts.Evaluator:
+    """`ev` with its ψ scores read from data["psi"] ([N, S, S, K]: per sampling, scored once before the search
+    by `psi_table`) instead of computed in the search. Exact for an evaluator that reuses its root scores: the
+    planner then scores ψ once per scene, however many searches its fallback ladder runs."""
+    return dataclasses.replace(ev, prehensile=_tabled_prehensile, reuse_prehensile=True)
+
+
+@functools.lru_cache(maxsize=32)
+def psi_table(ev: mcts.Evaluator) -> Callable:
+    """jit-compiled (params, data, removed) -> [B, N, S, S, K]: `ev`'s root ψ scores of a batch of scenes, per
+    sampling of each scene's cloud (data["cloud"] fields [B, N, M, ...])."""
+    def one_scene(params, data, removed):
+        return jax.vmap(lambda c: ev.prehensile(params, dict(data, cloud=c), removed))(data["cloud"])
+
+    return jax.jit(jax.vmap(one_scene, in_axes=(None, 0, 0)))
+
+
 NETWORK_FALLBACK = (0.4, 0.3, 0.2, 0.1, 0.05, 0.02)
 """The ψ thresholds a network planner retries a scene at, in turn, when the search at its threshold finds no plan
 (those below the threshold). A ψ that wrongly calls one approach blocked otherwise ends an episode that one
@@ -146,6 +184,9 @@ def default_fallback(threshold: float) -> tuple[float, ...]:
     return tuple(t for t in NETWORK_FALLBACK if t < threshold)
 
 
+AGGREGATES = ("mean", "min", "min-mean")
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """search: the MCTS parameters; num_slots: object capacity (scenes with more objects are refused);
@@ -153,7 +194,14 @@ class PlannerConfig:
     prehensile_context / reuse_prehensile / chunk: how ψ states are built and evaluated (`network_evaluator`);
     fallback_thresholds: ψ thresholds tried in turn, each lower than the last, for the scenes a search at
     `search.threshold` finds no plan for (the most confident plan there is, instead of none); None (the default)
-    for `default_fallback(search.threshold)`, () for none. The oracle planner has none (its answers are 0 or 1)."""
+    for `default_fallback(search.threshold)`, () for none. The oracle planner has none (its answers are 0 or 1).
+    cloud_samples: how many samplings of each observation the closed loop and the command line build
+    (`pointcloud.cloud_from_observation(samples=...)`); a planner scores ψ on every sampling a cloud holds. With
+    4 (the default) `benchmarks/plan_check.py` confirmed 0.90 / 0.90 / 0.82 of its open-loop plans, against
+    0.86 / 0.88 / 0.72 with 1 (`plan_check_samples4.json`, `plan_check.json`), for ψ scored 4 times per plan.
+    psi_aggregate: how the samplings' ψ scores combine (`aggregate_samples`): "mean", "min", or "min-mean" (the
+    default): search on the minimum first, then, where that finds no plan, on the mean at the same threshold,
+    then the fallback thresholds on the mean. With one sampling all three are the plain scores."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -162,12 +210,28 @@ class PlannerConfig:
     reuse_prehensile: bool = True
     chunk: int | None = None
     fallback_thresholds: tuple[float, ...] | None = None
+    cloud_samples: int = 4
+    psi_aggregate: str = "min-mean"
 
     def __post_init__(self) -> None:
         if self.fallback_thresholds is None:
             object.__setattr__(self, "fallback_thresholds", default_fallback(self.search.threshold))
         object.__setattr__(self, "fallback_thresholds", tuple(float(t) for t in self.fallback_thresholds))
         check_thresholds(self.search.threshold, self.fallback_thresholds)
+        if self.cloud_samples < 1:
+            raise ValueError(f"cloud_samples must be at least 1, got {self.cloud_samples}")
+        if self.psi_aggregate not in AGGREGATES:
+            raise ValueError(f"unknown psi_aggregate {self.psi_aggregate!r}: expected one of {AGGREGATES}")
+
+    def ladder(self, samples: int) -> list[tuple[float, float]]:
+        """The searches a scene may need, in turn: (ψ threshold, pessimism of `aggregate_samples`), for clouds
+        of `samples` samplings. Each runs only for the scenes the ones before it found no plan for."""
+        th, fallback = self.search.threshold, self.fallback_thresholds
+        if samples == 1 or self.psi_aggregate == "mean":
+            return [(t, 0.0) for t in (th, *fallback)]
+        if self.psi_aggregate == "min":
+            return [(t, 1.0) for t in (th, *fallback)]
+        return [(th, 1.0), (th, 0.0), *((t, 0.0) for t in fallback)]
 
 
 def check_thresholds(threshold: float, fallback: Sequence[float] = ()) -> None:
@@ -193,6 +257,7 @@ class PlanResult:
     value: float
     stats: dict[str, int]
     threshold: float = 0.5
+    pessimism: float = 0.0
 
     @property
     def length(self) -> int:
@@ -200,14 +265,16 @@ class PlanResult:
 
     def to_dict(self, angles: Sequence[float] | None = None) -> dict[str, Any]:
         d = {"objects": self.objects, "views": self.views, "target_view": self.target_view, "found": self.found,
-             "value": round(self.value, 4), "stats": self.stats, "threshold": self.threshold}
+             "value": round(self.value, 4), "stats": self.stats, "threshold": self.threshold,
+             "pessimism": self.pessimism}
         if angles is not None:
             d["view_angles"] = [float(angles[v]) for v in self.views]
             d["target_angle"] = float(angles[self.target_view]) if self.target_view >= 0 else None
         return d
 
 
-def _to_results(plan: mcts.Plan, ev: mcts.Evaluator, threshold: float) -> list[PlanResult]:
+def _to_results(plan: mcts.Plan, ev: mcts.Evaluator, threshold: float, pessimism: float = 0.0
+                ) -> list[PlanResult]:
     """Plain-Python plans; `states` counts ψ/φ network states: ψ once at the root (reused) or at every
     evaluated node, φ at every evaluated node."""
     p = jax.tree.map(np.asarray, plan)
@@ -221,7 +288,7 @@ def _to_results(plan: mcts.Plan, ev: mcts.Evaluator, threshold: float) -> list[P
             stats={"nodes": int(p.num_nodes[b]), "evaluations": evals,
                    "states": ev.prehensile_states * (1 if ev.reuse_prehensile else evals)
                    + ev.priority_states * evals},
-            threshold=threshold,
+            threshold=threshold, pessimism=pessimism,
         ))
     return out
 
@@ -323,7 +390,11 @@ class Planner:
         self.config = config
         self.angles = tuple(float(a) for a in angles)
         self.needs_scene = needs_scene
-        self._search = _compiled_search(evaluator, _traced_threshold(config.search))
+        # Root ψ scores that the search reuses are computed once per scene, before the search: a fallback ladder
+        # then re-runs only the search.
+        self._tabled = evaluator is not ORACLE_EVALUATOR and evaluator.reuse_prehensile
+        self._search_evaluator = tabled_evaluator(evaluator) if self._tabled else evaluator
+        self._search = _compiled_search(self._search_evaluator, _traced_threshold(config.search))
 
     @classmethod
     def pretrained(cls, config: PlannerConfig = PlannerConfig(), weights: str | None = None,
@@ -373,7 +444,11 @@ class Planner:
         else:
             if cloud is None:
                 raise ValueError("a network planner needs the merged cloud")
-            obj = np.asarray(cloud.obj)[np.asarray(cloud.valid)]
+            if np.ndim(cloud.obj) not in (1, 2):
+                raise ValueError(f"a cloud holds [M] points or [samples, M]; got obj of shape "
+                                 f"{np.shape(cloud.obj)}")
+            first = (lambda x: x) if np.ndim(cloud.obj) == 1 else (lambda x: x[0])
+            obj = np.asarray(first(cloud.obj))[np.asarray(first(cloud.valid))]
             if obj.size == 0:
                 raise ValueError("the cloud is empty: no valid points")
             if obj.max(initial=-1) >= s:
@@ -392,8 +467,11 @@ class Planner:
             full = np.ones((s, s, len(self.angles)), np.float32)
             full[: table.shape[0], : table.shape[1]] = table
             return {"table": jnp.asarray(full)}
-        return {"cloud": Cloud(xyz=jnp.asarray(cloud.xyz, jnp.float32), obj=jnp.asarray(cloud.obj, jnp.int32),
-                              valid=jnp.asarray(cloud.valid, bool)), "vq": self._vq}
+        # Always [samples, M, ...], so that a batch of clouds stacks and one compiled search serves any scene.
+        lead = (lambda x: x) if np.ndim(cloud.obj) == 2 else (lambda x: x[None])
+        return {"cloud": Cloud(xyz=lead(jnp.asarray(cloud.xyz, jnp.float32)),
+                               obj=lead(jnp.asarray(cloud.obj, jnp.int32)), valid=lead(jnp.asarray(cloud.valid, bool))),
+                "vq": self._vq, "pessimism": jnp.float32(0.0)}
 
     # -- planning -----------------------------------------------------------------------------------------------
 
@@ -422,29 +500,39 @@ class Planner:
             valid, rem = self._check(clouds[k], targets[k], scene, None if removed is None else removed[k])
             inputs.append(mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(targets[k]),
                                            removed=jnp.asarray(rem), data=self._data(clouds[k], scene)))
+        samples = {int(x.data["cloud"].obj.shape[0]) for x in inputs if "cloud" in x.data}
+        if len(samples) > 1:
+            raise ValueError(f"the clouds of one batch must hold the same number of samplings, got {sorted(samples)}")
+        if self._tabled:
+            stacked = jax.tree.map(lambda *x: jnp.stack(x), *inputs)
+            tables = psi_table(self.evaluator)(self.params, stacked.data, stacked.removed)
+            inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
         shard_over = local_devices(devices)
-        results = self._search_all(self.config.search.threshold, inputs, keys, shard_over)
-        for threshold in self.config.fallback_thresholds:
+        ladder = self.config.ladder(samples.pop() if samples else 1)
+        results = self._search_all(*ladder[0], inputs, keys, shard_over)
+        for threshold, pessimism in ladder[1:]:
             again = [k for k, r in enumerate(results) if not r.found]
             if not again:
                 break
-            for k, r in zip(again, self._search_all(threshold, [inputs[k] for k in again], keys[np.array(again)],
-                                                    shard_over)):
+            for k, r in zip(again, self._search_all(threshold, pessimism, [inputs[k] for k in again],
+                                                    keys[np.array(again)], shard_over)):
                 results[k] = r
         return results
 
-    def _search_all(self, threshold: float, inputs: list[mcts.SearchInput], keys: jax.Array,
+    def _search_all(self, threshold: float, pessimism: float, inputs: list[mcts.SearchInput], keys: jax.Array,
                     shard_over: tuple) -> list[PlanResult]:
         b = len(inputs)
-        inputs = [dataclasses.replace(x, threshold=jnp.float32(threshold)) for x in inputs]
+        inputs = [dataclasses.replace(x, threshold=jnp.float32(threshold),
+                                      data=dict(x.data, pessimism=jnp.float32(pessimism)) if "cloud" in x.data
+                                      else x.data) for x in inputs]
         if shard_over:
             # Pad with copies of the last scene so the batch divides evenly, then drop their plans.
             n = len(shard_over)
             pad = (-b) % n
             stacked = jax.tree.map(lambda *x: jnp.stack(x), *(inputs + [inputs[-1]] * pad))
             all_keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)]) if pad else keys
-            plan = _sharded_search(self.evaluator, _traced_threshold(self.config.search), shard_over)(
+            plan = _sharded_search(self._search_evaluator, _traced_threshold(self.config.search), shard_over)(
                 self.params, stacked, all_keys)
             plan = jax.tree.map(lambda x: x[:b], plan)
         else:
@@ -453,7 +541,7 @@ class Planner:
                 plan = single(self.params, inputs[0], keys[0])
             else:
                 plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
-        return _to_results(plan, self.evaluator, threshold)
+        return _to_results(plan, self.evaluator, threshold, pessimism)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -529,7 +617,8 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
     `max_collisions` collisions happened, the planner finds no plan, or `max_moves` pick-and-places were made.
 
     executor(scene, present [N] bool, obj, view, angles) -> MoveOutcome; default `kinematic_executor`.
-    Network planners observe the shelf (relocated objects are gone from it) and plan on the merged cloud.
+    Network planners observe the shelf (relocated objects are gone from it) and plan on the merged cloud, drawn
+    `planner.config.cloud_samples` times where the planner's config has that field (GP3's; baselines read one).
     on_move(MoveView) is called before every move is executed (e.g. to draw it). noise: depth noise of every
     observation (`sensing.DepthNoise`, drawn afresh per observation from seed + move number), None for exact depth."""
     import time
@@ -556,7 +645,8 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
                 world_mod.set_relocated(w, ~present)
             obs = sensing.observe(w, viewpoints, noise=noise, seed=seed + len(moves))
             cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed + len(moves),
-                                                      num_slots=planner.config.num_slots)
+                                                      num_slots=planner.config.num_slots,
+                                                      samples=getattr(planner.config, "cloud_samples", 1))
         t0 = time.perf_counter()
         # The oracle plans on ground truth: a physical executor's pushed poses when it can tell them.
         truth = executor.current_scene() if hasattr(executor, "current_scene") else scene
@@ -569,7 +659,8 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
             return EpisodeResult(False, moves, collisions, "no plan", plans, times)
         obj, view = (plan.objects[0], plan.views[0]) if plan.objects else (scene.target, plan.target_view)
         if on_move is not None:
-            on_move(MoveView(len(moves), truth, present.copy(), int(obj), int(view), plan, cloud, obs))
+            shown = cloud if cloud is None or cloud.obj.ndim == 1 else jax.tree.map(lambda x: x[0], cloud)
+            on_move(MoveView(len(moves), truth, present.copy(), int(obj), int(view), plan, shown, obs))
         outcome = executor(scene, present, obj, view, planner.angles)
         moves.append((obj, view))
         collisions += len(outcome.collided)

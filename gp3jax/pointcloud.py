@@ -249,26 +249,28 @@ def cloud_from_observation(
     num_slots: int = DEFAULT_NUM_SLOTS,
     seed: int = 0,
     front_index: int | None = None,
+    samples: int = 1,
 ) -> Cloud:
     """Validate an Observation and merge its views into a Cloud in the front-view frame.
 
-    front_index defaults to the viewpoint whose angle is closest to 0 degrees.
+    front_index defaults to the viewpoint whose angle is closest to 0 degrees. samples > 1 returns that many
+    samplings of the same observation, stacked on a leading axis (Cloud fields [samples, M, ...]); sampling 0 is
+    the cloud `samples=1` gives, the others draw the M points afresh (a planner averages ψ over them).
     """
     validate_depth(obs.depth, obs.ids, obs.intrinsics)
     if num_points <= 0:
         raise ValueError(f"num_points must be positive, got {num_points}")
+    if samples < 1:
+        raise ValueError(f"samples must be at least 1, got {samples}")
     if obs.ids.max() >= num_slots:
         raise ValueError(f"the scene has object slot {int(obs.ids.max())} but num_slots is {num_slots}")
     if front_index is None:
         front_index = int(np.argmin(np.abs(obs.angles)))
-    return merge_views(
-        jnp.asarray(obs.depth, jnp.float32),
-        jnp.asarray(obs.ids, jnp.int32),
-        jnp.asarray(poses_from_observation(obs)),
-        jnp.asarray(pixel_rays(obs.intrinsics)),
-        jnp.asarray(shelf_bounds(shelf)),
-        jax.random.key(seed),
-        num_points=num_points,
-        num_slots=num_slots,
-        front_index=front_index,
-    )
+    views = (jnp.asarray(obs.depth, jnp.float32), jnp.asarray(obs.ids, jnp.int32),
+             jnp.asarray(poses_from_observation(obs)), jnp.asarray(pixel_rays(obs.intrinsics)),
+             jnp.asarray(shelf_bounds(shelf)))
+    key = jax.random.key(seed)
+    keys = [key] + [jax.random.fold_in(key, r) for r in range(1, samples)]
+    clouds = [merge_views(*views, k, num_points=num_points, num_slots=num_slots, front_index=front_index)
+              for k in keys]
+    return clouds[0] if samples == 1 else jax.tree.map(lambda *x: jnp.stack(x), *clouds)

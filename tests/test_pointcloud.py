@@ -144,3 +144,17 @@ def test_bad_depth_is_a_clear_error(scene2, obs2, mutate, match):
 def test_too_many_objects_for_slots(scene2, obs2):
     with pytest.raises(ValueError, match="num_slots"):
         pc.cloud_from_observation(obs2, scene2.shelf, num_slots=4)
+
+
+def test_several_samplings_of_one_observation(scene2, obs2):
+    one = pc.cloud_from_observation(obs2, scene2.shelf, num_points=128, seed=3)
+    three = pc.cloud_from_observation(obs2, scene2.shelf, num_points=128, seed=3, samples=3)
+    assert three.xyz.shape == (3, 128, 3) and three.obj.shape == (3, 128) and three.valid.shape == (3, 128)
+    for field in ("xyz", "obj", "valid"):  # sampling 0 is the single cloud of the same seed
+        np.testing.assert_array_equal(getattr(three, field)[0], getattr(one, field))
+    assert not np.array_equal(three.xyz[1], three.xyz[0]) and not np.array_equal(three.xyz[2], three.xyz[1])
+    # Every sampling sees the same objects.
+    seen = [set(np.asarray(three.obj[r])[np.asarray(three.valid[r])].tolist()) for r in range(3)]
+    assert seen[0] == seen[1] == seen[2]
+    with pytest.raises(ValueError, match="samples"):
+        pc.cloud_from_observation(obs2, scene2.shelf, num_points=128, samples=0)

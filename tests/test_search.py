@@ -345,3 +345,62 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     low = planner.PlannerConfig(search=dataclasses.replace(search, threshold=0.25))
     assert low.fallback_thresholds == (0.2, 0.1, 0.05, 0.02)
     assert planner.Planner.with_oracle(low).config.fallback_thresholds == ()
+
+
+def test_psi_over_several_samplings(small_nets, obs2, scene2):
+    """ψ scored on every sampling of a cloud combines as mean / min by the pessimism; a cloud of identical
+    samplings plans as the single cloud does; the ladder runs min first, then the mean, then the fallbacks."""
+    import dataclasses
+
+    import jax
+
+    from gp3jax import pointcloud
+
+    from gp3jax.nets import prehensile
+
+    clouds = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12, samples=2)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4))
+    (psi, net_cfg), phi = small_nets
+    raw = prehensile.init(jax.random.key(0), net_cfg)  # unscaled: scores off 0 and 1, so samplings differ
+    gp3 = planner.Planner((raw, net_cfg), phi, config=cfg)
+    data = gp3._data(clouds, None)
+    removed = jnp.zeros(12, bool)
+    each = jnp.stack([gp3.evaluator.prehensile(gp3.params, gp3._data(jax.tree.map(lambda x: x[r], clouds), None),
+                                               removed) for r in range(2)])
+    assert float(jnp.abs(each[0] - each[1]).max()) > 1e-3  # the samplings differ
+    for w, expect in ((0.0, each.mean(0)), (1.0, each.min(0)), (0.5, 0.5 * (each.mean(0) + each.min(0)))):
+        got = gp3.evaluator.prehensile(gp3.params, dict(data, pessimism=jnp.float32(w)), removed)
+        np.testing.assert_allclose(got, expect, atol=1e-5)
+    table = planner.psi_table(gp3.evaluator)(gp3.params, jax.tree.map(lambda x: x[None], data), removed[None])
+    assert table.shape == (1, 2, 12, 12, 7)
+    np.testing.assert_allclose(table[0], each, atol=1e-5)
+
+    single = jax.tree.map(lambda x: x[0], clouds)
+    same = jax.tree.map(lambda x: jnp.stack([x, x, x]), single)
+    a, b = gp3.plan(single, scene2.target), gp3.plan(same, scene2.target)
+    assert (a.objects, a.views, a.target_view, a.found) == (b.objects, b.views, b.target_view, b.found)
+
+    assert cfg.ladder(1) == [(0.7, 0.0)] + [(t, 0.0) for t in planner.default_fallback(0.7)]
+    assert cfg.ladder(4)[:3] == [(0.7, 1.0), (0.7, 0.0), (0.4, 0.0)]
+    assert all(w == 1.0 for _, w in dataclasses.replace(cfg, psi_aggregate="min").ladder(4))
+    assert all(w == 0.0 for _, w in dataclasses.replace(cfg, psi_aggregate="mean").ladder(4))
+
+    last = sorted(psi["head"])[-1]
+    unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
+    bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
+    unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = 0.45 on every sampling
+    search = mcts.SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
+    ladder = planner.Planner((unsure, net_cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.4,)))
+    plan = ladder.plan(clouds, scene2.target)
+    assert plan.found and plan.threshold == pytest.approx(0.4) and plan.pessimism == 0.0
+    sure = planner.Planner(*small_nets, config=cfg).plan(clouds, scene2.target)
+    assert sure.pessimism == (1.0 if sure.threshold == 0.7 else 0.0)
+
+    with pytest.raises(ValueError, match="same number of samplings"):
+        gp3.plan_batch([clouds, single], [scene2.target, scene2.target])
+    with pytest.raises(ValueError, match="samples, M"):
+        gp3.plan(jax.tree.map(lambda x: x[None], clouds), scene2.target)
+    with pytest.raises(ValueError, match="cloud_samples"):
+        planner.PlannerConfig(cloud_samples=0)
+    with pytest.raises(ValueError, match="psi_aggregate"):
+        planner.PlannerConfig(psi_aggregate="max")
