@@ -39,8 +39,9 @@ PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 def run_key(config: dict) -> str:
     """"kinematic", or "<executor>-<gripper>" (physical or robosuite), with "-psi-network" where the -psi
     baselines ran on the ψ network, "real-" before it for the Table II set-up, and "-threshold-T" where GP3 ran at
-    another ψ threshold than the default ("-decision-D" another decision reading): runs of different executors, ψ
-    sources, set-ups and GP3 settings are kept side by side (a run from before the default became 0.7 ran at 0.5)."""
+    another ψ threshold than the default ("-decision-D" another decision reading, "-samples-N" another number of
+    cloud samplings): runs of different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run
+    from before the default became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
     key = ("real-" if config.get("setting") == "real" else "") + key + (
         "-psi-network" if config.get("psi") == "network" else "")
@@ -49,6 +50,9 @@ def run_key(config: dict) -> str:
     if any(p.startswith("gp3") for p in config["planners"]) and config.get("decision", EvalConfig.decision) != \
             EvalConfig.decision:
         key += f"-decision-{config['decision']}"
+    # Runs from before the option scored ψ on one sampling and carry no cloud_samples.
+    if "gp3" in config["planners"] and config.get("cloud_samples", 1) != EvalConfig.cloud_samples:
+        key += f"-samples-{config.get('cloud_samples', 1)}"
     return key
 
 

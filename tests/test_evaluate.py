@@ -202,8 +202,12 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     from benchmarks.table1 import run_key
 
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3", "lee"], threshold=0.7,
-                decision="physical")
+                decision="physical", cloud_samples=4)
     assert run_key(base) == "physical-box-psi-network"
+    assert run_key({**base, "cloud_samples": 2}) == "physical-box-psi-network-samples-2"
+    old = {k: v for k, v in base.items() if k != "cloud_samples"}  # a record from before the option: one sampling
+    assert run_key(old) == "physical-box-psi-network-samples-1"
+    assert run_key({**old, "planners": ["lee"]}) == "physical-box-psi-network"
     assert run_key({**base, "decision": "joint"}) == "physical-box-psi-network-decision-joint"
     assert run_key({**base, "threshold": 0.5}) == "physical-box-psi-network-threshold-0.5"
     assert run_key({**base, "planners": ["gp3-oracle"], "decision": "joint"}).endswith("-decision-joint")
