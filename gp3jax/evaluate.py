@@ -49,7 +49,8 @@ class EvalConfig:
     lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
     for `planner.default_fallback(threshold)`); decision: GP3's reading of eq. (2) (`gp3jax.decision.MODES`);
     cloud_samples / psi_aggregate: GP3's samplings of each observation and how their ψ scores combine
-    (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per episode, or None."""
+    (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per
+    episode, or None."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -558,6 +559,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                         "whose product of pair scores passes), literal (as printed)")
     p.add_argument("--cloud-samples", type=int, default=EvalConfig.cloud_samples,
                    help="samplings of each observation GP3 scores ψ on (PlannerConfig.cloud_samples)")
+    # planner.AGGREGATES, written out: importing the planner here would load JAX for every command's --help.
     p.add_argument("--psi-aggregate", default=EvalConfig.psi_aggregate, choices=("mean", "min", "min-mean"),
                    help="how GP3 combines the samplings' ψ scores (PlannerConfig.psi_aggregate)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "

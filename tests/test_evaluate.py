@@ -212,3 +212,16 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     assert run_key({**base, "threshold": 0.5}) == "physical-box-psi-network-threshold-0.5"
     assert run_key({**base, "planners": ["gp3-oracle"], "decision": "joint"}).endswith("-decision-joint")
     assert run_key({**base, "planners": ["lee"], "decision": "joint"}) == "physical-box-psi-network"
+
+
+def test_the_psi_aggregate_choices_are_the_planners():
+    import argparse
+
+    from gp3jax import planner
+    from gp3jax.evaluate import add_config_arguments
+
+    p = argparse.ArgumentParser()
+    add_config_arguments(p)
+    action = next(a for a in p._actions if a.dest == "psi_aggregate")
+    assert tuple(action.choices) == planner.AGGREGATES and action.default == planner.PlannerConfig.psi_aggregate
+    assert p.get_default("cloud_samples") == planner.PlannerConfig.cloud_samples

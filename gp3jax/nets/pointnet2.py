@@ -161,7 +161,7 @@ layers and pool of a sampled level: `sa_kernel` or XLA ops)."""
 def set_impl(stage: str, name: str) -> None:
     """Choose how `stage` ("fps" or "sa") runs: "xla" (plain JAX, any backend), "pallas" (its GPU kernel; on
     other backends through the Pallas interpreter, for tests) or "auto" (pallas on a GPU, xla elsewhere), the
-    default (or $GP3JAX_FPS / $GP3JAX_SA): on one H100 the kernels took a 1008-state paper-ψ batch from 20,460 to
+    default (or $GP3JAX_FPS / $GP3JAX_SA): on one H100 the kernels took a 1008-state paper-ψ batch from 20,461 to
     24,117 states/s (benchmarks/results/leaf_eval.json) with identical sampled indices. Read when a function is
     traced: functions jit-compiled before the change keep what they were traced with. Both choices give the same
     results (up to float rounding in "sa")."""
