@@ -126,10 +126,7 @@ def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Ar
                       target: jax.Array, cfg: NetConfig, chunk: int | None) -> jax.Array:
     """φ(Q_{t,i}^X) [S] for every slot i of a node in one batched call; the S states share their points, so FPS
     and ball query run once. Of several samplings ([N, M, ...]) φ reads the first."""
-    cloud = data["cloud"]
-    if cloud.xyz.ndim == 3:
-        cloud = jax.tree.map(lambda x: x[0], cloud)
-    xyz, valid, feats = states.shared_priority_states(cloud, removed, target)
+    xyz, valid, feats = states.shared_priority_states(pointcloud.first_sampling(data["cloud"]), removed, target)
     return regressor_shared(params["phi"], xyz, valid, feats, cfg, chunk)
 
 
@@ -447,8 +444,8 @@ class Planner:
             if np.ndim(cloud.obj) not in (1, 2):
                 raise ValueError(f"a cloud holds [M] points or [samples, M]; got obj of shape "
                                  f"{np.shape(cloud.obj)}")
-            first = (lambda x: x) if np.ndim(cloud.obj) == 1 else (lambda x: x[0])
-            obj = np.asarray(first(cloud.obj))[np.asarray(first(cloud.valid))]
+            first = pointcloud.first_sampling(cloud)
+            obj = np.asarray(first.obj)[np.asarray(first.valid)]
             if obj.size == 0:
                 raise ValueError("the cloud is empty: no valid points")
             if obj.max(initial=-1) >= s:
@@ -659,7 +656,7 @@ def run_episode(scene: SceneSpec, planner: "Planner", executor: Callable[..., Mo
             return EpisodeResult(False, moves, collisions, "no plan", plans, times)
         obj, view = (plan.objects[0], plan.views[0]) if plan.objects else (scene.target, plan.target_view)
         if on_move is not None:
-            shown = cloud if cloud is None or cloud.obj.ndim == 1 else jax.tree.map(lambda x: x[0], cloud)
+            shown = None if cloud is None else pointcloud.first_sampling(cloud)
             on_move(MoveView(len(moves), truth, present.copy(), int(obj), int(view), plan, shown, obs))
         outcome = executor(scene, present, obj, view, planner.angles)
         moves.append((obj, view))

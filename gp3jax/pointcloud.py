@@ -211,6 +211,12 @@ def remove(cloud: Cloud, removed: jax.Array) -> Cloud:
 # Validated entry point
 
 
+def first_sampling(cloud: Cloud) -> Cloud:
+    """Sampling 0 of a cloud of several samplings (fields [samples, M, ...], `cloud_from_observation(samples=N)`);
+    a cloud of one ([M, ...]) as it is. Works on traced clouds too."""
+    return jax.tree.map(lambda x: x[0], cloud) if cloud.obj.ndim == 2 else cloud
+
+
 def validate_depth(depth: np.ndarray, ids: np.ndarray, intr: Intrinsics | None = None) -> None:
     """Raise ValueError when depth/ids cannot be turned into a cloud.
 
