@@ -6,12 +6,15 @@ leaves for sizes and poses, so one batch holds rollouts of many scenes. Each wor
 object order (boxes first), padded with parked stand-ins to a few structures (`mjx_structure.padded_scene`), and
 its results mapped back to the scene's slots. The motion is
 `grasp_world.plan_approach`, the labels `rollout.labels_from_outcome`, the settled start state CPU MuJoCo's on the
-same rollout world: both backends label the same way.
+same rollout world: both backends label the same way. The solo rollout of a collided approach runs in a world of
+its target alone (`MjxRollouts.prepare_solo`), where CPU MuJoCo parks the other objects far away: the same
+physics, without stepping a dozen idle bodies.
 
 Shapes are kept few so that compilations stay few: trajectories are padded to `max_steps` (stepping runs a
 loop to the longest trajectory of the batch and stops each world at its own end), batches to `batch_size` or a
-quarter of it (the padding repeats the last rollout). Compiled steps are cached per (structure, batch
-width) for the life of the process.
+quarter of it (the padding repeats the last rollout), and a structure's rollouts are stepped in order of
+trajectory length. Compiled steps are cached per (structure, step options, batch width) for the life of the
+process.
 
 `impl="warp"` selects MJX's Warp implementation; it needs the `warp` and `mujoco_warp` packages and raises
 RuntimeError here when they are missing.
@@ -19,6 +22,7 @@ RuntimeError here when they are missing.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -26,15 +30,16 @@ from typing import Any, Sequence
 import numpy as np
 
 from data_gen import samples
-from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, WorldLeaves, build_mjx_rollout_model,
+from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
-from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, solo_park, tilt_of
+from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, tilt_of
 from data_gen.samples import SceneConfig
 from gp3jax import sensing
 from gp3jax.grasp_world import ApproachPlan, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
 
-__all__ = ["MjxRollouts", "scene_records", "build_mjx_rollout_model", "check_mjx_geoms", "UNSUPPORTED"]
+__all__ = ["MjxRollouts", "StepOptions", "scene_records", "build_mjx_rollout_model", "check_mjx_geoms",
+           "UNSUPPORTED"]
 IMPLS = ("jax", "warp")
 MAX_STEPS = 1024
 """Trajectory capacity (steps); the longest 12-object rollout plans take about 700. Longer plans grow it."""
@@ -68,16 +73,19 @@ class PreparedWorld:
 
 
 @dataclass(frozen=True)
-class _Job:
-    world: int  # index into the call's prepared worlds
-    j: int      # target slot in the rollout world
+class RolloutJob:
+    """One rollout of a batch: target slot j of prepared world `world` (an index into the call's prepared worlds),
+    from viewpoint k."""
+
+    world: int
+    j: int
     k: int
-    solo: bool
 
 
 _STRUCTURES: dict[tuple, WorldLeaves] = {}
 _STEPPERS: dict[tuple, Any] = {}
-"""Process-wide caches keyed by (structure key, impl): every MjxRollouts reuses the compiled steps."""
+"""Process-wide caches keyed by (structure key, impl, step options): every MjxRollouts reuses the compiled
+steps."""
 
 
 def _make_stepper(wl: WorldLeaves, n: int, devices: tuple = ()) -> Any:
@@ -141,14 +149,19 @@ class MjxRollouts:
     """Batched approach rollouts with MJX over many scenes (module docstring).
 
     batch_size: most worlds stepped at once; max_steps: trajectory capacity (steps); structure_bin: box and round
-    counts are padded to multiples of it (1: every count mix is a structure of its own)."""
+    counts are padded to multiples of it (1: every count mix is a structure of its own); options: solver and
+    broad-phase settings of MJX's step (`StepOptions`; the default steps as CPU MuJoCo does)."""
 
     def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
                  angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
-                 devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN) -> None:
+                 devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN,
+                 options: StepOptions = StepOptions()) -> None:
         from gp3jax.planner import local_devices
 
         _load_impl(impl)
+        if not isinstance(options, StepOptions):
+            raise TypeError(f"options must be a data_gen.mjx_structure.StepOptions, got {type(options).__name__}")
+        self.options = options
         if batch_size <= 0 or max_steps <= 0 or structure_bin <= 0:
             raise ValueError(f"batch_size, max_steps and structure_bin must be positive, got {batch_size}, "
                              f"{max_steps}, {structure_bin}")
@@ -163,11 +176,11 @@ class MjxRollouts:
 
     def structure(self, key: tuple, model: Any = None) -> WorldLeaves:
         """The shared model of a structure (made from `model`, an MjModel, when not cached yet)."""
-        wl = _STRUCTURES.get((key, self.impl))
+        wl = _STRUCTURES.get((key, self.impl, self.options))
         if wl is None:
             if model is None:
                 raise ValueError(f"no MJX model of structure {key} yet")
-            wl = _STRUCTURES[(key, self.impl)] = WorldLeaves.from_model(key, model, self.impl)
+            wl = _STRUCTURES[(key, self.impl, self.options)] = WorldLeaves.from_model(key, model, self.impl)
         return wl
 
     def prepare(self, scene: SceneSpec) -> PreparedWorld:
@@ -175,75 +188,112 @@ class MjxRollouts:
         take the scene's geoms."""
         canon, perm = canonical_scene(scene)
         world, canon_slots = padded_scene(canon, self.structure_bin)
-        rm = build_mjx_rollout_model(world)
+        rm = build_mjx_rollout_model(world, self.options)
         cpu = CpuRollouts(world, self.angles, rm=rm)  # settles the objects exactly as the CPU backend does
         key = structure_key(world)
+        model = self.options.solver_model(rm.model)
         try:
-            leaves = self.structure(key, rm.model).check(rm.model, f"scene seed {scene.seed}", self.impl)
+            leaves = self.structure(key, model).check(model, f"scene seed {scene.seed}", self.impl)
         except NotImplementedError as e:
             raise ValueError(f"MJX cannot take the rollout world of scene seed {scene.seed}: {e}") from e
         return PreparedWorld(scene=scene, slots=canon_slots[np.argsort(perm)], cpu=cpu, key=key, leaves=leaves)
 
+    def prepare_solo(self, world: PreparedWorld, j: int) -> PreparedWorld:
+        """The world of slot j of a prepared world alone: the same object, shelf and gripper, j's settled pose
+        (a structure of one object). A solo rollout here sees what CPU MuJoCo's `simulate(j, k, solo=True)` sees
+        with the other objects parked far away, at a small fraction of the cost of stepping them."""
+        full = world.cpu.rm
+        alone = dataclasses.replace(full.scene, objects=(full.scene.objects[j],), target=0)
+        rm = build_mjx_rollout_model(alone, self.options)
+        cpu = CpuRollouts(alone, self.angles, rm=rm)
+        a, b = full.object_qpos[j], rm.object_qpos[0]
+        cpu.qpos0[b:b + 7] = world.cpu.qpos0[a:a + 7]
+        cpu.xpos0 = world.cpu.xpos0[[j]]
+        key = structure_key(alone)
+        model = self.options.solver_model(rm.model)
+        leaves = self.structure(key, model).check(model, f"object {j} of scene seed {world.scene.seed} alone",
+                                                  self.impl)
+        return PreparedWorld(scene=world.scene, slots=np.zeros(1, np.int32), cpu=cpu, key=key, leaves=leaves)
+
     def _width(self, count: int) -> int:
         """Batch width for `count` rollouts: batch_size, or a quarter of it for small remainders. Two widths
-        per structure, two compilations: a solo pass or a tail rarely needs a third."""
+        per structure, two compilations (a tail rarely needs a third)."""
         quarter = self.batch_size // 4
         return self.batch_size if count > quarter or quarter < MIN_WIDTH else quarter
 
-    def _simulate(self, worlds: list[PreparedWorld], jobs: list[_Job]) -> list[dict]:
-        """Outcomes (canonical slots, as `CpuRollouts.simulate` returns them) of jobs of one structure."""
+    def _stepper(self, key: tuple, n: int) -> tuple[Any, Any, set]:
+        """(jitted rollout, initial Data, compiled (width, max_steps) set) of a structure, made once a process."""
+        from mujoco import mjx
+
+        cache = (key, self.impl, self.options, self.devices)
+        if cache not in _STEPPERS:
+            wl = self.structure(key)
+            _STEPPERS[cache] = (_make_stepper(wl, n, self.devices), mjx.make_data(wl.template, impl=self.impl), set())
+        return _STEPPERS[cache]
+
+    def step_chunk(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], n_steps: int | None = None
+                   ) -> tuple[list[ApproachPlan], tuple[np.ndarray, ...]]:
+        """Step one chunk of jobs of one structure (at most batch_size; padded to its width by repeating the
+        last job) for `n_steps` steps (default: to the end of the longest trajectory).
+
+        Returns the padded jobs' plans and the stepper's outputs as host arrays, [width, ...] each:
+        touched_gripper, touched_target, xpos, xquat, hit_shelf, overflow (`_make_stepper`)."""
         import time
 
         import jax.numpy as jnp
-        from mujoco import mjx
 
         key = worlds[jobs[0].world].key
-        wl = self.structure(key)
         first = worlds[jobs[0].world].cpu
-        n = first.rm.num_objects
-        stepper = _STEPPERS.get((key, self.impl, self.devices))
-        if stepper is None:
-            stepper = _STEPPERS[(key, self.impl, self.devices)] = (
-                _make_stepper(wl, n, self.devices), mjx.make_data(wl.template, impl=self.impl),
-                                                     set())
-        fn, d0, compiled = stepper
-        out: list[dict] = []
+        fn, d0, compiled = self._stepper(key, first.rm.num_objects)
+        width = self._width(len(jobs))
+        padded = jobs + [jobs[-1]] * (width - len(jobs))
+        plans = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in padded]
+        longest = max(p.num_steps for p in plans)
+        if longest > self.max_steps:
+            self.max_steps = -(-longest // 256) * 256
+        qpos, pos, quat, ctrl = self._inputs(worlds, padded, plans)
+        model = self.structure(key).batched_model([worlds[jb.world].leaves for jb in padded])
+        f32 = jnp.float32
+        t0 = time.perf_counter()
+        res = fn(model, d0, jnp.asarray(qpos, f32), jnp.asarray(pos, f32), jnp.asarray(quat, f32),
+                 jnp.asarray(ctrl, f32), jnp.asarray([p.num_steps for p in plans], jnp.int32),
+                 jnp.asarray([jb.j for jb in padded], jnp.int32), jnp.asarray(first.geom_slot),
+                 jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf),
+                 jnp.int32(longest if n_steps is None else min(n_steps, longest)))
+        out = tuple(map(np.asarray, res))
+        if (width, self.max_steps) not in compiled:
+            compiled.add((width, self.max_steps))
+            self.compile_seconds += time.perf_counter() - t0
+        return plans, out
+
+    def _simulate(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
+        """Outcomes (canonical slots, as `CpuRollouts.simulate` returns them) of jobs of one structure.
+
+        Jobs are stepped in order of trajectory length, so that a chunk's loop (to its longest trajectory) wastes
+        few steps on worlds that have ended; every world's outcome is its own, whatever shares its chunk."""
+        lengths = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles).num_steps for jb in jobs]
+        order = np.argsort(lengths, kind="stable")
+        out: list[dict | None] = [None] * len(jobs)
         for start in range(0, len(jobs), self.batch_size):
-            chunk = jobs[start:start + self.batch_size]
-            width = self._width(len(chunk))
-            padded = chunk + [chunk[-1]] * (width - len(chunk))
-            plans = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in padded]
-            longest = max(p.num_steps for p in plans)
-            if longest > self.max_steps:
-                self.max_steps = -(-longest // 256) * 256
-            qpos, pos, quat, ctrl = self._inputs(worlds, padded, plans)
-            model = wl.batched_model([worlds[jb.world].leaves for jb in padded])
-            f32 = jnp.float32
-            t0 = time.perf_counter()
-            res = fn(model, d0, jnp.asarray(qpos, f32), jnp.asarray(pos, f32), jnp.asarray(quat, f32),
-                     jnp.asarray(ctrl, f32), jnp.asarray([p.num_steps for p in plans], jnp.int32),
-                     jnp.asarray([jb.j for jb in padded], jnp.int32), jnp.asarray(first.geom_slot),
-                     jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf), jnp.int32(longest))
-            by_g, by_t, xpos, xquat, hit, full = map(np.asarray, res)
-            if (width, self.max_steps) not in compiled:
-                compiled.add((width, self.max_steps))
-                self.compile_seconds += time.perf_counter() - t0
-            for r, (jb, p) in enumerate(zip(chunk, plans)):
+            idx = order[start:start + self.batch_size]
+            chunk = [jobs[i] for i in idx]
+            plans, (by_g, by_t, xpos, xquat, hit, full) = self.step_chunk(worlds, chunk)
+            for r, (i, jb, p) in enumerate(zip(idx, chunk, plans)):
                 cpu = worlds[jb.world].cpu
                 if full[r]:  # the contact budget may have dropped a touching contact: CPU MuJoCo decides
                     self.cpu_fallbacks += 1
-                    out.append(cpu.simulate(jb.j, jb.k, solo=jb.solo))
+                    out[i] = cpu.simulate(jb.j, jb.k)
                     continue
                 body = cpu.rm.object_body
                 tt = by_t[r].copy()
                 tt[jb.j] = False
-                out.append(dict(touched_gripper=by_g[r], touched_target=tt,
-                                displacement=np.linalg.norm(xpos[r, body, :2] - cpu.xpos0[:, :2], axis=-1),
-                                tilt=tilt_of(xquat[r, body]), held=held_at_end(xpos[r, body[jb.j]], p, p.mocap_pos[-1]),
-                                hit_shelf=bool(hit[r])))
-        return out
+                out[i] = dict(touched_gripper=by_g[r], touched_target=tt,
+                              displacement=np.linalg.norm(xpos[r, body, :2] - cpu.xpos0[:, :2], axis=-1),
+                              tilt=tilt_of(xquat[r, body]), held=held_at_end(xpos[r, body[jb.j]], p, p.mocap_pos[-1]),
+                              hit_shelf=bool(hit[r]))
+        return out  # type: ignore[return-value]
 
-    def _inputs(self, worlds: list[PreparedWorld], jobs: list[_Job],
+    def _inputs(self, worlds: list[PreparedWorld], jobs: list[RolloutJob],
                 plans: list[ApproachPlan]) -> tuple[np.ndarray, ...]:
         """qpos [B, nq], mocap_pos [B, T, 3], mocap_quat [B, 4], ctrl [B, T, 2] (T = max_steps, padded with
         each trajectory's last step)."""
@@ -253,10 +303,6 @@ class MjxRollouts:
         ctrl = np.zeros((b, t_max, 2))
         for r, (jb, p) in enumerate(zip(jobs, plans)):
             rm = worlds[jb.world].cpu.rm
-            if jb.solo:
-                for i in range(rm.num_objects):
-                    if i != jb.j:
-                        qpos[r, rm.object_qpos[i]:rm.object_qpos[i] + 3] = solo_park(i)
             qpos[r, rm.finger_qpos] = p.ctrl[0]
             qpos[r, rm.base_qpos:rm.base_qpos + 3] = p.mocap_pos[0]
             qpos[r, rm.base_qpos + 3:rm.base_qpos + 7] = p.mocap_quat
@@ -264,7 +310,7 @@ class MjxRollouts:
             ctrl[r, :p.num_steps], ctrl[r, p.num_steps:] = p.ctrl, p.ctrl[-1]
         return qpos, pos, np.stack([p.mocap_quat for p in plans]), ctrl
 
-    def _simulate_grouped(self, worlds: list[PreparedWorld], jobs: list[_Job]) -> list[dict]:
+    def _simulate_grouped(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
         """Outcomes of jobs of any structures, in job order: one batched run per structure."""
         groups: dict[tuple, list[int]] = {}
         for i, jb in enumerate(jobs):
@@ -278,12 +324,13 @@ class MjxRollouts:
     def run_batch(self, jobs: Sequence[tuple[SceneSpec, int, int]]) -> list[RolloutResult]:
         """Rollouts of (scene, j, k) triples from any number of scenes, labelled as `CpuRollouts.run` does, in
         the scene's own slots. Scenes are grouped by structure and each group stepped in batches of up to
-        batch_size worlds; the solo rollouts that collided approaches need run as a second batched pass."""
+        batch_size worlds; the solo rollouts that collided approaches need run as a second batched pass, each in
+        a world of its target alone (`prepare_solo`)."""
         if not jobs:
             return []
         worlds: list[PreparedWorld] = []
         index: dict[int, int] = {}
-        main: list[_Job] = []
+        main: list[RolloutJob] = []
         for scene, j, k in jobs:
             if id(scene) not in index:
                 index[id(scene)] = len(worlds)
@@ -293,11 +340,18 @@ class MjxRollouts:
                 raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
             if not 0 <= k < len(self.angles):
                 raise ValueError(f"viewpoint {k} is not one of the {len(self.angles)} viewpoints")
-            main.append(_Job(world=index[id(scene)], j=int(w.slots[j]), k=int(k), solo=False))
+            main.append(RolloutJob(world=index[id(scene)], j=int(w.slots[j]), k=int(k)))
         first = self._simulate_grouped(worlds, main)
         collided = [i for i, (jb, o) in enumerate(zip(main, first))
                     if (o["touched_gripper"] & (np.arange(len(o["touched_gripper"])) != jb.j)).any()]
-        solo_jobs = [_Job(world=main[i].world, j=main[i].j, k=main[i].k, solo=True) for i in collided]
+        solo_worlds: dict[tuple[int, int], int] = {}
+        solo_jobs = []
+        for i in collided:
+            jb = main[i]
+            if (jb.world, jb.j) not in solo_worlds:
+                solo_worlds[(jb.world, jb.j)] = len(worlds)
+                worlds.append(self.prepare_solo(worlds[jb.world], jb.j))
+            solo_jobs.append(RolloutJob(world=solo_worlds[(jb.world, jb.j)], j=0, k=jb.k))
         solo = dict(zip(collided, self._simulate_grouped(worlds, solo_jobs))) if solo_jobs else {}
         results = []
         for i, ((_, j, _), jb, o) in enumerate(zip(jobs, main, first)):

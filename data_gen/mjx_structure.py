@@ -127,9 +127,51 @@ def _mixed_pair(spec: mujoco.MjSpec, g1: mujoco.MjsGeom, g2: mujoco.MjsGeom) -> 
     pair.solimp = ((np.asarray(g1.solimp) + np.asarray(g2.solimp)) / 2).tolist()
 
 
-def build_mjx_rollout_model(scene: SceneSpec) -> RolloutModel:
-    """The rollout world of a scene (in its own object order) with explicit contact pairs only and the contact
-    budget (module docstring); checked for MJX's geom types (ValueError)."""
+@dataclass(frozen=True)
+class StepOptions:
+    """How MJX steps a rollout world, where it may differ from CPU MuJoCo's defaults (None: the model's own).
+
+    iterations / ls_iterations / tolerance: the constraint solver's caps on Newton and line-search iterations
+    and its convergence tolerance. Batched, MJX's solver loops run until the slowest world of the batch has
+    converged, so these bound every step's cost by its hardest world; CPU MuJoCo keeps the model's (100 / 50 /
+    1e-8). max_geom_pairs: MJX's broad phase keeps only this many pairs of each collision function group, the
+    nearest by bounding-sphere gap (an approximation: a touching pair beyond them is missed).
+    max_contact_points: the contact budget (default `contact_budget`); a world that fills it is re-run on CPU."""
+
+    iterations: int | None = None
+    ls_iterations: int | None = None
+    tolerance: float | None = None
+    max_geom_pairs: int | None = None
+    max_contact_points: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "ls_iterations", "max_geom_pairs", "max_contact_points"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
+                raise ValueError(f"StepOptions.{name} must be a positive integer or None, got {v!r}")
+        t = self.tolerance
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 1):
+            raise ValueError(f"StepOptions.tolerance must be a number in (0, 1) or None, got {t!r}")
+
+    def solver_model(self, model: mujoco.MjModel) -> mujoco.MjModel:
+        """`model`, or a copy of it with the solver settings applied (the CPU model itself is never changed)."""
+        if self.iterations is None and self.ls_iterations is None and self.tolerance is None:
+            return model
+        import copy
+
+        m = copy.copy(model)
+        if self.iterations is not None:
+            m.opt.iterations = int(self.iterations)
+        if self.ls_iterations is not None:
+            m.opt.ls_iterations = int(self.ls_iterations)
+        if self.tolerance is not None:
+            m.opt.tolerance = float(self.tolerance)
+        return m
+
+
+def build_mjx_rollout_model(scene: SceneSpec, options: StepOptions = StepOptions()) -> RolloutModel:
+    """The rollout world of a scene (in its own object order) with explicit contact pairs only, the contact
+    budget (module docstring) and the broad-phase cap of `options`; checked for MJX's geom types (ValueError)."""
     spec = build_rollout_spec(scene)
     spec.modelname = MODEL_NAME
     geoms = {g.name: g for g in spec.geoms}
@@ -147,7 +189,10 @@ def build_mjx_rollout_model(scene: SceneSpec) -> RolloutModel:
     for a in range(len(objects)):
         for b in range(a + 1, len(objects)):
             _mixed_pair(spec, objects[a], objects[b])
-    spec.add_numeric(name="max_contact_points", data=[float(contact_budget(scene.num_objects))])
+    budget = contact_budget(scene.num_objects) if options.max_contact_points is None else options.max_contact_points
+    spec.add_numeric(name="max_contact_points", data=[float(budget)])
+    if options.max_geom_pairs is not None:
+        spec.add_numeric(name="max_geom_pairs", data=[float(options.max_geom_pairs)])
     rm = compile_rollout_model(spec, scene)
     check_mjx_geoms(rm.model)
     return rm

@@ -59,6 +59,36 @@ def test_structure_mismatch_and_bad_jobs_are_refused(sim):
         mjx_backend.MjxRollouts(batch_size=0)
 
 
+def test_solo_world_is_the_target_alone_at_its_settled_pose(sim):
+    w = sim.prepare(three_boxes(0.0, 0.05, 1))
+    solo = sim.prepare_solo(w, int(w.slots[0]))
+    assert solo.key == ("box", 1, 0, 0) and solo.cpu.rm.num_objects == 1
+    assert solo.cpu.rm.scene.objects == (w.cpu.rm.scene.objects[w.slots[0]],)
+    a, b = w.cpu.rm.object_qpos[w.slots[0]], solo.cpu.rm.object_qpos[0]
+    np.testing.assert_array_equal(solo.cpu.qpos0[b:b + 7], w.cpu.qpos0[a:a + 7])
+    np.testing.assert_array_equal(solo.cpu.xpos0, w.cpu.xpos0[[w.slots[0]]])
+
+
+def test_step_options_are_checked_and_leave_the_cpu_model_alone():
+    opts = mjx_structure.StepOptions(iterations=8, ls_iterations=4, tolerance=1e-6, max_geom_pairs=12,
+                                     max_contact_points=20)
+    rm = mjx_structure.build_mjx_rollout_model(three_boxes(0.0, 0.05, 1), opts)
+    m = opts.solver_model(rm.model)
+    assert (m.opt.iterations, m.opt.ls_iterations, m.opt.tolerance) == (8, 4, 1e-6)
+    assert (rm.model.opt.iterations, rm.model.opt.tolerance) == (100, 1e-8)
+    assert mjx_structure.StepOptions().solver_model(rm.model) is rm.model
+    assert rm.model.numeric("max_geom_pairs").data.tolist() == [12.0]
+    assert rm.model.numeric("max_contact_points").data.tolist() == [20.0]
+    for bad in (dict(iterations=0), dict(ls_iterations=-1), dict(max_geom_pairs=2.5), dict(iterations=True)):
+        with pytest.raises(ValueError, match="positive integer"):
+            mjx_structure.StepOptions(**bad)
+    for bad in (0.0, 1.5, "1e-6"):
+        with pytest.raises(ValueError, match="tolerance"):
+            mjx_structure.StepOptions(tolerance=bad)
+    with pytest.raises(TypeError, match="StepOptions"):
+        mjx_backend.MjxRollouts(options={"iterations": 8})
+
+
 def test_cylinder_primitive_is_refused():
     a = three_boxes(0.0, 0.05, 1)
     rm = mjx_structure.build_mjx_rollout_model(a)
