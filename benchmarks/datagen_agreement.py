@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from benchmarks.datagen_throughput import _structured_scene  # noqa: E402
+from data_gen.mjx_structure import StepOptions  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
 from gp3jax import oracle, provenance  # noqa: E402
 
@@ -91,11 +92,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=4096, help="MJX worlds per batch")
     p.add_argument("--workers", type=int, default=os.cpu_count())
     p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--mjx-options", default="default",
+                   help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions)")
     p.add_argument("--shards", default=None, help="compare this generated ψ run's first shards with CPU MuJoCo")
     p.add_argument("--max-shards", type=int, default=2)
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                  "datagen_agreement.json"))
     args = p.parse_args(argv)
+    try:
+        StepOptions.parse(args.mjx_options)
+    except ValueError as e:
+        p.error(str(e))
     if args.scenes <= 0 or args.batch <= 0 or args.pairs_per_scene < 0:
         p.error("--scenes and --batch must be positive, --pairs-per-scene >= 0")
     import jax
@@ -116,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
         cpu = [lab for labs in pool.map(_cpu_labels, list(zip(scene_list, pairs))) for lab in labs]
     cpu_s = time.perf_counter() - t1
     print(f"sampled {len(scene_list)} scenes in {t1 - t0:.0f} s; CPU rollouts in {cpu_s:.0f} s", flush=True)
-    sim = mjx_backend.MjxRollouts(impl=args.impl, batch_size=args.batch)
+    sim = mjx_backend.MjxRollouts(impl=args.impl, batch_size=args.batch,
+                                  options=mjx_backend.StepOptions.parse(args.mjx_options))
     t2 = time.perf_counter()
     results = sim.run_batch([(s, j, k) for s, ps in zip(scene_list, pairs) for j, k in ps])
     mjx_s = time.perf_counter() - t2
@@ -128,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     def agree(a: list[np.ndarray], b: list[np.ndarray]) -> float:
         return float(np.mean(np.concatenate([x == y for x, y in zip(a, b)])))
 
-    run = {"device": provenance.device_name(), "backend": "cpu+mjx", "impl": args.impl, "batch": args.batch,
+    run = {"device": provenance.device_name(), "backend": "cpu+mjx", "impl": args.impl,
+           "options": sim.options.describe(), "batch": args.batch,
            "scenes": len(scene_list), "rollouts": len(mjx), "labels": int(sum(len(x) for x in mjx)),
            "identical_labels": agree(cpu, mjx),
            "identical_rollouts": float(np.mean([np.array_equal(x, y) for x, y in zip(cpu, mjx)])),

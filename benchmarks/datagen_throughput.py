@@ -28,6 +28,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from data_gen.rollout import CpuRollouts  # noqa: E402
+from data_gen.mjx_structure import StepOptions  # noqa: E402
 from gp3jax import provenance, scenes  # noqa: E402
 
 
@@ -71,15 +72,17 @@ def _jobs(scene_list: list, batch: int) -> list:
     return jobs[:batch]
 
 
-def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devices: int | None = None) -> dict:
+def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devices: int | None = None,
+              options: str = "default") -> dict:
     """One batch of rollouts of many scenes: a first call compiles (warm_scenes), a second on other scenes is
     timed end to end (host preparation, stepping, solo rollouts, labels). devices: shard the worlds over this
-    many local devices (`MjxRollouts(devices=...)`), None for one."""
+    many local devices (`MjxRollouts(devices=...)`), None for one; options: `StepOptions.parse` text."""
     import jax
 
     from data_gen import mjx_backend
 
-    sim = mjx_backend.MjxRollouts(impl=impl, batch_size=batch, devices=devices)
+    sim = mjx_backend.MjxRollouts(impl=impl, batch_size=batch, devices=devices,
+                                  options=mjx_backend.StepOptions.parse(options))
     t0 = time.perf_counter()
     sim.run_batch(_jobs(warm_scenes, batch))
     first_s, compile_s = time.perf_counter() - t0, sim.compile_seconds
@@ -90,7 +93,7 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
     results = sim.run_batch(jobs)
     dt = time.perf_counter() - t0
     solo = sum(bool((r.touched_gripper & (np.arange(len(r.labels)) != r.target)).any()) for r in results)
-    return {"backend": "mjx", "impl": impl, "batch": batch, "scenes": len({id(s) for s, _, _ in jobs}),
+    return {"backend": "mjx", "impl": impl, "options": sim.options.describe(), "batch": batch, "scenes": len({id(s) for s, _, _ in jobs}),
             "seconds": dt, "first_call_seconds": first_s, "compile_seconds": compile_s,
             "solo_fraction": solo / batch, "cpu_fallbacks": sim.cpu_fallbacks,
             "rollouts_per_hour": batch / dt * 3600, "jax_device": str(jax.devices()[0])}
@@ -104,10 +107,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu-scenes", type=int, default=0, help="scenes for the CPU run (default 2 per core)")
     p.add_argument("--workers", type=int, default=os.cpu_count())
     p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--mjx-options", default="default",
+                   help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions)")
     p.add_argument("--no-mjx", action="store_true", help="CPU only (a quick check on machines without a GPU)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                  "datagen.json"))
     args = p.parse_args(argv)
+    try:
+        StepOptions.parse(args.mjx_options)
+    except ValueError as e:
+        p.error(str(e))
     info = provenance.stamp([sys.executable] + sys.argv)
     device = info["device"]
     runs = []
@@ -129,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"--max-seconds {args.max_seconds:.0f}", flush=True)
                 continue
             n = -(-b // 84)
-            r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n])
+            r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n], options=args.mjx_options)
             r["device"] = device
             runs.append(r)
             last = (b, r["first_call_seconds"] + r["seconds"])

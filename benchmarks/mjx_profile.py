@@ -41,22 +41,10 @@ DEFAULT_VARIANTS = ["default", "collision", "iterations=8", "tolerance=1e-6", "m
 
 
 def parse_variant(text: str):
-    """'default', 'collision' or comma-separated StepOptions fields ('iterations=8,ls_iterations=4')."""
+    """'default', 'collision' or `StepOptions.parse` fields ('iterations=8,ls_iterations=4')."""
     from data_gen.mjx_structure import StepOptions
 
-    if text in ("default", "collision"):
-        return StepOptions()
-    fields = {}
-    for part in text.split(","):
-        name, sep, value = part.partition("=")
-        if not sep or name not in StepOptions.__dataclass_fields__:
-            raise ValueError(f"variant {text!r}: expected default, collision or StepOptions fields as name=value "
-                             f"(names: {', '.join(StepOptions.__dataclass_fields__)})")
-        try:
-            fields[name] = float(value) if name == "tolerance" else int(value)
-        except ValueError:
-            raise ValueError(f"variant {text!r}: {name} must be a number, got {value!r}") from None
-    return StepOptions(**fields)
+    return StepOptions() if text == "collision" else StepOptions.parse(text)
 
 
 def _collision_stepper(sim, worlds, jobs):

@@ -130,6 +130,15 @@ def _run_config(kind: str, num_scenes: int, seed: int, shard_size: int, backend:
             "shard_size": shard_size, "backend": backend, "config": cfg.to_dict()}
 
 
+def run_backend(backend: str, mjx_options: dict[str, Any] | None) -> str:
+    """The backend as a run's manifest names it: 'mjx[iterations=8]' when MJX steps with other than the
+    default `StepOptions`, whose labels may differ, so that a resume cannot mix the two."""
+    from data_gen.mjx_structure import StepOptions
+
+    step = (mjx_options or {}).get("options", StepOptions())
+    return backend if backend != "mjx" or step == StepOptions() else f"mjx[{step.describe()}]"
+
+
 def check_arguments(kind: str, num_scenes: int, shard_size: int, backend: str, workers: int) -> None:
     if kind not in shards.KINDS:
         raise ValueError(f"unknown kind {kind!r}: expected one of {shards.KINDS}")
@@ -170,7 +179,7 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
         raise ValueError(f"process must be (p, n) with 0 <= p < n, got {process}")
     os.makedirs(out, exist_ok=True)
     shards.remove_stale_temporaries(out, process)
-    run = _run_config(kind, num_scenes, seed, shard_size, backend, cfg)
+    run = _run_config(kind, num_scenes, seed, shard_size, run_backend(backend, mjx_options), cfg)
     manifest = shards.read_manifest(out)
     if manifest is None:
         manifest = dict(run, shards=[], counts={}, label_stats={})

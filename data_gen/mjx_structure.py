@@ -153,6 +153,27 @@ class StepOptions:
         if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 1):
             raise ValueError(f"StepOptions.tolerance must be a number in (0, 1) or None, got {t!r}")
 
+    @staticmethod
+    def parse(text: str) -> "StepOptions":
+        """Options from comma-separated fields, 'iterations=8,tolerance=1e-6' ('' or 'default': none set)."""
+        fields: dict[str, Any] = {}
+        names = [f.name for f in dataclasses.fields(StepOptions)]
+        for part in ([] if text in ("", "default") else text.split(",")):
+            name, sep, value = part.strip().partition("=")
+            if not sep or name not in names:
+                raise ValueError(f"MJX step options {text!r}: expected name=value fields, names {', '.join(names)}")
+            try:
+                fields[name] = float(value) if name == "tolerance" else int(value)
+            except ValueError:
+                raise ValueError(f"MJX step options {text!r}: {name} must be a number, got {value!r}") from None
+        return StepOptions(**fields)
+
+    def describe(self) -> str:
+        """The inverse of `parse`: the fields that are set ('default' when none is)."""
+        fields = [f"{f.name}={getattr(self, f.name)}" for f in dataclasses.fields(self)
+                  if getattr(self, f.name) is not None]
+        return ",".join(fields) or "default"
+
     def solver_model(self, model: mujoco.MjModel) -> mujoco.MjModel:
         """`model`, or a copy of it with the solver settings applied (the CPU model itself is never changed)."""
         if self.iterations is None and self.ls_iterations is None and self.tolerance is None:

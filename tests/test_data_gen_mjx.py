@@ -153,6 +153,11 @@ def test_generate_mjx_packs_shards_like_cpu(tmp_path, monkeypatch):
         assert x.keys() == y.keys()
         for k in x:
             np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+    capped = {"options": mjx_structure.StepOptions(iterations=8)}
+    assert generate.run_backend("mjx", capped) == "mjx[iterations=8]" and generate.run_backend("mjx", {}) == "mjx"
+    with pytest.raises(ValueError, match="another configuration"):  # other step options: not the same run
+        generate.generate("prehensile", 3, mjx, backend="mjx", seed=5, shard_size=1, cfg=TINY, progress=False,
+                          mjx_options=capped)
     with pytest.raises(ValueError, match="mjx_scenes"):
         generate.generate("prehensile", 3, str(tmp_path / "bad"), backend="mjx", cfg=TINY, progress=False,
                           mjx_scenes=0)
