@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gp3jax import mcts, oracle, pointcloud, sensing, states
+from gp3jax import mcts, oracle, pointcloud, pruning, sensing, states
 from gp3jax.decision import decide_all
 from gp3jax.geometry import PAPER_ANGLES
 from gp3jax.nets import prehensile as prehensile_net
@@ -62,17 +62,19 @@ def aggregate_samples(scores: jax.Array, pessimism: jax.Array | float) -> jax.Ar
 
 
 def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
-                        chunk: int | None, rows: jax.Array | None = None) -> jax.Array:
+                        chunk: int | None, rows: jax.Array | None = None, prune: float | None = None) -> jax.Array:
     """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call; with rows ([R] int
     slots j), only those: [R, S, K].
 
     context "scene": the paper's states, every other object of the node at feature -1; "pair": only j, i and the
     background, so the answer does not depend on the node and is exactly reusable across the tree.
     A cloud with a leading samples axis ([N, M, ...]: several samplings of one observation) is scored per sampling
-    and the scores combined by `aggregate_samples` with data["pessimism"] (0 when absent)."""
+    and the scores combined by `aggregate_samples` with data["pessimism"] (0 when absent).
+    prune (context "pair", all rows): a corridor margin in metres; pairs whose other object lies outside every
+    corridor of theirs widened by it score 1 without the network (`pruning`; needs data["front"], data["views"])."""
     cloud = data["cloud"]
     if cloud.xyz.ndim == 3:
-        one = lambda c: _network_prehensile(params, dict(data, cloud=c), removed, cfg, context, chunk, rows)
+        one = lambda c: _network_prehensile(params, dict(data, cloud=c), removed, cfg, context, chunk, rows, prune)
         return aggregate_samples(jax.vmap(one)(cloud), data.get("pessimism", 0.0))
     vq = data["vq"]
     s = removed.shape[0]
@@ -93,13 +95,29 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
         points, valid = jax.vmap(lambda j: jax.vmap(lambda i: pair_states(j, i))(slots))(targets)  # [R, S, K, M, 4]
         return jax.nn.sigmoid(apply_batched(functools.partial(prehensile_net.logit_one, cfg=cfg), params["psi"],
                                             points, valid, chunk))
-    return jax.nn.sigmoid(_pair_logits(params["psi"], cloud, vq, s, cfg, chunk))
+    relevant = None
+    if prune is not None:
+        half_width, overshoot = pruning.corridor_reach(margin=prune)
+        relevant = pruning.relevant_pairs(cloud, data["front"], data["views"], s, half_width, overshoot)
+    return jax.nn.sigmoid(_pair_logits(params["psi"], cloud, vq, s, cfg, chunk, relevant))
 
 
-def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None) -> jax.Array:
+PRUNED_LOGIT = 30.0
+"""The ψ logit of a pruned pair: sigmoid 1.0 in float32."""
+PRUNE_CAPACITY = 0.35
+"""Pair states scored per pass when pruning, as a fraction of all (pair, viewpoint) units: about 30 % of them lie
+in some corridor in scenarios 1-3, so one pass usually does; a scene with more takes another."""
+
+
+def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None,
+                 relevant: jax.Array | None = None) -> jax.Array:
     """ψ logits [S, S, K] of every pair-context state. P_{j,i} and P_{i,j} show the same points (j, i and the
-    background) with swapped features, so each unordered pair's FPS and ball query run once per viewpoint."""
+    background) with swapped features, so each unordered pair's FPS and ball query run once per viewpoint.
+    relevant [S, S, K] bool: score only the (pair, viewpoint) units where either order is relevant, in passes of
+    PRUNE_CAPACITY of them (a while loop: as many passes as the scene needs); the others get PRUNED_LOGIT."""
     slots = jnp.arange(s)
+    if relevant is not None:
+        return _pruned_pair_logits(psi, cloud, vq, s, cfg, relevant)
 
     def pair(j: jax.Array, i: jax.Array) -> jax.Array:  # logits [K, 2] of (j, i) and (i, j)
         keep = (slots == j) | (slots == i)
@@ -107,10 +125,7 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
         both = jnp.stack([feats[0, i], feats[1, j]])
         return jax.vmap(lambda x: regressor_shared(psi, x, valid, both, cfg))(xyz)
 
-    def alone(j: jax.Array) -> jax.Array:  # logits [K] of (j, j)
-        xyz, valid, feats = states.shared_prehensile_states(cloud, slots != j, j[None], vq)
-        return jax.vmap(lambda x: regressor_shared(psi, x, valid, feats[0, j][None], cfg))(xyz)[:, 0]
-
+    alone = functools.partial(_alone_logits, psi, cloud, vq, s, cfg)
     a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
     per_call = None if chunk is None else max(1, chunk // (2 * vq.shape[0]))
     if per_call is None:
@@ -120,6 +135,48 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
         diag = jax.lax.map(alone, slots, batch_size=per_call)
     out = jnp.zeros((s, s, vq.shape[0]), off.dtype).at[a, b].set(off[..., 0]).at[b, a].set(off[..., 1])
     return out.at[slots, slots].set(diag)
+
+
+def _alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, j: jax.Array) -> jax.Array:
+    """ψ logits [K] of P_{j,j}: object j alone with the background, from every viewpoint."""
+    xyz, valid, feats = states.shared_prehensile_states(cloud, jnp.arange(s) != j, j[None], vq)
+    return jax.vmap(lambda x: regressor_shared(psi, x, valid, feats[0, j][None], cfg))(xyz)[:, 0]
+
+
+def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
+                        relevant: jax.Array) -> jax.Array:
+    """`_pair_logits` on the relevant (pair, viewpoint) units only (see there)."""
+    slots, k_n = jnp.arange(s), vq.shape[0]
+    a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
+    units = a.shape[0] * k_n
+    cap = max(1, int(np.ceil(PRUNE_CAPACITY * units)))
+    passes = -(-units // cap)
+    live_unit = (relevant[a, b] | relevant[b, a]).reshape(-1)  # [P * K], unit u = pair u // K, viewpoint u % K
+    n = live_unit.sum()
+    # Relevant units first; the tail is padded with a spare row (index `units`) that is dropped at the end.
+    order = jnp.concatenate([jnp.argsort(~live_unit, stable=True), jnp.full(passes * cap - units, units)])
+
+    def unit(u: jax.Array) -> jax.Array:  # logits [2] of (j, i) and (i, j) from viewpoint k
+        p, k = jnp.minimum(u, units - 1) // k_n, u % k_n
+        j, i = a[p], b[p]
+        keep = (slots == j) | (slots == i)
+        xyz, valid, feats = states.shared_prehensile_states(cloud, ~keep, jnp.stack([j, i]), vq[k][None])
+        return regressor_shared(psi, xyz[0], valid, jnp.stack([feats[0, i], feats[1, j]]), cfg)
+
+    def one_pass(carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        c, out = carry
+        idx = jax.lax.dynamic_slice(order, (c * cap,), (cap,))
+        live = (c * cap + jnp.arange(cap)) < n
+        logits = jax.vmap(unit)(idx)
+        return c + 1, out.at[idx].set(jnp.where(live[:, None], logits, PRUNED_LOGIT))
+
+    init = jnp.full((units + 1, 2), PRUNED_LOGIT, jnp.float32)
+    _, out = jax.lax.while_loop(lambda carry: carry[0] * cap < n, one_pass, (jnp.int32(0), init))
+    off = out[:units].reshape(a.shape[0], k_n, 2)
+
+    diag = jax.vmap(lambda j: _alone_logits(psi, cloud, vq, s, cfg, j))(slots)
+    full = jnp.zeros((s, s, k_n), jnp.float32).at[a, b].set(off[..., 0]).at[b, a].set(off[..., 1])
+    return full.at[slots, slots].set(diag)
 
 
 def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
@@ -132,15 +189,20 @@ def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Ar
 
 @functools.lru_cache(maxsize=32)
 def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, num_views: int,
-                      context: str = "scene", reuse: bool = False, chunk: int | None = None) -> mcts.Evaluator:
+                      context: str = "scene", reuse: bool = False, chunk: int | None = None,
+                      prune: float | None = None) -> mcts.Evaluator:
     """The Evaluator of ψ and φ networks (cached, so equal settings share one compiled search).
 
     reuse: score pairs once at the root. Exact with context "pair"; an approximation with "scene" (the other
-    objects a state shows change as the tree removes them)."""
+    objects a state shows change as the tree removes them). prune: skip pairs outside the approach corridors
+    widened by this margin (metres; context "pair" only; `pruning`), None to score every pair."""
     if context not in PREHENSILE_CONTEXTS:
         raise ValueError(f"unknown prehensile context {context!r}: expected one of {PREHENSILE_CONTEXTS}")
+    if prune is not None and context != "pair":
+        raise ValueError("ψ pruning (prune=...) needs the 'pair' context, whose states show only j, i and the "
+                         "background")
     return mcts.Evaluator(
-        prehensile=functools.partial(_network_prehensile, cfg=psi_cfg, context=context, chunk=chunk),
+        prehensile=functools.partial(_network_prehensile, cfg=psi_cfg, context=context, chunk=chunk, prune=prune),
         priority=functools.partial(_network_priority, cfg=phi_cfg, chunk=chunk),
         reuse_prehensile=reuse,
         prehensile_states=num_slots * num_slots * num_views,
@@ -198,7 +260,11 @@ class PlannerConfig:
     0.86 / 0.88 / 0.72 with 1 (`plan_check_samples4.json`, `plan_check.json`), for ψ scored 4 times per plan.
     psi_aggregate: how the samplings' ψ scores combine (`aggregate_samples`): "mean", "min", or "min-mean" (the
     default): search on the minimum first, then, where that finds no plan, on the mean at the same threshold,
-    then the fallback thresholds on the mean. With one sampling all three are the plain scores."""
+    then the fallback thresholds on the mean. With one sampling all three are the plain scores.
+    psi_prune: None (the default) scores ψ on every pair; a margin in metres (e.g. `pruning.DEFAULT_MARGIN`)
+    scores only pairs whose other object has points in some approach corridor of theirs widened by it, and calls
+    the rest prehensile (an approximation: `pruning`; `benchmarks/plan_check.py --prune` measures what it
+    changes)."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -209,6 +275,7 @@ class PlannerConfig:
     fallback_thresholds: tuple[float, ...] | None = None
     cloud_samples: int = 4
     psi_aggregate: str = "min-mean"
+    psi_prune: float | None = None
 
     def __post_init__(self) -> None:
         if self.fallback_thresholds is None:
@@ -219,6 +286,10 @@ class PlannerConfig:
             raise ValueError(f"cloud_samples must be at least 1, got {self.cloud_samples}")
         if self.psi_aggregate not in AGGREGATES:
             raise ValueError(f"unknown psi_aggregate {self.psi_aggregate!r}: expected one of {AGGREGATES}")
+        if self.psi_prune is not None and not (isinstance(self.psi_prune, (int, float)) and self.psi_prune >= 0):
+            raise ValueError(f"psi_prune must be None or a margin >= 0 metres, got {self.psi_prune!r}")
+        if self.psi_prune is not None and self.prehensile_context != "pair":
+            raise ValueError("psi_prune needs prehensile_context 'pair'")
 
     def ladder(self, samples: int) -> list[tuple[float, float]]:
         """The searches a scene may need, in turn: (ψ threshold, pessimism of `aggregate_samples`), for clouds
@@ -373,12 +444,13 @@ class Planner:
             raise ValueError("a GP3 planner needs both ψ and φ weights; Planner.with_oracle() needs neither")
         (psi, psi_cfg), (phi, phi_cfg) = prehensile, priority
         ev = network_evaluator(psi_cfg, phi_cfg, config.num_slots, len(viewpoints.angles),
-                               config.prehensile_context, config.reuse_prehensile, config.chunk)
+                               config.prehensile_context, config.reuse_prehensile, config.chunk, config.psi_prune)
         pos, quat = viewpoints.poses(shelf)
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
         self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
         self._vq = vq
+        self._front, self._views = (jnp.asarray(x) for x in pruning.front_pose_and_views(viewpoints, shelf))
 
     def _setup(self, evaluator: mcts.Evaluator, params: Any, config: PlannerConfig, angles: Sequence[float],
                needs_scene: bool) -> None:
@@ -468,7 +540,7 @@ class Planner:
         lead = (lambda x: x) if np.ndim(cloud.obj) == 2 else (lambda x: x[None])
         return {"cloud": Cloud(xyz=lead(jnp.asarray(cloud.xyz, jnp.float32)),
                                obj=lead(jnp.asarray(cloud.obj, jnp.int32)), valid=lead(jnp.asarray(cloud.valid, bool))),
-                "vq": self._vq, "pessimism": jnp.float32(0.0)}
+                "vq": self._vq, "front": self._front, "views": self._views, "pessimism": jnp.float32(0.0)}
 
     # -- planning -----------------------------------------------------------------------------------------------
 

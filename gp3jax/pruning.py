@@ -1,0 +1,69 @@
+"""Which ψ pair states a node can skip: objects nowhere near an approach's corridor (an optional approximation).
+
+ψ(P_{j,i}^{X_{q_k}}) asks whether object i is in the way of grasping j from viewpoint k. The gripper sweeps a
+corridor from the viewpoint to j (`geometry.approach_corridor`): at most the full opening plus a finger on each
+side wide, reaching a fingertip's overshoot past j. An object none of whose points lies within that corridor,
+widened by a margin, cannot be touched by the gripper, so the pair needs no network: it scores 1. What this
+changes against scoring every pair is measured, not assumed (`benchmarks/plan_check.py --prune`): ψ may have
+learned that a near-miss pushes a neighbour, and a cloud sees only the camera side of each object.
+
+All in the top view of the world frame: the merged cloud (front-view camera frame) is mapped to the world by the
+front camera's pose. Pure JAX, vmap-able over clouds.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gp3jax.geometry import ROBOTIQ_2F85, GripperSpec
+from gp3jax.pointcloud import quat_to_mat
+from gp3jax.types import Cloud
+
+DEFAULT_MARGIN = 0.03
+"""Metres added to the corridor's half-width and reach: the visible points of an object lie up to its radius from
+its centre, and ψ's labels count a neighbour that j itself pushes."""
+
+
+def corridor_reach(gripper: GripperSpec = ROBOTIQ_2F85, margin: float = DEFAULT_MARGIN) -> tuple[float, float]:
+    """(half-width, overshoot) in metres of the widest corridor an approach can sweep, widened by `margin`."""
+    if not margin >= 0:
+        raise ValueError(f"the corridor margin must be >= 0 metres, got {margin}")
+    return gripper.opening / 2 + gripper.finger + margin, gripper.overshoot + margin
+
+
+def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_slots: int, half_width: float,
+                   overshoot: float) -> jax.Array:
+    """relevant [S, S, K] bool: [j, i, k] when some valid point of object i lies in the corridor of approaching j
+    from viewpoint k (always for i == j and for slots without points, which the search masks anyway).
+
+    cloud: [M] fields, front-view frame; front_pose: [7] the front camera's camera-to-world pose (position,
+    quaternion w x y z); view_xy: [K, 2] viewpoint positions in the world's top view (metres); half_width,
+    overshoot: `corridor_reach`. The corridor of (j, k) runs from the viewpoint along the line to j's visible
+    centroid and ends `overshoot` past the farthest point of j along that line."""
+    xy = (cloud.xyz @ quat_to_mat(front_pose[3:]).T + front_pose[:3])[:, :2]  # [M, 2] world top view
+    slots = jnp.arange(num_slots)
+    member = (cloud.obj[None, :] == slots[:, None]) & cloud.valid[None, :]  # [S, M]
+    count = member.sum(-1)
+    centre = (member[..., None] * xy[None]).sum(1) / jnp.maximum(count, 1)[:, None]  # [S, 2]
+
+    def one_view(v: jax.Array) -> jax.Array:  # [S, S] for one viewpoint
+        d = centre - v
+        d = d / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-9)  # [S(j), 2]
+        rel = xy[None] - v  # [1, M, 2]
+        along = (rel * d[:, None]).sum(-1)  # [S(j), M]
+        across = jnp.abs(rel[..., 0] * d[:, None, 1] - rel[..., 1] * d[:, None, 0])
+        far = jnp.max(jnp.where(member, along, -jnp.inf), axis=-1)  # [S(j)]: j's farthest point along its line
+        inside = (across < half_width) & (along > 0) & (along < far[:, None] + overshoot)  # [S(j), M]
+        hit = jnp.any(inside[:, None, :] & member[None, :, :], axis=-1)  # [S(j), S(i)]
+        return hit | jnp.eye(num_slots, dtype=bool) | (count == 0)[:, None] | (count == 0)[None, :]
+
+    return jnp.moveaxis(jax.vmap(one_view)(view_xy), 0, -1)
+
+
+def front_pose_and_views(viewpoints, shelf) -> tuple[np.ndarray, np.ndarray]:
+    """(front camera pose [7], viewpoint top-view positions [K, 2]) of `sensing.Viewpoints` about a shelf."""
+    pos, quat = viewpoints.poses(shelf)
+    f = viewpoints.front_index
+    return np.r_[pos[f], quat[f]].astype(np.float32), pos[:, :2].astype(np.float32)

@@ -1,0 +1,85 @@
+"""ψ pair pruning: the corridors keep what the oracle says blocks, the pruned network call equals the full one on
+the pairs it scores, and a pruning planner plans."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gp3jax import oracle, planner, pointcloud, pruning, scenes, sensing
+from gp3jax.nets import get_config, prehensile, priority
+
+VIEWS = sensing.PAPER_VIEWPOINTS
+
+
+def _relevant(scene, cloud, margin=pruning.DEFAULT_MARGIN):
+    front, views = pruning.front_pose_and_views(VIEWS, scene.shelf)
+    hw, ov = pruning.corridor_reach(margin=margin)
+    return np.asarray(pruning.relevant_pairs(cloud, jnp.asarray(front), jnp.asarray(views), 12, hw, ov))
+
+
+def test_corridors_keep_what_the_oracle_says_blocks_and_drop_most_pairs():
+    blocked = missed = kept = total = 0
+    for scenario, seed in ((1, 11), (2, 12), (3, 13)):
+        scene = scenes.sample(scenario, seed)
+        cloud = pointcloud.cloud_from_observation(sensing.observe(scene), scene.shelf, num_points=1024,
+                                                  num_slots=12)
+        rel = _relevant(scene, cloud)
+        n = scene.num_objects
+        off = ~np.eye(n, dtype=bool)[:, :, None]
+        table = oracle.pair_table(scene, VIEWS.angles)
+        block = (table < 0.5) & off
+        blocked += block.sum()
+        missed += (block & ~rel[:n, :n]).sum()
+        kept += (rel[:n, :n] & off).sum()
+        total += np.broadcast_to(off, table.shape).sum()
+        assert rel[np.arange(12), np.arange(12)].all()  # (j, j) is always scored
+        assert rel[n:].all() and rel[:, n:].all()  # empty slots: left to the search's masks
+    assert blocked > 100 and missed <= 0.01 * blocked
+    assert 0.1 < kept / total < 0.5
+    wider = _relevant(scene, cloud, margin=0.1)
+    assert (wider >= rel).all() and wider.sum() > rel.sum()  # a wider margin only adds pairs
+    with pytest.raises(ValueError, match="margin"):
+        pruning.corridor_reach(margin=-0.01)
+
+
+@pytest.fixture(scope="module")
+def nets():
+    cfg = get_config("small")
+    return (prehensile.init(jax.random.key(2), cfg), cfg), (priority.init(jax.random.key(1), cfg), cfg)
+
+
+def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2, obs2):
+    (psi, cfg), _ = nets
+    cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
+    data = planner.Planner(*nets)._data(cloud, None)
+    one = pointcloud.first_sampling(data["cloud"])
+    logits = jax.jit(planner._pair_logits, static_argnames=("s", "cfg", "chunk"))
+    full = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
+    rel = _relevant(scene2, one)
+    assert 0.1 < rel.mean() < 0.7
+    every = np.ones_like(rel)  # all units relevant: three passes of PRUNE_CAPACITY
+    for mask in (rel, every):
+        got = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None, relevant=jnp.asarray(mask)))
+        scored = mask | mask.transpose(1, 0, 2)  # a pair's two orders are scored together
+        np.testing.assert_allclose(got[scored], full[scored], atol=1e-4)
+        assert (got[~scored] == planner.PRUNED_LOGIT).all()
+    assert full.std() > 1e-2
+
+
+def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
+    cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
+    cfg = planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1)
+    gp3 = planner.Planner(*nets, config=cfg)
+    result = gp3.plan(cloud, scene2.target)
+    data = gp3._data(cloud, None)
+    scores = np.asarray(planner.psi_table(gp3.evaluator)(gp3.params, jax.tree.map(lambda x: x[None], data),
+                                                         jnp.zeros((1, 12), bool)))[0, 0]
+    rel = _relevant(scene2, pointcloud.first_sampling(data["cloud"]))
+    pruned = ~(rel | rel.transpose(1, 0, 2))
+    assert pruned.any() and (scores[pruned] == 1.0).all()
+    assert all(0 <= o < scene2.num_objects and o != scene2.target for o in result.objects)
+    with pytest.raises(ValueError, match="psi_prune"):
+        planner.PlannerConfig(psi_prune=-1.0)
+    with pytest.raises(ValueError, match="pair"):
+        planner.PlannerConfig(psi_prune=0.03, prehensile_context="scene")
