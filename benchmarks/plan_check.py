@@ -5,10 +5,13 @@ is disturbed.
 
   python benchmarks/plan_check.py                                  # 50 scenes per scenario, seeds from 5000
   python benchmarks/plan_check.py --scenes 2 --scenario 2 --out /tmp/check.json
+  python benchmarks/plan_check.py --prune 0.03 --compare benchmarks/results/plan_check_samples4.json \
+      --out benchmarks/results/plan_check_prune.json   # ψ pair pruning, and how often it changes the plan
 
 The scenes (seeds SEED..SEED+N-1) lie outside those the shipped weights were trained on (see
 gp3jax/weights/RECIPE.json). Writes benchmarks/results/plan_check.json (DESIGN.md's results format) with every
-scene's plan and outcome.
+scene's plan and outcome; with --compare, how many scenes got another plan than in an earlier run's file (another
+object sequence, or the same sequence from other viewpoints).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int) -> dict
     plan = gp3.plan(cloud, scene.target, scene=scene, seed=seed)
     seconds = time.perf_counter() - t0
     record = {"seed": scene.seed, "target": scene.target, "found": plan.found, "objects": plan.objects,
+              "views": plan.views, "target_view": plan.target_view,
               "threshold": plan.threshold, "pessimism": plan.pessimism, "plan_seconds": round(seconds, 3), "moves": []}
     if not plan.found:
         record["confirmed"] = False
@@ -54,6 +58,43 @@ def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int) -> dict
         present[obj] = False
     record["confirmed"] = bool(confirmed)
     return record
+
+
+def _views(record: dict) -> list[int] | None:
+    """The viewpoints of a record's planned moves, the target's last; None where an older record lacks them."""
+    if "views" in record:
+        return [*record["views"], record["target_view"]]
+    return None
+
+
+def load_plans(path: str) -> dict[int, dict[int, dict]]:
+    """An earlier plan_check results file as {scenario: {seed: record}}."""
+    import json
+
+    with open(path) as f:
+        doc = json.load(f)
+    return {run["scenario"]: {r["seed"]: r for r in run["records"]} for run in doc["runs"]}
+
+
+def plan_changes(records: list[dict], earlier: dict[int, dict]) -> dict:
+    """How many of `records` planned otherwise than the earlier run's record of the same seed: another object
+    sequence (or found / not found), or the same sequence with other viewpoints (where both files have them; else
+    the viewpoints of the moves both executed)."""
+    compared = changed = views = 0
+    for r in records:
+        e = earlier.get(r["seed"])
+        if e is None:
+            continue
+        compared += 1
+        if (r["found"], r["objects"]) != (e["found"], e["objects"]):
+            changed += 1
+            continue
+        a, b = _views(r), _views(e)
+        if a is None or b is None:
+            n = min(len(r["moves"]), len(e["moves"]))
+            a, b = [m["view"] for m in r["moves"][:n]], [m["view"] for m in e["moves"][:n]]
+        views += a != b
+    return {"compared_scenes": compared, "changed_sequences": changed, "changed_views_only": views}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,18 +117,25 @@ def main(argv: list[str] | None = None) -> int:
                     help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
     ap.add_argument("--compute-dtype", default="float32", choices=("float32", "bfloat16"),
                     help="dtype of the networks' grouped layers (NetConfig.compute_dtype)")
+    ap.add_argument("--prune", type=float, default=None,
+                    help="ψ pair pruning with this corridor margin in metres (PlannerConfig.psi_prune)")
+    ap.add_argument("--compare", default=None, help="an earlier run's results file: count the scenes whose plan "
+                                                    "changed (same scenario and seed)")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
     args = ap.parse_args(argv)
     if args.scenes < 1:
         ap.error("--scenes must be at least 1")
     if args.samples < 1:
         ap.error("--samples must be at least 1")
+    if args.prune is not None and args.prune < 0:
+        ap.error("--prune must be a margin >= 0 metres")
+    earlier = load_plans(args.compare) if args.compare else None
     if bad := [s for s in args.scenario if s not in (1, 2, 3)]:
         ap.error(f"unknown scenario {bad}: expected 1, 2 or 3")
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold,
                                                          decision=args.decision),
                                 fallback_thresholds=None if args.fallback is None else tuple(args.fallback),
-                                cloud_samples=args.samples, psi_aggregate=args.aggregate)
+                                cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune)
     gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
            else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype))
     t0 = time.perf_counter()
@@ -112,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
                      "collided_scenes": sum(any(m["collided"] for m in r["moves"]) for r in records),
                      "mean_plan_seconds": round(float(np.mean([r["plan_seconds"] for r in records])), 3),
                      "records": records})
+        if earlier is not None:
+            runs[-1].update(plan_changes(records, earlier.get(scenario, {})))
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
     weights = None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights"
@@ -119,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                 "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision,
                 "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,
+                "prune": args.prune, "compared_with": args.compare,
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)
     return 0

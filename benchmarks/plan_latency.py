@@ -9,8 +9,9 @@ shape they have with trained networks, decisions come from the geometric oracle 
 on every state (their outputs enter the scores with a weight of 1e-3, below any decision margin). The network
 work per plan is therefore exactly that of a trained planner.
 
-Modes: "reuse" scores ψ on pair states once at the root and reuses them (exact; the default planner), "per-node"
-scores ψ at every evaluated node, as the reference does. Each configuration is compiled and run once before
+Modes: "reuse" scores ψ on pair states once at the root and reuses them (exact; the default planner), "pruned"
+does so on the pairs that lie in some approach corridor only (`PlannerConfig.psi_prune`, an approximation; its
+states are those its passes score), "per-node" scores ψ at every evaluated node, as the reference does. Each configuration is compiled and run once before
 timing; times are medians of `--repeats` calls ended by block_until_ready. The matmul throughput of the device
 is measured in the same run, to say what fraction of it the search's network work reaches.
 """
@@ -39,7 +40,7 @@ from results_io import write_json  # noqa: E402
 import reference_mcts  # noqa: E402
 from leaf_eval import add_kernel_args, flops_per_state, merge_runs, use_kernel_args  # noqa: E402
 
-from gp3jax import mcts, oracle, planner, pointcloud, scenes, sensing  # noqa: E402
+from gp3jax import mcts, oracle, planner, pointcloud, pruning, scenes, sensing  # noqa: E402
 from gp3jax.nets import get_config, pointnet2, prehensile, priority  # noqa: E402
 from gp3jax.provenance import device_name  # noqa: E402
 
@@ -47,8 +48,8 @@ DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"
 S, K = 12, 7
 
 
-def _bench_prehensile(params, data, removed, cfg, context, chunk):
-    psi = planner._network_prehensile(params, data, removed, cfg, context, chunk)
+def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None):
+    psi = planner._network_prehensile(params, data, removed, cfg, context, chunk, prune=prune)
     return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
 
 
@@ -63,9 +64,11 @@ def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: s
     together), which bounds memory: the paper network holds about 16 MB of activations per state. dtype: the
     networks' compute dtype (NetConfig.compute_dtype)."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
-    reuse = mode == "reuse"
+    reuse = mode in ("reuse", "pruned")
+    prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
     return mcts.Evaluator(
-        prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk),
+        prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
+                                     prune=prune),
         priority=functools.partial(_bench_priority, cfg=cfg, chunk=None if chunk is None else min(chunk, S)),
         reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
     )
@@ -82,10 +85,25 @@ def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
         table = np.ones((S, S, K), np.float32)
         t = oracle.pair_table(spec)
         table[: t.shape[0], : t.shape[1]] = t
+        front, views = (jnp.asarray(x) for x in pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, spec.shelf))
         out.append(mcts.SearchInput(valid=jnp.arange(S) < spec.num_objects, target=jnp.int32(spec.target),
                                     removed=jnp.zeros(S, bool),
-                                    data={"cloud": cloud, "vq": vq, "table": jnp.asarray(table)}))
+                                    data={"cloud": cloud, "vq": vq, "table": jnp.asarray(table), "front": front,
+                                          "views": views}))
     return out
+
+
+def pruned_psi_states(batch: list[mcts.SearchInput]) -> int:
+    """ψ states per scene that the "pruned" mode scores for a batch of scenes: as many passes of PRUNE_CAPACITY
+    units (two states each) as its busiest scene needs, and the S x K states of each object alone."""
+    a, b = np.triu_indices(S, 1)
+    cap = int(np.ceil(planner.PRUNE_CAPACITY * len(a) * K))
+    passes = 0
+    for inp in batch:
+        d = inp.data
+        rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
+        passes = max(passes, -(-int((rel[a, b] | rel[b, a]).sum()) // cap))
+    return 2 * cap * passes + S * K
 
 
 def plan_digest(plan: Any) -> str:
@@ -132,7 +150,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--configs", nargs="+", default=["small", "paper"])
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 64, 256, 1024])
-    ap.add_argument("--modes", nargs="+", default=["reuse", "per-node"])
+    ap.add_argument("--modes", nargs="+", default=["reuse", "per-node"], choices=("reuse", "pruned", "per-node"))
     ap.add_argument("--per-node-batches", nargs="+", type=int, default=[1, 16],
                     help="batches for the per-node mode (it scores every node: far more work)")
     ap.add_argument("--max-states", type=int, default=0,
@@ -172,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{cfg_name}: reference {ref_s * 1e3:.1f} ms/plan, {ref_states / args.reference_scenes:.0f} states/plan",
               flush=True)
         for mode in args.modes:
-            for b in (args.batches if mode == "reuse" else args.per_node_batches):
+            for b in (args.per_node_batches if mode == "per-node" else args.batches):
                 if time.perf_counter() - start > args.max_seconds:
                     print("time budget spent: skipping the rest", flush=True)
                     break
@@ -194,7 +212,10 @@ def main(argv: list[str] | None = None) -> None:
                     continue
                 plan = jax.device_get(fn())
                 evals = np.atleast_1d(plan.num_evaluations)
-                states = (S * S * K) * (1 if ev.reuse_prehensile else evals) + S * evals
+                psi_states = S * S * K
+                if mode == "pruned":
+                    psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)])
+                states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
                 states_per_plan = float(np.mean(states))
                 run = dict(device=device_name(), config=cfg_name, mode=mode, batch=b, chunk=chunk, num_objects=S,
                            num_viewpoints=K,

@@ -36,7 +36,8 @@ def corridor_reach(gripper: GripperSpec = ROBOTIQ_2F85, margin: float = DEFAULT_
 def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_slots: int, half_width: float,
                    overshoot: float) -> jax.Array:
     """relevant [S, S, K] bool: [j, i, k] when some valid point of object i lies in the corridor of approaching j
-    from viewpoint k (always for i == j and for slots without points, which the search masks anyway).
+    from viewpoint k, and always for i == j. A slot without points is relevant to nothing: it is no candidate,
+    and blocks none.
 
     cloud: [M] fields, front-view frame; front_pose: [7] the front camera's camera-to-world pose (position,
     quaternion w x y z); view_xy: [K, 2] viewpoint positions in the world's top view (metres); half_width,
@@ -57,7 +58,7 @@ def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_
         far = jnp.max(jnp.where(member, along, -jnp.inf), axis=-1)  # [S(j)]: j's farthest point along its line
         inside = (across < half_width) & (along > 0) & (along < far[:, None] + overshoot)  # [S(j), M]
         hit = jnp.any(inside[:, None, :] & member[None, :, :], axis=-1)  # [S(j), S(i)]
-        return hit | jnp.eye(num_slots, dtype=bool) | (count == 0)[:, None] | (count == 0)[None, :]
+        return hit | jnp.eye(num_slots, dtype=bool)
 
     return jnp.moveaxis(jax.vmap(one_view)(view_xy), 0, -1)
 

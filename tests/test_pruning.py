@@ -34,7 +34,8 @@ def test_corridors_keep_what_the_oracle_says_blocks_and_drop_most_pairs():
         kept += (rel[:n, :n] & off).sum()
         total += np.broadcast_to(off, table.shape).sum()
         assert rel[np.arange(12), np.arange(12)].all()  # (j, j) is always scored
-        assert rel[n:].all() and rel[:, n:].all()  # empty slots: left to the search's masks
+        off12 = ~np.eye(12, dtype=bool)[:, :, None]
+        assert not (rel[n:] & off12[n:]).any() and not (rel[:, n:] & off12[:, n:]).any()  # empty slots
     assert blocked > 100 and missed <= 0.01 * blocked
     assert 0.1 < kept / total < 0.5
     wider = _relevant(scene, cloud, margin=0.1)
