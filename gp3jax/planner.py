@@ -24,7 +24,7 @@ from gp3jax import mcts, oracle, pointcloud, pruning, sensing, states
 from gp3jax.decision import decide_all
 from gp3jax.geometry import PAPER_ANGLES
 from gp3jax.nets import prehensile as prehensile_net
-from gp3jax.nets.pointnet2 import NetConfig, apply_batched, regressor_shared
+from gp3jax.nets.pointnet2 import NetConfig, apply_batched, regressor_frames, regressor_shared
 from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
 
 
@@ -113,7 +113,8 @@ for most. A batch of scenes runs as many passes as its busiest scene needs."""
 def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None,
                  relevant: jax.Array | None = None) -> jax.Array:
     """ψ logits [S, S, K] of every pair-context state. P_{j,i} and P_{i,j} show the same points (j, i and the
-    background) with swapped features, so each unordered pair's FPS and ball query run once per viewpoint.
+    background) with swapped features, in K frames that differ by rigid transforms, so each unordered pair's FPS
+    and ball query run once for both orders and all viewpoints (`pointnet2.regressor_frames`).
     relevant [S, S, K] bool: score only the (pair, viewpoint) units where either order is relevant, in passes of
     PRUNE_CAPACITY of them (a while loop: as many passes as the scene needs); the others get PRUNED_LOGIT."""
     slots = jnp.arange(s)
@@ -122,9 +123,8 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
 
     def pair(j: jax.Array, i: jax.Array) -> jax.Array:  # logits [K, 2] of (j, i) and (i, j)
         keep = (slots == j) | (slots == i)
-        xyz, valid, feats = states.shared_prehensile_states(cloud, ~keep, jnp.stack([j, i]), vq)
-        both = jnp.stack([feats[0, i], feats[1, j]])
-        return jax.vmap(lambda x: regressor_shared(psi, x, valid, both, cfg))(xyz)
+        xyz, valid, feats = states.shared_prehensile_geometry(cloud, ~keep, jnp.stack([j, i]))
+        return regressor_frames(psi, xyz, valid, jnp.stack([feats[0, i], feats[1, j]]), vq, cfg)
 
     alone = functools.partial(_alone_logits, psi, cloud, vq, s, cfg)
     a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
@@ -139,9 +139,10 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
 
 
 def _alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, j: jax.Array) -> jax.Array:
-    """ψ logits [K] of P_{j,j}: object j alone with the background, from every viewpoint."""
-    xyz, valid, feats = states.shared_prehensile_states(cloud, jnp.arange(s) != j, j[None], vq)
-    return jax.vmap(lambda x: regressor_shared(psi, x, valid, feats[0, j][None], cfg))(xyz)[:, 0]
+    """ψ logits [K] of P_{j,j}: object j alone with the background, from every viewpoint (one FPS and ball query
+    for all of them, `pointnet2.regressor_frames`)."""
+    xyz, valid, feats = states.shared_prehensile_geometry(cloud, jnp.arange(s) != j, j[None])
+    return regressor_frames(psi, xyz, valid, feats[0, j][None], vq, cfg)[:, 0]
 
 
 def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,

@@ -97,3 +97,14 @@ def shared_prehensile_states(cloud: Cloud, removed: jax.Array, targets: jax.Arra
     xyz = jax.vmap(lambda q: transform(x.xyz.astype(jnp.float32), q.astype(jnp.float32)))(vq)
     feats = jax.vmap(lambda t: jax.vmap(lambda i: point_features(x.obj, t, i))(slots))(targets)
     return xyz, x.valid, feats[..., None]
+
+
+def shared_prehensile_geometry(cloud: Cloud, removed: jax.Array, targets: jax.Array
+                               ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`shared_prehensile_states` before eq. (1): xyz [M, 3] (metres, front-view frame), valid [M] and features
+    [R, S, M, 1]; (transform(xyz, vq[k]), valid, features[r, i]) is P_{targets[r],i}^{X_{q_k}}. For
+    `pointnet2.regressor_frames`, which samples the geometry once for every viewpoint."""
+    x = remove(cloud, removed)
+    slots = jnp.arange(removed.shape[-1], dtype=jnp.int32)
+    feats = jax.vmap(lambda t: jax.vmap(lambda i: point_features(x.obj, t, i))(slots))(targets)
+    return x.xyz.astype(jnp.float32), x.valid, feats[..., None]

@@ -376,3 +376,22 @@ def test_regressor_shared_equals_each_state_alone(chunk):
     want = [float(pn.regressor_one(params, np.concatenate([xyz, f], -1), valid, cfg)) for f in feats]
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     assert np.ptp(want) > 0  # the feature sets give different outputs
+
+
+def test_regressor_frames_equals_sampling_each_frame_anew():
+    """One FPS and ball query in the cloud's frame serve every rigidly moved copy of it."""
+    from gp3jax.pointcloud import transform
+
+    cfg = pn.NetConfig(name="t", sa1=pn.SAConfig(16, 0.3, 8, (8, 16)), sa2=pn.SAConfig(8, 0.6, 8, (16, 16)),
+                       global_mlp=(16, 32), prehensile_fc=(8, 1), priority_fc=(8, 1))
+    params = pn.init_regressor(jax.random.key(0), cfg, cfg.prehensile_fc)
+    xyz, _, valid = random_cloud(5)
+    feats = np.random.default_rng(5).choice([-1.0, 0.0, 1.0], size=(3, len(xyz), 1)).astype(np.float32)
+    angles = np.deg2rad([0.0, 25.0, -40.0])
+    frames = np.stack([np.r_[0.1 * k, -0.2, 0.3 * k, np.cos(a / 2), 0.0, np.sin(a / 2), 0.0]
+                       for k, a in enumerate(angles)]).astype(np.float32)  # translations and turns about y
+    got = np.asarray(jax.jit(pn.regressor_frames, static_argnames=("cfg",))(params, xyz, valid, feats, frames, cfg))
+    want = np.stack([np.asarray(pn.regressor_shared(params, transform(jnp.asarray(xyz), jnp.asarray(q)), valid,
+                                                    feats, cfg)) for q in frames])
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    assert got.shape == (3, 3) and np.ptp(want, axis=0).min() > 0  # the frames give different outputs

@@ -27,6 +27,8 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from gp3jax.pointcloud import transform
+
 Params = dict[str, Any]
 
 
@@ -530,6 +532,25 @@ def regressor_shared(params: Params, xyz: jax.Array, valid: jax.Array, feats: ja
     if chunk is None or chunk >= feats.shape[0]:
         return jax.vmap(one)(feats)
     return jax.lax.map(one, feats, batch_size=chunk)
+
+
+def regressor_frames(params: Params, xyz: jax.Array, valid: jax.Array, feats: jax.Array, frames: jax.Array,
+                     cfg: NetConfig) -> jax.Array:
+    """Outputs [K, N] of the N states of `regressor_shared` seen in K frames: state (k, n) is xyz mapped by the
+    rigid transform frames[k] ([7]: translation, quaternion w x y z; eq. (1), `pointcloud.transform`) with
+    features feats[n]. FPS and ball query depend only on distances between points, which a rigid transform
+    keeps, so they run once in xyz's own frame and their centroids are mapped into each frame: the same groups
+    as sampling each frame anew, up to float rounding at exact ties. No shape checks; use inside jit / vmap."""
+    levels = sample_backbone(xyz, valid, cfg)
+
+    def one_frame(q: jax.Array) -> jax.Array:
+        moved = [dict(level, centroids=transform(level["centroids"], q)) for level in levels]
+        xk = transform(xyz, q)
+        head = lambda f: mlp(params["head"], backbone_features(params, xk, valid, f, moved, cfg), "fc",
+                             relu_last=False)[0]
+        return jax.vmap(head)(feats)
+
+    return jax.vmap(one_frame)(frames.astype(jnp.float32))
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "chunk"))
