@@ -14,7 +14,8 @@ layers, and the compute dtype (README, "GPU kernels and compute dtype"); each ru
 
 `--node pair scene` times what the planner does with a node instead: one 12-slot scene's root, ψ over every
 (j, i, k) state in that context (`planner._network_prehensile`: "pair" samples each unordered pair's points once
-per viewpoint, "scene" each viewpoint's once) and φ over its slots, on the scenes of benchmarks/plan_latency.py.
+for all viewpoints, "scene" each viewpoint's once) and φ over its slots, on the scenes of
+benchmarks/plan_latency.py.
 """
 
 from __future__ import annotations
