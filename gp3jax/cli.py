@@ -65,10 +65,11 @@ def cmd_observe(args: argparse.Namespace) -> int:
     return 0
 
 
-def _planner(oracle: bool, sims: int):
+def _planner(oracle: bool, sims: int, psi_prune: float | None = None):
     from gp3jax import mcts, planner
 
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims))
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims),
+                                psi_prune=None if oracle else psi_prune)
     if oracle:
         return planner.Planner.with_oracle(cfg)
     try:
@@ -82,7 +83,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     scene = scenes.real_setting(args.scenario, args.seed) if args.setting == "real" else scenes.sample(
         args.scenario, args.seed)
-    p = _planner(args.oracle, args.simulations)
+    p = _planner(args.oracle, args.simulations, args.psi_prune)
     cloud, truth = None, scene
     if not p.needs_scene:  # networks plan from what the cameras see
         from gp3jax import pointcloud, sensing
@@ -178,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--setting", choices=("paper", "real"), default="paper")
     p.add_argument("--oracle", action="store_true", help="search on exact geometric answers instead of ψ/φ")
     p.add_argument("--simulations", type=int, default=32)
+    p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
+                   help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
+                        "(PlannerConfig.psi_prune; an approximation)")
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.set_defaults(func=cmd_plan)
 

@@ -48,8 +48,8 @@ class EvalConfig:
     threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
     lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
     for `planner.default_fallback(threshold)`); decision: GP3's reading of eq. (2) (`gp3jax.decision.MODES`);
-    cloud_samples / psi_aggregate: GP3's samplings of each observation and how their ψ scores combine
-    (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per
+    cloud_samples / psi_aggregate / psi_prune: GP3's samplings of each observation, how their ψ scores combine,
+    and its ψ pair pruning margin or None (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per
     episode, or None."""
 
     scenarios: tuple[int, ...]
@@ -71,6 +71,7 @@ class EvalConfig:
     decision: str = "physical"
     cloud_samples: int = 4  # planner.PlannerConfig's defaults
     psi_aggregate: str = "min-mean"
+    psi_prune: float | None = None
     render: str | None = None
 
 
@@ -122,7 +123,8 @@ def check_config(cfg: EvalConfig) -> None:
         raise ValueError(f"unknown decision {cfg.decision!r}: expected one of {', '.join(MODES)}")
     from gp3jax.planner import PlannerConfig
 
-    PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate)  # raises for bad values
+    PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
+                  psi_prune=cfg.psi_prune)  # raises for bad values
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -179,12 +181,13 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
         key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf,
-               cfg.cloud_samples, cfg.psi_aggregate)
+               cfg.cloud_samples, cfg.psi_aggregate, cfg.psi_prune)
         if key not in _GP3_CACHE:
             pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
                                                                 threshold=cfg.threshold, decision=cfg.decision),
                                        num_slots=slots, fallback_thresholds=fallback_of(cfg),
-                                       cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate)
+                                       cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
+                                       psi_prune=None if name == "gp3-oracle" else cfg.psi_prune)
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -376,9 +379,9 @@ RUN_FILE = "run.json"
 _EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max_collisions", "num_points")
 _SEARCH_SETTINGS = ("simulations", "decision")
 # ψ pass marks only matter to network scores: the oracle's are 0 or 1, and its planner has no fallback.
-_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate")
+_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate", "psi_prune")
 # Settings added after run records existed: a record without one ran with this value.
-_LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean"}
+_LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean", "psi_prune": None}
 
 
 def _digest(path: str) -> str:
@@ -518,7 +521,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                       weights=args.weights, workers=args.workers, max_moves=args.max_moves,
                       simulations=args.simulations, threshold=args.threshold,
                       fallback=None if args.fallback is None else tuple(args.fallback), decision=args.decision,
-                      cloud_samples=args.cloud_samples, psi_aggregate=args.psi_aggregate, render=args.render)
+                      cloud_samples=args.cloud_samples, psi_aggregate=args.psi_aggregate, psi_prune=args.psi_prune,
+                      render=args.render)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -562,6 +566,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     # planner.AGGREGATES, written out: importing the planner here would load JAX for every command's --help.
     p.add_argument("--psi-aggregate", default=EvalConfig.psi_aggregate, choices=("mean", "min", "min-mean"),
                    help="how GP3 combines the samplings' ψ scores (PlannerConfig.psi_aggregate)")
+    p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
+                   help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
+                        "(PlannerConfig.psi_prune; an approximation); default: every pair")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
 

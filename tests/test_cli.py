@@ -46,6 +46,11 @@ def test_plan_json(capsys):
     assert out["target_angle"] in (-30.0, -20.0, -10.0, 0.0, 10.0, 20.0, 30.0)
 
 
+def test_plan_with_a_negative_pruning_margin_is_a_clear_error(capsys):
+    assert cli.main(["plan", "--scenario", "1", "--psi-prune", "-0.5"]) == 2
+    assert "psi_prune must be None or a margin >= 0 metres" in capsys.readouterr().err
+
+
 def test_plan_without_weights_is_a_clear_error(capsys, monkeypatch, tmp_path):
     from gp3jax import planner
 

@@ -212,6 +212,21 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     assert run_key({**base, "threshold": 0.5}) == "physical-box-psi-network-threshold-0.5"
     assert run_key({**base, "planners": ["gp3-oracle"], "decision": "joint"}).endswith("-decision-joint")
     assert run_key({**base, "planners": ["lee"], "decision": "joint"}) == "physical-box-psi-network"
+    assert run_key({**base, "psi_prune": 0.03}) == "physical-box-psi-network-prune-0.03"
+    assert run_key({**base, "psi_prune": None}) == "physical-box-psi-network"
+
+
+def test_psi_pruning_is_part_of_gp3s_identity_only_and_checked():
+    import gp3jax.evaluate as ev
+
+    cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))
+    pruned = EvalConfig(**{**cfg.__dict__, "psi_prune": 0.03})
+    assert ev.planner_identity(cfg, "gp3")["psi_prune"] is None
+    assert ev.planner_identity(pruned, "gp3")["psi_prune"] == 0.03
+    assert "psi_prune" not in ev.planner_identity(pruned, "gp3-oracle")
+    assert ev._LATER_SETTINGS["psi_prune"] is None  # records from before the option scored every pair
+    with pytest.raises(ValueError, match="psi_prune"):
+        ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_prune": -0.1}))
 
 
 def test_the_psi_aggregate_choices_are_the_planners():
