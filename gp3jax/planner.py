@@ -266,7 +266,8 @@ class PlannerConfig:
     psi_prune: None (the default) scores ψ on every pair; a margin in metres (e.g. `pruning.DEFAULT_MARGIN`)
     scores only pairs whose other object has points in some approach corridor of theirs widened by it, and calls
     the rest prehensile (an approximation: `pruning`; `benchmarks/plan_check.py --prune` measures what it
-    changes)."""
+    changes). PlanResult.stats["states"] counts every pair still (`plan_latency.pruned_psi_states` counts the
+    scored ones)."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
