@@ -24,7 +24,8 @@ from gp3jax import mcts, oracle, pointcloud, pruning, sensing, states
 from gp3jax.decision import decide_all
 from gp3jax.geometry import PAPER_ANGLES
 from gp3jax.nets import prehensile as prehensile_net
-from gp3jax.nets.pointnet2 import NetConfig, apply_batched, regressor_frames, regressor_shared
+from gp3jax.nets.pointnet2 import (NetConfig, apply_batched, regressor_frames, regressor_levels, regressor_shared,
+                                   sample_backbone, transform_levels)
 from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
 
 
@@ -158,12 +159,18 @@ def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetC
     # Relevant units first; the tail is padded with a spare row (index `units`) that is dropped at the end.
     order = jnp.concatenate([jnp.argsort(~live_unit, stable=True), jnp.full(passes * cap - units, units)])
 
+    # Each pair's FPS and ball query once, in the cloud's frame, for whichever of its viewpoints are scored.
+    def pair_geometry(j: jax.Array, i: jax.Array) -> tuple:
+        xyz, valid, feats = states.shared_prehensile_geometry(cloud, ~((slots == j) | (slots == i)), jnp.stack([j, i]))
+        return valid, jnp.stack([feats[0, i], feats[1, j]]), sample_backbone(xyz, valid, cfg)
+
+    valid_p, feats_p, levels_p = jax.vmap(pair_geometry)(a, b)
+    xyz = cloud.xyz.astype(jnp.float32)  # removing objects only clears validity: every pair shares the xyz
+
     def unit(u: jax.Array) -> jax.Array:  # logits [2] of (j, i) and (i, j) from viewpoint k
         p, k = jnp.minimum(u, units - 1) // k_n, u % k_n
-        j, i = a[p], b[p]
-        keep = (slots == j) | (slots == i)
-        xyz, valid, feats = states.shared_prehensile_states(cloud, ~keep, jnp.stack([j, i]), vq[k][None])
-        return regressor_shared(psi, xyz[0], valid, jnp.stack([feats[0, i], feats[1, j]]), cfg)
+        levels = transform_levels(jax.tree.map(lambda x: x[p], levels_p), vq[k])
+        return regressor_levels(psi, pointcloud.transform(xyz, vq[k]), valid_p[p], feats_p[p], levels, cfg)
 
     def one_pass(carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
         c, out = carry

@@ -527,11 +527,22 @@ def regressor_shared(params: Params, xyz: jax.Array, valid: jax.Array, feats: ja
     """Outputs [N] of N states that share xyz [M, 3] (metres) and valid [M] and differ in features [N, M, C]:
     equal to `regressor_one` on each state, with FPS and ball query run once for all N. No shape checks; use
     inside jit / vmap. chunk: feature sets evaluated at once (lax.map); None: all together."""
-    levels = sample_backbone(xyz, valid, cfg)
+    return regressor_levels(params, xyz, valid, feats, sample_backbone(xyz, valid, cfg), cfg, chunk)
+
+
+def regressor_levels(params: Params, xyz: jax.Array, valid: jax.Array, feats: jax.Array,
+                     levels: list[dict[str, jax.Array]], cfg: NetConfig, chunk: int | None = None) -> jax.Array:
+    """`regressor_shared` on given `sample_backbone` levels (in xyz's frame): outputs [N]."""
     one = lambda f: mlp(params["head"], backbone_features(params, xyz, valid, f, levels, cfg), "fc", relu_last=False)[0]
     if chunk is None or chunk >= feats.shape[0]:
         return jax.vmap(one)(feats)
     return jax.lax.map(one, feats, batch_size=chunk)
+
+
+def transform_levels(levels: list[dict[str, jax.Array]], q: jax.Array) -> list[dict[str, jax.Array]]:
+    """`sample_backbone` levels of a cloud, moved by the rigid transform q ([7], eq. (1)) with it: the centroids
+    move, the groups (indices into the points) stay, since the transform keeps every distance."""
+    return [dict(level, centroids=transform(level["centroids"], q)) for level in levels]
 
 
 def regressor_frames(params: Params, xyz: jax.Array, valid: jax.Array, feats: jax.Array, frames: jax.Array,
@@ -542,14 +553,7 @@ def regressor_frames(params: Params, xyz: jax.Array, valid: jax.Array, feats: ja
     keeps, so they run once in xyz's own frame and their centroids are mapped into each frame: the same groups
     as sampling each frame anew, up to float rounding at exact ties. No shape checks; use inside jit / vmap."""
     levels = sample_backbone(xyz, valid, cfg)
-
-    def one_frame(q: jax.Array) -> jax.Array:
-        moved = [dict(level, centroids=transform(level["centroids"], q)) for level in levels]
-        xk = transform(xyz, q)
-        head = lambda f: mlp(params["head"], backbone_features(params, xk, valid, f, moved, cfg), "fc",
-                             relu_last=False)[0]
-        return jax.vmap(head)(feats)
-
+    one_frame = lambda q: regressor_levels(params, transform(xyz, q), valid, feats, transform_levels(levels, q), cfg)
     return jax.vmap(one_frame)(frames.astype(jnp.float32))
 
 
