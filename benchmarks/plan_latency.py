@@ -11,9 +11,10 @@ work per plan is therefore exactly that of a trained planner.
 
 Modes: "reuse" scores ψ on pair states once at the root and reuses them (exact; the default planner), "pruned"
 does so on the pairs that lie in some approach corridor only (`PlannerConfig.psi_prune`, an approximation; its
-states are those its passes score), "per-node" scores ψ at every evaluated node, as the reference does. Each configuration is compiled and run once before
-timing; times are medians of `--repeats` calls ended by block_until_ready. The matmul throughput of the device
-is measured in the same run, to say what fraction of it the search's network work reaches.
+states are those its passes score), "per-node" scores ψ at every evaluated node, as the reference does. Each
+configuration is compiled and run once before timing; times are medians of `--repeats` calls ended by
+block_until_ready. The matmul throughput of the device is measured in the same run, to say what fraction of it
+the search's network work reaches.
 """
 
 from __future__ import annotations
