@@ -106,7 +106,7 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
 PRUNED_LOGIT = 30.0
 """The ψ logit of a pruned pair: sigmoid 1.0 in float32."""
 PRUNE_CAPACITY = 0.125
-"""(pair, viewpoint) units scored per pass when pruning, as a fraction of all of them. 35-52 % of the units of
+"""(pair, viewpoint) units scored per pass when pruning, as a fraction of all of them. 34-52 % of the units of
 scenario 1-3 scenes are relevant (either order in some corridor; seeds 5000-5011): four passes, half the work,
 for most. A batch of scenes runs as many passes as its busiest scene needs."""
 
