@@ -231,10 +231,11 @@ class MjxRollouts:
             _STEPPERS[cache] = (_make_stepper(wl, n, self.devices), mjx.make_data(wl.template, impl=self.impl), set())
         return _STEPPERS[cache]
 
-    def step_chunk(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], n_steps: int | None = None
-                   ) -> tuple[list[ApproachPlan], tuple[np.ndarray, ...]]:
+    def step_chunk(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], n_steps: int | None = None,
+                   plans: list[ApproachPlan] | None = None) -> tuple[list[ApproachPlan], tuple[np.ndarray, ...]]:
         """Step one chunk of jobs of one structure (at most batch_size; padded to its width by repeating the
-        last job) for `n_steps` steps (default: to the end of the longest trajectory).
+        last job) for `n_steps` steps (default: to the end of the longest trajectory); `plans`: the jobs'
+        `plan_approach` motions when already made.
 
         Returns the padded jobs' plans and the stepper's outputs as host arrays, [width, ...] each:
         touched_gripper, touched_target, xpos, xquat, hit_shelf, overflow (`_make_stepper`)."""
@@ -247,7 +248,9 @@ class MjxRollouts:
         fn, d0, compiled = self._stepper(key, first.rm.num_objects)
         width = self._width(len(jobs))
         padded = jobs + [jobs[-1]] * (width - len(jobs))
-        plans = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in padded]
+        if plans is None:
+            plans = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in jobs]
+        plans = list(plans) + [plans[-1]] * (width - len(jobs))
         longest = max(p.num_steps for p in plans)
         if longest > self.max_steps:
             self.max_steps = -(-longest // 256) * 256
@@ -271,13 +274,14 @@ class MjxRollouts:
 
         Jobs are stepped in order of trajectory length, so that a chunk's loop (to its longest trajectory) wastes
         few steps on worlds that have ended; every world's outcome is its own, whatever shares its chunk."""
-        lengths = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles).num_steps for jb in jobs]
-        order = np.argsort(lengths, kind="stable")
+        motions = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in jobs]
+        order = np.argsort([p.num_steps for p in motions], kind="stable")
         out: list[dict | None] = [None] * len(jobs)
         for start in range(0, len(jobs), self.batch_size):
             idx = order[start:start + self.batch_size]
             chunk = [jobs[i] for i in idx]
-            plans, (by_g, by_t, xpos, xquat, hit, full) = self.step_chunk(worlds, chunk)
+            plans, (by_g, by_t, xpos, xquat, hit, full) = self.step_chunk(worlds, chunk,
+                                                                           plans=[motions[i] for i in idx])
             for r, (i, jb, p) in enumerate(zip(idx, chunk, plans)):
                 cpu = worlds[jb.world].cpu
                 if full[r]:  # the contact budget may have dropped a touching contact: CPU MuJoCo decides
