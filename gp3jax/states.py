@@ -92,11 +92,8 @@ def shared_prehensile_states(cloud: Cloud, removed: jax.Array, targets: jax.Arra
     """`prehensile_states` of the targets [R] as one geometry per viewpoint and R * S feature columns: xyz
     [K, M, 3] (metres, viewpoint k's frame), valid [M] and features [R, S, M, 1]; (xyz[k], valid, features[r, i])
     is P_{targets[r],i}^{X_{q_k}}."""
-    x = remove(cloud, removed)
-    slots = jnp.arange(removed.shape[-1], dtype=jnp.int32)
-    xyz = jax.vmap(lambda q: transform(x.xyz.astype(jnp.float32), q.astype(jnp.float32)))(vq)
-    feats = jax.vmap(lambda t: jax.vmap(lambda i: point_features(x.obj, t, i))(slots))(targets)
-    return xyz, x.valid, feats[..., None]
+    xyz, valid, feats = shared_prehensile_geometry(cloud, removed, targets)
+    return jax.vmap(lambda q: transform(xyz, q.astype(jnp.float32)))(vq), valid, feats
 
 
 def shared_prehensile_geometry(cloud: Cloud, removed: jax.Array, targets: jax.Array
