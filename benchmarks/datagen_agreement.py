@@ -31,6 +31,7 @@ from results_io import write_json  # noqa: E402
 
 from benchmarks.datagen_throughput import _structured_scene  # noqa: E402
 from data_gen.mjx_structure import StepOptions  # noqa: E402
+from data_gen.neighbourhood import Neighbourhood  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
 from gp3jax import oracle, provenance  # noqa: E402
 
@@ -94,6 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--impl", choices=("jax", "warp"), default="jax")
     p.add_argument("--mjx-options", default="default",
                    help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions)")
+    p.add_argument("--neighbourhood", default="off",
+                   help="'off', or MJX steps each rollout in a world of the objects it can reach: 'default' or "
+                        "data_gen.neighbourhood.Neighbourhood fields, e.g. bin=4")
     p.add_argument("--shards", default=None, help="compare this generated ψ run's first shards with CPU MuJoCo")
     p.add_argument("--max-shards", type=int, default=2)
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
@@ -101,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         StepOptions.parse(args.mjx_options)
+        hood = None if args.neighbourhood == "off" else Neighbourhood.parse(args.neighbourhood)
     except ValueError as e:
         p.error(str(e))
     if args.scenes <= 0 or args.batch <= 0 or args.pairs_per_scene < 0:
@@ -124,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     cpu_s = time.perf_counter() - t1
     print(f"sampled {len(scene_list)} scenes in {t1 - t0:.0f} s; CPU rollouts in {cpu_s:.0f} s", flush=True)
     sim = mjx_backend.MjxRollouts(impl=args.impl, batch_size=args.batch,
-                                  options=mjx_backend.StepOptions.parse(args.mjx_options))
+                                  options=mjx_backend.StepOptions.parse(args.mjx_options), neighbourhood=hood)
     t2 = time.perf_counter()
     results = sim.run_batch([(s, j, k) for s, ps in zip(scene_list, pairs) for j, k in ps])
     mjx_s = time.perf_counter() - t2
@@ -137,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
         return float(np.mean(np.concatenate([x == y for x, y in zip(a, b)])))
 
     run = {"device": provenance.device_name(), "backend": "cpu+mjx", "impl": args.impl,
-           "options": sim.options.describe(), "batch": args.batch,
+           "options": sim.options.describe(),
+           "neighbourhood": "off" if hood is None else hood.describe(),
+           "escaped_fraction": sim.escaped_rollouts / max(len(results), 1), "batch": args.batch,
            "scenes": len(scene_list), "rollouts": len(mjx), "labels": int(sum(len(x) for x in mjx)),
            "identical_labels": agree(cpu, mjx),
            "identical_rollouts": float(np.mean([np.array_equal(x, y) for x, y in zip(cpu, mjx)])),

@@ -29,6 +29,7 @@ from results_io import write_json  # noqa: E402
 
 from data_gen.rollout import CpuRollouts  # noqa: E402
 from data_gen.mjx_structure import StepOptions  # noqa: E402
+from data_gen.neighbourhood import Neighbourhood  # noqa: E402
 from gp3jax import provenance, scenes  # noqa: E402
 
 
@@ -73,30 +74,44 @@ def _jobs(scene_list: list, batch: int) -> list:
 
 
 def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devices: int | None = None,
-              options: str = "default") -> dict:
-    """One batch of rollouts of many scenes: a first call compiles (warm_scenes), a second on other scenes is
+              options: str = "default", neighbourhood: str = "off", jobs_per_call: int = 0) -> dict:
+    """One call of rollouts of many scenes: a first call compiles (warm_scenes), a second on other scenes is
     timed end to end (host preparation, stepping, solo rollouts, labels). devices: shard the worlds over this
-    many local devices (`MjxRollouts(devices=...)`), None for one; options: `StepOptions.parse` text."""
+    many local devices (`MjxRollouts(devices=...)`), None for one; options: `StepOptions.parse` text;
+    neighbourhood: 'off' or `Neighbourhood.parse` text; jobs_per_call: rollouts a call (0: one batch). A
+    neighbourhood splits a call's rollouts over several structures, so it wants calls of several batches; a
+    structure the first call did not meet compiles inside the timed one (`timed_compile_seconds`)."""
     import jax
 
     from data_gen import mjx_backend
+    from data_gen.neighbourhood import Neighbourhood
 
+    hood = None if neighbourhood == "off" else Neighbourhood.parse(neighbourhood)
     sim = mjx_backend.MjxRollouts(impl=impl, batch_size=batch, devices=devices,
-                                  options=mjx_backend.StepOptions.parse(options))
+                                  options=mjx_backend.StepOptions.parse(options), neighbourhood=hood)
+    count = jobs_per_call or batch
     t0 = time.perf_counter()
-    sim.run_batch(_jobs(warm_scenes, batch))
+    sim.run_batch(_jobs(warm_scenes, count))
     first_s, compile_s = time.perf_counter() - t0, sim.compile_seconds
     print(f"mjx batch {batch}: first call {first_s:.1f} s, of which compiling and stepping {compile_s:.1f} s",
           flush=True)
-    jobs = _jobs(timed_scenes, batch)
+    jobs = _jobs(timed_scenes, count)
+    before = (sim.neighbourhood_rollouts, sim.escaped_rollouts, sim.bodies_stepped)
     t0 = time.perf_counter()
     results = sim.run_batch(jobs)
     dt = time.perf_counter() - t0
+    timed_compile = sim.compile_seconds - compile_s
     solo = sum(bool((r.touched_gripper & (np.arange(len(r.labels)) != r.target)).any()) for r in results)
-    return {"backend": "mjx", "impl": impl, "options": sim.options.describe(), "batch": batch, "scenes": len({id(s) for s, _, _ in jobs}),
-            "seconds": dt, "first_call_seconds": first_s, "compile_seconds": compile_s,
-            "solo_fraction": solo / batch, "cpu_fallbacks": sim.cpu_fallbacks,
-            "rollouts_per_hour": batch / dt * 3600, "jax_device": str(jax.devices()[0])}
+    local, escaped, bodies = (a - b for a, b in zip((sim.neighbourhood_rollouts, sim.escaped_rollouts,
+                                                     sim.bodies_stepped), before))
+    return {"backend": "mjx", "impl": impl, "options": sim.options.describe(),
+            "neighbourhood": "off" if hood is None else hood.describe(), "batch": batch, "rollouts": count,
+            "scenes": len({id(s) for s, _, _ in jobs}), "seconds": dt, "first_call_seconds": first_s,
+            "compile_seconds": compile_s, "timed_compile_seconds": timed_compile,
+            "solo_fraction": solo / count, "cpu_fallbacks": sim.cpu_fallbacks,
+            "neighbourhood_fraction": local / count, "escaped_fraction": escaped / count,
+            "bodies_per_rollout": bodies / count, "rollouts_per_hour": count / dt * 3600,
+            "jax_device": str(jax.devices()[0])}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,14 +124,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--impl", choices=("jax", "warp"), default="jax")
     p.add_argument("--mjx-options", default="default",
                    help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions)")
+    p.add_argument("--neighbourhood", default="off",
+                   help="'off', or step each rollout in a world of the objects it can reach: 'default' or "
+                        "data_gen.neighbourhood.Neighbourhood fields, e.g. bin=4")
+    p.add_argument("--jobs-per-call", type=int, default=0, help="rollouts per timed call (0: one batch)")
     p.add_argument("--no-mjx", action="store_true", help="CPU only (a quick check on machines without a GPU)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                  "datagen.json"))
     args = p.parse_args(argv)
     try:
         StepOptions.parse(args.mjx_options)
+        if args.neighbourhood != "off":
+            Neighbourhood.parse(args.neighbourhood)
     except ValueError as e:
         p.error(str(e))
+    if args.jobs_per_call < 0:
+        p.error("--jobs-per-call must be >= 0")
     info = provenance.stamp([sys.executable] + sys.argv)
     device = info["device"]
     runs = []
@@ -126,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     runs.append(cpu)
     print(json.dumps(cpu), flush=True)
     if not args.no_mjx:
-        per_set = -(-max(args.batches) // 84)
+        per_set = -(-max(max(args.batches), args.jobs_per_call) // 84)
         pool = sample_scenes(2 * per_set, args.workers)
         print(f"sampled {len(pool)} scenes in {time.perf_counter() - start:.0f} s", flush=True)
         last = None  # (batch, seconds of its first call)
@@ -137,8 +160,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"skipping batch {b}: {elapsed:.0f} s used, about {guess:.0f} s more needed, "
                       f"--max-seconds {args.max_seconds:.0f}", flush=True)
                 continue
-            n = -(-b // 84)
-            r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n], options=args.mjx_options)
+            n = -(-max(b, args.jobs_per_call) // 84)
+            r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n], options=args.mjx_options,
+                          neighbourhood=args.neighbourhood, jobs_per_call=args.jobs_per_call)
             r["device"] = device
             runs.append(r)
             last = (b, r["first_call_seconds"] + r["seconds"])

@@ -2,7 +2,8 @@
 
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
-               [--mjx-scenes S] [--mjx-options K=V,...] [--structure-bin N] [--devices all|N]
+               [--mjx-scenes S] [--mjx-options K=V,...] [--mjx-neighbourhood off|default|K=V,...]
+               [--structure-bin N] [--devices all|N]
 
 Re-running the same command resumes after the last complete shard. With the GP3_* variables of
 `gp3jax.distributed` set, each host runs the same command into one shared folder and makes its share of the shards.
@@ -26,9 +27,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
     cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene)
     from data_gen.mjx_structure import StepOptions
+    from data_gen.neighbourhood import Neighbourhood
 
+    hood = None if args.mjx_neighbourhood == "off" else Neighbourhood.parse(args.mjx_neighbourhood)
     mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices,
-                    "structure_bin": args.structure_bin, "options": StepOptions.parse(args.mjx_options)}
+                    "structure_bin": args.structure_bin, "options": StepOptions.parse(args.mjx_options),
+                    "neighbourhood": hood}
                    if args.backend == "mjx" else None)
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
                         shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
@@ -61,6 +65,10 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--mjx-options", default="default",
                    help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions); "
                         "part of the run's identity")
+    p.add_argument("--mjx-neighbourhood", default="off",
+                   help="'off', or step each rollout in a world of the objects it can reach and the ones that "
+                        "escaped it in full: 'default' or fields, e.g. bin=4 (data_gen.neighbourhood); part of "
+                        "the run's identity")
     p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
                    help="scenes (whole shards) whose rollouts are batched together in one MJX call")
     p.set_defaults(func=cmd_generate)

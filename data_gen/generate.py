@@ -132,11 +132,17 @@ def _run_config(kind: str, num_scenes: int, seed: int, shard_size: int, backend:
 
 def run_backend(backend: str, mjx_options: dict[str, Any] | None) -> str:
     """The backend as a run's manifest names it: 'mjx[iterations=8]' when MJX steps with other than the
-    default `StepOptions`, whose labels may differ, so that a resume cannot mix the two."""
+    default `StepOptions`, 'mjx[neighbourhood(default)]' when it steps neighbourhood worlds
+    (`data_gen.neighbourhood`), both joined by ';': their labels may differ, so a resume cannot mix them."""
     from data_gen.mjx_structure import StepOptions
 
+    if backend != "mjx":
+        return backend
     step = (mjx_options or {}).get("options", StepOptions())
-    return backend if backend != "mjx" or step == StepOptions() else f"mjx[{step.describe()}]"
+    hood = (mjx_options or {}).get("neighbourhood")
+    parts = ([] if step == StepOptions() else [step.describe()]) + \
+        ([] if hood is None else [f"neighbourhood({hood.describe()})"])
+    return f"mjx[{';'.join(parts)}]" if parts else backend
 
 
 def check_arguments(kind: str, num_scenes: int, shard_size: int, backend: str, workers: int) -> None:

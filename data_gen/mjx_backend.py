@@ -30,6 +30,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from data_gen import samples
+from data_gen.neighbourhood import Neighbourhood, simulated_objects, widen
 from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
 from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, tilt_of
@@ -63,13 +64,16 @@ def _load_impl(impl: str) -> None:
 class PreparedWorld:
     """One scene made ready for MJX: the scene's object j is object slots[j] of the rollout world (canonical
     order, padded); `cpu` holds that world settled on CPU MuJoCo (start state, ids, plans); leaves are its
-    per-world Model leaves (`mjx_structure.WorldLeaves.check`)."""
+    per-world Model leaves (`mjx_structure.WorldLeaves.check`). A world of some of a prepared world's objects
+    (`MjxRollouts.prepare_subset`) has `members`: the full world's slots of its objects, whose own slots are
+    `slots`, in the same order."""
 
     scene: SceneSpec
     slots: np.ndarray
     cpu: CpuRollouts
     key: tuple
     leaves: list[np.ndarray]
+    members: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -150,18 +154,23 @@ class MjxRollouts:
 
     batch_size: most worlds stepped at once; max_steps: trajectory capacity (steps); structure_bin: box and round
     counts are padded to multiples of it (1: every count mix is a structure of its own); options: solver and
-    broad-phase settings of MJX's step (`StepOptions`; the default steps as CPU MuJoCo does)."""
+    broad-phase settings of MJX's step (`StepOptions`; the default steps as CPU MuJoCo does); neighbourhood:
+    step each rollout in a world of the objects it can reach (`data_gen.neighbourhood`), a rollout that
+    reached beyond them again in the full world; None steps every rollout in its full world."""
 
     def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
                  angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
                  devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN,
-                 options: StepOptions = StepOptions()) -> None:
+                 options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None) -> None:
         from gp3jax.planner import local_devices
 
         _load_impl(impl)
         if not isinstance(options, StepOptions):
             raise TypeError(f"options must be a data_gen.mjx_structure.StepOptions, got {type(options).__name__}")
-        self.options = options
+        if neighbourhood is not None and not isinstance(neighbourhood, Neighbourhood):
+            raise TypeError("neighbourhood must be a data_gen.neighbourhood.Neighbourhood or None, got "
+                            f"{type(neighbourhood).__name__}")
+        self.options, self.neighbourhood = options, neighbourhood
         if batch_size <= 0 or max_steps <= 0 or structure_bin <= 0:
             raise ValueError(f"batch_size, max_steps and structure_bin must be positive, got {batch_size}, "
                              f"{max_steps}, {structure_bin}")
@@ -173,6 +182,9 @@ class MjxRollouts:
         self.angles = tuple(angles)
         self.cpu_fallbacks = 0  # rollouts re-run on CPU MuJoCo because their contact budget filled up
         self.compile_seconds = 0.0  # time spent in calls that compiled a new (structure, width)
+        self.neighbourhood_rollouts = 0  # approach rollouts stepped in a neighbourhood world
+        self.escaped_rollouts = 0  # of those, the ones that reached a left-out object and ran again in full
+        self.bodies_stepped = 0  # object bodies (stand-ins included) of the approach rollouts' worlds, summed
 
     def structure(self, key: tuple, model: Any = None) -> WorldLeaves:
         """The shared model of a structure (made from `model`, an MjModel, when not cached yet)."""
@@ -198,22 +210,36 @@ class MjxRollouts:
             raise ValueError(f"MJX cannot take the rollout world of scene seed {scene.seed}: {e}") from e
         return PreparedWorld(scene=scene, slots=canon_slots[np.argsort(perm)], cpu=cpu, key=key, leaves=leaves)
 
-    def prepare_solo(self, world: PreparedWorld, j: int) -> PreparedWorld:
-        """The world of slot j of a prepared world alone: the same object, shelf and gripper, j's settled pose
-        (a structure of one object). A solo rollout here sees what CPU MuJoCo's `simulate(j, k, solo=True)` sees
-        with the other objects parked far away, at a small fraction of the cost of stepping them."""
+    def prepare_subset(self, world: PreparedWorld, members: Sequence[int], bin_size: int = 1) -> PreparedWorld:
+        """The world of some objects of a prepared (full) world: the same objects, shelf and gripper, each at its
+        settled pose there; members: their slots in `world` (ascending, so canonical order is kept); box and
+        round counts padded to multiples of bin_size. What the others would have done is not simulated: see
+        `data_gen.neighbourhood` for when that is safe."""
+        members = np.asarray(members, np.int32)
+        if members.size == 0 or np.any(np.diff(members) <= 0) or members[0] < 0 \
+                or members[-1] >= world.cpu.rm.num_objects:
+            raise ValueError(f"members must be ascending slots of the {world.cpu.rm.num_objects}-object world, "
+                             f"got {members.tolist()}")
         full = world.cpu.rm
-        alone = dataclasses.replace(full.scene, objects=(full.scene.objects[j],), target=0)
-        rm = build_mjx_rollout_model(alone, self.options)
-        cpu = CpuRollouts(alone, self.angles, rm=rm)
-        a, b = full.object_qpos[j], rm.object_qpos[0]
-        cpu.qpos0[b:b + 7] = world.cpu.qpos0[a:a + 7]
-        cpu.xpos0 = world.cpu.xpos0[[j]]
-        key = structure_key(alone)
+        sub = dataclasses.replace(full.scene, objects=tuple(full.scene.objects[i] for i in members), target=0)
+        padded, slots = padded_scene(sub, bin_size)
+        rm = build_mjx_rollout_model(padded, self.options)
+        cpu = CpuRollouts(padded, self.angles, rm=rm)  # settles its stand-ins; the members' poses come from world
+        for i, c in zip(members, slots):
+            a, b = full.object_qpos[i], rm.object_qpos[c]
+            cpu.qpos0[b:b + 7] = world.cpu.qpos0[a:a + 7]
+            cpu.xpos0[c] = world.cpu.xpos0[i]
+        key = structure_key(padded)
         model = self.options.solver_model(rm.model)
-        leaves = self.structure(key, model).check(model, f"object {j} of scene seed {world.scene.seed} alone",
-                                                  self.impl)
-        return PreparedWorld(scene=world.scene, slots=np.zeros(1, np.int32), cpu=cpu, key=key, leaves=leaves)
+        leaves = self.structure(key, model).check(
+            model, f"objects {members.tolist()} of scene seed {world.scene.seed}", self.impl)
+        return PreparedWorld(scene=world.scene, slots=slots, cpu=cpu, key=key, leaves=leaves, members=members)
+
+    def prepare_solo(self, world: PreparedWorld, j: int) -> PreparedWorld:
+        """The world of slot j of a prepared world alone (a structure of one object). A solo rollout here sees what
+        CPU MuJoCo's `simulate(j, k, solo=True)` sees with the other objects parked far away, at a small fraction
+        of the cost of stepping them."""
+        return self.prepare_subset(world, [j])
 
     def _width(self, count: int) -> int:
         """Batch width for `count` rollouts: batch_size, or a quarter of it for small remainders. Two widths
@@ -294,7 +320,7 @@ class MjxRollouts:
                 out[i] = dict(touched_gripper=by_g[r], touched_target=tt,
                               displacement=np.linalg.norm(xpos[r, body, :2] - cpu.xpos0[:, :2], axis=-1),
                               tilt=tilt_of(xquat[r, body]), held=held_at_end(xpos[r, body[jb.j]], p, p.mocap_pos[-1]),
-                              hit_shelf=bool(hit[r]))
+                              hit_shelf=bool(hit[r]), end_xy=xpos[r, body, :2], end_xquat=xquat[r, body])
         return out  # type: ignore[return-value]
 
     def _inputs(self, worlds: list[PreparedWorld], jobs: list[RolloutJob],
@@ -325,6 +351,52 @@ class MjxRollouts:
                 out[i] = o
         return out  # type: ignore[return-value]
 
+    def _approach(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
+        """Outcomes of approach rollouts in their full worlds' slots: each stepped in its neighbourhood world when
+        there is a neighbourhood (appending those worlds to `worlds`), and again in its full world when it
+        escaped its neighbourhood; else all in their full worlds."""
+        hood = self.neighbourhood
+        if hood is None:
+            self.bodies_stepped += sum(worlds[jb.world].cpu.rm.num_objects for jb in jobs)
+            return self._simulate_grouped(worlds, jobs)
+        subsets: dict[tuple, int] = {}
+        local = []
+        for jb in jobs:
+            full = worlds[jb.world]
+            members = tuple(np.flatnonzero(simulated_objects(full.cpu.rm.scene, jb.j, jb.k, hood, self.angles)))
+            if len(members) == full.cpu.rm.num_objects:
+                local.append(jb)
+                continue
+            if (jb.world, members) not in subsets:
+                subsets[(jb.world, members)] = len(worlds)
+                worlds.append(self.prepare_subset(full, members, hood.bin))
+            sub = worlds[subsets[(jb.world, members)]]
+            local.append(RolloutJob(world=subsets[(jb.world, members)],
+                                    j=int(sub.slots[members.index(jb.j)]), k=jb.k))
+        out = self._simulate_grouped(worlds, local)
+        again = []
+        for i, (jb, lj) in enumerate(zip(jobs, local)):
+            self.bodies_stepped += worlds[lj.world].cpu.rm.num_objects
+            if lj.world == jb.world:
+                continue
+            self.neighbourhood_rollouts += 1
+            out[i] = self._widen(worlds[jb.world], worlds[lj.world], jb.j, out[i])
+            if out[i] is None:
+                again.append(i)
+        self.escaped_rollouts += len(again)
+        self.bodies_stepped += sum(worlds[jobs[i].world].cpu.rm.num_objects for i in again)
+        for i, o in zip(again, self._simulate_grouped(worlds, [jobs[i] for i in again])):
+            out[i] = o
+        return out
+
+    def _widen(self, full: PreparedWorld, sub: PreparedWorld, j: int, o: dict) -> dict | None:
+        """A neighbourhood world's outcome of target slot j in its full world's slots, None when it escaped
+        (`neighbourhood.widen`)."""
+        rm = full.cpu.rm
+        quat0 = np.stack([full.cpu.qpos0[a + 3:a + 7] for a in rm.object_qpos])
+        return widen(rm.scene, j, full.cpu.xpos0[:, :2], quat0, tilt_of(quat0), sub.members, sub.slots, o,
+                     self.neighbourhood.clearance)
+
     def run_batch(self, jobs: Sequence[tuple[SceneSpec, int, int]]) -> list[RolloutResult]:
         """Rollouts of (scene, j, k) triples from any number of scenes, labelled as `CpuRollouts.run` does, in
         the scene's own slots. Scenes are grouped by structure and each group stepped in batches of up to
@@ -345,7 +417,7 @@ class MjxRollouts:
             if not 0 <= k < len(self.angles):
                 raise ValueError(f"viewpoint {k} is not one of the {len(self.angles)} viewpoints")
             main.append(RolloutJob(world=index[id(scene)], j=int(w.slots[j]), k=int(k)))
-        first = self._simulate_grouped(worlds, main)
+        first = self._approach(worlds, main)
         collided = [i for i, (jb, o) in enumerate(zip(main, first))
                     if (o["touched_gripper"] & (np.arange(len(o["touched_gripper"])) != jb.j)).any()]
         solo_worlds: dict[tuple[int, int], int] = {}

@@ -113,7 +113,8 @@ class CpuRollouts:
         """One rollout of (j, k); with `solo` every other object is first moved far out of the way.
 
         Returns touched_gripper [N] (contact with a gripper geom), touched_target [N] (contact with j),
-        displacement [N] (m), tilt [N] (rad), held, hit_shelf."""
+        displacement [N] (m), tilt [N] (rad), held, hit_shelf, and the objects' end poses end_xy [N, 2] (m) and
+        end_xquat [N, 4]."""
         rm, m, d = self.rm, self.rm.model, self.data
         plan = plan_approach(rm, j, k, self.angles, self.radius)
         n = rm.num_objects
@@ -152,7 +153,7 @@ class CpuRollouts:
         return dict(touched_gripper=by_gripper[:n], touched_target=by_target[:n],
                     displacement=np.linalg.norm(xpos[:, :2] - self.xpos0[:, :2], axis=-1),
                     tilt=tilt_of(d.xquat[rm.object_body]), held=held_at_end(xpos[j], plan, plan.mocap_pos[-1]),
-                    hit_shelf=hit_shelf)
+                    hit_shelf=hit_shelf, end_xy=xpos[:, :2].copy(), end_xquat=d.xquat[rm.object_body].copy())
 
     def run(self, j: int, k: int) -> RolloutResult:
         """Roll out the approach to object j from viewpoint k and label every object.
