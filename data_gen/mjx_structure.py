@@ -36,6 +36,8 @@ UNSUPPORTED = {mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder", mujoco.mjtGeom.mjGEOM
 """Geom types MJX's JAX backend cannot collide with boxes and meshes (`mjx.ray` does not see cylinders
 either): round objects must be convex meshes."""
 SHELF_CONTACT = ("shelf_floor", "shelf_left", "shelf_right", "shelf_back")
+OBJECT_RGBA = [0.2, 0.5, 0.9, 1.0]
+"""Every object's colour in an MJX rollout world: Model.geom_rgba is shared across a batch's worlds."""
 MODEL_NAME = "gp3_mjx_rollout"
 """One model name for every scene: names are static fields of an MJX model, so a per-scene name would make
 every scene a structure of its own."""
@@ -201,6 +203,8 @@ def build_mjx_rollout_model(scene: SceneSpec, options: StepOptions = StepOptions
     shelf = [geoms[n] for n in SHELF_CONTACT]
     for g in spec.geoms:
         g.contype, g.conaffinity = 0, 0
+    for o in objects:  # colour (large objects are grey) is never read when stepping: one keeps one structure
+        o.rgba = OBJECT_RGBA
     for o in objects:
         for other in gripper + shelf:
             _mixed_pair(spec, other, o)

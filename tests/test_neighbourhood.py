@@ -167,3 +167,15 @@ def test_neighbourhood_is_part_of_a_runs_identity():
 
     both = {"options": StepOptions(iterations=8), "neighbourhood": Neighbourhood(hops=2)}
     assert generate.run_backend("mjx", both) == "mjx[iterations=8;neighbourhood(hops=2)]"
+
+
+def test_scenes_with_large_objects_share_a_structure():
+    """Large objects are grey, the others blue; colour is never stepped, so it must not split structures."""
+    sim = mjx_backend.MjxRollouts(batch_size=4)
+    large = ObjectSpec("large", 0.0, 0.25, 0.0, (0.12, 0.06), 0.2)
+    small = ObjectSpec("square", 0.0, 0.10, 0.0, (0.05, 0.05), 0.15)
+    a = SceneSpec(shelf=ShelfSpec(), objects=(large, small), target=1, scenario=3, seed=1)
+    b = SceneSpec(shelf=ShelfSpec(), objects=(small, ObjectSpec("square", 0.1, 0.25, 0.0, (0.05, 0.05), 0.15)),
+                  target=0, scenario=3, seed=2)
+    wa, wb = sim.prepare(a), sim.prepare(b)
+    assert wa.key == wb.key  # prepare checked both against one template: same shared leaves
