@@ -7,7 +7,12 @@ A CPU rollout is `CpuRollouts.run` (main rollout, plus the solo rollout when the
 processes by scene. An MJX row is one `MjxRollouts.run_batch` call of B rollouts from B / 84 different
 12-object scenes of one structure (STRUCTURE_KINDS), timed end to end: host preparation, stepping, the solo
 rollouts it needs, labels. A first call on other scenes compiles (its time and the compile time are printed
-and recorded); --max-seconds skips batch sizes that would not finish in time.
+and recorded); --max-seconds skips batch sizes that would not finish in time. With --neighbourhood, MJX steps
+each approach in a world of the objects it can reach (`data_gen.neighbourhood`); its rollouts spread over
+several structures, so give it calls of several batches (--jobs-per-call):
+
+  python benchmarks/datagen_throughput.py --batches 1024 --neighbourhood bin=4 --jobs-per-call 4096
+  python benchmarks/datagen_throughput.py --batches 16 --jobs-per-call 64 --mix boxes --neighbourhood default
 Writes benchmarks/results/datagen.json (DESIGN.md).
 """
 
@@ -54,15 +59,18 @@ def bench_cpu(num_scenes: int, workers: int) -> dict:
 
 STRUCTURE_KINDS = ["rect"] * 4 + ["square"] * 4 + ["cylinder"] * 4
 """The 12-object mix of the MJX rows: every scene differs in layout, sizes and target, all share one structure."""
+MIXES = {"table1": STRUCTURE_KINDS, "boxes": ["rect"] * 6 + ["square"] * 6}
+"""Object mixes of the MJX rows (`--mix`): boxes alone compile several times faster (no prism meshes), for CPU
+comparisons."""
 
 
-def _structured_scene(seed: int):
-    return scenes.sample(2, seed, kinds=STRUCTURE_KINDS)
+def _structured_scene(seed: int, mix: str = "table1"):
+    return scenes.sample(2, seed, kinds=MIXES[mix])
 
 
-def sample_scenes(count: int, workers: int, first_seed: int = 1000) -> list:
+def sample_scenes(count: int, workers: int, first_seed: int = 1000, mix: str = "table1") -> list:
     with multiprocessing.get_context("spawn").Pool(workers) as pool:
-        return pool.map(_structured_scene, range(first_seed, first_seed + count))
+        return pool.starmap(_structured_scene, [(s, mix) for s in range(first_seed, first_seed + count)])
 
 
 def _jobs(scene_list: list, batch: int) -> list:
@@ -127,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--neighbourhood", default="off",
                    help="'off', or step each rollout in a world of the objects it can reach: 'default' or "
                         "data_gen.neighbourhood.Neighbourhood fields, e.g. bin=4")
+    p.add_argument("--mix", choices=sorted(MIXES), default="table1", help="the MJX rows' 12-object mix")
     p.add_argument("--jobs-per-call", type=int, default=0, help="rollouts per timed call (0: one batch)")
     p.add_argument("--no-mjx", action="store_true", help="CPU only (a quick check on machines without a GPU)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
@@ -150,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(cpu), flush=True)
     if not args.no_mjx:
         per_set = -(-max(max(args.batches), args.jobs_per_call) // 84)
-        pool = sample_scenes(2 * per_set, args.workers)
+        pool = sample_scenes(2 * per_set, args.workers, mix=args.mix)
         print(f"sampled {len(pool)} scenes in {time.perf_counter() - start:.0f} s", flush=True)
         last = None  # (batch, seconds of its first call)
         for b in sorted(args.batches):
@@ -163,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             n = -(-max(b, args.jobs_per_call) // 84)
             r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n], options=args.mjx_options,
                           neighbourhood=args.neighbourhood, jobs_per_call=args.jobs_per_call)
-            r["device"] = device
+            r["device"], r["mix"] = device, args.mix
             runs.append(r)
             last = (b, r["first_call_seconds"] + r["seconds"])
             print(json.dumps(r), flush=True)
