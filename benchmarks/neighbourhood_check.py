@@ -126,7 +126,8 @@ def main(argv: list[str] | None = None) -> int:
            "unseen_disturbed_fraction": tot["unseen_disturbed"] / tot["rollouts"],
            "bodies_share": tot["bodies"] / tot["bodies_full"],
            "cpu_full_seconds": tot["full_seconds"], "cpu_neighbourhood_seconds": tot["neighbourhood_seconds"],
-           "seconds": time.perf_counter() - t0, "device": provenance.device_name()}
+           "seconds": time.perf_counter() - t0, "device": provenance.device_name(),
+           "command": " ".join(["python"] + [os.path.relpath(sys.argv[0])] + sys.argv[1:])}
     print(json.dumps(run), flush=True)
     runs = []
     if os.path.exists(args.out):  # keep the other settings' rows of earlier runs

@@ -217,8 +217,10 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
                 if mjx_inputs is None:
                     # Scene sampling and clouds, the host's share, run a batch or two ahead in the workers while
                     # the device steps the batch before.
+                    # With workers they also make every world the rollouts need (`MjxRollouts.prepare_scene`).
+                    host = mjx_sim.host_settings() if pool is not None else None
                     mjx_inputs = _ahead(pool, _scene_inputs_star, (
-                        [(seed, i, cfg) for s in b for i in _shard_indices(s, shard_size, num_scenes)]
+                        [(seed, i, cfg, host) for s in b for i in _shard_indices(s, shard_size, num_scenes)]
                         for b in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards)))
                 # One MJX call for the scenes of several shards: bigger batches; shards are still written whole
                 # and in order, and each one's content depends on its scenes alone.

@@ -8,7 +8,10 @@ its results mapped back to the scene's slots. The motion is
 `grasp_world.plan_approach`, the labels `rollout.labels_from_outcome`, the settled start state CPU MuJoCo's on the
 same rollout world: both backends label the same way. The solo rollout of a collided approach runs in a world of
 its target alone (`MjxRollouts.prepare_solo`), where CPU MuJoCo parks the other objects far away: the same
-physics, without stepping a dozen idle bodies.
+physics, without stepping a dozen idle bodies. With a neighbourhood (`data_gen.neighbourhood`) every approach
+is stepped in a world of the objects it can reach, and again in full when a clean one reached a left-out object.
+Worlds can be made ahead in other processes (`prepare_scene`, `scene_inputs`), so that the host's share of a
+batch overlaps the device's stepping of the one before.
 
 Shapes are kept few so that compilations stay few: trajectories are padded to `max_steps` (stepping runs a
 loop to the longest trajectory of the batch and stops each world at its own end), batches to `batch_size` or a
@@ -84,6 +87,59 @@ class RolloutJob:
     world: int
     j: int
     k: int
+
+
+@dataclass
+class SceneWorlds:
+    """The worlds that the rollouts of one scene may need (`MjxRollouts.prepare_scene`): its full world, the
+    neighbourhood worlds of its jobs by their members (the full world's slots, ascending) and the solo world of
+    each target by its slot."""
+
+    full: PreparedWorld
+    subsets: dict[tuple[int, ...], PreparedWorld]
+    solos: dict[int, PreparedWorld]
+
+
+class _WorldSet:
+    """The prepared worlds of one `run_batch` call, in one list (a RolloutJob's `world` indexes it): taken from
+    worlds made ahead where there are some, made here otherwise, each once."""
+
+    def __init__(self, sim: "MjxRollouts", prepared: dict[int, SceneWorlds]) -> None:
+        self.sim, self.prepared = sim, prepared
+        self.worlds: list[PreparedWorld] = []
+        self._ahead: dict[int, SceneWorlds] = {}  # full world index -> what was made ahead for its scene
+        self._index: dict[tuple, int] = {}
+
+    def _add(self, key: tuple, world: PreparedWorld) -> int:
+        # A world made elsewhere brings its structure's model: register it here before a batch needs it.
+        if (world.key, self.sim.impl, self.sim.options) not in _STRUCTURES:
+            self.sim.structure(world.key, self.sim.options.solver_model(world.cpu.rm.model))
+        self._index[key] = len(self.worlds)
+        self.worlds.append(world)
+        return self._index[key]
+
+    def full(self, scene: SceneSpec) -> int:
+        key = ("full", id(scene))
+        if key not in self._index:
+            ahead = self.prepared.get(id(scene))
+            w = self._add(key, ahead.full if ahead is not None else self.sim.prepare(scene))
+            if ahead is not None:
+                self._ahead[w] = ahead
+        return self._index[key]
+
+    def subset(self, world: int, members: tuple[int, ...]) -> int:
+        key = ("subset", world, members)
+        if key not in self._index:
+            made = self._ahead[world].subsets.get(members) if world in self._ahead else None
+            self._add(key, made or self.sim.prepare_subset(self.worlds[world], members, self.sim.neighbourhood.bin))
+        return self._index[key]
+
+    def solo(self, world: int, j: int) -> int:
+        key = ("solo", world, j)
+        if key not in self._index:
+            made = self._ahead[world].solos.get(j) if world in self._ahead else None
+            self._add(key, made or self.sim.prepare_solo(self.worlds[world], j))
+        return self._index[key]
 
 
 _STRUCTURES: dict[tuple, WorldLeaves] = {}
@@ -185,6 +241,12 @@ class MjxRollouts:
         self.neighbourhood_rollouts = 0  # approach rollouts stepped in a neighbourhood world
         self.escaped_rollouts = 0  # of those, the ones that reached a left-out object and ran again in full
         self.bodies_stepped = 0  # object bodies (stand-ins included) of the approach rollouts' worlds, summed
+
+    def host_settings(self) -> dict[str, Any]:
+        """What another process needs to make the same worlds (`scene_inputs`): everything but the devices and the
+        batch size, which only stepping reads."""
+        return {"impl": self.impl, "max_steps": self.max_steps, "angles": self.angles,
+                "structure_bin": self.structure_bin, "options": self.options, "neighbourhood": self.neighbourhood}
 
     def structure(self, key: tuple, model: Any = None) -> WorldLeaves:
         """The shared model of a structure (made from `model`, an MjModel, when not cached yet)."""
@@ -351,28 +413,52 @@ class MjxRollouts:
                 out[i] = o
         return out  # type: ignore[return-value]
 
-    def _approach(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
+    def _check_pair(self, scene: SceneSpec, j: int, k: int) -> None:
+        if not 0 <= j < scene.num_objects:
+            raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
+        if not 0 <= k < len(self.angles):
+            raise ValueError(f"viewpoint {k} is not one of the {len(self.angles)} viewpoints")
+
+    def members(self, full: PreparedWorld, j: int, k: int) -> tuple[int, ...]:
+        """Slots of a full world that the approach to its slot j from viewpoint k steps: its neighbourhood's
+        (`neighbourhood.simulated_objects`), or all of them without a neighbourhood."""
+        n = full.cpu.rm.num_objects
+        if self.neighbourhood is None:
+            return tuple(range(n))
+        return tuple(int(i) for i in np.flatnonzero(
+            simulated_objects(full.cpu.rm.scene, j, k, self.neighbourhood, self.angles)))
+
+    def prepare_scene(self, scene: SceneSpec, pairs: Sequence[tuple[int, int]]) -> SceneWorlds:
+        """Every world that the rollouts of the scene's (j, k) pairs can need: its full world, their
+        neighbourhood worlds and the solo world of every j. Made ahead of `run_batch` (in a worker process, by
+        `scene_inputs`), so that the host's share overlaps the device's; pickles."""
+        for j, k in pairs:
+            self._check_pair(scene, j, k)
+        full = self.prepare(scene)
+        subsets, solos = {}, {}
+        for j, k in pairs:
+            jf = int(full.slots[j])
+            members = self.members(full, jf, k)
+            if len(members) < full.cpu.rm.num_objects and members not in subsets:
+                subsets[members] = self.prepare_subset(full, members, self.neighbourhood.bin)
+            if jf not in solos:
+                solos[jf] = self.prepare_solo(full, jf)
+        return SceneWorlds(full=full, subsets=subsets, solos=solos)
+
+    def _approach(self, ws: "_WorldSet", jobs: list[RolloutJob]) -> list[dict]:
         """Outcomes of approach rollouts in their full worlds' slots: each stepped in its neighbourhood world when
-        there is a neighbourhood (appending those worlds to `worlds`), and again in its full world when it
-        escaped its neighbourhood; else all in their full worlds."""
-        hood = self.neighbourhood
-        if hood is None:
-            self.bodies_stepped += sum(worlds[jb.world].cpu.rm.num_objects for jb in jobs)
-            return self._simulate_grouped(worlds, jobs)
-        subsets: dict[tuple, int] = {}
+        there is a neighbourhood, and again in its full world when it escaped (`neighbourhood.widen`); else all
+        in their full worlds."""
+        worlds = ws.worlds
         local = []
         for jb in jobs:
             full = worlds[jb.world]
-            members = tuple(np.flatnonzero(simulated_objects(full.cpu.rm.scene, jb.j, jb.k, hood, self.angles)))
+            members = self.members(full, jb.j, jb.k)
             if len(members) == full.cpu.rm.num_objects:
                 local.append(jb)
                 continue
-            if (jb.world, members) not in subsets:
-                subsets[(jb.world, members)] = len(worlds)
-                worlds.append(self.prepare_subset(full, members, hood.bin))
-            sub = worlds[subsets[(jb.world, members)]]
-            local.append(RolloutJob(world=subsets[(jb.world, members)],
-                                    j=int(sub.slots[members.index(jb.j)]), k=jb.k))
+            w = ws.subset(jb.world, members)
+            local.append(RolloutJob(world=w, j=int(worlds[w].slots[members.index(jb.j)]), k=jb.k))
         out = self._simulate_grouped(worlds, local)
         again = []
         for i, (jb, lj) in enumerate(zip(jobs, local)):
@@ -397,41 +483,29 @@ class MjxRollouts:
         return widen(rm.scene, j, full.cpu.xpos0[:, :2], quat0, tilt_of(quat0), sub.members, sub.slots, o,
                      self.neighbourhood.clearance)
 
-    def run_batch(self, jobs: Sequence[tuple[SceneSpec, int, int]]) -> list[RolloutResult]:
+    def run_batch(self, jobs: Sequence[tuple[SceneSpec, int, int]],
+                  prepared: dict[int, SceneWorlds] | None = None) -> list[RolloutResult]:
         """Rollouts of (scene, j, k) triples from any number of scenes, labelled as `CpuRollouts.run` does, in
         the scene's own slots. Scenes are grouped by structure and each group stepped in batches of up to
         batch_size worlds; the solo rollouts that collided approaches need run as a second batched pass, each in
-        a world of its target alone (`prepare_solo`)."""
+        a world of its target alone (`prepare_solo`). prepared: worlds made ahead (`prepare_scene`), by id() of
+        their scene objects in `jobs`; the others are made here."""
         if not jobs:
             return []
-        worlds: list[PreparedWorld] = []
-        index: dict[int, int] = {}
+        ws = _WorldSet(self, prepared or {})
         main: list[RolloutJob] = []
         for scene, j, k in jobs:
-            if id(scene) not in index:
-                index[id(scene)] = len(worlds)
-                worlds.append(self.prepare(scene))
-            w = worlds[index[id(scene)]]
-            if not 0 <= j < scene.num_objects:
-                raise ValueError(f"object {j} is not a slot of a {scene.num_objects}-object scene")
-            if not 0 <= k < len(self.angles):
-                raise ValueError(f"viewpoint {k} is not one of the {len(self.angles)} viewpoints")
-            main.append(RolloutJob(world=index[id(scene)], j=int(w.slots[j]), k=int(k)))
-        first = self._approach(worlds, main)
+            self._check_pair(scene, j, k)
+            w = ws.full(scene)
+            main.append(RolloutJob(world=w, j=int(ws.worlds[w].slots[j]), k=int(k)))
+        first = self._approach(ws, main)
         collided = [i for i, (jb, o) in enumerate(zip(main, first))
                     if (o["touched_gripper"] & (np.arange(len(o["touched_gripper"])) != jb.j)).any()]
-        solo_worlds: dict[tuple[int, int], int] = {}
-        solo_jobs = []
-        for i in collided:
-            jb = main[i]
-            if (jb.world, jb.j) not in solo_worlds:
-                solo_worlds[(jb.world, jb.j)] = len(worlds)
-                worlds.append(self.prepare_solo(worlds[jb.world], jb.j))
-            solo_jobs.append(RolloutJob(world=solo_worlds[(jb.world, jb.j)], j=0, k=jb.k))
-        solo = dict(zip(collided, self._simulate_grouped(worlds, solo_jobs))) if solo_jobs else {}
+        solo_jobs = [RolloutJob(world=ws.solo(main[i].world, main[i].j), j=0, k=main[i].k) for i in collided]
+        solo = dict(zip(collided, self._simulate_grouped(ws.worlds, solo_jobs))) if solo_jobs else {}
         results = []
         for i, ((_, j, _), jb, o) in enumerate(zip(jobs, main, first)):
-            w = worlds[jb.world]
+            w = ws.worlds[jb.world]
             back = {name: np.asarray(o[name])[w.slots]
                     for name in ("touched_gripper", "touched_target", "displacement", "tilt")}
             s = solo.get(i, o)
@@ -455,9 +529,15 @@ class MjxRollouts:
         return self.run_batch([(scene, j, k) for j, k in pairs])
 
 
-def scene_inputs(seed: int, index: int, cfg: SceneConfig) -> dict[str, Any]:
-    """The host-side part of a ψ scene record that needs no rollouts: the scene, its (j, k) pairs (chosen exactly
-    as the CPU backend chooses them) and its cloud. Top-level so that worker processes can make them while the
+_HOST_SIMS: dict[tuple, MjxRollouts] = {}
+"""A worker process's MjxRollouts per host settings (`MjxRollouts.host_settings`), for `scene_inputs`."""
+
+
+def scene_inputs(seed: int, index: int, cfg: SceneConfig,
+                 worlds: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The host-side part of a ψ scene record that needs no device: the scene, its (j, k) pairs (chosen exactly
+    as the CPU backend chooses them), its cloud and, given `worlds` (an MjxRollouts' `host_settings()`), every
+    world its rollouts can need (`prepare_scene`). Top-level so that worker processes can make them while the
     GPU steps the previous batch."""
     from data_gen.generate import scene_seed
 
@@ -466,7 +546,13 @@ def scene_inputs(seed: int, index: int, cfg: SceneConfig) -> dict[str, Any]:
     pairs = samples.choose_pairs(scene, len(sensing.PAPER_VIEWPOINTS.angles), cfg.pairs_per_scene,
                                  np.random.default_rng([int(s), 11]))
     cloud = samples.observe_cloud(scene, np.ones(scene.num_objects, bool), cfg, s)
-    return {"index": index, "scene": scene, "pairs": pairs, "cloud": cloud}
+    out = {"index": index, "scene": scene, "pairs": pairs, "cloud": cloud}
+    if worlds is not None:
+        key = tuple(sorted((k, repr(v)) for k, v in worlds.items()))
+        if key not in _HOST_SIMS:
+            _HOST_SIMS[key] = MjxRollouts(**worlds)
+        out["worlds"] = _HOST_SIMS[key].prepare_scene(scene, pairs)
+    return out
 
 
 def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: SceneConfig,
@@ -479,7 +565,8 @@ def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: Scen
         raise ValueError("scene inputs do not match the scene indices of the batch")
     if tuple(sim.angles) != tuple(sensing.PAPER_VIEWPOINTS.angles):
         raise ValueError("generated ψ data uses the paper's viewpoints: make the MjxRollouts with the default angles")
-    results = sim.run_batch([(x["scene"], j, k) for x in inputs for j, k in x["pairs"]])
+    prepared = {id(x["scene"]): x["worlds"] for x in inputs if "worlds" in x}
+    results = sim.run_batch([(x["scene"], j, k) for x in inputs for j, k in x["pairs"]], prepared=prepared)
     records, at = [], 0
     for x in inputs:
         scene, n = x["scene"], len(x["pairs"])

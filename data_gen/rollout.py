@@ -109,6 +109,15 @@ class CpuRollouts:
         self.is_shelf = np.zeros(m.ngeom + 1, bool)
         self.is_shelf[self.rm.shelf_geoms] = True
 
+    def __getstate__(self) -> dict:
+        # The MjData is scratch (every rollout resets it) and several times the model's size: a pickled copy
+        # (a world prepared in a worker process) leaves it behind and makes a fresh one.
+        return {k: v for k, v in self.__dict__.items() if k != "data"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.data = mujoco.MjData(self.rm.model)
+
     def simulate(self, j: int, k: int, solo: bool = False) -> dict[str, np.ndarray | bool]:
         """One rollout of (j, k); with `solo` every other object is first moved far out of the way.
 

@@ -129,12 +129,18 @@ def test_padding_adds_parked_stand_ins_in_canonical_order():
         mjx_structure.padded_scene(scene, 4)
 
 
-def _cpu_run_batch(self, jobs):
-    """Stands in for MJX in the generate test: the CPU backend's results, so shards must match exactly."""
+PREPARED: list[int] = []
+
+
+def _cpu_run_batch(self, jobs, prepared=None):
+    """Stands in for MJX in the generate test: the CPU backend's results, so shards must match exactly. Records
+    which of the jobs' scenes came with worlds made ahead."""
+    PREPARED.append(sum(id(scene) in (prepared or {}) for scene in {id(s): s for s, _, _ in jobs}.values()))
     return [CpuRollouts(scene, self.angles).run(j, k) for scene, j, k in jobs]
 
 
 def test_generate_mjx_packs_shards_like_cpu(tmp_path, monkeypatch):
+    PREPARED.clear()
     monkeypatch.setattr(mjx_backend.MjxRollouts, "run_batch", _cpu_run_batch)
     calls = []
     real = mjx_backend.scene_records
@@ -147,6 +153,7 @@ def test_generate_mjx_packs_shards_like_cpu(tmp_path, monkeypatch):
     m = generate.generate("prehensile", 3, mjx, backend="mjx", seed=5, shard_size=1, cfg=TINY, progress=False,
                           mjx_scenes=2, workers=2)  # clouds made in worker processes
     assert calls == [[0], [1, 2]] and m["counts"]["complete"]  # resumed after shard 0, shards 1-2 in one call
+    assert PREPARED == [0, 2]  # with workers, both scenes' worlds were made ahead in them
     for s in range(3):
         x = shards.load_shard(os.path.join(cpu, shards.shard_name(s)))
         y = shards.load_shard(os.path.join(mjx, shards.shard_name(s)))

@@ -1,6 +1,8 @@
 """Neighbourhood rollouts: which objects a rollout simulates, when it must go back to the full world, and how its
 outcome maps back (data_gen.neighbourhood); the MJX backend stepping them gives CPU MuJoCo's labels."""
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -155,6 +157,19 @@ def test_mjx_neighbourhood_rollouts_give_cpu_labels():
     assert got[0].labels.tolist() == [1, 0, 1] and not got[0].touched_gripper[2]
     assert sim.neighbourhood_rollouts == 2 and sim.escaped_rollouts == 0
     assert sim.bodies_stepped == 2 * 2  # two objects a rollout, against the full world's four (padded)
+    # Worlds made ahead and pickled (as a worker process hands them over) give the same rollouts, and no world is
+    # made again.
+    ahead = pickle.loads(pickle.dumps(sim.prepare_scene(scene, pairs)))
+    assert set(ahead.solos) == {0, 1} and len(ahead.subsets) == 2
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a world made ahead was made again")
+
+    sim.prepare = sim.prepare_subset = sim.prepare_solo = refuse
+    again = sim.run_batch([(scene, j, k) for j, k in pairs], prepared={id(scene): ahead})
+    for a, b in zip(got, again):
+        assert a.labels.tolist() == b.labels.tolist()
+        np.testing.assert_allclose(a.displacement, b.displacement, atol=1e-9)
 
 
 def test_neighbourhood_is_part_of_a_runs_identity():
@@ -179,3 +194,12 @@ def test_scenes_with_large_objects_share_a_structure():
                   target=0, scenario=3, seed=2)
     wa, wb = sim.prepare(a), sim.prepare(b)
     assert wa.key == wb.key  # prepare checked both against one template: same shared leaves
+
+
+def test_cpu_rollouts_pickle_without_their_scratch_data():
+    sim = CpuRollouts(row_of_boxes())
+    copy = pickle.loads(pickle.dumps(sim))
+    assert "data" not in sim.__getstate__() and copy.data is not sim.data
+    a, b = sim.simulate(0, 3), copy.simulate(0, 3)
+    for name in ("touched_gripper", "displacement", "end_xy"):
+        np.testing.assert_array_equal(a[name], b[name])
