@@ -81,14 +81,34 @@ def _jobs(scene_list: list, batch: int) -> list:
     return jobs[:batch]
 
 
+def _prepare_star(args: tuple):
+    from data_gen import mjx_backend
+
+    return mjx_backend.prepare_scene_with(*args)
+
+
+def _prepared(sim, jobs: list, pool) -> dict | None:
+    """Every world of the jobs' scenes made in the pool's processes (`MjxRollouts.prepare_scene`), or None."""
+    if pool is None:
+        return None
+    by_scene: dict[int, tuple] = {}
+    for s, j, k in jobs:
+        by_scene.setdefault(id(s), (s, []))[1].append((j, k))
+    made = pool.map(_prepare_star, [(sim.host_settings(), s, pairs) for s, pairs in by_scene.values()])
+    return dict(zip(by_scene, made))
+
+
 def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devices: int | None = None,
-              options: str = "default", neighbourhood: str = "off", jobs_per_call: int = 0) -> dict:
+              options: str = "default", neighbourhood: str = "off", jobs_per_call: int = 0,
+              prepare_workers: int = 0) -> dict:
     """One call of rollouts of many scenes: a first call compiles (warm_scenes), a second on other scenes is
     timed end to end (host preparation, stepping, solo rollouts, labels). devices: shard the worlds over this
     many local devices (`MjxRollouts(devices=...)`), None for one; options: `StepOptions.parse` text;
     neighbourhood: 'off' or `Neighbourhood.parse` text; jobs_per_call: rollouts a call (0: one batch). A
     neighbourhood splits a call's rollouts over several structures, so it wants calls of several batches; a
-    structure the first call did not meet compiles inside the timed one (`timed_compile_seconds`)."""
+    structure the first call did not meet compiles inside the timed one (`timed_compile_seconds`).
+    prepare_workers: make the worlds in this many processes first, inside the timed window (`gp3 generate`
+    makes them there too, ahead of the device, so this bounds its host share from above); 0: in this process."""
     import jax
 
     from data_gen import mjx_backend
@@ -98,22 +118,31 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
     sim = mjx_backend.MjxRollouts(impl=impl, batch_size=batch, devices=devices,
                                   options=mjx_backend.StepOptions.parse(options), neighbourhood=hood)
     count = jobs_per_call or batch
+    pool = None
+    if prepare_workers:
+        from data_gen.generate import _host_worker
+
+        pool = multiprocessing.get_context("spawn").Pool(prepare_workers, initializer=_host_worker)
     t0 = time.perf_counter()
-    sim.run_batch(_jobs(warm_scenes, count))
+    warm = _jobs(warm_scenes, count)
+    sim.run_batch(warm, prepared=_prepared(sim, warm, pool))
     first_s, compile_s = time.perf_counter() - t0, sim.compile_seconds
     print(f"mjx batch {batch}: first call {first_s:.1f} s, of which compiling and stepping {compile_s:.1f} s",
           flush=True)
     jobs = _jobs(timed_scenes, count)
     before = (sim.neighbourhood_rollouts, sim.escaped_rollouts, sim.bodies_stepped)
     t0 = time.perf_counter()
-    results = sim.run_batch(jobs)
+    results = sim.run_batch(jobs, prepared=_prepared(sim, jobs, pool))
     dt = time.perf_counter() - t0
+    if pool is not None:
+        pool.close()
     timed_compile = sim.compile_seconds - compile_s
     solo = sum(bool((r.touched_gripper & (np.arange(len(r.labels)) != r.target)).any()) for r in results)
     local, escaped, bodies = (a - b for a, b in zip((sim.neighbourhood_rollouts, sim.escaped_rollouts,
                                                      sim.bodies_stepped), before))
     return {"backend": "mjx", "impl": impl, "options": sim.options.describe(),
             "neighbourhood": "off" if hood is None else hood.describe(), "batch": batch, "rollouts": count,
+            "prepare_workers": prepare_workers,
             "scenes": len({id(s) for s, _, _ in jobs}), "seconds": dt, "first_call_seconds": first_s,
             "compile_seconds": compile_s, "timed_compile_seconds": timed_compile,
             "solo_fraction": solo / count, "cpu_fallbacks": sim.cpu_fallbacks,
@@ -135,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--neighbourhood", default="off",
                    help="'off', or step each rollout in a world of the objects it can reach: 'default' or "
                         "data_gen.neighbourhood.Neighbourhood fields, e.g. bin=4")
+    p.add_argument("--prepare-workers", type=int, default=0,
+                   help="make the MJX rows' worlds in this many processes (inside the timed call); 0: serially")
     p.add_argument("--mix", choices=sorted(MIXES), default="table1", help="the MJX rows' 12-object mix")
     p.add_argument("--jobs-per-call", type=int, default=0, help="rollouts per timed call (0: one batch)")
     p.add_argument("--no-mjx", action="store_true", help="CPU only (a quick check on machines without a GPU)")
@@ -171,7 +202,8 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             n = -(-max(b, args.jobs_per_call) // 84)
             r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n], options=args.mjx_options,
-                          neighbourhood=args.neighbourhood, jobs_per_call=args.jobs_per_call)
+                          neighbourhood=args.neighbourhood, jobs_per_call=args.jobs_per_call,
+                          prepare_workers=args.prepare_workers)
             r["device"], r["mix"] = device, args.mix
             runs.append(r)
             last = (b, r["first_call_seconds"] + r["seconds"])

@@ -111,9 +111,11 @@ class _WorldSet:
         self._index: dict[tuple, int] = {}
 
     def _add(self, key: tuple, world: PreparedWorld) -> int:
-        # A world made elsewhere brings its structure's model: register it here before a batch needs it.
+        # A world made elsewhere may be of a structure new here: register it from its scene compiled here (an
+        # unpickled MjModel gives MJX other static fields than a freshly compiled one).
         if (world.key, self.sim.impl, self.sim.options) not in _STRUCTURES:
-            self.sim.structure(world.key, self.sim.options.solver_model(world.cpu.rm.model))
+            fresh = build_mjx_rollout_model(world.cpu.rm.scene, self.sim.options).model
+            self.sim.structure(world.key, self.sim.options.solver_model(fresh))
         self._index[key] = len(self.worlds)
         self.worlds.append(world)
         return self._index[key]
@@ -548,11 +550,17 @@ def scene_inputs(seed: int, index: int, cfg: SceneConfig,
     cloud = samples.observe_cloud(scene, np.ones(scene.num_objects, bool), cfg, s)
     out = {"index": index, "scene": scene, "pairs": pairs, "cloud": cloud}
     if worlds is not None:
-        key = tuple(sorted((k, repr(v)) for k, v in worlds.items()))
-        if key not in _HOST_SIMS:
-            _HOST_SIMS[key] = MjxRollouts(**worlds)
-        out["worlds"] = _HOST_SIMS[key].prepare_scene(scene, pairs)
+        out["worlds"] = prepare_scene_with(worlds, scene, pairs)
     return out
+
+
+def prepare_scene_with(settings: dict[str, Any], scene: SceneSpec, pairs: Sequence[tuple[int, int]]) -> SceneWorlds:
+    """`MjxRollouts.prepare_scene` by an MjxRollouts of these `host_settings()`, made once a process: what a
+    worker process runs to make worlds ahead."""
+    key = tuple(sorted((k, repr(v)) for k, v in settings.items()))
+    if key not in _HOST_SIMS:
+        _HOST_SIMS[key] = MjxRollouts(**settings)
+    return _HOST_SIMS[key].prepare_scene(scene, pairs)
 
 
 def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: SceneConfig,

@@ -142,7 +142,7 @@ def test_prepare_subset_starts_from_the_full_worlds_settled_poses():
     assert got["held"] == want["held"]
 
 
-def test_mjx_neighbourhood_rollouts_give_cpu_labels():
+def test_mjx_neighbourhood_rollouts_give_cpu_labels(monkeypatch):
     """The front approach to 0 steps 0 and 1 alone (2 far right is left out): CPU MuJoCo's full-world labels."""
     objs = (ObjectSpec("square", 0.0, 0.25, 0.0, (0.05, 0.05), 0.16),
             ObjectSpec("square", 0.0, 0.10, 0.3, (0.05, 0.05), 0.15),
@@ -170,6 +170,11 @@ def test_mjx_neighbourhood_rollouts_give_cpu_labels():
     for a, b in zip(got, again):
         assert a.labels.tolist() == b.labels.tolist()
         np.testing.assert_allclose(a.displacement, b.displacement, atol=1e-9)
+    # A process that meets a structure first in worlds made elsewhere registers it so that its own worlds fit.
+    fresh = mjx_backend.MjxRollouts(batch_size=4, neighbourhood=Neighbourhood())
+    monkeypatch.setattr(mjx_backend, "_STRUCTURES", {})
+    fresh.run_batch([(scene, j, k) for j, k in pairs], prepared={id(scene): ahead})
+    fresh.prepare(scene)
 
 
 def test_neighbourhood_is_part_of_a_runs_identity():
