@@ -11,7 +11,7 @@ and recorded); --max-seconds skips batch sizes that would not finish in time. Wi
 each approach in a world of the objects it can reach (`data_gen.neighbourhood`); its rollouts spread over
 several structures, so give it calls of several batches (--jobs-per-call):
 
-  python benchmarks/datagen_throughput.py --batches 1024 --neighbourhood bin=4 --jobs-per-call 4096
+  python benchmarks/datagen_throughput.py --batches 1024 --neighbourhood off bin=4 --prepare-workers 15
   python benchmarks/datagen_throughput.py --batches 16 --jobs-per-call 64 --mix boxes --neighbourhood default
 Writes benchmarks/results/datagen.json (DESIGN.md).
 """
@@ -161,9 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--impl", choices=("jax", "warp"), default="jax")
     p.add_argument("--mjx-options", default="default",
                    help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions)")
-    p.add_argument("--neighbourhood", default="off",
-                   help="'off', or step each rollout in a world of the objects it can reach: 'default' or "
-                        "data_gen.neighbourhood.Neighbourhood fields, e.g. bin=4")
+    p.add_argument("--neighbourhood", nargs="+", default=["off"],
+                   help="one MJX row per setting and batch: 'off', or step each rollout in a world of the objects "
+                        "it can reach, 'default' or data_gen.neighbourhood.Neighbourhood fields, e.g. bin=4 "
+                        "(rows of one run share compiled structures)")
     p.add_argument("--prepare-workers", type=int, default=0,
                    help="make the MJX rows' worlds in this many processes (inside the timed call); 0: serially")
     p.add_argument("--mix", choices=sorted(MIXES), default="table1", help="the MJX rows' 12-object mix")
@@ -174,8 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         StepOptions.parse(args.mjx_options)
-        if args.neighbourhood != "off":
-            Neighbourhood.parse(args.neighbourhood)
+        for text in args.neighbourhood:
+            if text != "off":
+                Neighbourhood.parse(text)
     except ValueError as e:
         p.error(str(e))
     if args.jobs_per_call < 0:
@@ -188,12 +190,18 @@ def main(argv: list[str] | None = None) -> int:
     cpu["device"] = f"cpu:{provenance.host()}, {args.workers} workers"
     runs.append(cpu)
     print(json.dumps(cpu), flush=True)
+    def save() -> None:  # after every row, so that a run cut short keeps what it measured
+        best = max((r["rollouts_per_hour"] for r in runs if r["backend"] == "mjx"), default=None)
+        write_json(args.out, {**info, "runs": runs,
+                              "mjx_over_cpu": None if best is None else best / cpu["rollouts_per_hour"]})
+
+    save()
     if not args.no_mjx:
         per_set = -(-max(max(args.batches), args.jobs_per_call) // 84)
         pool = sample_scenes(2 * per_set, args.workers, mix=args.mix)
         print(f"sampled {len(pool)} scenes in {time.perf_counter() - start:.0f} s", flush=True)
         last = None  # (batch, seconds of its first call)
-        for b in sorted(args.batches):
+        for b, hood in [(b, h) for b in sorted(args.batches) for h in args.neighbourhood]:
             elapsed = time.perf_counter() - start
             guess = 0.0 if last is None else last[1] * 1.5 * max(b / last[0], 1.0)
             if args.max_seconds and elapsed + guess > args.max_seconds:
@@ -202,15 +210,13 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             n = -(-max(b, args.jobs_per_call) // 84)
             r = bench_mjx(b, args.impl, pool[:n], pool[per_set:per_set + n], options=args.mjx_options,
-                          neighbourhood=args.neighbourhood, jobs_per_call=args.jobs_per_call,
+                          neighbourhood=hood, jobs_per_call=args.jobs_per_call,
                           prepare_workers=args.prepare_workers)
             r["device"], r["mix"] = device, args.mix
             runs.append(r)
             last = (b, r["first_call_seconds"] + r["seconds"])
             print(json.dumps(r), flush=True)
-    best_mjx = max((r["rollouts_per_hour"] for r in runs if r["backend"] == "mjx"), default=None)
-    result = {**info, "runs": runs, "mjx_over_cpu": None if best_mjx is None else best_mjx / cpu["rollouts_per_hour"]}
-    write_json(args.out, result)
+            save()
     return 0
 
 
