@@ -2,7 +2,7 @@
 
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
-               [--mjx-scenes S] [--mjx-options K=V,...] [--mjx-neighbourhood off|default|K=V,...]
+               [--mjx-scenes S] [--mjx-options K=V,...] [--neighbourhood off|default|K=V,...]
                [--structure-bin N] [--devices all|N]
 
 Re-running the same command resumes after the last complete shard. With the GP3_* variables of
@@ -29,14 +29,13 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.mjx_structure import StepOptions
     from data_gen.neighbourhood import Neighbourhood
 
-    hood = None if args.mjx_neighbourhood == "off" else Neighbourhood.parse(args.mjx_neighbourhood)
+    hood = None if args.neighbourhood == "off" else Neighbourhood.parse(args.neighbourhood)
     mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices,
-                    "structure_bin": args.structure_bin, "options": StepOptions.parse(args.mjx_options),
-                    "neighbourhood": hood}
+                    "structure_bin": args.structure_bin, "options": StepOptions.parse(args.mjx_options)}
                    if args.backend == "mjx" else None)
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
                         shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
-                        mjx_scenes=args.mjx_scenes, process=process)
+                        mjx_scenes=args.mjx_scenes, process=process, neighbourhood=hood)
     print(json.dumps({"out": args.out, "process": list(process), "counts": manifest["counts"],
                       "label_stats": manifest["label_stats"]}, indent=1))
     return 0
@@ -65,10 +64,10 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--mjx-options", default="default",
                    help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions); "
                         "part of the run's identity")
-    p.add_argument("--mjx-neighbourhood", default="off",
-                   help="'off', or step each rollout in a world of the objects it can reach and the ones that "
-                        "escaped it in full: 'default' or fields, e.g. bin=4 (data_gen.neighbourhood); part of "
-                        "the run's identity")
+    p.add_argument("--neighbourhood", default="off",
+                   help="'off', or step each ψ approach in a world of the objects it can reach (the clean ones "
+                        "that reached beyond it again in full): 'default' or fields, e.g. hops=2 "
+                        "(data_gen.neighbourhood); either backend; part of the run's identity")
     p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
                    help="scenes (whole shards) whose rollouts are batched together in one MJX call")
     p.set_defaults(func=cmd_generate)

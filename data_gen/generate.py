@@ -32,12 +32,13 @@ def scene_seed(seed: int, index: int) -> int:
     return int(np.random.default_rng([int(seed), int(index), 3]).integers(2**31))
 
 
-def scene_record(kind: str, seed: int, index: int, cfg: SceneConfig) -> dict[str, Any]:
-    """Clouds and sample arrays of one scene (CPU backend). Top-level so worker processes can run it."""
+def scene_record(kind: str, seed: int, index: int, cfg: SceneConfig, neighbourhood: Any = None) -> dict[str, Any]:
+    """Clouds and sample arrays of one scene (CPU backend; ψ approaches in neighbourhood worlds with a
+    `neighbourhood.Neighbourhood`). Top-level so worker processes can run it."""
     scene = samples.scene_for_index(seed, index, cfg)
     s = scene_seed(seed, index)
     if kind == "prehensile":
-        cloud, arrays = samples.prehensile_scene(scene, cfg, s)
+        cloud, arrays = samples.prehensile_scene(scene, cfg, s, neighbourhood=neighbourhood)
         clouds = [cloud]
         arrays["cloud"] = np.zeros(len(arrays["target"]), np.int32)
     else:
@@ -130,19 +131,18 @@ def _run_config(kind: str, num_scenes: int, seed: int, shard_size: int, backend:
             "shard_size": shard_size, "backend": backend, "config": cfg.to_dict()}
 
 
-def run_backend(backend: str, mjx_options: dict[str, Any] | None) -> str:
+def run_backend(backend: str, mjx_options: dict[str, Any] | None, neighbourhood: Any = None) -> str:
     """The backend as a run's manifest names it: 'mjx[iterations=8]' when MJX steps with other than the
-    default `StepOptions`, 'mjx[neighbourhood(default)]' when it steps neighbourhood worlds
-    (`data_gen.neighbourhood`), both joined by ';': their labels may differ, so a resume cannot mix them."""
+    default `StepOptions`, 'cpu[neighbourhood(default)]' or 'mjx[neighbourhood(default)]' when approaches
+    are stepped in neighbourhood worlds (`data_gen.neighbourhood`; for MJX also from mjx_options), joined by
+    ';': their labels may differ, so a resume cannot mix them."""
     from data_gen.mjx_structure import StepOptions
 
-    if backend != "mjx":
-        return backend
-    step = (mjx_options or {}).get("options", StepOptions())
-    hood = (mjx_options or {}).get("neighbourhood")
+    hood = neighbourhood if neighbourhood is not None or backend != "mjx" else (mjx_options or {}).get("neighbourhood")
+    step = (mjx_options or {}).get("options", StepOptions()) if backend == "mjx" else StepOptions()
     parts = ([] if step == StepOptions() else [step.describe()]) + \
         ([] if hood is None else [f"neighbourhood({hood.describe()})"])
-    return f"mjx[{';'.join(parts)}]" if parts else backend
+    return f"{backend}[{';'.join(parts)}]" if parts else backend
 
 
 def check_arguments(kind: str, num_scenes: int, shard_size: int, backend: str, workers: int) -> None:
@@ -164,7 +164,8 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
              shard_size: int = DEFAULT_SHARD_SIZE, workers: int = 1, cfg: SceneConfig | None = None,
              progress: bool = True, max_shards: int | None = None,
              after_shard: Callable[[int], None] | None = None, mjx_options: dict[str, Any] | None = None,
-             mjx_scenes: int = DEFAULT_MJX_SCENES, process: tuple[int, int] = (0, 1)) -> dict[str, Any]:
+             mjx_scenes: int = DEFAULT_MJX_SCENES, process: tuple[int, int] = (0, 1),
+             neighbourhood: Any = None) -> dict[str, Any]:
     """Generate (or resume generating) `num_scenes` scenes of `kind` samples into folder `out`.
 
     max_shards: stop after writing this many new shards (a deliberate interruption; re-run to continue).
@@ -173,6 +174,8 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     (whole shards, at least one) whose rollouts go into one MJX call, batched by structure. process: (p, n),
     this process's share of a run that n processes (hosts) write into one shared folder: the shards whose index
     is p modulo n, listed in its own manifest part (see `shards`); the samples do not depend on n.
+    neighbourhood: a `neighbourhood.Neighbourhood` to step ψ approaches in neighbourhood worlds, on either
+    backend (part of the run's identity).
     Returns the manifest (of the whole run, as far as it is written). Raises ValueError for bad arguments or
     when `out` holds a run of another config.
     """
@@ -180,12 +183,16 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     if mjx_scenes <= 0:
         raise ValueError(f"mjx_scenes must be positive, got {mjx_scenes}")
     check_arguments(kind, num_scenes, shard_size, backend, workers)
+    if neighbourhood is not None and kind != "prehensile":
+        raise ValueError("neighbourhood worlds are for ψ (prehensile) approach rollouts; φ episodes step full worlds")
+    if neighbourhood is not None and backend == "mjx":
+        mjx_options = {**(mjx_options or {}), "neighbourhood": neighbourhood}
     rank, ranks = process
     if not 0 <= rank < ranks:
         raise ValueError(f"process must be (p, n) with 0 <= p < n, got {process}")
     os.makedirs(out, exist_ok=True)
     shards.remove_stale_temporaries(out, process)
-    run = _run_config(kind, num_scenes, seed, shard_size, run_backend(backend, mjx_options), cfg)
+    run = _run_config(kind, num_scenes, seed, shard_size, run_backend(backend, mjx_options, neighbourhood), cfg)
     manifest = shards.read_manifest(out)
     if manifest is None:
         manifest = dict(run, shards=[], counts={}, label_stats={})
@@ -244,7 +251,7 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
                         # shard's end; shards are still written whole and in order.
                         depth = max(2, -(-2 * workers // shard_size))
                         cpu_records = _ahead(pool, _scene_record_star, (
-                            [(kind, seed, i, cfg) for i in _shard_indices(s, shard_size, num_scenes)]
+                            [(kind, seed, i, cfg, neighbourhood) for i in _shard_indices(s, shard_size, num_scenes)]
                             for b in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards)
                             for s in b), depth=depth)
                     records = next(cpu_records)

@@ -121,6 +121,11 @@ def simulated_objects(scene: SceneSpec, j: int, k: int, hood: Neighbourhood = Ne
     return keep
 
 
+def _turn(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """z of the cross product (a - o) x (b - o): > 0 when o -> a -> b turns counter-clockwise."""
+    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+
 def _hull(points: np.ndarray) -> np.ndarray:
     """Convex hull [H, 2] (counter-clockwise, monotone chain) of points [P, 2]."""
     pts = np.unique(np.round(points, 9), axis=0)
@@ -130,7 +135,7 @@ def _hull(points: np.ndarray) -> np.ndarray:
     def half(seq: np.ndarray) -> list[np.ndarray]:
         out: list[np.ndarray] = []
         for p in seq:
-            while len(out) >= 2 and np.cross(out[-1] - out[-2], p - out[-2]) <= 0:
+            while len(out) >= 2 and _turn(out[-2], out[-1], p) <= 0:
                 out.pop()
             out.append(p)
         return out

@@ -23,12 +23,14 @@ physical executor (`gp3jax.execute`), so all three run the same trajectory.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
 import mujoco
 import numpy as np
 
+from data_gen.neighbourhood import Neighbourhood, simulated_objects, widen
 from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS
 from gp3jax.grasp_world import PARK, RolloutModel, build_rollout_model, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
@@ -188,3 +190,48 @@ class CpuRollouts:
         if pairs is None:
             pairs = [(j, k) for j in range(self.rm.num_objects) for k in range(len(self.angles))]
         return [self.run(j, k) for j, k in pairs]
+
+
+class NeighbourhoodRollouts(CpuRollouts):
+    """CPU MuJoCo rollouts of one scene with each approach stepped in a world of the objects it can reach
+    (`data_gen.neighbourhood`), from the full world's settled state; a clean approach that reached a left-out
+    object runs again in the full world, solo rollouts run as `CpuRollouts` runs them. Labels as `CpuRollouts`
+    gives them in 0.997-0.999 of entries (`benchmarks/neighbourhood_check.py`), for about 0.6 of its stepping
+    time."""
+
+    def __init__(self, scene: SceneSpec, hood: Neighbourhood = Neighbourhood(), angles: Sequence[float] = PAPER_ANGLES,
+                 radius: float = VIEW_RADIUS, rm: RolloutModel | None = None) -> None:
+        super().__init__(scene, angles, radius, rm)
+        self.hood = hood
+        self._worlds: dict[tuple[int, ...], CpuRollouts] = {}
+        self.local = 0  # approaches stepped in a neighbourhood world
+        self.escaped = 0  # of those, the ones that ran again in full
+
+    def world(self, members: tuple[int, ...]) -> CpuRollouts:
+        """The world of the objects `members` (slots, ascending) at their settled poses here, made once."""
+        if members not in self._worlds:
+            rm = self.rm
+            sub = dataclasses.replace(rm.scene, objects=tuple(rm.scene.objects[i] for i in members), target=0)
+            cpu = CpuRollouts(sub, self.angles, self.radius)
+            for c, i in enumerate(members):
+                a, b = rm.object_qpos[i], cpu.rm.object_qpos[c]
+                cpu.qpos0[b:b + 7] = self.qpos0[a:a + 7]
+                cpu.xpos0[c] = self.xpos0[i]
+            self._worlds[members] = cpu
+        return self._worlds[members]
+
+    def simulate(self, j: int, k: int, solo: bool = False) -> dict[str, np.ndarray | bool]:
+        n = self.rm.num_objects
+        members = tuple(int(i) for i in np.flatnonzero(
+            simulated_objects(self.rm.scene, j, k, self.hood, self.angles, self.radius)))
+        if solo or len(members) == n:
+            return super().simulate(j, k, solo)
+        self.local += 1
+        out = self.world(members).simulate(members.index(j), k)
+        quat0 = np.stack([self.qpos0[a + 3:a + 7] for a in self.rm.object_qpos])
+        wide = widen(self.rm.scene, j, self.xpos0[:, :2], quat0, tilt_of(quat0), np.array(members),
+                     np.arange(len(members)), out, self.hood.clearance)
+        if wide is None:
+            self.escaped += 1
+            return super().simulate(j, k)
+        return wide

@@ -14,7 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from data_gen.rollout import CpuRollouts, RolloutResult
+from data_gen.neighbourhood import Neighbourhood
+from data_gen.rollout import CpuRollouts, NeighbourhoodRollouts, RolloutResult
 from gp3jax import oracle, pointcloud, scenes, sensing
 from gp3jax.types import SceneSpec
 
@@ -124,14 +125,17 @@ def prehensile_records(scene: SceneSpec, results: Sequence[RolloutResult], num_s
 
 
 def prehensile_scene(scene: SceneSpec, cfg: SceneConfig, seed: int,
-                     rollouts: Sequence[RolloutResult] | None = None) -> tuple[SceneCloud, dict[str, np.ndarray]]:
-    """The cloud of a scene and its ψ samples (CPU rollouts unless `rollouts` are given, e.g. from MJX)."""
+                     rollouts: Sequence[RolloutResult] | None = None,
+                     neighbourhood: Neighbourhood | None = None) -> tuple[SceneCloud, dict[str, np.ndarray]]:
+    """The cloud of a scene and its ψ samples (CPU rollouts unless `rollouts` are given, e.g. from MJX; each
+    approach in its neighbourhood world, `rollout.NeighbourhoodRollouts`, with a `neighbourhood`)."""
     rng = np.random.default_rng([int(seed), 11])
     cloud = observe_cloud(scene, np.ones(scene.num_objects, bool), cfg, seed)
     if rollouts is None:
         angles = sensing.PAPER_VIEWPOINTS.angles
         pairs = choose_pairs(scene, len(angles), cfg.pairs_per_scene, rng)
-        rollouts = CpuRollouts(scene, angles).run_all(pairs)
+        sim = CpuRollouts(scene, angles) if neighbourhood is None else NeighbourhoodRollouts(scene, neighbourhood, angles)
+        rollouts = sim.run_all(pairs)
     return cloud, prehensile_records(scene, rollouts, cfg.num_slots)
 
 

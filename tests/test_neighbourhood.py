@@ -208,3 +208,39 @@ def test_cpu_rollouts_pickle_without_their_scratch_data():
     a, b = sim.simulate(0, 3), copy.simulate(0, 3)
     for name in ("touched_gripper", "displacement", "end_xy"):
         np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_cpu_neighbourhood_rollouts_label_as_full_worlds():
+    from data_gen.rollout import NeighbourhoodRollouts
+
+    scene = row_of_boxes()
+    pairs = [(j, k) for j in range(scene.num_objects) for k in (1, 3, 5)]
+    full = CpuRollouts(scene).run_all(pairs)
+    hood = NeighbourhoodRollouts(scene)
+    local = hood.run_all(pairs)
+    same = np.mean([np.array_equal(a.labels, b.labels) for a, b in zip(full, local)])
+    assert same >= 0.9, same
+    assert hood.local >= len(pairs) // 2 and 0 <= hood.escaped <= hood.local
+    assert len(hood._worlds) < len(pairs)  # a world per distinct neighbourhood, reused
+    # A world holds its members at the full world's settled poses.
+    members = next(iter(hood._worlds))
+    w = hood.world(members)
+    np.testing.assert_array_equal(w.xpos0, hood.xpos0[list(members)])
+
+
+def test_generate_with_a_neighbourhood(tmp_path):
+    from data_gen import generate, shards
+    from data_gen.samples import SceneConfig
+
+    tiny = SceneConfig(num_points=128, pairs_per_scene=3, min_objects=6, max_objects=6)
+    out = str(tmp_path / "nb")
+    m = generate.generate("prehensile", 1, out, seed=3, shard_size=1, cfg=tiny, progress=False,
+                          neighbourhood=Neighbourhood())
+    assert m["backend"] == "cpu[neighbourhood(default)]" and m["counts"]["complete"]
+    assert len(shards.load_shard(str(tmp_path / "nb" / shards.shard_name(0)))["labels"]) == 3
+    with pytest.raises(ValueError, match="another configuration"):  # a resume without it is another run
+        generate.generate("prehensile", 1, out, seed=3, shard_size=1, cfg=tiny, progress=False)
+    with pytest.raises(ValueError, match="prehensile"):
+        generate.generate("priority", 1, str(tmp_path / "phi"), cfg=tiny, progress=False,
+                          neighbourhood=Neighbourhood())
+    assert generate.run_backend("cpu", None, Neighbourhood(hops=2)) == "cpu[neighbourhood(hops=2)]"
