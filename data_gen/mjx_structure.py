@@ -28,6 +28,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from data_gen.fields import parse_fields
 from gp3jax.grasp_world import RolloutModel, build_rollout_spec, compile_rollout_model
 from gp3jax import world as world_mod
 from gp3jax.types import ObjectSpec, SceneSpec
@@ -158,17 +159,7 @@ class StepOptions:
     @staticmethod
     def parse(text: str) -> "StepOptions":
         """Options from comma-separated fields, 'iterations=8,tolerance=1e-6' ('' or 'default': none set)."""
-        fields: dict[str, Any] = {}
-        names = [f.name for f in dataclasses.fields(StepOptions)]
-        for part in ([] if text in ("", "default") else text.split(",")):
-            name, sep, value = part.strip().partition("=")
-            if not sep or name not in names:
-                raise ValueError(f"MJX step options {text!r}: expected name=value fields, names {', '.join(names)}")
-            try:
-                fields[name] = float(value) if name == "tolerance" else int(value)
-            except ValueError:
-                raise ValueError(f"MJX step options {text!r}: {name} must be a number, got {value!r}") from None
-        return StepOptions(**fields)
+        return StepOptions(**parse_fields(text, StepOptions, "MJX step options", ("tolerance",)))
 
     def describe(self) -> str:
         """The inverse of `parse`: the fields that are set ('default' when none is)."""

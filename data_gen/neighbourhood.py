@@ -35,6 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
+from data_gen.fields import parse_fields
 from gp3jax.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, approach_corridor,
                              corridor_half_width, footprint, footprints, grip_width, separation, viewpoint_xy)
 from gp3jax.types import SceneSpec
@@ -78,17 +79,8 @@ class Neighbourhood:
     @staticmethod
     def parse(text: str) -> "Neighbourhood":
         """From comma-separated fields, 'corridor_margin=0.04,hops=2' ('' or 'default': the defaults)."""
-        fields: dict[str, float | int] = {}
-        names = [f.name for f in dataclasses.fields(Neighbourhood)]
-        for part in ([] if text in ("", "default") else text.split(",")):
-            name, sep, value = part.strip().partition("=")
-            if not sep or name not in names:
-                raise ValueError(f"neighbourhood {text!r}: expected name=value fields, names {', '.join(names)}")
-            try:
-                fields[name] = int(value) if name in ("hops", "bin") else float(value)
-            except ValueError:
-                raise ValueError(f"neighbourhood {text!r}: {name} must be a number, got {value!r}") from None
-        return Neighbourhood(**fields)  # type: ignore[arg-type]
+        return Neighbourhood(**parse_fields(text, Neighbourhood, "neighbourhood",
+                                            ("corridor_margin", "contact_margin", "clearance")))
 
     def describe(self) -> str:
         """The fields that differ from the default ('default' when none does): `parse`'s inverse."""
