@@ -72,7 +72,7 @@ def check_scene(args: tuple) -> dict:
                 os_ = sub.cpu.simulate(int(sub.slots[members.index(jf)]), k)
                 row["neighbourhood_seconds"] += time.perf_counter() - t0
                 row["bodies"] += sub.cpu.rm.num_objects
-                ol = sim._widen(full, sub, jf, os_)
+                ol = full.cpu.widen(jf, sub.members, sub.slots, os_, hood.clearance)
                 if ol is None:
                     row["escaped"] += 1
                     row["neighbourhood_seconds"] += t_full

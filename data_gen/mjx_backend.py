@@ -33,7 +33,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from data_gen import samples
-from data_gen.neighbourhood import Neighbourhood, simulated_objects, widen
+from data_gen.neighbourhood import Neighbourhood, simulated_objects
 from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
 from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, tilt_of
@@ -468,7 +468,8 @@ class MjxRollouts:
             if lj.world == jb.world:
                 continue
             self.neighbourhood_rollouts += 1
-            out[i] = self._widen(worlds[jb.world], worlds[lj.world], jb.j, out[i])
+            sub = worlds[lj.world]
+            out[i] = worlds[jb.world].cpu.widen(jb.j, sub.members, sub.slots, out[i], self.neighbourhood.clearance)
             if out[i] is None:
                 again.append(i)
         self.escaped_rollouts += len(again)
@@ -476,14 +477,6 @@ class MjxRollouts:
         for i, o in zip(again, self._simulate_grouped(worlds, [jobs[i] for i in again])):
             out[i] = o
         return out
-
-    def _widen(self, full: PreparedWorld, sub: PreparedWorld, j: int, o: dict) -> dict | None:
-        """A neighbourhood world's outcome of target slot j in its full world's slots, None when it escaped
-        (`neighbourhood.widen`)."""
-        rm = full.cpu.rm
-        quat0 = np.stack([full.cpu.qpos0[a + 3:a + 7] for a in rm.object_qpos])
-        return widen(rm.scene, j, full.cpu.xpos0[:, :2], quat0, tilt_of(quat0), sub.members, sub.slots, o,
-                     self.neighbourhood.clearance)
 
     def run_batch(self, jobs: Sequence[tuple[SceneSpec, int, int]],
                   prepared: dict[int, SceneWorlds] | None = None) -> list[RolloutResult]:

@@ -111,6 +111,14 @@ class CpuRollouts:
         self.is_shelf = np.zeros(m.ngeom + 1, bool)
         self.is_shelf[self.rm.shelf_geoms] = True
 
+    def widen(self, j: int, members: Sequence[int], slots: Sequence[int], outcome: dict,
+              clearance: float) -> dict | None:
+        """An outcome of target slot j in a world of some of these objects (members, at that world's slots) as
+        this world's, or None when it escaped (`neighbourhood.widen`), from this world's settled start."""
+        quat0 = np.stack([self.qpos0[a + 3:a + 7] for a in self.rm.object_qpos])
+        return widen(self.rm.scene, j, self.xpos0[:, :2], quat0, tilt_of(quat0), np.asarray(members),
+                     np.asarray(slots), outcome, clearance)
+
     def __getstate__(self) -> dict:
         # The MjData is scratch (every rollout resets it) and several times the model's size: a pickled copy
         # (a world prepared in a worker process) leaves it behind and makes a fresh one.
@@ -228,9 +236,7 @@ class NeighbourhoodRollouts(CpuRollouts):
             return super().simulate(j, k, solo)
         self.local += 1
         out = self.world(members).simulate(members.index(j), k)
-        quat0 = np.stack([self.qpos0[a + 3:a + 7] for a in self.rm.object_qpos])
-        wide = widen(self.rm.scene, j, self.xpos0[:, :2], quat0, tilt_of(quat0), np.array(members),
-                     np.arange(len(members)), out, self.hood.clearance)
+        wide = self.widen(j, members, range(len(members)), out, self.hood.clearance)
         if wide is None:
             self.escaped += 1
             return super().simulate(j, k)

@@ -136,7 +136,8 @@ def test_prepare_subset_starts_from_the_full_worlds_settled_poses():
     # The neighbourhood world's CPU rollout of the front approach to 0 gives the full world's labels.
     j = int(full.slots[0])
     want = full.cpu.simulate(j, 3)
-    got = sim._widen(full, sub, j, sub.cpu.simulate(int(sub.slots[list(members).index(j)]), 3))
+    got = full.cpu.widen(j, sub.members, sub.slots, sub.cpu.simulate(int(sub.slots[list(members).index(j)]), 3),
+                         Neighbourhood().clearance)
     assert got is not None
     np.testing.assert_array_equal(got["touched_gripper"], want["touched_gripper"])
     assert got["held"] == want["held"]
