@@ -33,7 +33,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from data_gen import samples
-from data_gen.neighbourhood import Neighbourhood, simulated_objects
+from data_gen.neighbourhood import Neighbourhood, object_gaps, simulated_objects
 from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
 from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, tilt_of
@@ -77,6 +77,7 @@ class PreparedWorld:
     key: tuple
     leaves: list[np.ndarray]
     members: np.ndarray | None = None
+    gaps: np.ndarray | None = None  # `neighbourhood.object_gaps` of the world, once a neighbourhood needs them
 
 
 @dataclass(frozen=True)
@@ -289,10 +290,7 @@ class MjxRollouts:
         padded, slots = padded_scene(sub, bin_size)
         rm = build_mjx_rollout_model(padded, self.options)
         cpu = CpuRollouts(padded, self.angles, rm=rm)  # settles its stand-ins; the members' poses come from world
-        for i, c in zip(members, slots):
-            a, b = full.object_qpos[i], rm.object_qpos[c]
-            cpu.qpos0[b:b + 7] = world.cpu.qpos0[a:a + 7]
-            cpu.xpos0[c] = world.cpu.xpos0[i]
+        cpu.start_as(world.cpu, members, slots)
         key = structure_key(padded)
         model = self.options.solver_model(rm.model)
         leaves = self.structure(key, model).check(
@@ -427,8 +425,10 @@ class MjxRollouts:
         n = full.cpu.rm.num_objects
         if self.neighbourhood is None:
             return tuple(range(n))
+        if full.gaps is None:  # the same for every (j, k) of the world: once
+            full.gaps = object_gaps(full.cpu.rm.scene)
         return tuple(int(i) for i in np.flatnonzero(
-            simulated_objects(full.cpu.rm.scene, j, k, self.neighbourhood, self.angles)))
+            simulated_objects(full.cpu.rm.scene, j, k, self.neighbourhood, self.angles, gaps=full.gaps)))
 
     def prepare_scene(self, scene: SceneSpec, pairs: Sequence[tuple[int, int]]) -> SceneWorlds:
         """Every world that the rollouts of the scene's (j, k) pairs can need: its full world, their

@@ -90,10 +90,17 @@ class Neighbourhood:
         return ",".join(diff) if diff else "default"
 
 
+def object_gaps(scene: SceneSpec) -> np.ndarray:
+    """[N, N] (m): the separation of every two objects' footprints (negative where they overlap)."""
+    polys = footprints(scene.objects, scene.sides)
+    return separation(polys[:, None], polys[None, :])
+
+
 def simulated_objects(scene: SceneSpec, j: int, k: int, hood: Neighbourhood = Neighbourhood(),
                       angles: Sequence[float] = PAPER_ANGLES, radius: float = VIEW_RADIUS,
-                      gripper: GripperSpec = ROBOTIQ_2F85) -> np.ndarray:
-    """[N] bool: the objects a rollout of (j, k) simulates (module docstring), from the scene's footprints."""
+                      gripper: GripperSpec = ROBOTIQ_2F85, gaps: np.ndarray | None = None) -> np.ndarray:
+    """[N] bool: the objects a rollout of (j, k) simulates (module docstring), from the scene's footprints.
+    gaps: the scene's `object_gaps`, when made already (most of the cost, the same for every (j, k))."""
     n = scene.num_objects
     if not 0 <= j < n:
         raise ValueError(f"object {j} is not a slot of a {n}-object scene")
@@ -107,7 +114,7 @@ def simulated_objects(scene: SceneSpec, j: int, k: int, hood: Neighbourhood = Ne
     keep = separation(cor[None], polys) < hood.corridor_margin
     keep[j] = True
     if hood.hops:
-        gaps = separation(polys[:, None], polys[None, :])  # [N, N]
+        gaps = object_gaps(scene) if gaps is None else gaps
         for _ in range(hood.hops):
             keep = keep | (gaps[keep] < hood.contact_margin).any(axis=0)
     return keep

@@ -30,7 +30,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from data_gen.neighbourhood import Neighbourhood, simulated_objects, widen
+from data_gen.neighbourhood import Neighbourhood, object_gaps, simulated_objects, widen
 from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS
 from gp3jax.grasp_world import PARK, RolloutModel, build_rollout_model, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
@@ -110,6 +110,14 @@ class CpuRollouts:
         self.is_gripper[self.rm.gripper_geoms] = True
         self.is_shelf = np.zeros(m.ngeom + 1, bool)
         self.is_shelf[self.rm.shelf_geoms] = True
+
+    def start_as(self, full: "CpuRollouts", members: Sequence[int], slots: Sequence[int]) -> None:
+        """Start this world's objects at `slots` where `full`'s objects `members` settled (a world of some of
+        full's objects, `NeighbourhoodRollouts.world` and `MjxRollouts.prepare_subset`)."""
+        for i, c in zip(members, slots):
+            a, b = full.rm.object_qpos[i], self.rm.object_qpos[c]
+            self.qpos0[b:b + 7] = full.qpos0[a:a + 7]
+            self.xpos0[c] = full.xpos0[i]
 
     def widen(self, j: int, members: Sequence[int], slots: Sequence[int], outcome: dict,
               clearance: float) -> dict | None:
@@ -211,6 +219,7 @@ class NeighbourhoodRollouts(CpuRollouts):
                  radius: float = VIEW_RADIUS, rm: RolloutModel | None = None) -> None:
         super().__init__(scene, angles, radius, rm)
         self.hood = hood
+        self._gaps = object_gaps(self.rm.scene)  # the same for every (j, k): once a scene
         self._worlds: dict[tuple[int, ...], CpuRollouts] = {}
         self.local = 0  # approaches stepped in a neighbourhood world
         self.escaped = 0  # of those, the ones that ran again in full
@@ -221,17 +230,14 @@ class NeighbourhoodRollouts(CpuRollouts):
             rm = self.rm
             sub = dataclasses.replace(rm.scene, objects=tuple(rm.scene.objects[i] for i in members), target=0)
             cpu = CpuRollouts(sub, self.angles, self.radius)
-            for c, i in enumerate(members):
-                a, b = rm.object_qpos[i], cpu.rm.object_qpos[c]
-                cpu.qpos0[b:b + 7] = self.qpos0[a:a + 7]
-                cpu.xpos0[c] = self.xpos0[i]
+            cpu.start_as(self, members, range(len(members)))
             self._worlds[members] = cpu
         return self._worlds[members]
 
     def simulate(self, j: int, k: int, solo: bool = False) -> dict[str, np.ndarray | bool]:
         n = self.rm.num_objects
         members = tuple(int(i) for i in np.flatnonzero(
-            simulated_objects(self.rm.scene, j, k, self.hood, self.angles, self.radius)))
+            simulated_objects(self.rm.scene, j, k, self.hood, self.angles, self.radius, gaps=self._gaps)))
         if solo or len(members) == n:
             return super().simulate(j, k, solo)
         self.local += 1
