@@ -11,7 +11,10 @@ work per plan is therefore exactly that of a trained planner.
 
 Modes: "reuse" scores ψ on pair states once at the root and reuses them (exact; the default planner), "pruned"
 does so on the pairs that lie in some approach corridor only (`PlannerConfig.psi_prune`, an approximation; its
-states are those its passes score), "per-node" scores ψ at every evaluated node, as the reference does. Each
+states are those its passes score), "per-node" scores ψ at every evaluated node, as the reference does. The
+search evaluates each removal mask once (its transposition table; `--no-transpositions` turns it off) and packs
+the node evaluations of a batch into calls of `--max-states` states; its states per plan are the evaluations it
+made. The reference evaluates every node and rollout state it visits, as a straightforward implementation would. Each
 configuration is compiled and run once before timing; times are medians of `--repeats` calls ended by
 block_until_ready. The matmul throughput of the device is measured in the same run, to say what fraction of it
 the search's network work reaches.
@@ -61,16 +64,17 @@ def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
 
 @functools.lru_cache(maxsize=32)
 def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32") -> mcts.Evaluator:
-    """chunk: ψ (and φ) states of one scene evaluated at once (under the batch vmap, chunk x batch states run
-    together), which bounds memory: the paper network holds about 16 MB of activations per state. dtype: the
-    networks' compute dtype (NetConfig.compute_dtype)."""
+    """chunk: ψ states of one scene evaluated at once (under the batch vmap, chunk x batch states run together),
+    which bounds memory: the paper network holds about 16 MB of activations per state. φ needs no chunk: the
+    search packs its node evaluations into calls of `SearchConfig.eval_states` states. dtype: the networks'
+    compute dtype (NetConfig.compute_dtype)."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
     prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
     return mcts.Evaluator(
         prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
                                      prune=prune),
-        priority=functools.partial(_bench_priority, cfg=cfg, chunk=None if chunk is None else min(chunk, S)),
+        priority=functools.partial(_bench_priority, cfg=cfg, chunk=None),
         reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
     )
 
@@ -140,7 +144,7 @@ def matmul_tflops(n: int = 8192, dtype: str = "float32") -> float:
 def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float32") -> None:
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
-                     key=("device", "config", "mode", "batch", "num_points", "simulations", "fps",
+                     key=("device", "config", "mode", "search", "batch", "num_points", "simulations", "fps",
                           "sa", "compute_dtype"))
     name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
@@ -163,13 +167,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--reference-scenes", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--max-seconds", type=float, default=1e9, help="skip the remaining configurations after this")
+    ap.add_argument("--no-transpositions", action="store_true",
+                    help="search without its transposition table (SearchConfig.transpositions), for comparison")
     ap.add_argument("--out", default=DEFAULT_OUT)
     add_kernel_args(ap)
     args = ap.parse_args(argv)
     use_kernel_args(args)
     dtype = args.dtype
     start = time.perf_counter()
-    cfg = mcts.SearchConfig(num_simulations=args.simulations)
+    cfg = mcts.SearchConfig(num_simulations=args.simulations, transpositions=not args.no_transpositions,
+                            eval_states=args.max_states or mcts.SearchConfig.eval_states)
     inputs = make_inputs(args.scenes, args.points)
     peak = matmul_tflops(8192 if jax.devices()[0].platform == "gpu" else 2048, dtype)
     print(f"device {device_name()}: {dtype} matmul {peak:.1f} TFLOP/s", flush=True)
@@ -218,7 +225,9 @@ def main(argv: list[str] | None = None) -> None:
                     psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)])
                 states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
                 states_per_plan = float(np.mean(states))
-                run = dict(device=device_name(), config=cfg_name, mode=mode, batch=b, chunk=chunk, num_objects=S,
+                run = dict(device=device_name(), config=cfg_name, mode=mode,
+                           search="transpositions" if cfg.transpositions else "plain", batch=b, chunk=chunk,
+                           eval_states=cfg.eval_states, num_objects=S,
                            num_viewpoints=K,
                            num_points=args.points, simulations=args.simulations,
                            latency_ms=round(sec * 1e3, 3),

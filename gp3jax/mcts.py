@@ -1,4 +1,4 @@
-"""GP3 Monte Carlo tree search (paper IV-D) as one jit-compiled JAX program, vmapped over scenes.
+"""GP3 Monte Carlo tree search (paper IV-D) as one jit-compiled JAX program over a batch of scenes.
 
 A node is the root point cloud with some objects erased, so it is fully described by a removal mask over object
 slots; an action relocates one object. The tree is one dataclass of fixed-size arrays (as in mctx), and the search
@@ -12,10 +12,23 @@ that ψ judges prehensile and φ does not prune (φ >= δ); unvisited children g
 
 Node evaluation is delegated to an `Evaluator`: two pure functions that score every (object, other object,
 viewpoint) state and every object-conditioned state of a node in one batched call.
+
+Two exact savings shape the batch-wide program (as in mctx, tree steps are vmapped per scene while evaluations
+are made for the whole batch):
+
+- Transpositions: a node's evaluation, and the greedy rollout from it, depend on its removal mask alone. Every
+  evaluated mask is kept with the rest of its rollout ("chains"), so a node or rollout state met again (the first
+  child of a node is the first step of its rollout; {a, b} is reached from {a} and from {b}) costs no evaluation,
+  and a rollout that reaches a known mask ends there with that mask's rollout. The plans are those of the search
+  without the table (`SearchConfig(transpositions=False)`), with a third of the evaluations on 12-object scenes.
+- Packing: under a plain vmap, every rollout step would score every scene of the batch, also those whose rollout
+  has ended. `evaluate_many` gathers the scenes that need an evaluation into calls of `SearchConfig.eval_states`
+  network states and runs only the calls they fill.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from typing import Any, Callable
 
@@ -41,6 +54,9 @@ class SearchConfig:
                      from 0.44 / 0.39 / 0.40 to 0.25 / 0.20 / 0.27 per episode, success 0.99 / 0.98 / 0.97
                      against 0.99 / 0.97 / 0.99 (benchmarks/results/table1.json). The oracle's 0/1 scores give
                      the same plans at any threshold.
+    transpositions:  reuse the evaluation and rollout of every removal mask met before in the tree (exact).
+    eval_states:     network states per evaluation call across the batch: the scenes that need a node evaluated
+                     are packed into calls of eval_states // (states per node) scenes (at least one).
     """
 
     num_simulations: int = 32
@@ -50,12 +66,16 @@ class SearchConfig:
     step: float = 0.1
     decision: str = "physical"
     threshold: float = 0.7
+    transpositions: bool = True
+    eval_states: int = 1024
 
     def __post_init__(self) -> None:
         if self.num_simulations < 0:
             raise ValueError(f"num_simulations must be >= 0, got {self.num_simulations}")
         if self.max_depth < 1:
             raise ValueError(f"max_depth must be >= 1, got {self.max_depth}")
+        if self.eval_states < 0:
+            raise ValueError(f"eval_states must be >= 0, got {self.eval_states}")
         if self.decision not in MODES:
             raise ValueError(f"unknown decision mode {self.decision!r}: expected one of {MODES}")
 
@@ -108,7 +128,9 @@ class NodeEval:
 class Tree:
     """The search tree of one scene; Nn = num_simulations + 1 nodes, S slots, D = max_depth.
 
-    Node kinds: 0 inner, 1 success (target prehensile), 2 dead end (no action left, or depth bound)."""
+    Node kinds: 0 inner, 1 success (target prehensile), 2 dead end (no action left, or depth bound).
+    Chain c holds the masks evaluated when node c was made (the node, then its rollout's states, up to where the
+    rollout ended or joined a known mask) and the whole rollout from the node; empty when node c's mask was known."""
 
     removed: jax.Array  # [Nn, S] bool
     parent: jax.Array  # [Nn] int32, -1 for the root
@@ -125,7 +147,15 @@ class Tree:
     child_value: jax.Array  # [Nn, S] float32, G(X, a)
     evals: NodeEval  # fields [Nn, ...]
     num_nodes: jax.Array  # int32
-    num_evaluations: jax.Array  # int32: node evaluations, rollouts included
+    num_evaluations: jax.Array  # int32: node evaluations made, rollouts included
+    chain_removed: jax.Array  # [Nn, D + 1, S] bool
+    chain_evals: NodeEval  # fields [Nn, D + 1, ...]
+    chain_size: jax.Array  # [Nn] int32: states of chain c that were evaluated
+    chain_actions: jax.Array  # [Nn, D] int32: the rollout's relocations from the chain's first state
+    chain_views: jax.Array  # [Nn, D] int32
+    chain_length: jax.Array  # [Nn] int32: relocations of that rollout
+    chain_success: jax.Array  # [Nn] bool: it ends with the target prehensile
+    chain_target_view: jax.Array  # [Nn] int32
 
 
 @jax.tree_util.register_dataclass
@@ -164,100 +194,221 @@ def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, re
                     target_ok=ok[inp.target])
 
 
-def _rollout(ev, cfg, params, inp, removed, node_eval, depth, root_scores):
-    """Greedy φ rollout from a non-terminal node: relocate the highest-φ action until the target is prehensile
-    or nothing is left. Returns (value, actions [D], views [D], target_view, evaluations)."""
-    d = cfg.max_depth
+def _tree_where(pred: jax.Array, a: Any, b: Any) -> Any:
+    """a where pred else b, leaf by leaf; pred is [B] and broadcasts over each leaf's trailing axes."""
+    return jax.tree.map(lambda x, y: jnp.where(pred.reshape(pred.shape + (1,) * (x.ndim - pred.ndim)), x, y), a, b)
 
-    def cond(c):
-        return c["status"] == 0
+
+def _empty_evals(shape: tuple[int, ...], s: int) -> NodeEval:
+    return NodeEval(prehensile=jnp.zeros(shape + (s,), bool), best_view=jnp.zeros(shape + (s,), jnp.int32),
+                    priority=jnp.zeros(shape + (s,), jnp.float32), actions=jnp.zeros(shape + (s,), bool),
+                    target_ok=jnp.zeros(shape, bool))
+
+
+def packing_width(ev: Evaluator, cfg: SearchConfig, batch: int) -> int:
+    """Scenes per evaluation call (`SearchConfig.eval_states`): as many as fill eval_states network states, at
+    least one, at most the batch; the whole batch when the evaluator declares no network states (the oracle)."""
+    per_node = ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states)
+    if per_node <= 0 or cfg.eval_states <= 0:
+        return batch
+    return max(1, min(batch, cfg.eval_states // per_node))
+
+
+def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
+                  root_scores: jax.Array, need: jax.Array, is_root: bool = False) -> NodeEval:
+    """Evaluate the nodes (removal masks [B, S]) of the scenes where need [B]; the others get zeros.
+
+    The scenes that need one are packed into calls of `packing_width` scenes, and only as many calls run as
+    they fill: under a plain vmap every call would score every scene, including those whose rollout has ended
+    or whose node came from the transposition table."""
+    b, s = removed.shape
+    width = packing_width(ev, cfg, b)
+    order = jnp.nonzero(need, size=b, fill_value=b)[0]
+    order = jnp.concatenate([order, jnp.full((-b) % width, b, order.dtype)])
+    count = need.sum()
+    one = jax.vmap(lambda i, r, sc: evaluate(ev, cfg, params, i, r, sc, is_root))
+
+    def body(carry):
+        k, out = carry
+        idx = jax.lax.dynamic_slice(order, (k * width,), (width,))
+        take = lambda x: x[jnp.minimum(idx, b - 1)]
+        e = one(jax.tree.map(take, inp), take(removed), take(root_scores))
+        return k + 1, jax.tree.map(lambda o, v: o.at[idx].set(v, mode="drop"), out, e)
+
+    _, out = jax.lax.while_loop(lambda c: c[0] * width < count, body, (jnp.int32(0), _empty_evals((b,), s)))
+    return out
+
+
+def _lookup(tree: Tree, removed: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Where a removal mask [S] was evaluated before in this tree: (found, chain, state)."""
+    length = tree.chain_removed.shape[1]
+    match = jnp.all(tree.chain_removed == removed, axis=-1) & (jnp.arange(length) < tree.chain_size[:, None])
+    flat = jnp.argmax(match.reshape(-1)).astype(jnp.int32)
+    return match.any(), flat // length, flat % length
+
+
+def _tail(cfg: SearchConfig, tree: Tree, chain: jax.Array, state: jax.Array) -> tuple:
+    """The greedy rollout from state `state` of chain `chain`: (success, relocations, actions [D], views [D],
+    target_view). The rollout from a node depends on its mask alone, so it is the rest of any chain through it."""
+    d = cfg.max_depth
+    n = tree.chain_length[chain] - state
+    idx = jnp.arange(d)
+    src = jnp.clip(idx + state, 0, d - 1)
+    keep = idx < n
+    return (tree.chain_success[chain], n, jnp.where(keep, tree.chain_actions[chain, src], -1),
+            jnp.where(keep, tree.chain_views[chain, src], -1), tree.chain_target_view[chain])
+
+
+def _kind(cfg: SearchConfig, e: NodeEval, depth: jax.Array) -> jax.Array:
+    """0 inner, 1 success, 2 dead end (no action left, or the depth bound)."""
+    dead = ~e.target_ok & (~e.actions.any() | (depth >= cfg.max_depth))
+    return jnp.where(e.target_ok, 1, jnp.where(dead, 2, 0)).astype(jnp.int32)
+
+
+def _rollout_step(cfg: SearchConfig, tree: Tree, c: dict, depth: jax.Array) -> tuple:
+    """The next greedy relocation of a rollout: (stuck, action, its removal mask, and where that mask was
+    evaluated before)."""
+    e = c["eval"]
+    stuck = ~e.actions.any() | (depth + c["r"] >= cfg.max_depth)
+    a = jnp.argmax(jnp.where(e.actions, e.priority, -jnp.inf)).astype(jnp.int32)
+    nxt = c["removed"].at[a].set(True)
+    return (stuck, a, nxt, *(_lookup(tree, nxt) if cfg.transpositions else
+                             (jnp.bool_(False), jnp.int32(0), jnp.int32(0))))
+
+
+def _rollout_advance(cfg: SearchConfig, tree: Tree, target: jax.Array, c: dict, step: tuple,
+                     e_new: NodeEval) -> dict:
+    """One relocation of a running rollout: stop (stuck), join a known chain (its mask was evaluated), or store
+    the newly evaluated state and go on."""
+    stuck, a, nxt, hit, hc, hs = step
+    r, d = c["r"], cfg.max_depth
+    actions = c["actions"].at[r].set(a)
+    views = c["views"].at[r].set(c["eval"].best_view[a])
+    ok, n, t_actions, t_views, t_view = _tail(cfg, tree, hc, hs)
+    src = jnp.arange(d) - (r + 1)
+    inside = (src >= 0) & (src < n)
+    joined = dict(c, actions=jnp.where(inside, t_actions[jnp.clip(src, 0, d - 1)], actions),
+                  views=jnp.where(inside, t_views[jnp.clip(src, 0, d - 1)], views), r=r + 1 + n,
+                  status=jnp.where(ok, 1, 2).astype(jnp.int32), target_view=t_view)
+    fresh = dict(c, removed=nxt, eval=e_new, actions=actions, views=views, r=r + 1,
+                 status=e_new.target_ok.astype(jnp.int32), target_view=e_new.best_view[target],
+                 chain_removed=c["chain_removed"].at[r + 1].set(nxt),
+                 chain_evals=jax.tree.map(lambda x, v: x.at[r + 1].set(v), c["chain_evals"], e_new),
+                 size=r + 2, n_eval=c["n_eval"] + 1)
+    out = jax.tree.map(lambda j, f: jnp.where(hit, j, f), joined, fresh)
+    out = jax.tree.map(lambda f, o: jnp.where(stuck, f, o), dict(c, status=jnp.int32(2)), out)
+    return jax.tree.map(lambda o, old: jnp.where(c["status"] == 0, o, old), out, c)
+
+
+def _rollouts(ev, cfg, params, inp, trees, removed, e, depth, root_scores, run) -> dict:
+    """Greedy φ rollouts, batch-wide, from the new nodes (masks [B, S], evaluations e, depths [B]) of the scenes
+    where `run`: relocate the highest-φ action until the target is prehensile, nothing is left, or the rollout
+    reaches a mask the tree has evaluated (whose rollout it then is). Returns each scene's chain."""
+    b, s = removed.shape
+    d = cfg.max_depth
+    chain_removed = jnp.zeros((b, d + 1, s), bool).at[:, 0].set(removed)
+    chain_evals = jax.tree.map(lambda x, v: x.at[:, 0].set(v), _empty_evals((b, d + 1), s), e)
+    init = dict(removed=removed, eval=e, r=jnp.zeros(b, jnp.int32), actions=jnp.full((b, d), -1, jnp.int32),
+                views=jnp.full((b, d), -1, jnp.int32), status=jnp.where(run, 0, 3).astype(jnp.int32),
+                target_view=jnp.full(b, -1, jnp.int32), chain_removed=chain_removed, chain_evals=chain_evals,
+                size=jnp.ones(b, jnp.int32), n_eval=jnp.zeros(b, jnp.int32))
 
     def body(c):
-        e = c["eval"]
-        stuck = ~e.actions.any() | (depth + c["r"] >= d)
-        a = jnp.argmax(jnp.where(e.actions, e.priority, -jnp.inf)).astype(jnp.int32)
-        new_removed = c["removed"].at[a].set(True)
-        new_eval = evaluate(ev, cfg, params, inp, new_removed, root_scores)
-        r = c["r"]
-        nxt = dict(
-            removed=new_removed, eval=new_eval, r=r + 1,
-            actions=c["actions"].at[r].set(a), views=c["views"].at[r].set(e.best_view[a]),
-            status=jnp.where(new_eval.target_ok, 1, 0), target_view=new_eval.best_view[inp.target],
-            n_eval=c["n_eval"] + 1,
-        )
-        failed = dict(c, status=jnp.int32(2))
-        return jax.tree.map(lambda f, n: jnp.where(stuck, f, n), failed, nxt)
+        step = jax.vmap(functools.partial(_rollout_step, cfg))(trees, c, depth)
+        e_new = evaluate_many(ev, cfg, params, inp, step[2], root_scores, (c["status"] == 0) & ~step[0] & ~step[3])
+        return jax.vmap(functools.partial(_rollout_advance, cfg))(trees, inp.target, c, step, e_new)
 
-    init = dict(removed=removed, eval=node_eval, r=jnp.int32(0), actions=jnp.full(d, -1, jnp.int32),
-                views=jnp.full(d, -1, jnp.int32), status=jnp.int32(0), target_view=jnp.int32(-1),
-                n_eval=jnp.int32(0))
-    out = jax.lax.while_loop(cond, body, init)
-    success = out["status"] == 1
-    value = jnp.where(success, 1.0 - cfg.step * (out["r"] - 1), 0.0)
-    keep = success
-    return (value, jnp.where(keep, out["actions"], -1), jnp.where(keep, out["views"], -1),
-            jnp.where(keep, out["target_view"], -1), out["n_eval"])
+    return jax.lax.while_loop(lambda c: (c["status"] == 0).any(), body, init)
+
+
+def _store(cfg: SearchConfig, tree: Tree, grow: jax.Array, n: jax.Array, removed, parent, action, depth,
+           e: NodeEval, hit, hc, hs, ro: dict, target: jax.Array) -> Tree:
+    """Write the new node n (when grow) and, unless it came from the table, its chain."""
+    kind = _kind(cfg, e, depth)
+    ok, length, actions, views, tview = _tail(cfg, tree, hc, hs)
+    success = jnp.where(hit, ok, ro["status"] == 1)
+    length = jnp.where(hit, length, ro["r"])
+    actions = jnp.where(hit, actions, ro["actions"])
+    views = jnp.where(hit, views, ro["views"])
+    tview = jnp.where(hit, tview, ro["target_view"])
+    inner = kind == 0
+    ro_value = jnp.where(inner & success, 1.0 - cfg.step * (length - 1), 0.0).astype(jnp.float32)
+    keep = inner & success
+    value = jnp.where(kind == 1, 1.0, ro_value).astype(jnp.float32)
+    tview = jnp.where(kind == 1, e.best_view[target], jnp.where(keep, tview, -1))
+    # A terminal node's chain is its own state, the end of any rollout that reaches it.
+    size = jnp.where(hit, 0, jnp.where(inner, ro["size"], 1))
+    c_success = jnp.where(inner, ro["status"] == 1, kind == 1)
+    c_length = jnp.where(inner, ro["r"], 0)
+    c_view = jnp.where(inner, ro["target_view"], e.best_view[target])
+    new = replace(
+        tree,
+        removed=tree.removed.at[n].set(removed), parent=tree.parent.at[n].set(parent),
+        action=tree.action.at[n].set(action), depth=tree.depth.at[n].set(depth), kind=tree.kind.at[n].set(kind),
+        value=tree.value.at[n].set(value), rollout_value=tree.rollout_value.at[n].set(ro_value),
+        rollout_actions=tree.rollout_actions.at[n].set(jnp.where(keep, actions, -1)),
+        rollout_views=tree.rollout_views.at[n].set(jnp.where(keep, views, -1)),
+        target_view=tree.target_view.at[n].set(tview),
+        evals=jax.tree.map(lambda a, v: a.at[n].set(v), tree.evals, e),
+        chain_removed=tree.chain_removed.at[n].set(ro["chain_removed"]),
+        chain_evals=jax.tree.map(lambda a, v: a.at[n].set(v), tree.chain_evals, ro["chain_evals"]),
+        chain_size=tree.chain_size.at[n].set(size), chain_actions=tree.chain_actions.at[n].set(ro["actions"]),
+        chain_views=tree.chain_views.at[n].set(ro["views"]), chain_length=tree.chain_length.at[n].set(c_length),
+        chain_success=tree.chain_success.at[n].set(c_success),
+        chain_target_view=tree.chain_target_view.at[n].set(c_view),
+        num_evaluations=tree.num_evaluations + jnp.where(hit, 0, 1) + ro["n_eval"],
+    )
+    return jax.tree.map(lambda a, b: jnp.where(grow, a, b), new, tree)
+
+
+def _make_nodes(ev, cfg, params, inp, trees, n, removed, parent, action, depth, root_scores, grow,
+                is_root=False) -> Tree:
+    """Add node n (mask [B, S], parent, action, depth [B]) to the trees where grow: look its mask up in the
+    transposition table, evaluate it otherwise, classify it, and roll out from it if it is inner."""
+    if cfg.transpositions:
+        hit, hc, hs = jax.vmap(_lookup)(trees, removed)
+        hit = hit & grow
+    else:
+        hit, hc, hs = jnp.zeros_like(grow), jnp.zeros(grow.shape, jnp.int32), jnp.zeros(grow.shape, jnp.int32)
+    cached = jax.vmap(lambda t, c, s: jax.tree.map(lambda x: x[c, s], t.chain_evals))(trees, hc, hs)
+    e = _tree_where(hit, cached, evaluate_many(ev, cfg, params, inp, removed, root_scores, grow & ~hit, is_root))
+    run = grow & ~hit & (jax.vmap(functools.partial(_kind, cfg))(e, depth) == 0)
+    ro = _rollouts(ev, cfg, params, inp, trees, removed, e, depth, root_scores, run)
+    return jax.vmap(functools.partial(_store, cfg))(trees, grow, n, removed, parent, action, depth, e, hit, hc, hs,
+                                                     ro, inp.target)
+
+
+def _empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
+    nn, d = cfg.num_simulations + 1, cfg.max_depth
+    return Tree(
+        removed=jnp.zeros((b, nn, s), bool), parent=jnp.full((b, nn), -1, jnp.int32),
+        action=jnp.full((b, nn), -1, jnp.int32), depth=jnp.zeros((b, nn), jnp.int32),
+        kind=jnp.zeros((b, nn), jnp.int32), visits=jnp.zeros((b, nn), jnp.int32),
+        value=jnp.zeros((b, nn), jnp.float32), rollout_value=jnp.zeros((b, nn), jnp.float32),
+        rollout_actions=jnp.full((b, nn, d), -1, jnp.int32), rollout_views=jnp.full((b, nn, d), -1, jnp.int32),
+        target_view=jnp.full((b, nn), -1, jnp.int32), children=jnp.full((b, nn, s), -1, jnp.int32),
+        child_value=jnp.zeros((b, nn, s), jnp.float32), evals=_empty_evals((b, nn), s),
+        num_nodes=jnp.zeros(b, jnp.int32), num_evaluations=jnp.zeros(b, jnp.int32),
+        chain_removed=jnp.zeros((b, nn, d + 1, s), bool), chain_evals=_empty_evals((b, nn, d + 1), s),
+        chain_size=jnp.zeros((b, nn), jnp.int32), chain_actions=jnp.full((b, nn, d), -1, jnp.int32),
+        chain_views=jnp.full((b, nn, d), -1, jnp.int32), chain_length=jnp.zeros((b, nn), jnp.int32),
+        chain_success=jnp.zeros((b, nn), bool), chain_target_view=jnp.full((b, nn), -1, jnp.int32),
+    )
+
+
+def init_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[Tree, jax.Array]:
+    """Trees [B] holding only their evaluated roots; returns them and the roots' pair scores [B, S, S, K]."""
+    b, s = inp.valid.shape
+    root_scores = jax.vmap(lambda i: ev.prehensile(params, i.data, i.removed))(inp)
+    zeros, ones = jnp.zeros(b, jnp.int32), jnp.ones(b, jnp.int32)
+    trees = _make_nodes(ev, cfg, params, inp, _empty_trees(b, s, cfg), zeros, inp.removed, -ones, -ones, zeros,
+                        root_scores, jnp.ones(b, bool), is_root=True)
+    return replace(trees, visits=trees.visits.at[:, 0].set(1), num_nodes=ones), root_scores
 
 
 def _child_g(tree: Tree, child: jax.Array, step: float) -> jax.Array:
     """G(X, a) from the child node X_a: 1 for a success node, else max(F - step, 0)."""
     return jnp.where(tree.kind[child] == 1, 1.0, jnp.maximum(tree.value[child] - step, 0.0))
-
-
-def _set_node(tree: Tree, n, removed, parent, action, depth, node_eval, kind, value, ro) -> Tree:
-    ro_value, ro_actions, ro_views, tview = ro
-    return Tree(
-        removed=tree.removed.at[n].set(removed), parent=tree.parent.at[n].set(parent),
-        action=tree.action.at[n].set(action), depth=tree.depth.at[n].set(depth), kind=tree.kind.at[n].set(kind),
-        visits=tree.visits, value=tree.value.at[n].set(value), rollout_value=tree.rollout_value.at[n].set(ro_value),
-        rollout_actions=tree.rollout_actions.at[n].set(ro_actions), rollout_views=tree.rollout_views.at[n].set(ro_views),
-        target_view=tree.target_view.at[n].set(tview), children=tree.children, child_value=tree.child_value,
-        evals=jax.tree.map(lambda a, b: a.at[n].set(b), tree.evals, node_eval),
-        num_nodes=tree.num_nodes, num_evaluations=tree.num_evaluations,
-    )
-
-
-def _make_node(ev, cfg, params, inp, tree, n, removed, parent, action, depth, root_scores, is_root=False):
-    """Evaluate a new node, classify it, roll out from it if it is inner, and store it at index n."""
-    e = evaluate(ev, cfg, params, inp, removed, root_scores, is_root)
-    dead = ~e.target_ok & (~e.actions.any() | (depth >= cfg.max_depth))
-    kind = jnp.where(e.target_ok, 1, jnp.where(dead, 2, 0)).astype(jnp.int32)
-
-    def do_rollout(_):
-        return _rollout(ev, cfg, params, inp, removed, e, depth, root_scores)
-
-    def no_rollout(_):
-        d = cfg.max_depth
-        return (jnp.float32(0.0), jnp.full(d, -1, jnp.int32), jnp.full(d, -1, jnp.int32), jnp.int32(-1),
-                jnp.int32(0))
-
-    ro_value, ro_actions, ro_views, ro_tview, ro_evals = jax.lax.cond(kind == 0, do_rollout, no_rollout, None)
-    value = jnp.where(kind == 1, 1.0, ro_value).astype(jnp.float32)
-    tview = jnp.where(kind == 1, e.best_view[inp.target], ro_tview)
-    tree = _set_node(tree, n, removed, parent, action, depth, e, kind, value,
-                     (ro_value.astype(jnp.float32), ro_actions, ro_views, tview))
-    return tree, ro_evals + 1
-
-
-def init_tree(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[Tree, jax.Array]:
-    """A tree holding only the evaluated root; returns it and the root's pair scores."""
-    s, d = inp.valid.shape[0], cfg.max_depth
-    nn = cfg.num_simulations + 1
-    root_scores = ev.prehensile(params, inp.data, inp.removed)
-    empty_eval = NodeEval(prehensile=jnp.zeros((nn, s), bool), best_view=jnp.zeros((nn, s), jnp.int32),
-                          priority=jnp.zeros((nn, s), jnp.float32), actions=jnp.zeros((nn, s), bool),
-                          target_ok=jnp.zeros(nn, bool))
-    tree = Tree(
-        removed=jnp.zeros((nn, s), bool), parent=jnp.full(nn, -1, jnp.int32), action=jnp.full(nn, -1, jnp.int32),
-        depth=jnp.zeros(nn, jnp.int32), kind=jnp.zeros(nn, jnp.int32), visits=jnp.zeros(nn, jnp.int32),
-        value=jnp.zeros(nn, jnp.float32), rollout_value=jnp.zeros(nn, jnp.float32),
-        rollout_actions=jnp.full((nn, d), -1, jnp.int32), rollout_views=jnp.full((nn, d), -1, jnp.int32),
-        target_view=jnp.full(nn, -1, jnp.int32), children=jnp.full((nn, s), -1, jnp.int32),
-        child_value=jnp.zeros((nn, s), jnp.float32), evals=empty_eval, num_nodes=jnp.int32(1),
-        num_evaluations=jnp.int32(0),
-    )
-    tree, n_eval = _make_node(ev, cfg, params, inp, tree, 0, inp.removed, -1, -1, 0, root_scores, is_root=True)
-    return replace(tree, visits=tree.visits.at[0].set(1), num_evaluations=n_eval), root_scores
 
 
 def select(cfg: SearchConfig, tree: Tree, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -311,24 +462,25 @@ def backward(cfg: SearchConfig, tree: Tree, leaf: jax.Array) -> Tree:
     return tree
 
 
-def simulate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, tree: Tree,
+def simulate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, trees: Tree,
              root_scores: jax.Array, noise: jax.Array) -> Tree:
-    """One round: select, expand the chosen action (evaluating and rolling out the new node), backward."""
-    node, action = select(cfg, tree, noise)
+    """One round for every scene of the batch: select, expand the chosen action (evaluating and rolling out the
+    new node), backward."""
+    node, action = jax.vmap(functools.partial(select, cfg))(trees, noise)
+    nn = trees.parent.shape[1]
+    grow = (action >= 0) & (trees.num_nodes < nn)
+    n = jnp.minimum(trees.num_nodes, nn - 1)
+    a = jnp.maximum(action, 0)
+    removed = jax.vmap(lambda t, x, y: t.removed[x].at[y].set(True))(trees, node, a)
+    depth = jax.vmap(lambda t, x: t.depth[x])(trees, node) + 1
+    trees = _make_nodes(ev, cfg, params, inp, trees, n, removed, node, action, depth, root_scores, grow)
 
-    def expand(t):
-        n = t.num_nodes
-        removed = t.removed[node].at[action].set(True)
-        t, n_eval = _make_node(ev, cfg, params, inp, t, n, removed, node, action, t.depth[node] + 1, root_scores)
-        t = replace(t, children=t.children.at[node, action].set(n), num_nodes=n + 1,
-                    num_evaluations=t.num_evaluations + n_eval)
-        return t, n
+    def link(t: Tree, g, x, y, m) -> Tree:
+        return replace(t, children=jnp.where(g, t.children.at[x, y].set(m), t.children),
+                       num_nodes=t.num_nodes + g.astype(jnp.int32))
 
-    def stay(t):
-        return t, node
-
-    tree, leaf = jax.lax.cond((action >= 0) & (tree.num_nodes < tree.parent.shape[0]), expand, stay, tree)
-    return backward(cfg, tree, leaf)
+    trees = jax.vmap(link)(trees, grow, node, a, n)
+    return jax.vmap(functools.partial(backward, cfg))(trees, jnp.where(grow, n, node))
 
 
 def extract_plan(cfg: SearchConfig, tree: Tree) -> Plan:
@@ -374,15 +526,22 @@ def extract_plan(cfg: SearchConfig, tree: Tree) -> Plan:
                 found=found, value=tree.value[0], num_nodes=tree.num_nodes, num_evaluations=tree.num_evaluations)
 
 
-def search(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, key: jax.Array) -> tuple[Plan, Tree]:
-    """Plan one scene. Pure; jit and vmap it (see `search_batch`). `key` only breaks ties between equal scores."""
-    tree, root_scores = init_tree(ev, cfg, params, inp)
-    noise = 1e-6 * jax.random.uniform(key, inp.valid.shape)
-    tree = jax.lax.fori_loop(0, cfg.num_simulations,
-                             lambda _, t: simulate(ev, cfg, params, inp, t, root_scores, noise), tree)
-    return extract_plan(cfg, tree), tree
+def search_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, keys: jax.Array) -> Tree:
+    """The search trees of a batch of scenes: every field of `inp` and `keys` has a leading batch axis; params
+    are shared. `keys` only break ties between equal scores."""
+    trees, root_scores = init_trees(ev, cfg, params, inp)
+    noise = 1e-6 * jax.vmap(lambda k: jax.random.uniform(k, inp.valid.shape[1:]))(keys)
+    return jax.lax.fori_loop(0, cfg.num_simulations,
+                             lambda _, t: simulate(ev, cfg, params, inp, t, root_scores, noise), trees)
 
 
 def search_batch(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, keys: jax.Array) -> Plan:
-    """Plan a batch of scenes: every field of `inp` and `keys` has a leading batch axis; params are shared."""
-    return jax.vmap(lambda i, k: search(ev, cfg, params, i, k)[0])(inp, keys)
+    """Plan a batch of scenes (see `search_trees`)."""
+    return jax.vmap(functools.partial(extract_plan, cfg))(search_trees(ev, cfg, params, inp, keys))
+
+
+def search(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, key: jax.Array) -> tuple[Plan, Tree]:
+    """Plan one scene (a batch of one). Pure; jit it. `key` only breaks ties between equal scores."""
+    tree = jax.tree.map(lambda x: x[0], search_trees(ev, cfg, params, jax.tree.map(lambda x: x[None], inp),
+                                                     key[None]))
+    return extract_plan(cfg, tree), tree

@@ -404,3 +404,59 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
         planner.PlannerConfig(cloud_samples=0)
     with pytest.raises(ValueError, match="psi_aggregate"):
         planner.PlannerConfig(psi_aggregate="max")
+
+
+def _oracle_batch(specs):
+    s, k = 12, 7
+    tables = np.ones((len(specs), s, s, k), np.float32)
+    for b, spec in enumerate(specs):
+        t = oracle.pair_table(spec)
+        tables[b, : t.shape[0], : t.shape[1]] = t
+    return mcts.SearchInput(valid=jnp.stack([jnp.arange(s) < x.num_objects for x in specs]),
+                            target=jnp.array([x.target for x in specs], jnp.int32),
+                            removed=jnp.zeros((len(specs), s), bool), data={"table": jnp.asarray(tables)})
+
+
+def test_transpositions_keep_the_plans_and_save_evaluations(random_scenes):
+    import functools
+
+    import jax
+
+    inp = _oracle_batch(random_scenes)
+    keys = jax.random.split(jax.random.key(1), len(random_scenes))
+    plans = {}
+    for table in (True, False):
+        cfg = mcts.SearchConfig(num_simulations=24, transpositions=table)
+        plans[table] = jax.device_get(jax.jit(functools.partial(mcts.search_batch, planner.ORACLE_EVALUATOR, cfg))(
+            None, inp, keys))
+    with_table, without = plans[True], plans[False]
+    for field in ("objects", "views", "length", "target_view", "found", "value", "num_nodes"):
+        np.testing.assert_array_equal(getattr(with_table, field), getattr(without, field), err_msg=field)
+    assert (with_table.num_evaluations <= without.num_evaluations).all()
+    assert with_table.num_evaluations.sum() < 0.6 * without.num_evaluations.sum()
+
+
+def test_packed_evaluations_equal_one_by_one(random_scenes):
+    """evaluate_many packs the scenes that need a node evaluated into calls of a few scenes: each gets what
+    evaluate gives it alone, the others zeros; packing_width follows eval_states."""
+    import dataclasses
+
+    import jax
+
+    specs = random_scenes[:5]
+    inp = _oracle_batch(specs)
+    ev = dataclasses.replace(planner.ORACLE_EVALUATOR, priority_states=12)
+    cfg = mcts.SearchConfig(eval_states=24)
+    assert mcts.packing_width(ev, cfg, 5) == 2 and mcts.packing_width(ev, cfg, 1) == 1
+    assert mcts.packing_width(planner.ORACLE_EVALUATOR, cfg, 5) == 5
+    removed = jnp.zeros((5, 12), bool).at[:, 0].set(True).at[1, 3].set(True)
+    need = jnp.array([True, False, True, True, False])
+    got = mcts.evaluate_many(ev, cfg, None, inp, removed, inp.data["table"], need)
+    for b in range(5):
+        one = jax.tree.map(lambda x: x[b], inp)
+        want = mcts.evaluate(ev, cfg, None, one, removed[b], inp.data["table"][b])
+        for field in ("prehensile", "best_view", "priority", "actions", "target_ok"):
+            g, w = np.asarray(getattr(got, field)[b]), np.asarray(getattr(want, field))
+            np.testing.assert_array_equal(g, w if need[b] else np.zeros_like(w), err_msg=f"{field} of scene {b}")
+    with pytest.raises(ValueError, match="eval_states"):
+        mcts.SearchConfig(eval_states=-1)
