@@ -20,7 +20,7 @@ are made for the whole batch):
   evaluated mask is kept with the rest of its rollout ("chains"), so a node or rollout state met again (the first
   child of a node is the first step of its rollout; {a, b} is reached from {a} and from {b}) costs no evaluation,
   and a rollout that reaches a known mask ends there with that mask's rollout. The plans are those of the search
-  without the table (`SearchConfig(transpositions=False)`), with a third of the evaluations on 12-object scenes.
+  without the table (`SearchConfig(transpositions=False)`), with about a third of its node evaluations.
 - Packing: under a plain vmap, every rollout step would score every scene of the batch, also those whose rollout
   has ended. `evaluate_many` gathers the scenes that need an evaluation into calls of `SearchConfig.eval_states`
   network states and runs only the calls they fill.
