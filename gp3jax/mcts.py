@@ -56,7 +56,8 @@ class SearchConfig:
                      the same plans at any threshold.
     transpositions:  reuse the evaluation and rollout of every removal mask met before in the tree (exact).
     eval_states:     network states per evaluation call across the batch: the scenes that need a node evaluated
-                     are packed into calls of eval_states // (states per node) scenes (at least one).
+                     are packed into calls of eval_states // (states per node) scenes (at least one; 0: the
+                     whole batch in one call, as a plain vmap would).
     """
 
     num_simulations: int = 32
