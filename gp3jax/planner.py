@@ -232,13 +232,29 @@ def tabled_evaluator(ev: mcts.Evaluator) -> mcts.Evaluator:
 
 
 @functools.lru_cache(maxsize=32)
-def psi_table(ev: mcts.Evaluator) -> Callable:
+def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
     """jit-compiled (params, data, removed) -> [B, N, S, S, K]: `ev`'s root ψ scores of a batch of scenes, per
-    sampling of each scene's cloud (data["cloud"] fields [B, N, M, ...])."""
-    def one_scene(params, data, removed):
-        return jax.vmap(lambda c: ev.prehensile(params, dict(data, cloud=c), removed))(data["cloud"])
+    sampling of each scene's cloud (data["cloud"] fields [B, N, M, ...]).
 
-    return jax.jit(jax.vmap(one_scene, in_axes=(None, 0, 0)))
+    max_states: ψ states scored at once (`SearchConfig.eval_states`). The B x N tables are scored in groups of
+    max(1, max_states // ev.prehensile_states), so that memory stays bounded however many scenes a batch holds;
+    0 scores every table at once."""
+    def one_table(params, data, removed):
+        return ev.prehensile(params, data, removed)
+
+    def all_tables(params, data, removed):
+        b, n = jax.tree.leaves(data["cloud"])[0].shape[:2]
+        per_sampling = lambda x: jnp.repeat(x, n, axis=0)  # [B, ...] -> [B * N, ...], scene-major like the clouds
+        rows = jax.tree.map(per_sampling, {k: v for k, v in data.items() if k != "cloud"})
+        clouds = jax.tree.map(lambda x: x.reshape((b * n,) + x.shape[2:]), data["cloud"])
+        rem = per_sampling(removed)
+        per_table = max(1, ev.prehensile_states)
+        group = b * n if max_states <= 0 else max(1, min(b * n, max_states // per_table))
+        tables = jax.lax.map(lambda x: one_table(params, dict(x[0], cloud=x[1]), x[2]), (rows, clouds, rem),
+                             batch_size=group)
+        return tables.reshape((b, n) + tables.shape[1:])
+
+    return jax.jit(all_tables)
 
 
 NETWORK_FALLBACK = (0.4, 0.3, 0.2, 0.1, 0.05, 0.02)
@@ -584,7 +600,8 @@ class Planner:
             raise ValueError(f"the clouds of one batch must hold the same number of samplings, got {sorted(samples)}")
         if self._tabled:
             stacked = jax.tree.map(lambda *x: jnp.stack(x), *inputs)
-            tables = psi_table(self.evaluator)(self.params, stacked.data, stacked.removed)
+            tables = psi_table(self.evaluator, self.config.search.eval_states)(self.params, stacked.data,
+                                                                               stacked.removed)
             inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
         shard_over = local_devices(devices)

@@ -74,8 +74,8 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
     gp3 = planner.Planner(*nets, config=cfg)
     result = gp3.plan(cloud, scene2.target)
     data = gp3._data(cloud, None)
-    scores = np.asarray(planner.psi_table(gp3.evaluator)(gp3.params, jax.tree.map(lambda x: x[None], data),
-                                                         jnp.zeros((1, 12), bool)))[0, 0]
+    table = planner.psi_table(gp3.evaluator, cfg.search.eval_states)  # the one the plan used: compiled once
+    scores = np.asarray(table(gp3.params, jax.tree.map(lambda x: x[None], data), jnp.zeros((1, 12), bool)))[0, 0]
     rel = _relevant(scene2, pointcloud.first_sampling(data["cloud"]))
     pruned = ~(rel | rel.transpose(1, 0, 2))
     assert pruned.any() and (scores[pruned] == 1.0).all()

@@ -347,6 +347,25 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     assert planner.Planner.with_oracle(low).config.fallback_thresholds == ()
 
 
+def test_psi_tables_scored_in_groups_equal_those_scored_at_once():
+    """`psi_table` bounds its memory by scoring max_states // prehensile_states tables at a time; every grouping,
+    a remainder included, gives each scene and sampling its own table."""
+    s, k = 3, 2
+
+    def prehensile(params, data, removed):  # a table that names its scene, sampling and removal mask
+        return (data["cloud"].sum() + data["tag"] + params * removed.sum())[None, None, None] * jnp.ones((s, s, k))
+
+    ev = mcts.Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
+    b, n = 3, 2
+    data = {"cloud": jnp.arange(b * n * 4, dtype=jnp.float32).reshape(b, n, 4), "tag": 100.0 * jnp.arange(b)}
+    removed = jnp.arange(b)[:, None] > jnp.arange(s)[None]  # scene r has r slots removed
+    expect = data["cloud"].sum(-1) + data["tag"][:, None] + 10.0 * removed.sum(-1)[:, None]
+    for per_call in (0, 1, 4, 6, 100):  # all at once, one by one, 4 then a remainder of 2, exactly all, more
+        got = planner.psi_table(ev, per_call * s * s * k)(10.0, data, removed)
+        assert got.shape == (b, n, s, s, k)
+        np.testing.assert_allclose(got[..., 0, 0, 0], expect)
+
+
 def test_psi_over_several_samplings(small_nets, obs2, scene2):
     """ψ scored on every sampling of a cloud combines as mean / min by the pessimism; a cloud of identical
     samplings plans as the single cloud does; the ladder runs min first, then the mean, then the fallbacks."""
@@ -371,7 +390,8 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     for w, expect in ((0.0, each.mean(0)), (1.0, each.min(0)), (0.5, 0.5 * (each.mean(0) + each.min(0)))):
         got = gp3.evaluator.prehensile(gp3.params, dict(data, pessimism=jnp.float32(w)), removed)
         np.testing.assert_allclose(got, expect, atol=1e-5)
-    table = planner.psi_table(gp3.evaluator)(gp3.params, jax.tree.map(lambda x: x[None], data), removed[None])
+    table = planner.psi_table(gp3.evaluator, cfg.search.eval_states)(gp3.params, jax.tree.map(lambda x: x[None], data),
+                                                                     removed[None])
     assert table.shape == (1, 2, 12, 12, 7)
     np.testing.assert_allclose(table[0], each, atol=1e-5)
 
