@@ -248,6 +248,13 @@ def _lookup(tree: Tree, removed: jax.Array) -> tuple[jax.Array, jax.Array, jax.A
     return match.any(), flat // length, flat % length
 
 
+def _find(cfg: SearchConfig, tree: Tree, removed: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`_lookup`, or a miss when the search keeps no transposition table."""
+    if cfg.transpositions:
+        return _lookup(tree, removed)
+    return jnp.bool_(False), jnp.int32(0), jnp.int32(0)
+
+
 def _tail(cfg: SearchConfig, tree: Tree, chain: jax.Array, state: jax.Array) -> tuple:
     """The greedy rollout from state `state` of chain `chain`: (success, relocations, actions [D], views [D],
     target_view). The rollout from a node depends on its mask alone, so it is the rest of any chain through it."""
@@ -273,8 +280,7 @@ def _rollout_step(cfg: SearchConfig, tree: Tree, c: dict, depth: jax.Array) -> t
     stuck = ~e.actions.any() | (depth + c["r"] >= cfg.max_depth)
     a = jnp.argmax(jnp.where(e.actions, e.priority, -jnp.inf)).astype(jnp.int32)
     nxt = c["removed"].at[a].set(True)
-    return (stuck, a, nxt, *(_lookup(tree, nxt) if cfg.transpositions else
-                             (jnp.bool_(False), jnp.int32(0), jnp.int32(0))))
+    return (stuck, a, nxt, *_find(cfg, tree, nxt))
 
 
 def _rollout_advance(cfg: SearchConfig, tree: Tree, target: jax.Array, c: dict, step: tuple,
@@ -342,35 +348,35 @@ def _store(cfg: SearchConfig, tree: Tree, grow: jax.Array, n: jax.Array, removed
     c_success = jnp.where(inner, ro["status"] == 1, kind == 1)
     c_length = jnp.where(inner, ro["r"], 0)
     c_view = jnp.where(inner, ro["target_view"], e.best_view[target])
-    new = replace(
+    # Where not grow, n points past the last node, and every write is dropped: only node n's rows are touched.
+    m = jnp.where(grow, n, tree.removed.shape[0])
+
+    def put(a, v):
+        return a.at[m].set(v, mode="drop")
+
+    return replace(
         tree,
-        removed=tree.removed.at[n].set(removed), parent=tree.parent.at[n].set(parent),
-        action=tree.action.at[n].set(action), depth=tree.depth.at[n].set(depth), kind=tree.kind.at[n].set(kind),
-        value=tree.value.at[n].set(value), rollout_value=tree.rollout_value.at[n].set(ro_value),
-        rollout_actions=tree.rollout_actions.at[n].set(jnp.where(keep, actions, -1)),
-        rollout_views=tree.rollout_views.at[n].set(jnp.where(keep, views, -1)),
-        target_view=tree.target_view.at[n].set(tview),
-        evals=jax.tree.map(lambda a, v: a.at[n].set(v), tree.evals, e),
-        chain_removed=tree.chain_removed.at[n].set(ro["chain_removed"]),
-        chain_evals=jax.tree.map(lambda a, v: a.at[n].set(v), tree.chain_evals, ro["chain_evals"]),
-        chain_size=tree.chain_size.at[n].set(size), chain_actions=tree.chain_actions.at[n].set(ro["actions"]),
-        chain_views=tree.chain_views.at[n].set(ro["views"]), chain_length=tree.chain_length.at[n].set(c_length),
-        chain_success=tree.chain_success.at[n].set(c_success),
-        chain_target_view=tree.chain_target_view.at[n].set(c_view),
-        num_evaluations=tree.num_evaluations + jnp.where(hit, 0, 1) + ro["n_eval"],
+        removed=put(tree.removed, removed), parent=put(tree.parent, parent), action=put(tree.action, action),
+        depth=put(tree.depth, depth), kind=put(tree.kind, kind), value=put(tree.value, value),
+        rollout_value=put(tree.rollout_value, ro_value),
+        rollout_actions=put(tree.rollout_actions, jnp.where(keep, actions, -1)),
+        rollout_views=put(tree.rollout_views, jnp.where(keep, views, -1)),
+        target_view=put(tree.target_view, tview), evals=jax.tree.map(put, tree.evals, e),
+        chain_removed=put(tree.chain_removed, ro["chain_removed"]),
+        chain_evals=jax.tree.map(put, tree.chain_evals, ro["chain_evals"]),
+        chain_size=put(tree.chain_size, size), chain_actions=put(tree.chain_actions, ro["actions"]),
+        chain_views=put(tree.chain_views, ro["views"]), chain_length=put(tree.chain_length, c_length),
+        chain_success=put(tree.chain_success, c_success), chain_target_view=put(tree.chain_target_view, c_view),
+        num_evaluations=tree.num_evaluations + jnp.where(grow, jnp.where(hit, 0, 1) + ro["n_eval"], 0),
     )
-    return jax.tree.map(lambda a, b: jnp.where(grow, a, b), new, tree)
 
 
 def _make_nodes(ev, cfg, params, inp, trees, n, removed, parent, action, depth, root_scores, grow,
                 is_root=False) -> Tree:
     """Add node n (mask [B, S], parent, action, depth [B]) to the trees where grow: look its mask up in the
     transposition table, evaluate it otherwise, classify it, and roll out from it if it is inner."""
-    if cfg.transpositions:
-        hit, hc, hs = jax.vmap(_lookup)(trees, removed)
-        hit = hit & grow
-    else:
-        hit, hc, hs = jnp.zeros_like(grow), jnp.zeros(grow.shape, jnp.int32), jnp.zeros(grow.shape, jnp.int32)
+    hit, hc, hs = jax.vmap(functools.partial(_find, cfg))(trees, removed)
+    hit = hit & grow
     cached = jax.vmap(lambda t, c, s: jax.tree.map(lambda x: x[c, s], t.chain_evals))(trees, hc, hs)
     e = _tree_where(hit, cached, evaluate_many(ev, cfg, params, inp, removed, root_scores, grow & ~hit, is_root))
     run = grow & ~hit & (jax.vmap(functools.partial(_kind, cfg))(e, depth) == 0)
