@@ -64,9 +64,9 @@ def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
 
 @functools.lru_cache(maxsize=32)
 def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32") -> mcts.Evaluator:
-    """chunk: ψ states of one scene evaluated at once (under the batch vmap, chunk x batch states run together),
-    which bounds memory: the paper network holds about 16 MB of activations per state. φ needs no chunk: the
-    search packs its node evaluations into calls of `SearchConfig.eval_states` states. dtype: the networks'
+    """chunk: ψ states of one scene evaluated at once, which bounds memory: the paper network holds about 16 MB
+    of activations per state. Across the batch, the search scores its roots `SearchConfig.eval_states` states at
+    a time (`mcts.score_roots`) and packs its node evaluations into calls of as many. dtype: the networks'
     compute dtype (NetConfig.compute_dtype)."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
@@ -159,8 +159,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--per-node-batches", nargs="+", type=int, default=[1, 16],
                     help="batches for the per-node mode (it scores every node: far more work)")
     ap.add_argument("--max-states", type=int, default=0,
-                    help="ψ or φ states in flight at once (0: no chunking); sets the per-scene chunk as "
-                         "max-states / batch")
+                    help="network states in flight at once (SearchConfig.eval_states; 0: its default): roots and "
+                         "nodes are scored in calls of this many, and one scene's ψ in chunks of it when it is "
+                         "less than the scene's S x S x K states")
     ap.add_argument("--points", type=int, default=1024)
     ap.add_argument("--simulations", type=int, default=32)
     ap.add_argument("--scenes", type=int, default=8)
@@ -202,8 +203,7 @@ def main(argv: list[str] | None = None) -> None:
                 if time.perf_counter() - start > args.max_seconds:
                     print("time budget spent: skipping the rest", flush=True)
                     break
-                chunk = max(1, args.max_states // b) if args.max_states else None
-                chunk = None if chunk is not None and chunk >= S * S * K else chunk
+                chunk = ref_chunk  # the search scores roots in groups of eval_states states (mcts.score_roots)
                 ev = bench_evaluator(cfg_name, mode, chunk, dtype)
                 batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
                 single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])

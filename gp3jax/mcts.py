@@ -57,7 +57,8 @@ class SearchConfig:
     transpositions:  reuse the evaluation and rollout of every removal mask met before in the tree (exact).
     eval_states:     network states per evaluation call across the batch: the scenes that need a node evaluated
                      are packed into calls of eval_states // (states per node) scenes (at least one; 0: the
-                     whole batch in one call, as a plain vmap would).
+                     whole batch in one call, as a plain vmap would); the roots' ψ scores are made in groups of
+                     as many states (`score_roots`).
     """
 
     num_simulations: int = 32
@@ -403,10 +404,20 @@ def _empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
     )
 
 
+def score_roots(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> jax.Array:
+    """The roots' pair scores [B, S, S, K], max(1, eval_states // prehensile_states) scenes at a time, so that
+    memory stays bounded however many scenes a batch holds; all at once when either is 0."""
+    b = inp.valid.shape[0]
+    one = lambda i: ev.prehensile(params, i.data, i.removed)
+    if cfg.eval_states <= 0 or ev.prehensile_states <= 0:
+        return jax.vmap(one)(inp)
+    return jax.lax.map(one, inp, batch_size=max(1, min(b, cfg.eval_states // ev.prehensile_states)))
+
+
 def init_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[Tree, jax.Array]:
     """Trees [B] holding only their evaluated roots; returns them and the roots' pair scores [B, S, S, K]."""
     b, s = inp.valid.shape
-    root_scores = jax.vmap(lambda i: ev.prehensile(params, i.data, i.removed))(inp)
+    root_scores = score_roots(ev, cfg, params, inp)
     zeros, ones = jnp.zeros(b, jnp.int32), jnp.ones(b, jnp.int32)
     trees = _make_nodes(ev, cfg, params, inp, _empty_trees(b, s, cfg), zeros, inp.removed, -ones, -ones, zeros,
                         root_scores, jnp.ones(b, bool), is_root=True)

@@ -366,6 +366,23 @@ def test_psi_tables_scored_in_groups_equal_those_scored_at_once():
         np.testing.assert_allclose(got[..., 0, 0, 0], expect)
 
 
+def test_roots_scored_in_groups_equal_those_scored_at_once():
+    """`mcts.score_roots` scores eval_states // prehensile_states roots at a time; each scene keeps its own."""
+    s, k, b = 3, 2, 5
+
+    def prehensile(params, data, removed):
+        return (data["tag"] + removed.sum())[None, None, None] * jnp.ones((s, s, k))
+
+    ev = mcts.Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
+    inp = mcts.SearchInput(valid=jnp.ones((b, s), bool), target=jnp.zeros(b, jnp.int32),
+                           removed=jnp.arange(b)[:, None] % 2 > jnp.arange(s)[None], data={"tag": 10.0 * jnp.arange(b)})
+    expect = 10.0 * np.arange(b) + np.arange(b) % 2
+    for per_call in (0, 1, 2, 5, 9):
+        got = mcts.score_roots(ev, mcts.SearchConfig(eval_states=per_call * s * s * k), None, inp)
+        assert got.shape == (b, s, s, k)
+        np.testing.assert_allclose(got[:, 0, 0, 0], expect)
+
+
 def test_psi_over_several_samplings(small_nets, obs2, scene2):
     """ψ scored on every sampling of a cloud combines as mean / min by the pessimism; a cloud of identical
     samplings plans as the single cloud does; the ladder runs min first, then the mean, then the fallbacks."""
