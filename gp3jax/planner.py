@@ -227,8 +227,9 @@ def _tabled_prehensile(params: Any, data: Any, removed: jax.Array) -> jax.Array:
 def tabled_evaluator(ev: mcts.Evaluator) -> mcts.Evaluator:
     """`ev` with its ψ scores read from data["psi"] ([N, S, S, K]: per sampling, scored once before the search
     by `psi_table`) instead of computed in the search. Exact for an evaluator that reuses its root scores: the
-    planner then scores ψ once per scene, however many searches its fallback ladder runs."""
-    return dataclasses.replace(ev, prehensile=_tabled_prehensile, reuse_prehensile=True)
+    planner then scores ψ once per scene, however many searches its fallback ladder runs. A table read scores no
+    network states, so the search reads every root's at once (`mcts.score_roots`)."""
+    return dataclasses.replace(ev, prehensile=_tabled_prehensile, reuse_prehensile=True, prehensile_states=0)
 
 
 @functools.lru_cache(maxsize=32)
@@ -239,9 +240,6 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
     max_states: ψ states scored at once (`SearchConfig.eval_states`). The B x N tables are scored in groups of
     max(1, max_states // ev.prehensile_states), so that memory stays bounded however many scenes a batch holds;
     0 scores every table at once."""
-    def one_table(params, data, removed):
-        return ev.prehensile(params, data, removed)
-
     def all_tables(params, data, removed):
         b, n = jax.tree.leaves(data["cloud"])[0].shape[:2]
         per_sampling = lambda x: jnp.repeat(x, n, axis=0)  # [B, ...] -> [B * N, ...], scene-major like the clouds
@@ -250,7 +248,7 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
         rem = per_sampling(removed)
         per_table = max(1, ev.prehensile_states)
         group = b * n if max_states <= 0 else max(1, min(b * n, max_states // per_table))
-        tables = jax.lax.map(lambda x: one_table(params, dict(x[0], cloud=x[1]), x[2]), (rows, clouds, rem),
+        tables = jax.lax.map(lambda x: ev.prehensile(params, dict(x[0], cloud=x[1]), x[2]), (rows, clouds, rem),
                              batch_size=group)
         return tables.reshape((b, n) + tables.shape[1:])
 
