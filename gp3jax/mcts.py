@@ -207,13 +207,18 @@ def _empty_evals(shape: tuple[int, ...], s: int) -> NodeEval:
                     target_ok=jnp.zeros(shape, bool))
 
 
+def group_size(budget: int, per_item: int, items: int) -> int:
+    """Items per call: as many as fill `budget` network states at `per_item` states each, at least one, at most
+    `items`; all of them when either is 0 (no bound, or no network states: the oracle)."""
+    if budget <= 0 or per_item <= 0:
+        return items
+    return max(1, min(items, budget // per_item))
+
+
 def packing_width(ev: Evaluator, cfg: SearchConfig, batch: int) -> int:
-    """Scenes per evaluation call (`SearchConfig.eval_states`): as many as fill eval_states network states, at
-    least one, at most the batch; the whole batch when the evaluator declares no network states (the oracle)."""
-    per_node = ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states)
-    if per_node <= 0 or cfg.eval_states <= 0:
-        return batch
-    return max(1, min(batch, cfg.eval_states // per_node))
+    """Scenes per node-evaluation call: `group_size` at `SearchConfig.eval_states` states."""
+    return group_size(cfg.eval_states, ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states),
+                      batch)
 
 
 def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
@@ -405,13 +410,10 @@ def _empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
 
 
 def score_roots(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> jax.Array:
-    """The roots' pair scores [B, S, S, K], max(1, eval_states // prehensile_states) scenes at a time, so that
-    memory stays bounded however many scenes a batch holds; all at once when either is 0."""
-    b = inp.valid.shape[0]
-    one = lambda i: ev.prehensile(params, i.data, i.removed)
-    if cfg.eval_states <= 0 or ev.prehensile_states <= 0:
-        return jax.vmap(one)(inp)
-    return jax.lax.map(one, inp, batch_size=max(1, min(b, cfg.eval_states // ev.prehensile_states)))
+    """The roots' pair scores [B, S, S, K], `group_size` scenes at a time at eval_states states, so that memory
+    stays bounded however many scenes a batch holds."""
+    group = group_size(cfg.eval_states, ev.prehensile_states, inp.valid.shape[0])
+    return jax.lax.map(lambda i: ev.prehensile(params, i.data, i.removed), inp, batch_size=group)
 
 
 def init_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[Tree, jax.Array]:

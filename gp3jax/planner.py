@@ -237,17 +237,16 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
     """jit-compiled (params, data, removed) -> [B, N, S, S, K]: `ev`'s root ψ scores of a batch of scenes, per
     sampling of each scene's cloud (data["cloud"] fields [B, N, M, ...]).
 
-    max_states: ψ states scored at once (`SearchConfig.eval_states`). The B x N tables are scored in groups of
-    max(1, max_states // ev.prehensile_states), so that memory stays bounded however many scenes a batch holds;
-    0 scores every table at once."""
+    max_states: ψ states scored at once (`SearchConfig.eval_states`). The B x N tables are scored
+    `mcts.group_size` at a time, so that memory stays bounded however many scenes a batch holds; 0 scores every
+    table at once."""
     def all_tables(params, data, removed):
         b, n = jax.tree.leaves(data["cloud"])[0].shape[:2]
         per_sampling = lambda x: jnp.repeat(x, n, axis=0)  # [B, ...] -> [B * N, ...], scene-major like the clouds
         rows = jax.tree.map(per_sampling, {k: v for k, v in data.items() if k != "cloud"})
         clouds = jax.tree.map(lambda x: x.reshape((b * n,) + x.shape[2:]), data["cloud"])
         rem = per_sampling(removed)
-        per_table = max(1, ev.prehensile_states)
-        group = b * n if max_states <= 0 else max(1, min(b * n, max_states // per_table))
+        group = mcts.group_size(max_states, ev.prehensile_states, b * n)
         tables = jax.lax.map(lambda x: ev.prehensile(params, dict(x[0], cloud=x[1]), x[2]), (rows, clouds, rem),
                              batch_size=group)
         return tables.reshape((b, n) + tables.shape[1:])
