@@ -413,7 +413,7 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     np.testing.assert_allclose(table[0], each, atol=1e-5)
 
     single = jax.tree.map(lambda x: x[0], clouds)
-    same = jax.tree.map(lambda x: jnp.stack([x, x, x]), single)
+    same = jax.tree.map(lambda x: jnp.stack([x, x]), single)  # the shapes of `clouds`: compiled already
     a, b = gp3.plan(single, scene2.target), gp3.plan(same, scene2.target)
     assert (a.objects, a.views, a.target_view, a.found) == (b.objects, b.views, b.target_view, b.found)
 
