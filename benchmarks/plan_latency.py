@@ -15,9 +15,9 @@ states are those its passes score), "per-node" scores ψ at every evaluated node
 search evaluates each removal mask once (its transposition table; `--no-transpositions` turns it off), scores
 its roots and packs the node evaluations of a batch in calls of `--max-states` states; its states per plan are
 the evaluations it made. The reference evaluates every node and rollout state it visits, as a straightforward
-implementation would. Each configuration is compiled and run once before timing; times are medians of `--repeats` calls ended by
-block_until_ready. The matmul throughput of the device is measured in the same run, to say what fraction of it
-the search's network work reaches.
+implementation would. Each configuration is compiled and run once before timing; times are medians of
+`--repeats` calls ended by block_until_ready. The matmul throughput of the device is measured in the same run,
+to say what fraction of it the search's network work reaches.
 """
 
 from __future__ import annotations
