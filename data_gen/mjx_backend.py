@@ -19,8 +19,8 @@ quarter of it (the padding repeats the last rollout), and a structure's rollouts
 trajectory length. Compiled steps are cached per (structure, step options, batch width) for the life of the
 process.
 
-`impl="warp"` selects MJX's Warp implementation; it needs the `warp` and `mujoco_warp` packages and raises
-RuntimeError here when they are missing.
+`impl="warp"` selects MJX's Warp implementation (`data_gen.mjx_warp`, box-only worlds); it needs the `warp`
+package (warp-lang; MJX ships the MuJoCo Warp code) and raises RuntimeError here when it is missing.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from data_gen import samples
+from data_gen import mjx_warp, samples
 from data_gen.neighbourhood import Neighbourhood, object_gaps, simulated_objects
 from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
@@ -56,10 +56,9 @@ def _load_impl(impl: str) -> None:
     if impl == "warp":
         import importlib.util
 
-        missing = [m for m in ("warp", "mujoco_warp") if importlib.util.find_spec(m) is None]
-        if missing:
-            raise RuntimeError(f"MJX impl 'warp' needs the packages {missing}, which are not installed: "
-                               "install warp-lang and mujoco-warp, or use impl='jax'")
+        if importlib.util.find_spec("warp") is None:
+            raise RuntimeError("MJX impl 'warp' needs the package warp-lang, which is not installed: "
+                               "pip install -e '.[warp]', or use impl='jax'")
 
 
 
@@ -234,6 +233,8 @@ class MjxRollouts:
             raise ValueError(f"batch_size, max_steps and structure_bin must be positive, got {batch_size}, "
                              f"{max_steps}, {structure_bin}")
         self.devices = local_devices(devices)
+        if self.devices and impl == "warp":
+            raise ValueError("impl='warp' steps on one device: leave devices unset")
         if self.devices and batch_size % (4 * len(self.devices)):
             raise ValueError(f"batch_size {batch_size} must be a multiple of 4 x {len(self.devices)} devices "
                              "(full and quarter batches are split evenly over the devices)")
@@ -268,6 +269,8 @@ class MjxRollouts:
         rm = build_mjx_rollout_model(world, self.options)
         cpu = CpuRollouts(world, self.angles, rm=rm)  # settles the objects exactly as the CPU backend does
         key = structure_key(world)
+        if self.impl == "warp":
+            mjx_warp.check_structure(key)
         model = self.options.solver_model(rm.model)
         try:
             leaves = self.structure(key, model).check(model, f"scene seed {scene.seed}", self.impl)
@@ -316,7 +319,11 @@ class MjxRollouts:
         cache = (key, self.impl, self.options, self.devices)
         if cache not in _STEPPERS:
             wl = self.structure(key)
-            _STEPPERS[cache] = (_make_stepper(wl, n, self.devices), mjx.make_data(wl.template, impl=self.impl), set())
+            if self.impl == "warp":  # its Data depends on the batch width: made per width by the stepper
+                _STEPPERS[cache] = (mjx_warp.make_warp_stepper(wl, n), None, set())
+            else:
+                _STEPPERS[cache] = (_make_stepper(wl, n, self.devices), mjx.make_data(wl.template, impl="jax"),
+                                    set())
         return _STEPPERS[cache]
 
     def step_chunk(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], n_steps: int | None = None,

@@ -238,6 +238,7 @@ class WorldLeaves:
     batched: list[bool]
     names: list[str]
     host_leaves: list[np.ndarray]
+    mj_model: Any = None  # the MjModel the template was made from (Warp makes its Data from it)
 
     @staticmethod
     def from_model(key: tuple, model: mujoco.MjModel, impl: str = "jax") -> "WorldLeaves":
@@ -248,7 +249,7 @@ class WorldLeaves:
         flat, treedef = jax.tree_util.tree_flatten_with_path(template)
         names = [_field(p) for p, _ in flat]
         return WorldLeaves(key=key, template=template, treedef=treedef, batched=[is_batched(n) for n in names],
-                           names=names, host_leaves=[np.asarray(x) for _, x in flat])
+                           names=names, host_leaves=[np.asarray(x) for _, x in flat], mj_model=model)
 
     def in_axes(self) -> Any:
         """The vmap in_axes tree of the model: 0 for per-world leaves, None for shared ones."""
@@ -265,9 +266,14 @@ class WorldLeaves:
         with jax.default_device(jax.devices("cpu")[0]):
             m = mjx.put_model(model, impl=impl)
         m = m.replace(**{f: getattr(self.template, f) for f in RAYCAST_ONLY_STATICS})
-        m = m.tree_replace({"_impl.geom_rbound_hfield": self.template._impl.geom_rbound_hfield})
+        if impl == "jax":
+            m = m.tree_replace({"_impl.geom_rbound_hfield": self.template._impl.geom_rbound_hfield})
         leaves, treedef = jax.tree_util.tree_flatten(m)
-        if treedef != self.treedef:
+        try:
+            same = treedef == self.treedef
+        except ValueError:  # Warp's model holds arrays as static metadata (its kinematic tree): leaves decide
+            same = treedef.num_leaves == self.treedef.num_leaves
+        if not same:
             raise ValueError(f"{what} does not have the structure {self.key} of this MJX batch: its compiled "
                              "model differs in static fields (geom types, contact pairs, meshes)")
         out = []

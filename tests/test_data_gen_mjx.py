@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from data_gen import generate, mjx_backend, mjx_structure, shards
+from data_gen import generate, mjx_backend, mjx_structure, mjx_warp, shards
 from data_gen.rollout import CpuRollouts
 from data_gen.samples import SceneConfig
 from gp3jax import scenes
@@ -95,6 +95,34 @@ def test_cylinder_primitive_is_refused():
     rm.model.geom_type[rm.object_geom[2]] = int(mjx_structure.mujoco.mjtGeom.mjGEOM_CYLINDER)
     with pytest.raises(ValueError, match="object_2.*cylinder"):
         mjx_structure.check_mjx_geoms(rm.model)
+
+
+def test_warp_needs_warp_lang_and_box_only_worlds(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "warp" else real(name, *a))
+    with pytest.raises(RuntimeError, match="warp-lang"):
+        mjx_backend.MjxRollouts(impl="warp")
+    with pytest.raises(ValueError, match="unknown MJX implementation"):
+        mjx_backend.MjxRollouts(impl="cuda")
+    mjx_warp.check_structure(("box", 12, 0, 0))
+    with pytest.raises(ValueError, match="prism meshes"):
+        mjx_warp.check_structure(("mesh", 8, 4, 16))
+
+
+def test_warp_batch_matches_cpu():
+    """MJX's Warp implementation on the three-box worlds: CPU MuJoCo's labels. Warp compiles its kernels on a
+    first use (minutes on a CPU, cached on disk); warp-lang is optional (`pip install -e '.[warp]'`)."""
+    pytest.importorskip("warp")
+    sim = mjx_backend.MjxRollouts(impl="warp", batch_size=4)
+    a, b = three_boxes(0.0, 0.05, 1), three_boxes(-0.05, 0.045, 2)
+    jobs = [(a, 0, 3), (a, 1, 3), (b, 0, 3), (b, 1, 3)]
+    for (scene, j, k), m in zip(jobs, sim.run_batch(jobs)):
+        c = CpuRollouts(scene).run(j, k)
+        assert m.labels.tolist() == c.labels.tolist() and m.held == c.held and m.hit_shelf == c.hit_shelf
+        np.testing.assert_allclose(m.displacement[2], c.displacement[2], atol=2e-3)
+    assert sim.cpu_fallbacks == 0
 
 
 def test_canonical_order_makes_structures_repeat():
