@@ -185,6 +185,9 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     check_arguments(kind, num_scenes, shard_size, backend, workers)
     if neighbourhood is not None and kind != "prehensile":
         raise ValueError("neighbourhood worlds are for ψ (prehensile) approach rollouts; φ episodes step full worlds")
+    if backend == "mjx" and (mjx_options or {}).get("impl") == "warp":
+        raise ValueError("the generator's scenes hold round objects (prism meshes of per-scene sizes), which MJX's "
+                         "Warp implementation cannot batch (data_gen.mjx_warp): use MJX impl 'jax'")
     if neighbourhood is not None and backend == "mjx":
         mjx_options = {**(mjx_options or {}), "neighbourhood": neighbourhood}
     rank, ranks = process
