@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from data_gen.mjx_structure import contact_budget
+from data_gen.mjx_structure import _field, contact_budget
 
 ROWS_PER_CONTACT = 4
 """Constraint rows of a pyramidal condim-3 contact (2 (condim - 1)): a world's rows are its contact budget's."""
@@ -33,13 +33,6 @@ def check_structure(key: tuple) -> None:
         raise ValueError(f"MJX's Warp implementation cannot batch the structure {key}: its round objects are "
                          "prism meshes of per-world sizes, and Warp shares mesh vertices across the worlds of a "
                          "call. Use impl='jax' for scenes with round objects, or box-only scenes with Warp")
-
-
-def _batch_field(path: Any) -> str:
-    """The Warp field name of a Data key path ('qpos', 'contact__dist'): its last attribute."""
-    import jax
-
-    return jax.tree_util.keystr(path).split(".")[-1].split("[")[0]
 
 
 def make_warp_stepper(wl: Any, n: int) -> Any:
@@ -59,7 +52,7 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
             budget = contact_budget(n)  # per world, as the JAX path keeps; the pool holds the batch's
             d = mjx.make_data(wl.mj_model, impl="warp", naconmax=width * budget, njmax=ROWS_PER_CONTACT * budget)
             flat, _ = jax.tree_util.tree_flatten_with_path(d)
-            per_world = [bool(batched_data.get(_batch_field(p))) for p, _ in flat]
+            per_world = [bool(batched_data.get(_field(p).rsplit(".", 1)[-1])) for p, _ in flat]  # e.g. contact__dist
             d = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(d), [
                 jnp.broadcast_to(x, (width,) + x.shape) if b else jnp.asarray(x)
                 for (_, x), b in zip(flat, per_world)])
