@@ -8,7 +8,8 @@ inputs, but Warp keeps its state differently, so the loop is built differently:
   from the pool once per step, over the whole batch, instead of inside a per-world vmap. A pool that fills up
   (`nacon >= naconmax`) may have dropped a contact of any world, so every world of that call is flagged
   `overflow` and re-run on CPU MuJoCo, as a full JAX contact budget is. Each world's constraint rows are
-  capped at ROWS_PER_CONTACT x its contact budget; a world past that is not detected (not seen so far).
+  capped at `row_budget`; Warp drops the rows past it but keeps counting them (`nefc`), so a world whose count
+  passes the cap is flagged `overflow` alone.
 - Only the per-world fields (`mujoco.mjx.warp.types._BATCH_DIM`) are vmapped; the pools stay unbatched. A
   world that has ended keeps stepping on its last controls instead of being frozen (a select over the whole
   state would batch the pools); its outcome is read at its own last step, so it is the same.
@@ -25,6 +26,11 @@ from data_gen.mjx_structure import _field, contact_budget
 
 ROWS_PER_CONTACT = 4
 """Constraint rows of a pyramidal condim-3 contact (2 (condim - 1)): a world's rows are its contact budget's."""
+
+
+def row_budget(num_objects: int) -> int:
+    """Constraint rows kept per world (Warp's njmax): ROWS_PER_CONTACT for each contact of its budget."""
+    return ROWS_PER_CONTACT * contact_budget(num_objects)
 
 
 def check_structure(key: tuple) -> None:
@@ -50,7 +56,7 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
     def data_for(width: int) -> tuple[Any, list]:
         if width not in datas:
             budget = contact_budget(n)  # per world, as the JAX path keeps; the pool holds the batch's
-            d = mjx.make_data(wl.mj_model, impl="warp", naconmax=width * budget, njmax=ROWS_PER_CONTACT * budget)
+            d = mjx.make_data(wl.mj_model, impl="warp", naconmax=width * budget, njmax=row_budget(n))
             flat, _ = jax.tree_util.tree_flatten_with_path(d)
             per_world = [bool(batched_data.get(_field(p).rsplit(".", 1)[-1])) for p, _ in flat]  # e.g. contact__dist
             d = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(d), [
@@ -79,11 +85,12 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
         width = qpos.shape[0]
         d_axes = datas[width][1]
         forward, step = leafwise(mjx.forward, d_axes), leafwise(mjx.step, d_axes)
+        rows = row_budget(n)
         d = d.replace(qpos=qpos, mocap_pos=mocap_pos[:, :1], mocap_quat=mocap_quat[:, None], ctrl=ctrl[:, 0])
         d = forward(model, d)
 
         def body(t, carry):
-            d, by_g, by_t, hit, full, xpos, xquat = carry
+            d, by_g, by_t, hit, full, rows_full, xpos, xquat = carry
             d = d.replace(mocap_pos=jax.lax.dynamic_index_in_dim(mocap_pos, t, 1),
                           ctrl=jax.lax.dynamic_index_in_dim(ctrl, t, 1, keepdims=False))
             d = step(model, d)
@@ -101,13 +108,15 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
             shelf = on & ((ga & is_shelf[b]) | (gb & is_shelf[a]))
             hit = hit.at[jnp.where(shelf, w, width)].set(True, mode="drop")
             full = full | (nacon >= pool)
+            rows_full = rows_full | ((jnp.reshape(im.nefc, (width, -1))[:, 0] > rows) & (t < steps))
             end = (t == steps - 1)[:, None, None]
-            return (d, by_g, by_t, hit, full, jnp.where(end, d.xpos, xpos), jnp.where(end, d.xquat, xquat))
+            return (d, by_g, by_t, hit, full, rows_full, jnp.where(end, d.xpos, xpos),
+                    jnp.where(end, d.xquat, xquat))
 
         z = jnp.zeros((width, n + 1), bool)
-        init = (d, z, z, jnp.zeros(width, bool), jnp.array(False), d.xpos, d.xquat)
-        _, by_g, by_t, hit, full, xpos, xquat = jax.lax.fori_loop(0, n_steps, body, init)
-        return by_g[:, :n], by_t[:, :n], xpos, xquat, hit, jnp.broadcast_to(full, (width,))
+        init = (d, z, z, jnp.zeros(width, bool), jnp.array(False), jnp.zeros(width, bool), d.xpos, d.xquat)
+        _, by_g, by_t, hit, full, rows_full, xpos, xquat = jax.lax.fori_loop(0, n_steps, body, init)
+        return by_g[:, :n], by_t[:, :n], xpos, xquat, hit, full | rows_full
 
     def flat_loop(m_leaves, d_leaves, qpos, *args):
         d_def = jax.tree_util.tree_structure(datas[qpos.shape[0]][0])

@@ -125,6 +125,20 @@ def test_warp_batch_matches_cpu():
     assert sim.cpu_fallbacks == 0
 
 
+def test_warp_worlds_past_their_constraint_rows_fall_back_to_cpu(monkeypatch):
+    """Warp drops constraint rows past a world's cap: with a cap of 4 rows every resting world passes it, so
+    every world is flagged and rolled out again on CPU MuJoCo, which then gives CPU MuJoCo's labels."""
+    pytest.importorskip("warp")
+    monkeypatch.setattr(mjx_backend, "_STEPPERS", {})
+    monkeypatch.setattr(mjx_warp, "row_budget", lambda n: 4)
+    sim = mjx_backend.MjxRollouts(impl="warp", batch_size=2)
+    a = three_boxes(0.0, 0.05, 1)
+    jobs = [(a, 0, 3), (a, 1, 3)]
+    for (scene, j, k), m in zip(jobs, sim.run_batch(jobs)):
+        assert m.labels.tolist() == CpuRollouts(scene).run(j, k).labels.tolist()
+    assert sim.cpu_fallbacks >= len(jobs)  # each approach, and the solo rollout of one that collided
+
+
 def test_canonical_order_makes_structures_repeat():
     kinds = ["cylinder", "square", "cylinder", "square", "rect", "rect"]
     a = scenes.sample(2, 1, kinds=kinds, max_plan=0)
