@@ -2,9 +2,10 @@
 
   python benchmarks/mjx_profile.py --batch 1024 --steps 200           # on a GPU: the default variants
   python benchmarks/mjx_profile.py --batch 8 --steps 20 --variants default collision --out /tmp/prof.json
+  python benchmarks/mjx_profile.py --impl warp --mix boxes --variants default iterations=8   # Warp: boxes only
 
-One chunk of `--batch` rollouts of the Table I datagen structure (`datagen_throughput.STRUCTURE_KINDS`, all 84
-(j, k) pairs of each scene) is stepped `--steps` steps (the approach, where contacts start) once per variant:
+One chunk of `--batch` rollouts of a datagen structure (`--mix`: `datagen_throughput.MIXES`, all 84 (j, k)
+pairs of each scene), on MJX's JAX or Warp implementation (`--impl`), is stepped `--steps` steps (the approach, where contacts start) once per variant:
 
   default                        MJX as `MjxRollouts` steps it by default (CPU MuJoCo's solver settings);
   iterations=I,ls_iterations=L   solver caps; max_geom_pairs=K a broad-phase cap (any `StepOptions` fields);
@@ -32,7 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from benchmarks.datagen_throughput import _jobs, sample_scenes  # noqa: E402
+from benchmarks.datagen_throughput import MIXES, _jobs, sample_scenes  # noqa: E402
 from gp3jax import provenance  # noqa: E402
 from gp3jax.grasp_world import plan_approach  # noqa: E402
 
@@ -78,19 +79,20 @@ def _collision_stepper(sim, worlds, jobs):
     return fn, args
 
 
-def profile_variant(name: str, batch: int, steps: int, scene_list: list) -> tuple[dict, tuple | None]:
+def profile_variant(name: str, batch: int, steps: int, scene_list: list, impl: str = "jax"
+                    ) -> tuple[dict, tuple | None]:
     """Step one chunk of `batch` jobs of `scene_list` with the variant (module docstring), twice; the row and, for
     dynamics variants, the outputs."""
     import jax
 
     from data_gen import mjx_backend
 
-    sim = mjx_backend.MjxRollouts(batch_size=batch, options=parse_variant(name))
+    sim = mjx_backend.MjxRollouts(batch_size=batch, options=parse_variant(name), impl=impl)
     worlds = [sim.prepare(s) for s in scene_list]
     index = {id(s): i for i, s in enumerate(scene_list)}
     jobs = [mjx_backend.RolloutJob(world=index[id(s)], j=int(worlds[index[id(s)]].slots[j]), k=k)
             for s, j, k in _jobs(scene_list, batch)]
-    row = {"variant": name, "batch": batch, "steps": steps, "jax_device": str(jax.devices()[0])}
+    row = {"variant": name, "impl": impl, "batch": batch, "steps": steps, "jax_device": str(jax.devices()[0])}
     if name == "collision":
         fn, args = _collision_stepper(sim, worlds, jobs)
         times = []
@@ -126,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=200, help="steps of each rollout (from the approach's start)")
     p.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS)
     p.add_argument("--workers", type=int, default=os.cpu_count())
+    p.add_argument("--impl", choices=("jax", "warp"), default="jax", help="MJX implementation (MjxRollouts.impl)")
+    p.add_argument("--mix", choices=sorted(MIXES), default="table1", help="the 12-object mix of the scenes")
     p.add_argument("--max-seconds", type=float, default=0.0, help="skip the remaining variants after this long")
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                  "mjx_profile.json"))
@@ -137,20 +141,24 @@ def main(argv: list[str] | None = None) -> int:
             parse_variant(v)
         except ValueError as e:
             p.error(str(e))
+    if args.impl == "warp" and args.mix != "boxes":
+        p.error("--impl warp batches box-only worlds: add --mix boxes")
+    if args.impl == "warp" and "collision" in args.variants:
+        p.error("the collision variant steps the JAX implementation's stages; drop it with --impl warp")
     start = time.perf_counter()
-    scene_list = sample_scenes(-(-args.batch // 84), args.workers)
+    scene_list = sample_scenes(-(-args.batch // 84), args.workers, mix=args.mix)
     info = provenance.stamp([sys.executable] + sys.argv)
     runs, ref = [], None
     for v in args.variants:
         if args.max_seconds and time.perf_counter() - start > args.max_seconds:
             print(f"skipping {v}: --max-seconds {args.max_seconds:.0f} passed", flush=True)
             continue
-        row, out = profile_variant(v, args.batch, args.steps, scene_list)
+        row, out = profile_variant(v, args.batch, args.steps, scene_list, args.impl)
         if v == "default":
             ref = out
         elif out is not None and ref is not None:
             row.update(compare(out, ref))
-        row["device"] = info["device"]
+        row["device"], row["mix"] = info["device"], args.mix
         runs.append(row)
         print(json.dumps(row), flush=True)
         write_json(args.out, {**info, "runs": runs})

@@ -111,6 +111,19 @@ def test_warp_needs_warp_lang_and_box_only_worlds(monkeypatch):
         mjx_warp.check_structure(("mesh", 8, 4, 16))
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["--impl", "warp"], "--mix boxes"),
+    (["--impl", "warp", "--mix", "boxes", "--variants", "default", "collision"], "collision"),
+    (["--variants", "iterations=-1"], "iterations"),
+])
+def test_mjx_profile_refuses_what_it_cannot_run(argv, message, capsys):
+    from benchmarks import mjx_profile
+
+    with pytest.raises(SystemExit):
+        mjx_profile.main(argv)
+    assert message in capsys.readouterr().err
+
+
 def test_warp_batch_matches_cpu():
     """MJX's Warp implementation on the three-box worlds: CPU MuJoCo's labels. Warp compiles its kernels on a
     first use (minutes on a CPU, cached on disk); warp-lang is optional (`pip install -e '.[warp]'`)."""
