@@ -2,7 +2,7 @@
 # GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (see README), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
-#   bash benchmarks/run_gpu.sh [install|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-key|plan-small|datagen|agreement|weights|psi-grow]...
+#   bash benchmarks/run_gpu.sh [install|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
 # BUDGET_S=N skips every step whose time limit no longer fits in N seconds from the start, so that a job with a
 # hard wall-clock limit finishes the steps it starts instead of losing the last one half-way.
 set -uo pipefail
@@ -17,7 +17,7 @@ fi
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 steps=("$@")
 [ ${#steps[@]} -eq 0 ] && steps=(leaf plan-paper)
-declare -A limit=([leaf]=180 [leaf-key]=90 [leaf-node]=120 [kernels]=420 [plan-key]=280 [plan-paper]=130 [plan-small]=160 [datagen]=330
+declare -A limit=([leaf]=180 [leaf-key]=90 [leaf-node]=120 [kernels]=420 [plan-key]=280 [plan-paper]=130 [plan-small]=160 [datagen]=330 [datagen-warp]=560
                   [agreement]=330 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 ))
                   [psi-grow]=$(( ${GEN_S:-300} + ${TRAIN_S:-200} + 150 )) [install]=0)
 for step in "${steps[@]}"; do
@@ -59,6 +59,13 @@ for step in "${steps[@]}"; do
     datagen)
       timeout $t python3 benchmarks/datagen_throughput.py --batches 1024 4096 --max-seconds 290 --workers 16 \
         --out "$RESULTS/datagen.json" ;;
+    datagen-warp)  # needs warp-lang (the [warp] extra): Warp and JAX rows on the same box scenes, then Warp's step
+      python3 -c "import warp" 2>/dev/null || { echo "datagen-warp: warp-lang is not installed"; continue; }
+      dt="python3 benchmarks/datagen_throughput.py --mix boxes --workers 16 --cpu-scenes 16 --prepare-workers 15"
+      timeout 300 $dt --impl warp --batches 1024 4096 --max-seconds 200 --out "$RESULTS/datagen.json"
+      timeout 120 $dt --impl jax --batches 1024 --out "$RESULTS/datagen.json"
+      timeout 130 python3 benchmarks/mjx_profile.py --impl warp --mix boxes --batch 1024 --steps 150 --variants default \
+        --workers 16 --out "$RESULTS/mjx_profile_warp.json" ;;
     agreement)
       timeout $t python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 1024 --workers 16 \
         --out "$RESULTS/datagen_agreement.json" ;;
