@@ -5,7 +5,8 @@
   python benchmarks/mjx_profile.py --impl warp --mix boxes --variants default iterations=8   # Warp: boxes only
 
 One chunk of `--batch` rollouts of a datagen structure (`--mix`: `datagen_throughput.MIXES`, all 84 (j, k)
-pairs of each scene), on MJX's JAX or Warp implementation (`--impl`), is stepped `--steps` steps (the approach, where contacts start) once per variant:
+pairs of each scene), on MJX's JAX or Warp implementation (`--impl`), is stepped `--steps` steps (the
+approach, where contacts start) once per variant:
 
   default                        MJX as `MjxRollouts` steps it by default (CPU MuJoCo's solver settings);
   iterations=I,ls_iterations=L   solver caps; max_geom_pairs=K a broad-phase cap (any `StepOptions` fields);

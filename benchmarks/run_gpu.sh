@@ -59,7 +59,8 @@ for step in "${steps[@]}"; do
     datagen)
       timeout $t python3 benchmarks/datagen_throughput.py --batches 1024 4096 --max-seconds 290 --workers 16 \
         --out "$RESULTS/datagen.json" ;;
-    datagen-warp)  # needs warp-lang (the [warp] extra): Warp and JAX rows on the same box scenes, then Warp's step
+    datagen-warp)  # needs warp-lang (the [warp] extra): Warp and JAX rows on the same box scenes, then Warp's
+                   # step profile
       python3 -c "import warp" 2>/dev/null || { echo "datagen-warp: warp-lang is not installed"; continue; }
       dt="python3 benchmarks/datagen_throughput.py --mix boxes --workers 16 --cpu-scenes 16 --prepare-workers 15"
       timeout 300 $dt --impl warp --batches 1024 4096 --max-seconds 200 --out "$RESULTS/datagen.json"
