@@ -51,12 +51,13 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
 
     batched_data = warp_types._BATCH_DIM["Data"]  # per-world Data fields; the rest are shared pools
     model_axes = [0 if b else None for b in wl.batched]
+    rows = row_budget(n)  # Warp's njmax, and the count past which a world is flagged
     datas: dict[int, tuple[Any, list]] = {}
 
     def data_for(width: int) -> tuple[Any, list]:
         if width not in datas:
             budget = contact_budget(n)  # per world, as the JAX path keeps; the pool holds the batch's
-            d = mjx.make_data(wl.mj_model, impl="warp", naconmax=width * budget, njmax=row_budget(n))
+            d = mjx.make_data(wl.mj_model, impl="warp", naconmax=width * budget, njmax=rows)
             flat, _ = jax.tree_util.tree_flatten_with_path(d)
             per_world = [bool(batched_data.get(_field(p).rsplit(".", 1)[-1])) for p, _ in flat]  # e.g. contact__dist
             d = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(d), [
@@ -85,7 +86,6 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
         width = qpos.shape[0]
         d_axes = datas[width][1]
         forward, step = leafwise(mjx.forward, d_axes), leafwise(mjx.step, d_axes)
-        rows = row_budget(n)
         d = d.replace(qpos=qpos, mocap_pos=mocap_pos[:, :1], mocap_quat=mocap_quat[:, None], ctrl=ctrl[:, 0])
         d = forward(model, d)
 
