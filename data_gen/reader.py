@@ -16,6 +16,11 @@ import numpy as np
 
 from data_gen import shards
 
+LABELS = ("sim", "sim-and-oracle")
+"""ψ targets: the simulator's labels, or those that the geometric oracle agrees with too (an approach counts as
+prehensile only where both say so: the oracle's corridor keeps a margin that grazing contacts in the simulator do
+not)."""
+
 CLOUD_FIELDS = ("cloud_xyz", "cloud_obj", "cloud_valid")
 SAMPLE_FIELDS = {
     "prehensile": ("target", "viewpoint", "labels", "displacement", "tilt", "held", "hit_shelf", "scenario",
@@ -53,19 +58,26 @@ class ShardReader:
     `folder` (or an explicit list of paths), shuffled with `seed`: shard order and samples within a window of
     `shuffle_shards` shards are permuted anew each epoch.
 
+    labels (ψ): "sim" or "sim-and-oracle" (`LABELS`); the oracle's answers are computed once per shard.
+
     Raises ValueError (naming the file) for a shard of another generator version or kind, and when there are
     no shards or fewer samples than one batch."""
 
     def __init__(self, source: str | list[str], kind: str, batch_size: int, seed: int = 0,
-                 shuffle: bool = True, shuffle_shards: int = 4) -> None:
+                 shuffle: bool = True, shuffle_shards: int = 4, labels: str = "sim") -> None:
         if kind not in shards.KINDS:
             raise ValueError(f"unknown kind {kind!r}: expected one of {shards.KINDS}")
+        if labels not in LABELS:
+            raise ValueError(f"unknown labels {labels!r}: expected one of {LABELS}")
+        if labels != "sim" and kind != "prehensile":
+            raise ValueError(f"labels {labels!r} are for prehensile data, not {kind}")
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
         self.paths = shard_paths(source) if isinstance(source, str) else list(source)
         if not self.paths:
             raise ValueError(f"no shards found in {source}")
-        self.kind, self.batch_size, self.shuffle = kind, batch_size, shuffle
+        self.kind, self.batch_size, self.shuffle, self.labels = kind, batch_size, shuffle, labels
+        self._oracle: dict[str, np.ndarray] = {}
         self.window = max(int(shuffle_shards), 1)
         self.rng = np.random.default_rng(seed)
         self._carry: dict[str, np.ndarray] | None = None
@@ -81,8 +93,7 @@ class ShardReader:
         """One pass over all shards; the last partial batch is held back and completes the next epoch's first."""
         order = self.rng.permutation(len(self.paths)) if self.shuffle else np.arange(len(self.paths))
         for start in range(0, len(order), self.window):
-            parts = [shard_samples(shards.load_shard(self.paths[i], self.kind), self.kind)
-                     for i in order[start:start + self.window]]
+            parts = [self._samples(self.paths[i]) for i in order[start:start + self.window]]
             pool = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
             if self._carry is not None:
                 pool = {k: np.concatenate([self._carry[k], pool[k]]) for k in pool}
@@ -95,6 +106,18 @@ class ShardReader:
                 yield {k: v[sel] for k, v in pool.items()}
             if full < n:
                 self._carry = {k: v[perm[full:]] for k, v in pool.items()}
+
+    def _samples(self, path: str) -> dict[str, np.ndarray]:
+        arrays = shards.load_shard(path, self.kind)
+        out = shard_samples(arrays, self.kind)
+        if self.labels == "sim-and-oracle":
+            from data_gen.samples import oracle_labels
+
+            if path not in self._oracle:
+                self._oracle[path] = oracle_labels(arrays)
+            sim = out["labels"]
+            out["labels"] = np.where(sim < 0, sim, sim & self._oracle[path]).astype(np.int8)
+        return out
 
     def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
         """Batches forever, epoch after epoch."""

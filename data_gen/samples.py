@@ -124,6 +124,21 @@ def prehensile_records(scene: SceneSpec, results: Sequence[RolloutResult], num_s
     }
 
 
+def oracle_labels(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """The geometric oracle's answers [B, S] int8 to the ψ samples of one shard, laid out as its `labels`
+    (1 prehensile, 0 not, -1 absent slot). Each cloud's scene is rebuilt from its scenario, scene seed and object
+    count, as `scene_for_index` drew it; the approaches are from the paper's viewpoints, as the rollouts were."""
+    angles = sensing.PAPER_VIEWPOINTS.angles
+    tables = [oracle.pair_table(scenes.sample(int(sc), int(seed), num_objects=int(n)), angles)
+              for sc, seed, n in zip(arrays["cloud_scenario"], arrays["cloud_scene_seed"],
+                                     arrays["cloud_num_objects"])]
+    out = np.full(arrays["labels"].shape, -1, np.int8)
+    for b, (c, j, k) in enumerate(zip(arrays["cloud"], arrays["target"], arrays["viewpoint"])):
+        row = tables[int(c)][int(j), :, int(k)]
+        out[b, : len(row)] = row
+    return out
+
+
 def prehensile_scene(scene: SceneSpec, cfg: SceneConfig, seed: int,
                      rollouts: Sequence[RolloutResult] | None = None,
                      neighbourhood: Neighbourhood | None = None) -> tuple[SceneCloud, dict[str, np.ndarray]]:

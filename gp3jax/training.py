@@ -46,7 +46,9 @@ class RunConfig:
     num_slots: object capacity of the states; context: ψ state context; seed: data order and initialisation;
     time_limit: seconds of training after which the run evaluates, saves and stops early (None: no limit; a
     resumed run gets the limit afresh); init: a weights file of the same net and config to start from
-    (fine-tuning): it is evaluated first, as step 0, and stays the kept best unless training beats it."""
+    (fine-tuning): it is evaluated first, as step 0, and stays the kept best unless training beats it;
+    labels (ψ): the targets, trained on and evaluated against: "sim" (the simulator's) or "sim-and-oracle"
+    (prehensile only where the geometric oracle agrees, `data_gen.reader.LABELS`)."""
 
     net: str = "prehensile"
     config: str = "small"
@@ -61,6 +63,7 @@ class RunConfig:
     learning_rate: float = 1e-3
     time_limit: float | None = None
     init: str | None = None
+    labels: str = "sim"
 
     def __post_init__(self) -> None:
         if self.net not in ("prehensile", "priority"):
@@ -73,6 +76,12 @@ class RunConfig:
             raise ValueError(f"holdout must be in (0, 1), got {self.holdout}")
         if self.time_limit is not None and not self.time_limit > 0:
             raise ValueError(f"time_limit must be positive seconds or None, got {self.time_limit}")
+        from data_gen.reader import LABELS
+
+        if self.labels not in LABELS:
+            raise ValueError(f"unknown labels {self.labels!r}: expected one of {LABELS}")
+        if self.labels != "sim" and self.net != "prehensile":
+            raise ValueError(f"labels {self.labels!r} are ψ targets; φ trains on rewards")
         get_config(self.config)
 
 
@@ -268,10 +277,11 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
     kind = cfg.net
     # Made before any step runs, so that a missing output folder cannot discard a finished run at its first save.
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    reader = ShardReader(train_paths, kind, cfg.batch_size, seed=cfg.seed)
+    reader = ShardReader(train_paths, kind, cfg.batch_size, seed=cfg.seed, labels=cfg.labels)
     held_samples = ShardReader(eval_paths, kind, 1, seed=cfg.seed + 1, shuffle=False).num_samples
     # A small held-out split is evaluated in smaller batches rather than refused.
-    evaluator = ShardReader(eval_paths, kind, min(cfg.batch_size, held_samples), seed=cfg.seed + 1, shuffle=False)
+    evaluator = ShardReader(eval_paths, kind, min(cfg.batch_size, held_samples), seed=cfg.seed + 1, shuffle=False,
+                            labels=cfg.labels)
     held_out = [raw for _, raw in zip(range(cfg.eval_batches), evaluator.epoch())]
     vq = viewpoint_transforms()
     train_cfg = TrainConfig(learning_rate=cfg.learning_rate)

@@ -120,3 +120,43 @@ def test_fine_tuning_starts_from_init_and_never_keeps_worse(psi_data, tmp_path):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="first.npz"):  # another config: named, refused before any step
         training.run(psi_data, str(tmp_path / "other.npz"), _cfg(init=first, config="small"), progress=False)
+
+
+def test_sim_and_oracle_labels_are_the_simulators_where_the_oracle_agrees(psi_data):
+    from data_gen import reader, shards
+    from data_gen.samples import oracle_labels
+    from gp3jax import oracle, scenes, sensing
+
+    path = reader.shard_paths(psi_data)[0]
+    arrays = shards.load_shard(path, "prehensile")
+    orc = oracle_labels(arrays)
+    sim = arrays["labels"]
+    assert orc.shape == sim.shape and ((orc < 0) == (sim < 0)).all()
+    # Rebuilt here from the cloud's scene fields: the sample's own scene, so the oracle agrees with most labels.
+    c, j, k = int(arrays["cloud"][0]), int(arrays["target"][0]), int(arrays["viewpoint"][0])
+    scene = scenes.sample(int(arrays["cloud_scenario"][c]), int(arrays["cloud_scene_seed"][c]),
+                          num_objects=int(arrays["cloud_num_objects"][c]))
+    np.testing.assert_array_equal(orc[0, :scene.num_objects],
+                                  oracle.pair_table(scene, sensing.PAPER_VIEWPOINTS.angles)[j, :, k])
+    known = sim >= 0
+    assert (orc[known] == sim[known]).mean() > 0.8
+    both = next(reader.ShardReader([path], "prehensile", len(sim), shuffle=False, labels="sim-and-oracle").epoch())
+    plain = next(reader.ShardReader([path], "prehensile", len(sim), shuffle=False).epoch())
+    np.testing.assert_array_equal(plain["labels"], sim)
+    np.testing.assert_array_equal(both["labels"], np.where(known, sim & orc, -1))
+    with pytest.raises(ValueError, match="unknown labels 'oracle'"):
+        reader.ShardReader([path], "prehensile", 1, labels="oracle")
+    with pytest.raises(ValueError, match="prehensile data"):
+        reader.ShardReader([path], "priority", 1, labels="sim-and-oracle")
+    with pytest.raises(ValueError, match="ψ targets"):
+        _cfg(net="priority", labels="sim-and-oracle")
+    with pytest.raises(ValueError, match="unknown labels"):
+        _cfg(labels="both")
+
+
+def test_a_run_on_sim_and_oracle_labels_evaluates_against_them(psi_data, tmp_path):
+    sim = training.run(psi_data, str(tmp_path / "sim.npz"), _cfg(steps=2), progress=False)
+    both = training.run(psi_data, str(tmp_path / "both.npz"), _cfg(steps=2, labels="sim-and-oracle"),
+                        progress=False)
+    # The held-out pairs are the same; only their targets can turn from prehensile to not.
+    assert both["eval_n"] == sim["eval_n"] and both["eval_positives"] <= sim["eval_positives"]
