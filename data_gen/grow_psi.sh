@@ -7,13 +7,13 @@
 #   3. beside it, commands.log (what ran), <folder>.manifest.json (seeds, counts, label statistics) and
 #      stage.json, the fine-tuning as RECIPE.json records it (`python -m data_gen.recipe --append-stage`).
 #   SEED=300 GEN_S=300 TRAIN_S=200 GEN=.gen/psi DEST=out/psi bash data_gen/grow_psi.sh
-# GEN_S=0 or TRAIN_S=0 skips that part. The rollouts run on CPU cores because MJX made 0.21× their rollouts per
+# GEN_S=0 or TRAIN_S=0 skips that part. LABELS=sim-and-oracle trains on the targets of `gp3 train --labels`. The rollouts run on CPU cores because MJX made 0.21× their rollouts per
 # hour on the same host (benchmarks/results/datagen.json); the GPU trains.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 SEED=${SEED:-300} GEN_S=${GEN_S:-300} TRAIN_S=${TRAIN_S:-200} PSI_WORKERS=${PSI_WORKERS:-$(nproc)}
 POINTS=${POINTS:-1024} SHARD_SIZE=${SHARD_SIZE:-16} BATCH=${BATCH:-256} LR=${LR:-3e-4}
-INIT=${INIT:-gp3jax/weights/prehensile.npz} GEN=${GEN:-.gen/psi} DEST=${DEST:-out/psi}
+INIT=${INIT:-gp3jax/weights/prehensile.npz} GEN=${GEN:-.gen/psi} DEST=${DEST:-out/psi} LABELS=${LABELS:-sim}
 export PYTHONUNBUFFERED=1 PYTHONPATH=${PYTHONPATH:-}:$PWD
 mkdir -p "$GEN" "$DEST"
 LOG=$DEST/commands.log
@@ -34,7 +34,7 @@ python3 -c "import json, sys; [print(f, json.load(open(f))['counts']) for f in s
 if [ "$TRAIN_S" -gt 0 ] && [ -n "$DATA" ]; then
   gp3 $((TRAIN_S + 120)) train --net prehensile --data $DATA --init "$INIT" --out "$DEST/prehensile.npz" \
     --config small --steps 1000000 --batch-size "$BATCH" --eval-every 500 --eval-batches 32 --lr "$LR" \
-    --time-limit "$TRAIN_S" --seed 0 >"$DEST/train.log" 2>&1
+    --labels "$LABELS" --time-limit "$TRAIN_S" --seed 0 >"$DEST/train.log" 2>&1
   tail -c 1500 "$DEST/train.log"; echo
 fi
 if [ -s "$DEST/prehensile.npz.metrics.jsonl" ]; then  # the stage, with this machine's device and versions

@@ -108,12 +108,17 @@ def padded(values: np.ndarray, slots: np.ndarray, num_slots: int, fill: float | 
     return out
 
 
-def prehensile_records(scene: SceneSpec, results: Sequence[RolloutResult], num_slots: int) -> dict[str, np.ndarray]:
-    """ψ sample arrays of one scene's rollouts (B = len(results)): target [B] int8, viewpoint [B] int8,
-    labels [B, S] int8 (-1 absent slots), displacement [B, S] float16 (m), tilt [B, S] float16 (rad),
+def prehensile_records(scene: SceneSpec, results: Sequence[RolloutResult], num_slots: int,
+                       angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles) -> dict[str, np.ndarray]:
+    """ψ sample arrays of one scene's rollouts (B = len(results)) from viewpoints at `angles`: target [B] int8,
+    viewpoint [B] int8, labels [B, S] int8 (-1 absent slots), oracle [B, S] int8 (the geometric oracle's answer to
+    the same approach, laid out as labels), displacement [B, S] float16 (m), tilt [B, S] float16 (rad),
     held [B] bool, hit_shelf [B] bool."""
     slots = np.arange(scene.num_objects)
+    table = oracle.pair_table(scene, angles)
     return {
+        "oracle": np.stack([padded(table[r.target, :, r.viewpoint], slots, num_slots, -1, np.int8)
+                            for r in results]),
         "target": np.array([r.target for r in results], np.int8),
         "viewpoint": np.array([r.viewpoint for r in results], np.int8),
         "labels": np.stack([padded(r.labels, slots, num_slots, -1, np.int8) for r in results]),
@@ -126,8 +131,11 @@ def prehensile_records(scene: SceneSpec, results: Sequence[RolloutResult], num_s
 
 def oracle_labels(arrays: dict[str, np.ndarray]) -> np.ndarray:
     """The geometric oracle's answers [B, S] int8 to the ψ samples of one shard, laid out as its `labels`
-    (1 prehensile, 0 not, -1 absent slot). Each cloud's scene is rebuilt from its scenario, scene seed and object
-    count, as `scene_for_index` drew it; the approaches are from the paper's viewpoints, as the rollouts were."""
+    (1 prehensile, 0 not, -1 absent slot): the shard's `oracle` field where it has one. For older shards, each
+    cloud's scene is rebuilt from its scenario, scene seed and object count, as `scene_for_index` drew it (about
+    0.4 s a scene), and the approaches are from the paper's viewpoints, as the rollouts were."""
+    if "oracle" in arrays:
+        return arrays["oracle"]
     angles = sensing.PAPER_VIEWPOINTS.angles
     tables = [oracle.pair_table(scenes.sample(int(sc), int(seed), num_objects=int(n)), angles)
               for sc, seed, n in zip(arrays["cloud_scenario"], arrays["cloud_scene_seed"],

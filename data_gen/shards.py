@@ -15,7 +15,8 @@ Shard arrays (C clouds, B samples, M points, S slots):
   cloud_xyz [C, M, 3] float16 (m, front-view frame), cloud_obj [C, M] int8 (-1 background), cloud_valid [C, M];
   cloud_scenario [C], cloud_scene_seed [C] (sampler seed), cloud_scene_index [C], cloud_num_objects [C] int32;
   kind "prehensile": cloud [B] int32, scenario [B], scene_seed [B], target [B], viewpoint [B], labels [B, S],
-                     displacement [B, S], tilt [B, S], held [B], hit_shelf [B] (see samples.prehensile_records);
+                     displacement [B, S], tilt [B, S], held [B], hit_shelf [B], and (shards written since it was
+                     added) oracle [B, S], the geometric oracle's answers (see samples.prehensile_records);
   kind "priority":   cloud [B], next_cloud [B], scenario [B], scene_seed [B], removed [B, S], next_removed [B, S],
                      target [B], chosen [B], reward [B], done [B], viewpoint [B] (see samples.priority_episode).
 """

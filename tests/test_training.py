@@ -132,6 +132,8 @@ def test_sim_and_oracle_labels_are_the_simulators_where_the_oracle_agrees(psi_da
     orc = oracle_labels(arrays)
     sim = arrays["labels"]
     assert orc.shape == sim.shape and ((orc < 0) == (sim < 0)).all()
+    # A shard written before the field existed: the scenes are rebuilt from the cloud fields, to the same answers.
+    np.testing.assert_array_equal(oracle_labels({k: v for k, v in arrays.items() if k != "oracle"}), orc)
     # Rebuilt here from the cloud's scene fields: the sample's own scene, so the oracle agrees with most labels.
     c, j, k = int(arrays["cloud"][0]), int(arrays["target"][0]), int(arrays["viewpoint"][0])
     scene = scenes.sample(int(arrays["cloud_scenario"][c]), int(arrays["cloud_scene_seed"][c]),
