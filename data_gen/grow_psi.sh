@@ -8,7 +8,8 @@
 #      stage.json, the fine-tuning as RECIPE.json records it (`python -m data_gen.recipe --append-stage`).
 #   SEED=300 GEN_S=300 TRAIN_S=200 GEN=.gen/psi DEST=out/psi bash data_gen/grow_psi.sh
 # GEN_S=0 or TRAIN_S=0 skips that part; LABELS=sim-and-oracle trains on those targets of `gp3 train --labels`.
-# The rollouts run on CPU cores because MJX made 0.21× their rollouts per hour on the same host (benchmarks/results/datagen.json); the GPU trains.
+# The rollouts run on CPU cores because MJX made 0.21× their rollouts per hour on the same host
+# (benchmarks/results/datagen.json); the GPU trains.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 SEED=${SEED:-300} GEN_S=${GEN_S:-300} TRAIN_S=${TRAIN_S:-200} PSI_WORKERS=${PSI_WORKERS:-$(nproc)}

@@ -140,11 +140,10 @@ def oracle_labels(arrays: dict[str, np.ndarray]) -> np.ndarray:
     tables = [oracle.pair_table(scenes.sample(int(sc), int(seed), num_objects=int(n)), angles)
               for sc, seed, n in zip(arrays["cloud_scenario"], arrays["cloud_scene_seed"],
                                      arrays["cloud_num_objects"])]
-    out = np.full(arrays["labels"].shape, -1, np.int8)
-    for b, (c, j, k) in enumerate(zip(arrays["cloud"], arrays["target"], arrays["viewpoint"])):
-        row = tables[int(c)][int(j), :, int(k)]
-        out[b, : len(row)] = row
-    return out
+    num_slots = arrays["labels"].shape[1]
+    return np.stack([padded(tables[c][j, :, k], np.arange(tables[c].shape[1]), num_slots, -1, np.int8)
+                     for c, j, k in zip(arrays["cloud"].astype(int), arrays["target"].astype(int),
+                                        arrays["viewpoint"].astype(int))])
 
 
 def prehensile_scene(scene: SceneSpec, cfg: SceneConfig, seed: int,
