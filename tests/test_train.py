@@ -2,7 +2,6 @@
 loss, target and target-network semantics."""
 
 import dataclasses
-import time
 
 import jax
 import jax.numpy as jnp
@@ -41,16 +40,14 @@ def test_prehensile_learns_front_back():
     rng = np.random.default_rng(1)
     data, held_out = front_back_clouds(rng, 1024), front_back_clouds(rng, 256)
     state = train.create_train_state(jax.random.key(1), "prehensile", SMALL, train.TrainConfig(learning_rate=3e-3))
-    start, acc = time.perf_counter(), 0.0
-    for rnd in range(10):
+    acc = 0.0
+    for rnd in range(10):  # at most 400 steps: the bound on the work is in steps, not in seconds of this host
         state, _ = train.fit(state, data, 40, 16, seed=rnd, log_every=40, progress=False)
         pred = np.asarray(prehensile.apply(state.params, held_out["points"], held_out["valid"], SMALL))
         acc = np.mean((pred > 0.5) == (held_out["label"] > 0.5))
         if acc >= 0.95:
             break
-    elapsed = time.perf_counter() - start
     assert acc >= 0.95, f"held-out accuracy {acc:.3f} after {int(state.step)} steps"
-    assert elapsed < 60.0, f"took {elapsed:.1f} s"
 
 
 def chain_clouds(rng, n_per, m=64):
