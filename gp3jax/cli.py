@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 
+from gp3jax import compile_cache
+
 
 def _viewpoints(setting: str):
     from gp3jax import sensing
@@ -290,6 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    compile_cache.enable()
     try:
         return int(args.func(args))
     except ValueError as e:

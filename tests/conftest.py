@@ -3,6 +3,8 @@
 import os
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+# The suite shares in-process jit caches; the `gp3` commands it runs leave the on-disk cache alone.
+os.environ.setdefault("GP3_COMPILE_CACHE", "off")
 
 import pytest  # noqa: E402
 

@@ -1,0 +1,69 @@
+"""JAX's persistent compilation cache for the `gp3` commands.
+
+Compiling the search and the networks dominates a short run on CPU: `gp3 plan` spends about 40 s of its first plan
+compiling and 5 s planning. With the cache on, a later process that compiles the same programs reads them from disk
+instead (about 13 s for that first plan), and so do the worker processes of `gp3 evaluate` and `gp3 generate`.
+
+The `gp3` command turns it on at start. Python users call `enable()` themselves, before their first jit call: JAX
+reads the setting when it first compiles.
+
+    GP3_COMPILE_CACHE=DIR    cache in DIR (default: $XDG_CACHE_HOME/gp3jax/xla, else ~/.cache/gp3jax/xla)
+    GP3_COMPILE_CACHE=off    no cache (also "0", "none" or empty)
+
+A cache folder that JAX_COMPILATION_CACHE_DIR or jax.config already names is kept as it is.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+ENV = "GP3_COMPILE_CACHE"
+OFF = ("", "0", "off", "none", "false")
+
+
+def default_dir() -> str:
+    """$XDG_CACHE_HOME/gp3jax/xla, else ~/.cache/gp3jax/xla."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "gp3jax", "xla")
+
+
+def resolve(path: str | os.PathLike | None = None) -> str | None:
+    """The folder `enable(path)` would use: `path`, else $GP3_COMPILE_CACHE, else `default_dir()`; None when off."""
+    if path is None:
+        path = os.environ.get(ENV)
+        if path is None:
+            return default_dir()
+    path = os.fspath(path)
+    if path.strip().lower() in OFF:
+        return None
+    return os.path.abspath(os.path.expanduser(path))
+
+
+def enable(path: str | os.PathLike | None = None) -> str | None:
+    """Cache compiled programs in a folder on disk (see the module docstring) -> the folder, or None when off.
+
+    Every compilation is cached, however quick: the search compiles dozens of small programs besides the large
+    ones, and skipping them all is most of what the cache saves. The setting is also put in the environment, so
+    that worker processes started afterwards use the same folder. A folder that cannot be made is a warning, not an
+    error: the run goes on without the cache."""
+    import jax
+
+    given = os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir
+    if given and path is None:
+        return given
+    folder = resolve(path)
+    if folder is None:
+        return None
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        warnings.warn(f"compilation cache off: cannot make {folder} ({e.strerror}); set {ENV}=off to silence this",
+                      stacklevel=2)
+        return None
+    settings = {"jax_compilation_cache_dir": folder, "jax_persistent_cache_min_compile_time_secs": 0,
+                "jax_persistent_cache_min_entry_size_bytes": 0}
+    for name, value in settings.items():
+        jax.config.update(name, value)
+        os.environ[name.upper()] = str(value)
+    return folder
