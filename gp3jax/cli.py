@@ -295,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
     compile_cache.enable()
     try:
         return int(args.func(args))
-    except ValueError as e:
+    except (ValueError, OSError) as e:  # bad input, or a folder or file that cannot be read or written
         print(f"gp3 {args.command}: error: {e}", file=sys.stderr)
         return 2
 

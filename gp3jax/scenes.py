@@ -169,10 +169,12 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
       max_plan:     the target must be retrievable (by the geometric oracle) after at most this many
                     relocations (default 6; 0 accepts unsolvable scenes).
 
-    Raises ValueError for an unknown scenario or override, or when no valid scene can be made.
+    Raises ValueError for an unknown scenario or override, a negative seed, or when no valid scene can be made.
     """
     if scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {scenario!r}: expected one of {SCENARIOS}")
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"a scene seed must be a non-negative integer, got {seed!r}")
     known = {"shelf", "width", "depth", "height", "num_objects", "kinds", "angles", "min_gap", "min_visible",
              "sizes", "sides", "max_attempts", "max_plan", "gripper"}
     unknown = set(overrides) - known

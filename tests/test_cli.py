@@ -39,6 +39,16 @@ def test_bad_input_is_an_error_message(capsys):
     assert "num_points must be positive" in capsys.readouterr().err
 
 
+def test_a_negative_seed_and_an_unwritable_folder_are_error_messages(capsys, tmp_path):
+    assert cli.main(["plan", "--oracle", "--seed", "-1"]) == 2
+    assert "gp3 plan: error: a scene seed must be a non-negative integer, got -1" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert cli.main(["observe", "--out", str(blocker / "obs"), "--num-points", "256"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gp3 observe: error: ") and str(blocker) in err
+
+
 def test_plan_json(capsys):
     assert cli.main(["plan", "--oracle", "--scenario", "1", "--seed", "2", "--json", "--simulations", "8"]) == 0
     out = json.loads(capsys.readouterr().out)

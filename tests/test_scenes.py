@@ -99,3 +99,9 @@ def test_real_setting_overrides():
 def test_bad_input(scenario, overrides, match):
     with pytest.raises(ValueError, match=match):
         scenes.sample(scenario, 0, **overrides)
+
+
+@pytest.mark.parametrize("seed", [-1, 2.5])
+def test_a_bad_seed_is_named(seed):
+    with pytest.raises(ValueError, match=f"non-negative integer, got {seed}"):
+        scenes.sample(2, seed)
