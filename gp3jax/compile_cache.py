@@ -2,7 +2,8 @@
 
 Compiling the search and the networks dominates a short run on CPU: `gp3 plan` spends about 40 s of its first plan
 compiling and 5 s planning. With the cache on, a later process that compiles the same programs reads them from disk
-instead (about 13 s for that first plan), and so do the worker processes of `gp3 evaluate` and `gp3 generate`.
+instead (13-17 s for that first plan on 2 CPU cores), and worker processes started after `enable()` use the same
+folder.
 
 The `gp3` command turns it on at start. Python users call `enable()` themselves, before their first jit call: JAX
 reads the setting when it first compiles.
