@@ -203,7 +203,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = training.RunConfig(net=args.net, config=args.config, steps=args.steps, batch_size=args.batch_size,
                              eval_every=args.eval_every, eval_batches=args.eval_batches, holdout=args.holdout,
                              context=args.context, seed=args.seed, learning_rate=args.lr,
-                             time_limit=args.time_limit, init=args.init, labels=args.labels)
+                             time_limit=args.time_limit, init=args.init, labels=args.labels,
+                             augment=args.augment)
     best = training.run(args.data, args.out, cfg)
     print(json.dumps({"out": args.out, "best": best}, indent=1, default=float))
     return 0
@@ -279,6 +280,9 @@ def _add_train_parser(sub) -> None:
     p.add_argument("--init", default=None, help="weights file (same net and config) to fine-tune from")
     p.add_argument("--labels", choices=("sim", "sim-and-oracle"), default="sim",
                    help="ψ targets: the simulator's, or prehensile only where the geometric oracle agrees too")
+    p.add_argument("--augment", choices=("none", "mirror"), default="none",
+                   help="mirror: reflect half of the training states across the shelf's centre plane (exact: "
+                        "the shelf, scenes, viewpoints and gripper are symmetric about it)")
     p.add_argument("--time-limit", type=float, default=None,
                    help="seconds: evaluate, keep the best and stop once training has run this long")
     p.set_defaults(func=cmd_train)

@@ -249,6 +249,22 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
     )
 
 
+def mirror(spec: SceneSpec) -> SceneSpec:
+    """`spec` reflected across the shelf's centre plane x = 0 (every object's x and footprint mirrored).
+
+    The shelf, the paper's viewpoint sets and the gripper are symmetric about that plane, so the mirrored scene
+    seen and approached from viewpoint angle -a is the original seen and approached from a, with camera x
+    negated: the exact relation that mirror augmentation of network states relies on. Mirroring twice gives the
+    scene back (up to yaw wrapping)."""
+    def reflect(o: ObjectSpec) -> ObjectSpec:
+        # A regular polygon's vertices sit at yaw + 2 pi k / sides: pi - yaw reflects them for any side count.
+        # A rectangle is symmetric under a half turn, so -yaw reflects it and stays in the sampler's yaw range.
+        yaw = float(np.angle(np.exp(1j * (np.pi - o.yaw)))) if o.round else -o.yaw
+        return replace(o, x=-o.x, yaw=yaw)
+
+    return replace(spec, objects=tuple(reflect(o) for o in spec.objects), meta={**spec.meta, "mirrored": True})
+
+
 def real_setting(scenario: int = 2, seed: int = 0, **overrides: Any) -> SceneSpec:
     """The paper's real-robot set-up (Table II): a 40 x 28 cm shelf, 8 objects, five viewpoints -20..+20 deg."""
     overrides.setdefault("shelf", ShelfSpec(width=0.40, depth=0.28, height=0.30))

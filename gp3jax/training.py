@@ -37,6 +37,11 @@ from gp3jax.train import TrainConfig, TrainState, create_train_state, prehensile
 from gp3jax.types import Cloud, ShelfSpec
 
 CONTEXTS = ("pair", "scene")
+AUGMENTS = ("none", "mirror")
+"""Training-time augmentations (`RunConfig.augment`). "mirror" reflects each training state, with probability
+1/2, across the shelf's centre plane: a state's camera x is negated. That is the same state of the mirrored scene
+(`scenes.mirror`) from the mirrored viewpoint, with the same label, because the shelf, the scene distribution, the
+viewpoints and the gripper are all symmetric about that plane (tested, down to the simulator's own labels)."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +53,8 @@ class RunConfig:
     resumed run gets the limit afresh); init: a weights file of the same net and config to start from
     (fine-tuning): it is evaluated first, as step 0, and stays the kept best unless training beats it;
     labels (ψ): the targets, trained on and evaluated against: "sim" (the simulator's) or "sim-and-oracle"
-    (prehensile only where the geometric oracle agrees, `data_gen.reader.LABELS`)."""
+    (prehensile only where the geometric oracle agrees, `data_gen.reader.LABELS`); augment: one of AUGMENTS,
+    applied to training batches only (held-out scores stay on the states as generated)."""
 
     net: str = "prehensile"
     config: str = "small"
@@ -64,6 +70,7 @@ class RunConfig:
     time_limit: float | None = None
     init: str | None = None
     labels: str = "sim"
+    augment: str = "none"
 
     def __post_init__(self) -> None:
         if self.net not in ("prehensile", "priority"):
@@ -82,6 +89,8 @@ class RunConfig:
             raise ValueError(f"unknown labels {self.labels!r}: expected one of {LABELS}")
         if self.labels != "sim" and self.net != "prehensile":
             raise ValueError(f"labels {self.labels!r} are ψ targets; φ trains on rewards")
+        if self.augment not in AUGMENTS:
+            raise ValueError(f"unknown augment {self.augment!r}: expected one of {AUGMENTS}")
         get_config(self.config)
 
 
@@ -90,6 +99,22 @@ def viewpoint_transforms(shelf: ShelfSpec = ShelfSpec(), viewpoints: sensing.Vie
     """V_q [K, 7]: front view -> each viewpoint, for the shelf the shards were generated on."""
     pos, quat = viewpoints.poses(shelf)
     return pointcloud.viewpoint_transforms(jnp.asarray(np.c_[pos, quat], jnp.float32), viewpoints.front_index)
+
+
+def check_mirror_symmetric(viewpoints: sensing.Viewpoints) -> None:
+    """Raise ValueError unless mirror augmentation is exact for `viewpoints`: angles symmetric about 0 (viewpoint
+    k mirrors to K - 1 - k) and the front view at 0 degrees (φ's front-view frame is its own mirror image)."""
+    a = np.sort(np.asarray(viewpoints.angles, np.float64))
+    if not np.allclose(a, -a[::-1], atol=1e-9) or not np.isclose(viewpoints.angles[viewpoints.front_index], 0.0):
+        raise ValueError(f"mirror augmentation needs viewpoint angles symmetric about a front view at 0 degrees, "
+                         f"got {tuple(viewpoints.angles)}")
+
+
+def mirrored(points: jax.Array, flip: np.ndarray) -> jax.Array:
+    """States [B, ..., 4] (camera xyz, feature) with camera x negated in the samples where flip [B] is True."""
+    sign = np.where(np.asarray(flip, bool), -1.0, 1.0).astype(np.float32)
+    sign = sign.reshape((-1,) + (1,) * (points.ndim - 2))
+    return points.at[..., 0].multiply(jnp.asarray(sign))
 
 
 def _pick_other(obj: np.ndarray, valid: np.ndarray, labels: np.ndarray, j: np.ndarray, num_slots: int,
@@ -127,8 +152,9 @@ PSI_STATES = {"pair": _psi_states_pair, "scene": _psi_states_scene}
 
 
 def prehensile_batch(raw: dict[str, np.ndarray], vq: jax.Array, num_slots: int, context: str,
-                     rng: np.random.Generator) -> dict[str, jax.Array]:
-    """Training batch of ψ from a reader batch: points [B, M, 4], valid [B, M], label [B]."""
+                     rng: np.random.Generator, augment: str = "none") -> dict[str, jax.Array]:
+    """Training batch of ψ from a reader batch: points [B, M, 4], valid [B, M], label [B]. With augment
+    "mirror", each state is mirrored (`mirrored`) with probability 1/2, drawn from `rng` after the pairs."""
     j = raw["target"].astype(np.int32)
     i = _pick_other(raw["obj"], raw["valid"], raw["labels"], j, num_slots, rng)
     label = raw["labels"][np.arange(len(j)), i].astype(np.float32)
@@ -137,6 +163,8 @@ def prehensile_batch(raw: dict[str, np.ndarray], vq: jax.Array, num_slots: int, 
     points, valid = jax.vmap(build, in_axes=(0, 0, 0, 0, None))(
         _cloud(raw["xyz"], raw["obj"], raw["valid"]), jnp.asarray(j), jnp.asarray(i),
         vq[jnp.asarray(raw["viewpoint"].astype(np.int32))], slots)
+    if augment == "mirror":
+        points = mirrored(points, rng.random(len(j)) < 0.5)
     return {"points": points, "valid": valid, "label": jnp.asarray(label)}
 
 
@@ -147,8 +175,10 @@ def _phi_states(cloud: Cloud, nxt: Cloud, removed: jax.Array, next_removed: jax.
     return points, valid, next_points, next_valid
 
 
-def priority_batch(raw: dict[str, np.ndarray], num_slots: int) -> dict[str, jax.Array]:
-    """Training batch of φ from a reader batch (eq. (3)): Q and every next Q' with its mask."""
+def priority_batch(raw: dict[str, np.ndarray], num_slots: int, flip: np.ndarray | None = None
+                   ) -> dict[str, jax.Array]:
+    """Training batch of φ from a reader batch (eq. (3)): Q and every next Q' with its mask. flip [B] bool:
+    samples whose transition is mirrored (`mirrored`: Q and its next states together), None for none."""
     b = raw["target"].shape[0]
     pad = lambda m: np.pad(m.astype(bool), ((0, 0), (0, num_slots - m.shape[1])))
     removed, next_removed = pad(raw["removed"]), pad(raw["next_removed"])
@@ -161,6 +191,8 @@ def priority_batch(raw: dict[str, np.ndarray], num_slots: int) -> dict[str, jax.
     np.add.at(counts, (np.arange(b)[:, None].repeat(nobj.shape[1], 1), np.where(raw["next_valid"], nobj + 1, 0)), 1)
     mask = (counts[:, 1:] > 0) & ~next_removed
     mask[np.arange(b), t] = False
+    if flip is not None:
+        points, next_points = mirrored(points, flip), mirrored(next_points, flip)
     return {"points": points, "valid": valid, "reward": jnp.asarray(raw["reward"], jnp.float32),
             "done": jnp.asarray(raw["done"], jnp.float32), "next_points": next_points, "next_valid": next_valid,
             "next_mask": jnp.asarray(mask)}
@@ -284,6 +316,8 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
                             labels=cfg.labels)
     held_out = [raw for _, raw in zip(range(cfg.eval_batches), evaluator.epoch())]
     vq = viewpoint_transforms()
+    if cfg.augment == "mirror":
+        check_mirror_symmetric(sensing.PAPER_VIEWPOINTS)
     train_cfg = TrainConfig(learning_rate=cfg.learning_rate)
     start = None
     if cfg.init is not None:
@@ -316,8 +350,11 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
         nets_io.save_params(out, state.params, net_cfg, kind)
         record({**row, "best": True})
     step_fn = prehensile_train_step if kind == "prehensile" else priority_train_step
-    to_batch = ((lambda raw: prehensile_batch(raw, vq, cfg.num_slots, cfg.context, rng)) if kind == "prehensile"
-                else (lambda raw: priority_batch(raw, cfg.num_slots)))
+    mirror = cfg.augment == "mirror"
+    to_batch = ((lambda raw: prehensile_batch(raw, vq, cfg.num_slots, cfg.context, rng, cfg.augment))
+                if kind == "prehensile" else
+                (lambda raw: priority_batch(raw, cfg.num_slots,
+                                            rng.random(len(raw["target"])) < 0.5 if mirror else None)))
     batches: Iterator[dict[str, np.ndarray]] = iter(reader)
     start_step = int(state.step)
     for _ in range(start_step):  # replay the data order so that a resumed run sees what an unbroken one would

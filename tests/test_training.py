@@ -162,3 +162,44 @@ def test_a_run_on_sim_and_oracle_labels_evaluates_against_them(psi_data, tmp_pat
                         progress=False)
     # The held-out pairs are the same; only their targets can turn from prehensile to not.
     assert both["eval_n"] == sim["eval_n"] and both["eval_positives"] <= sim["eval_positives"]
+
+
+def test_mirror_augmentation_negates_camera_x_of_about_half_the_states(psi_data, phi_data):
+    from data_gen.reader import ShardReader
+
+    vq = training.viewpoint_transforms()
+    raw = next(ShardReader(psi_data, "prehensile", 12, shuffle=False).epoch())
+    plain = training.prehensile_batch(raw, vq, 16, "pair", np.random.default_rng(0))
+    aug = training.prehensile_batch(raw, vq, 16, "pair", np.random.default_rng(0), augment="mirror")
+    np.testing.assert_array_equal(aug["label"], plain["label"])  # the same pairs: the flips are drawn after them
+    np.testing.assert_array_equal(aug["valid"], plain["valid"])
+    np.testing.assert_array_equal(aug["points"][..., 1:], plain["points"][..., 1:])
+    x, x_aug = np.asarray(plain["points"][..., 0]), np.asarray(aug["points"][..., 0])
+    flipped = np.all(x_aug == -x, axis=1) & np.any(x != 0, axis=1)
+    kept = np.all(x_aug == x, axis=1)
+    assert (flipped | kept).all() and 0 < flipped.sum() < len(flipped)
+
+    raw = next(ShardReader(phi_data, "priority", 4, shuffle=False).epoch())
+    flip = np.array([True, False, True, False])
+    plain, aug = training.priority_batch(raw, 16), training.priority_batch(raw, 16, flip)
+    for key in ("points", "next_points"):
+        sign = np.where(flip, -1.0, 1.0).reshape((-1,) + (1,) * (plain[key].ndim - 2))
+        np.testing.assert_array_equal(aug[key][..., 0], sign * plain[key][..., 0])
+        np.testing.assert_array_equal(aug[key][..., 1:], plain[key][..., 1:])
+    for key in ("reward", "done", "next_mask", "valid", "next_valid"):
+        np.testing.assert_array_equal(aug[key], plain[key])
+    with pytest.raises(ValueError, match="unknown augment 'rotate'"):
+        _cfg(augment="rotate")
+
+
+def test_an_augmented_run_resumes_like_an_unbroken_one_and_the_cli_passes_augment(psi_data, tmp_path, monkeypatch):
+    whole, parts = str(tmp_path / "whole.npz"), str(tmp_path / "parts.npz")
+    training.run(psi_data, whole, _cfg(augment="mirror"), progress=False)
+    training.run(psi_data, parts, _cfg(augment="mirror", steps=2), progress=False)
+    training.run(psi_data, parts, _cfg(augment="mirror"), progress=False)
+    for a, b in zip(_rows(whole), _rows(parts), strict=True):
+        assert a["train_loss"] == pytest.approx(b["train_loss"], rel=1e-5)
+    seen = {}
+    monkeypatch.setattr(training, "run", lambda data, out, cfg: seen.setdefault("cfg", cfg) and {})
+    cli.main(["train", "--net", "prehensile", "--data", psi_data, "--out", whole, "--augment", "mirror"])
+    assert seen["cfg"].augment == "mirror"
