@@ -280,9 +280,10 @@ def _add_train_parser(sub) -> None:
     p.add_argument("--init", default=None, help="weights file (same net and config) to fine-tune from")
     p.add_argument("--labels", choices=("sim", "sim-and-oracle"), default="sim",
                    help="ψ targets: the simulator's, or prehensile only where the geometric oracle agrees too")
-    p.add_argument("--augment", choices=("none", "mirror"), default="none",
+    p.add_argument("--augment", choices=("none", "mirror", "merge", "mirror+merge"), default="none",
                    help="mirror: reflect half of the training states across the shelf's centre plane (exact: "
-                        "the shelf, scenes, viewpoints and gripper are symmetric about it)")
+                        "the shelf, scenes, viewpoints and gripper are symmetric about it); merge (ψ): join the "
+                        "object nearest to i into i in some states, labelled by both objects' labels")
     p.add_argument("--time-limit", type=float, default=None,
                    help="seconds: evaluate, keep the best and stop once training has run this long")
     p.set_defaults(func=cmd_train)

@@ -37,11 +37,18 @@ from gp3jax.train import TrainConfig, TrainState, create_train_state, prehensile
 from gp3jax.types import Cloud, ShelfSpec
 
 CONTEXTS = ("pair", "scene")
-AUGMENTS = ("none", "mirror")
-"""Training-time augmentations (`RunConfig.augment`). "mirror" reflects each training state, with probability
-1/2, across the shelf's centre plane: a state's camera x is negated. That is the same state of the mirrored scene
-(`scenes.mirror`) from the mirrored viewpoint, with the same label, because the shelf, the scene distribution, the
-viewpoints and the gripper are all symmetric about that plane (tested, down to the simulator's own labels)."""
+AUGMENTS = ("none", "mirror", "merge", "mirror+merge")
+"""Training-time augmentations (`RunConfig.augment`), both exact (a state and its label stay true to the rollout):
+
+* "mirror" reflects each training state, with probability 1/2, across the shelf's centre plane: a state's camera
+  x is negated. That is the same state of the mirrored scene (`scenes.mirror`) from the mirrored viewpoint, with
+  the same label, because the shelf, the scene distribution, the viewpoints and the gripper are all symmetric
+  about that plane (tested, down to the simulator's own labels).
+* "merge" (ψ) joins, in MERGE_FRACTION of the states whose other object i is not j, the object nearest to i into
+  i: the state shows one larger, irregular object, and its label is labels[i] and labels[i'], since one rollout
+  disturbed neither or not both. ψ thereby meets other objects larger than any single one it was trained on, as
+  scenario 3's large object is."""
+MERGE_FRACTION = 0.3
 
 
 @dataclass(frozen=True)
@@ -91,6 +98,9 @@ class RunConfig:
             raise ValueError(f"labels {self.labels!r} are ψ targets; φ trains on rewards")
         if self.augment not in AUGMENTS:
             raise ValueError(f"unknown augment {self.augment!r}: expected one of {AUGMENTS}")
+        if "merge" in self.augment and self.net != "prehensile":
+            raise ValueError(f"augment {self.augment!r}: merging objects is a ψ augmentation (φ's rewards are "
+                             "about whole objects)")
         get_config(self.config)
 
 
@@ -151,19 +161,54 @@ PSI_STATES = {"pair": _psi_states_pair, "scene": _psi_states_scene}
 """ψ's state of (cloud, j, i, q_k, slots [S]) per context, as training builds it (`eval_nets` builds the same)."""
 
 
+def merged_objects(obj: np.ndarray, xyz: np.ndarray, valid: np.ndarray, labels: np.ndarray, j: np.ndarray,
+                   i: np.ndarray, merge: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The "merge" augmentation: where merge [B] is True and i != j, the labelled object nearest to i (centroids
+    of the cloud's points, excluding j) becomes part of i.
+
+    obj [B, M] slots, xyz [B, M, 3], valid [B, M], labels [B, L] int8 (-1 unknown), j / i [B]. Returns the new
+    obj [B, M], the label [B] of (j, i) as merged (labels[i] & labels[i']), and the merged slot i' [B] (-1 where
+    nothing was merged)."""
+    b, s = obj.shape[0], labels.shape[1]
+    rows = np.arange(b)
+    slot = np.where(valid & (obj >= 0) & (obj < s), obj, s)
+    counts = np.zeros((b, s + 1))
+    sums = np.zeros((b, s + 1, 3))
+    np.add.at(counts, (rows[:, None], slot), 1.0)
+    np.add.at(sums, (rows[:, None], slot), xyz)
+    centre = sums[:, :s] / np.maximum(counts[:, :s, None], 1.0)
+    ok = (counts[:, :s] > 0) & (labels >= 0)
+    ok[rows, np.minimum(j, s - 1)] = False
+    ok[rows, np.minimum(i, s - 1)] = False
+    dist = np.where(ok, np.linalg.norm(centre - centre[rows, np.minimum(i, s - 1)][:, None], axis=-1), np.inf)
+    other = np.argmin(dist, axis=1)
+    chosen = merge & (i != j) & (i < s) & np.isfinite(dist[rows, other])
+    label = labels[rows, np.minimum(i, s - 1)].astype(np.int8)
+    label = np.where(chosen, label & labels[rows, other], label)
+    new_obj = np.where(chosen[:, None] & (obj == other[:, None]), i[:, None], obj)
+    return new_obj, label, np.where(chosen, other, -1).astype(np.int32)
+
+
 def prehensile_batch(raw: dict[str, np.ndarray], vq: jax.Array, num_slots: int, context: str,
                      rng: np.random.Generator, augment: str = "none") -> dict[str, jax.Array]:
-    """Training batch of ψ from a reader batch: points [B, M, 4], valid [B, M], label [B]. With augment
-    "mirror", each state is mirrored (`mirrored`) with probability 1/2, drawn from `rng` after the pairs."""
+    """Training batch of ψ from a reader batch: points [B, M, 4], valid [B, M], label [B]. Augments (AUGMENTS)
+    draw from `rng` after the pairs: "merge" first (`merged_objects`, in MERGE_FRACTION of the states), then
+    "mirror" (`mirrored`, each state with probability 1/2)."""
     j = raw["target"].astype(np.int32)
     i = _pick_other(raw["obj"], raw["valid"], raw["labels"], j, num_slots, rng)
-    label = raw["labels"][np.arange(len(j)), i].astype(np.float32)
+    obj = raw["obj"]
+    if "merge" in augment:
+        obj, label, _ = merged_objects(obj, raw["xyz"], raw["valid"], raw["labels"], j, i,
+                                       rng.random(len(j)) < MERGE_FRACTION)
+        label = label.astype(np.float32)
+    else:
+        label = raw["labels"][np.arange(len(j)), i].astype(np.float32)
     build = PSI_STATES[context]
     slots = jnp.arange(num_slots)
     points, valid = jax.vmap(build, in_axes=(0, 0, 0, 0, None))(
-        _cloud(raw["xyz"], raw["obj"], raw["valid"]), jnp.asarray(j), jnp.asarray(i),
+        _cloud(raw["xyz"], obj, raw["valid"]), jnp.asarray(j), jnp.asarray(i),
         vq[jnp.asarray(raw["viewpoint"].astype(np.int32))], slots)
-    if augment == "mirror":
+    if "mirror" in augment:
         points = mirrored(points, rng.random(len(j)) < 0.5)
     return {"points": points, "valid": valid, "label": jnp.asarray(label)}
 
@@ -316,7 +361,7 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
                             labels=cfg.labels)
     held_out = [raw for _, raw in zip(range(cfg.eval_batches), evaluator.epoch())]
     vq = viewpoint_transforms()
-    if cfg.augment == "mirror":
+    if "mirror" in cfg.augment:
         check_mirror_symmetric(sensing.PAPER_VIEWPOINTS)
     train_cfg = TrainConfig(learning_rate=cfg.learning_rate)
     start = None
@@ -350,7 +395,7 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
         nets_io.save_params(out, state.params, net_cfg, kind)
         record({**row, "best": True})
     step_fn = prehensile_train_step if kind == "prehensile" else priority_train_step
-    mirror = cfg.augment == "mirror"
+    mirror = "mirror" in cfg.augment
     to_batch = ((lambda raw: prehensile_batch(raw, vq, cfg.num_slots, cfg.context, rng, cfg.augment))
                 if kind == "prehensile" else
                 (lambda raw: priority_batch(raw, cfg.num_slots,

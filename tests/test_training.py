@@ -203,3 +203,48 @@ def test_an_augmented_run_resumes_like_an_unbroken_one_and_the_cli_passes_augmen
     monkeypatch.setattr(training, "run", lambda data, out, cfg: seen.setdefault("cfg", cfg) and {})
     cli.main(["train", "--net", "prehensile", "--data", psi_data, "--out", whole, "--augment", "mirror"])
     assert seen["cfg"].augment == "mirror"
+
+
+def test_merge_augmentation_joins_the_nearest_object_into_i_with_both_labels(psi_data):
+    from data_gen.reader import ShardReader
+
+    raw = next(ShardReader(psi_data, "prehensile", 12, shuffle=False).epoch())
+    obj, xyz, valid, labels = raw["obj"], raw["xyz"], raw["valid"], raw["labels"]
+    rng = np.random.default_rng(0)
+    j = raw["target"].astype(np.int32)
+    i = training._pick_other(obj, valid, labels, j, 16, rng)
+    new_obj, label, other = training.merged_objects(obj, xyz, valid, labels, j, i, np.ones(len(j), bool))
+    assert (other >= 0).any() and ((other >= 0) == (i != j)).all()
+    for b in range(len(j)):
+        if other[b] < 0:
+            np.testing.assert_array_equal(new_obj[b], obj[b])
+            assert label[b] == labels[b, i[b]]
+            continue
+        o = other[b]
+        present = [s for s in range(labels.shape[1]) if labels[b, s] >= 0 and (valid[b] & (obj[b] == s)).any()]
+        centre = {s: xyz[b][valid[b] & (obj[b] == s)].mean(0) for s in present}
+        nearest = min((s for s in present if s not in (i[b], j[b])),
+                      key=lambda s: np.linalg.norm(centre[s] - centre[i[b]]))
+        assert o == nearest
+        np.testing.assert_array_equal(new_obj[b], np.where(obj[b] == o, i[b], obj[b]))
+        assert label[b] == (labels[b, i[b]] & labels[b, o])
+    kept, kept_label, none = training.merged_objects(obj, xyz, valid, labels, j, i, np.zeros(len(j), bool))
+    np.testing.assert_array_equal(kept, obj)
+    assert (none == -1).all() and (kept_label == labels[np.arange(len(j)), i]).all()
+
+    # In a ψ batch the joined object's points are "the other object" (feature 0) and stay in the pair state.
+    vq = training.viewpoint_transforms()
+    rng = np.random.default_rng(1)
+    j = raw["target"].astype(np.int32)
+    i = training._pick_other(obj, valid, labels, j, 16, rng)
+    merge = rng.random(len(j)) < training.MERGE_FRACTION
+    _, want, other = training.merged_objects(obj, xyz, valid, labels, j, i, merge)
+    batch = training.prehensile_batch(raw, vq, 16, "pair", np.random.default_rng(1), augment="merge")
+    np.testing.assert_array_equal(batch["label"], want)
+    assert (other >= 0).any()
+    for b in np.flatnonzero(other >= 0):
+        joined = valid[b] & (obj[b] == other[b])
+        assert joined.any() and np.asarray(batch["valid"][b])[joined].all()
+        assert (np.asarray(batch["points"][b, :, 3])[joined] == 0).all()
+    with pytest.raises(ValueError, match="ψ augmentation"):
+        _cfg(net="priority", augment="merge")
