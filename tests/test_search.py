@@ -401,11 +401,12 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     gp3 = planner.Planner((raw, net_cfg), phi, config=cfg)
     data = gp3._data(clouds, None)
     removed = jnp.zeros(12, bool)
-    each = jnp.stack([gp3.evaluator.prehensile(gp3.params, gp3._data(jax.tree.map(lambda x: x[r], clouds), None),
-                                               removed) for r in range(2)])
+    score = jax.jit(gp3.evaluator.prehensile)  # eager, each call would run its chunked map uncompiled
+    each = jnp.stack([score(gp3.params, gp3._data(jax.tree.map(lambda x: x[r], clouds), None), removed)
+                      for r in range(2)])
     assert float(jnp.abs(each[0] - each[1]).max()) > 1e-3  # the samplings differ
     for w, expect in ((0.0, each.mean(0)), (1.0, each.min(0)), (0.5, 0.5 * (each.mean(0) + each.min(0)))):
-        got = gp3.evaluator.prehensile(gp3.params, dict(data, pessimism=jnp.float32(w)), removed)
+        got = score(gp3.params, dict(data, pessimism=jnp.float32(w)), removed)
         np.testing.assert_allclose(got, expect, atol=1e-5)
     table = planner.psi_table(gp3.evaluator, cfg.search.eval_states)(gp3.params, jax.tree.map(lambda x: x[None], data),
                                                                      removed[None])
