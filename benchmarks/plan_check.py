@@ -17,6 +17,7 @@ object sequence, or the same sequence from other viewpoints).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -28,7 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import decision, mcts, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
+from gp3jax import decision, mcts, pieces, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
 from gp3jax.execute import PhysicalExecutor  # noqa: E402
 
 
@@ -119,6 +120,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="dtype of the networks' grouped layers (NetConfig.compute_dtype)")
     ap.add_argument("--prune", type=float, default=None,
                     help="ψ pair pruning with this corridor margin in metres (PlannerConfig.psi_prune)")
+    ap.add_argument("--pieces", type=int, default=0,
+                    help="score the widest object of each scene as this many pieces where it is in the way "
+                         "(PlannerConfig.psi_pieces; 0: whole objects)")
+    ap.add_argument("--pieces-objects", type=int, default=1, help="how many of the widest objects are split")
+    ap.add_argument("--pieces-extent", type=float, default=0.0,
+                    help="metres of visible length an object needs to be split")
     ap.add_argument("--compare", default=None, help="an earlier run's results file: count the scenes whose plan "
                                                     "changed (same scenario and seed)")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
@@ -129,13 +136,19 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--samples must be at least 1")
     if args.prune is not None and args.prune < 0:
         ap.error("--prune must be a margin >= 0 metres")
+    try:
+        split = (pieces.PieceConfig(args.pieces, args.pieces_objects, args.pieces_extent) if args.pieces
+                 else None)
+    except ValueError as e:
+        ap.error(str(e))
     earlier = load_plans(args.compare) if args.compare else None
     if bad := [s for s in args.scenario if s not in (1, 2, 3)]:
         ap.error(f"unknown scenario {bad}: expected 1, 2 or 3")
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold,
                                                          decision=args.decision),
                                 fallback_thresholds=None if args.fallback is None else tuple(args.fallback),
-                                cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune)
+                                cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune,
+                                psi_pieces=split)
     gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
            else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype))
     t0 = time.perf_counter()
@@ -170,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,
                 "prune": args.prune, "compared_with": args.compare,
+                "pieces": None if split is None else dataclasses.asdict(split),
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)
     return 0

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gp3jax import mcts, oracle, pointcloud, pruning, sensing, states
+from gp3jax import mcts, oracle, pieces, pointcloud, pruning, sensing, states
 from gp3jax.decision import decide_all
 from gp3jax.geometry import PAPER_ANGLES
 from gp3jax.nets import prehensile as prehensile_net
@@ -63,7 +63,8 @@ def aggregate_samples(scores: jax.Array, pessimism: jax.Array | float) -> jax.Ar
 
 
 def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
-                        chunk: int | None, rows: jax.Array | None = None, prune: float | None = None) -> jax.Array:
+                        chunk: int | None, rows: jax.Array | None = None, prune: float | None = None,
+                        split: pieces.PieceConfig | None = None) -> jax.Array:
     """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call; with rows ([R] int
     slots j), only those: [R, S, K].
 
@@ -72,10 +73,13 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
     A cloud with a leading samples axis ([N, M, ...]: several samplings of one observation) is scored per sampling
     and the scores combined by `aggregate_samples` with data["pessimism"] (0 when absent).
     prune (context "pair", all rows): a corridor margin in metres; pairs whose other object lies outside every
-    corridor of theirs widened by it score 1 without the network (`pruning`; needs data["front"], data["views"])."""
+    corridor of theirs widened by it score 1 without the network (`pruning`; needs data["front"], data["views"]).
+    split (context "pair", all rows): score the widest objects as pieces where they are the other object
+    (`pieces`; needs data["front"])."""
     cloud = data["cloud"]
     if cloud.xyz.ndim == 3:
-        one = lambda c: _network_prehensile(params, dict(data, cloud=c), removed, cfg, context, chunk, rows, prune)
+        one = lambda c: _network_prehensile(params, dict(data, cloud=c), removed, cfg, context, chunk, rows, prune,
+                                            split)
         return aggregate_samples(jax.vmap(one)(cloud), data.get("pessimism", 0.0))
     vq = data["vq"]
     s = removed.shape[0]
@@ -100,7 +104,10 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
     if prune is not None:
         half_width, overshoot = pruning.corridor_reach(margin=prune)
         relevant = pruning.relevant_pairs(cloud, data["front"], data["views"], s, half_width, overshoot)
-    return jax.nn.sigmoid(_pair_logits(params["psi"], cloud, vq, s, cfg, chunk, relevant))
+    logits = _pair_logits(params["psi"], cloud, vq, s, cfg, chunk, relevant)
+    if split is not None:
+        logits = _split_logits(params["psi"], cloud, vq, data["front"], s, cfg, chunk, split, logits)
+    return jax.nn.sigmoid(logits)
 
 
 PRUNED_LOGIT = 30.0
@@ -137,6 +144,37 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
         diag = jax.lax.map(alone, slots, batch_size=per_call)
     out = jnp.zeros((s, s, vq.shape[0]), off.dtype).at[a, b].set(off[..., 0]).at[b, a].set(off[..., 1])
     return out.at[slots, slots].set(diag)
+
+
+def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
+                  chunk: int | None, split: pieces.PieceConfig, logits: jax.Array) -> jax.Array:
+    """`logits` [S, S, K] with the column of each object that `pieces.split_slots` picks, rows j != that object,
+    replaced by the smallest logit over its pieces: ψ(P_{j,i_p}) for the state that shows j, piece p of i and
+    the background (one FPS and ball query per (j, piece) for all viewpoints)."""
+    xy = pieces.top_view(cloud, front)
+    split_at, live = pieces.split_slots(cloud, xy, s, split)
+    slots = jnp.arange(s)
+
+    def one(big: jax.Array) -> jax.Array:  # [S(j), K]: min over pieces of the logit of (j, piece of big)
+        piece = pieces.piece_index(cloud, xy, big, split.num)
+
+        def unit(u: jax.Array) -> jax.Array:
+            p, j = u // s, u % s
+            xyz, valid, feats = states.shared_prehensile_geometry(
+                pieces.piece_cloud(cloud, piece, p), (slots != j) & (slots != big), j[None])
+            return regressor_frames(psi, xyz, valid, feats[0, big][None], vq, cfg)[:, 0]
+
+        units = jnp.arange(split.num * s)
+        per_call = None if chunk is None else max(1, chunk // vq.shape[0])
+        out = jax.vmap(unit)(units) if per_call is None else jax.lax.map(unit, units, batch_size=per_call)
+        return out.reshape(split.num, s, -1).min(0)
+
+    for z in range(split_at.shape[0]):  # a few objects: sequential, so that a later one sees earlier columns
+        big = split_at[z]
+        col = one(big)
+        use = live[z] & (slots != big)
+        logits = logits.at[:, big].set(jnp.where(use[:, None], col, logits[:, big]))
+    return logits
 
 
 def _alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, j: jax.Array) -> jax.Array:
@@ -199,22 +237,28 @@ def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Ar
 @functools.lru_cache(maxsize=32)
 def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, num_views: int,
                       context: str = "scene", reuse: bool = False, chunk: int | None = None,
-                      prune: float | None = None) -> mcts.Evaluator:
+                      prune: float | None = None, split: pieces.PieceConfig | None = None) -> mcts.Evaluator:
     """The Evaluator of ψ and φ networks (cached, so equal settings share one compiled search).
 
     reuse: score pairs once at the root. Exact with context "pair"; an approximation with "scene" (the other
     objects a state shows change as the tree removes them). prune: skip pairs outside the approach corridors
-    widened by this margin (metres; context "pair" only; `pruning`), None to score every pair."""
+    widened by this margin (metres; context "pair" only; `pruning`), None to score every pair. split: score the
+    widest objects as pieces where they are in the way (`pieces`; context "pair" only), None for whole objects."""
     if context not in PREHENSILE_CONTEXTS:
         raise ValueError(f"unknown prehensile context {context!r}: expected one of {PREHENSILE_CONTEXTS}")
     if prune is not None and context != "pair":
         raise ValueError("ψ pruning (prune=...) needs the 'pair' context, whose states show only j, i and the "
                          "background")
+    if split is not None and context != "pair":
+        raise ValueError("ψ on object pieces (split=...) needs the 'pair' context, whose states show only j, i and "
+                         "the background")
+    extra = 0 if split is None else min(split.objects, num_slots) * split.num * num_slots * num_views
     return mcts.Evaluator(
-        prehensile=functools.partial(_network_prehensile, cfg=psi_cfg, context=context, chunk=chunk, prune=prune),
+        prehensile=functools.partial(_network_prehensile, cfg=psi_cfg, context=context, chunk=chunk, prune=prune,
+                                     split=split),
         priority=functools.partial(_network_priority, cfg=phi_cfg, chunk=chunk),
         reuse_prehensile=reuse,
-        prehensile_states=num_slots * num_slots * num_views,
+        prehensile_states=num_slots * num_slots * num_views + extra,
         priority_states=num_slots,
     )
 
@@ -287,7 +331,10 @@ class PlannerConfig:
     scores only pairs whose other object has points in some approach corridor of theirs widened by it, and calls
     the rest prehensile (an approximation: `pruning`; `benchmarks/plan_check.py --prune` measures what it
     changes). PlanResult.stats["states"] counts every pair still (`plan_latency.pruned_psi_states` counts the
-    scored ones)."""
+    scored ones).
+    psi_pieces: None (the default) scores every object whole; a `pieces.PieceConfig` scores the widest objects
+    of a scene as pieces where they are the other object of a pair (`pieces`: ψ(P_{j,i}) = min over i's pieces,
+    as if each were an object of its own), for objects wider than ψ was trained on."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -299,6 +346,7 @@ class PlannerConfig:
     cloud_samples: int = 4
     psi_aggregate: str = "min-mean"
     psi_prune: float | None = None
+    psi_pieces: pieces.PieceConfig | None = None
 
     def __post_init__(self) -> None:
         if self.fallback_thresholds is None:
@@ -313,6 +361,10 @@ class PlannerConfig:
             raise ValueError(f"psi_prune must be None or a margin >= 0 metres, got {self.psi_prune!r}")
         if self.psi_prune is not None and self.prehensile_context != "pair":
             raise ValueError("psi_prune needs prehensile_context 'pair'")
+        if self.psi_pieces is not None and not isinstance(self.psi_pieces, pieces.PieceConfig):
+            raise ValueError(f"psi_pieces must be None or a pieces.PieceConfig, got {self.psi_pieces!r}")
+        if self.psi_pieces is not None and self.prehensile_context != "pair":
+            raise ValueError("psi_pieces needs prehensile_context 'pair'")
 
     def ladder(self, samples: int) -> list[tuple[float, float]]:
         """The searches a scene may need, in turn: (ψ threshold, pessimism of `aggregate_samples`), for clouds
@@ -467,7 +519,8 @@ class Planner:
             raise ValueError("a GP3 planner needs both ψ and φ weights; Planner.with_oracle() needs neither")
         (psi, psi_cfg), (phi, phi_cfg) = prehensile, priority
         ev = network_evaluator(psi_cfg, phi_cfg, config.num_slots, len(viewpoints.angles),
-                               config.prehensile_context, config.reuse_prehensile, config.chunk, config.psi_prune)
+                               config.prehensile_context, config.reuse_prehensile, config.chunk, config.psi_prune,
+                               config.psi_pieces)
         pos, quat = viewpoints.poses(shelf)
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
