@@ -67,11 +67,12 @@ def cmd_observe(args: argparse.Namespace) -> int:
     return 0
 
 
-def _planner(oracle: bool, sims: int, psi_prune: float | None = None):
-    from gp3jax import mcts, planner
+def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = 0):
+    from gp3jax import mcts, pieces, planner
 
+    split = pieces.PieceConfig(psi_pieces) if psi_pieces and not oracle else None  # raises for bad counts
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims),
-                                psi_prune=None if oracle else psi_prune)
+                                psi_prune=None if oracle else psi_prune, psi_pieces=split)
     if oracle:
         return planner.Planner.with_oracle(cfg)
     try:
@@ -85,7 +86,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     scene = scenes.real_setting(args.scenario, args.seed) if args.setting == "real" else scenes.sample(
         args.scenario, args.seed)
-    p = _planner(args.oracle, args.simulations, args.psi_prune)
+    p = _planner(args.oracle, args.simulations, args.psi_prune, args.psi_pieces)
     cloud, truth = None, scene
     if not p.needs_scene:  # networks plan from what the cameras see
         from gp3jax import pointcloud, sensing
@@ -184,6 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
                    help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
                         "(PlannerConfig.psi_prune; an approximation)")
+    p.add_argument("--psi-pieces", type=int, default=0, metavar="N",
+                   help="score the widest object as N pieces where it is in the way (PlannerConfig.psi_pieces; "
+                        "0, the default: whole objects)")
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.set_defaults(func=cmd_plan)
 

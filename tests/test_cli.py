@@ -61,6 +61,11 @@ def test_plan_with_a_negative_pruning_margin_is_a_clear_error(capsys):
     assert "psi_prune must be None or a margin >= 0 metres" in capsys.readouterr().err
 
 
+def test_plan_with_one_piece_is_a_clear_error(capsys):
+    assert cli.main(["plan", "--scenario", "3", "--psi-pieces", "1"]) == 2
+    assert "gp3 plan: error: an object needs at least 2 pieces, got num=1" in capsys.readouterr().err
+
+
 def test_plan_without_weights_is_a_clear_error(capsys, monkeypatch, tmp_path):
     from gp3jax import planner
 
