@@ -169,7 +169,7 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
         out = jax.vmap(unit)(units) if per_call is None else jax.lax.map(unit, units, batch_size=per_call)
         return out.reshape(split.num, s, -1).min(0)
 
-    for z in range(split_at.shape[0]):  # a few objects: sequential, so that a later one sees earlier columns
+    for z in range(split_at.shape[0]):  # a few objects, each its own column
         big = split_at[z]
         col = one(big)
         use = live[z] & (slots != big)
