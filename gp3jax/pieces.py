@@ -8,7 +8,7 @@ top-view axis into pieces of equal point counts, each scored by ψ as if it were
 pair passes only where every piece does: ψ(P_{j,i}) becomes min_p ψ(P_{j,i_p}). The rows of the wide object
 itself (approaching it, and its self term) are left whole: grasping depends on the whole width.
 
-All in the top view of the world frame, as in `pruning`; pure JAX, vmap-able over clouds.
+All in the top view of the world frame (`pruning.top_view`: xy below); pure JAX, vmap-able over clouds.
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from gp3jax.pointcloud import quat_to_mat
 from gp3jax.types import Cloud
 
 
@@ -39,12 +38,6 @@ class PieceConfig:
             raise ValueError(f"at least one object is split, got objects={self.objects!r}")
         if not self.min_extent >= 0:
             raise ValueError(f"min_extent must be >= 0 metres, got {self.min_extent!r}")
-
-
-def top_view(cloud: Cloud, front_pose: jax.Array) -> jax.Array:
-    """xy [M, 2]: the cloud's points (front-view frame) in the world's top view, metres.
-    front_pose: [7] the front camera's camera-to-world pose (position, quaternion w x y z)."""
-    return (cloud.xyz @ quat_to_mat(front_pose[3:]).T + front_pose[:3])[:, :2]
 
 
 def _principal_projection(xy: jax.Array, member: jax.Array) -> jax.Array:

@@ -151,7 +151,7 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
     """`logits` [S, S, K] with the column of each object that `pieces.split_slots` picks, rows j != that object,
     replaced by the smallest logit over its pieces: ψ(P_{j,i_p}) for the state that shows j, piece p of i and
     the background (one FPS and ball query per (j, piece) for all viewpoints)."""
-    xy = pieces.top_view(cloud, front)
+    xy = pruning.top_view(cloud, front)
     split_at, live = pieces.split_slots(cloud, xy, s, split)
     slots = jnp.arange(s)
 

@@ -33,6 +33,12 @@ def corridor_reach(gripper: GripperSpec = ROBOTIQ_2F85, margin: float = DEFAULT_
     return gripper.opening / 2 + gripper.finger + margin, gripper.overshoot + margin
 
 
+def top_view(cloud: Cloud, front_pose: jax.Array) -> jax.Array:
+    """xy [M, 2]: the cloud's points (front-view frame) in the world's top view, metres.
+    front_pose: [7] the front camera's camera-to-world pose (position, quaternion w x y z)."""
+    return (cloud.xyz @ quat_to_mat(front_pose[3:]).T + front_pose[:3])[:, :2]
+
+
 def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_slots: int, half_width: float,
                    overshoot: float) -> jax.Array:
     """relevant [S, S, K] bool: [j, i, k] when some valid point of object i lies in the corridor of approaching j
@@ -43,7 +49,7 @@ def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_
     quaternion w x y z); view_xy: [K, 2] viewpoint positions in the world's top view (metres); half_width,
     overshoot: `corridor_reach`. The corridor of (j, k) runs from the viewpoint along the line to j's visible
     centroid and ends `overshoot` past the farthest point of j along that line."""
-    xy = (cloud.xyz @ quat_to_mat(front_pose[3:]).T + front_pose[:3])[:, :2]  # [M, 2] world top view
+    xy = top_view(cloud, front_pose)  # [M, 2]
     slots = jnp.arange(num_slots)
     member = (cloud.obj[None, :] == slots[:, None]) & cloud.valid[None, :]  # [S, M]
     count = member.sum(-1)

@@ -28,7 +28,7 @@ def test_pieces_are_equal_counts_in_order_along_the_axis():
     other, oobj, _ = _rod(30, 0.05, 0.0, centre=(0.3, 0.0), slot=1)
     cloud = Cloud(xyz=jnp.asarray(np.r_[xyz, other]), obj=jnp.asarray(np.r_[obj, oobj]),
                   valid=jnp.ones(120, bool))
-    xy = pieces.top_view(cloud, IDENTITY)
+    xy = pruning.top_view(cloud, IDENTITY)
     piece = np.asarray(pieces.piece_index(cloud, xy, jnp.int32(0), 3))
     assert (piece[90:] == -1).all()
     assert np.bincount(piece[:90]).tolist() == [30, 30, 30]
@@ -52,7 +52,7 @@ def test_extents_are_robust_lengths_and_the_widest_objects_are_split():
     obj = np.concatenate([r[1] for r in rods])
     xyz[0, :2] += 0.3  # one stray point far along nothing: the percentiles ignore it
     cloud = Cloud(xyz=jnp.asarray(xyz), obj=jnp.asarray(obj), valid=jnp.ones(300, bool))
-    xy = pieces.top_view(cloud, IDENTITY)
+    xy = pruning.top_view(cloud, IDENTITY)
     ext = np.asarray(pieces.extents(cloud, xy, 4))
     np.testing.assert_allclose(ext[:3], [0.135, 0.054, 0.09], atol=0.006)  # 90 % of each rod's length
     assert ext[3] == 0.0  # an empty slot
@@ -83,7 +83,7 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     front = jnp.asarray(pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene.shelf)[0])
     got = np.asarray(jax.jit(planner._split_logits, static_argnames=("s", "cfg", "chunk", "split"))(
         psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split, logits=jnp.asarray(whole)))
-    xy = pieces.top_view(one, front)
+    xy = pruning.top_view(one, front)
     big = int(pieces.split_slots(one, xy, 12, split)[0][0])
     assert big == int(np.argmax(np.asarray(pieces.extents(one, xy, 12))))
     piece = pieces.piece_index(one, xy, jnp.int32(big), 3)
