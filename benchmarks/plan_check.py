@@ -114,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--aggregate", default=planner.PlannerConfig.psi_aggregate, choices=planner.AGGREGATES,
                     help="how the samplings' ψ scores combine (PlannerConfig.psi_aggregate)")
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
+    ap.add_argument("--extra-psi", nargs="*", default=[], metavar="FILE",
+                    help="more ψ weight files: ψ is then an ensemble, its members' scores combined as the "
+                         "samplings' are")
     ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),
                     help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
     ap.add_argument("--compute-dtype", default="float32", choices=("float32", "bfloat16"),
@@ -150,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
                                 cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune,
                                 psi_pieces=split)
     gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
-           else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype))
+           else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype,
+                                           extra_psi=args.extra_psi))
     t0 = time.perf_counter()
     runs = []
     for scenario in args.scenario:
@@ -182,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
                 "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision,
                 "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,
-                "prune": args.prune, "compared_with": args.compare,
+                "prune": args.prune, "compared_with": args.compare, "extra_psi": list(args.extra_psi),
                 "pieces": None if split is None else dataclasses.asdict(split),
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)

@@ -486,6 +486,21 @@ def _compiled_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig) -> tuple
 
 
 Network = tuple[Any, NetConfig]
+
+
+def _psi_members(prehensile: Network | Sequence[Network]) -> list[Network]:
+    """One ψ, or the members of a ψ ensemble: (params, NetConfig) pairs of one config, so that one compiled
+    scoring serves them all."""
+    members = [prehensile] if isinstance(prehensile, tuple) and isinstance(prehensile[1], NetConfig) \
+        else list(prehensile)
+    if not members:
+        raise ValueError("a ψ ensemble needs at least one member")
+    for k, m in enumerate(members):
+        if not (isinstance(m, tuple) and len(m) == 2 and isinstance(m[1], NetConfig)):
+            raise ValueError(f"ψ member {k} is not a (params, NetConfig) pair")
+        if m[1] != members[0][1]:
+            raise ValueError(f"ψ member {k} has another config than member 0: {m[1]} against {members[0][1]}")
+    return members
 """Trained network weights: (params pytree, NetConfig), as `nets.io.load_params` returns them."""
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
@@ -513,11 +528,13 @@ class Planner:
     prehensile / priority: (params, NetConfig) of ψ and φ. viewpoints: where the camera observes and the gripper
     approaches from; shelf: the shelf the viewpoints are placed about."""
 
-    def __init__(self, prehensile: Network, priority: Network, config: PlannerConfig = PlannerConfig(),
-                 viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS, shelf: ShelfSpec = ShelfSpec()) -> None:
+    def __init__(self, prehensile: Network | Sequence[Network], priority: Network,
+                 config: PlannerConfig = PlannerConfig(), viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS,
+                 shelf: ShelfSpec = ShelfSpec()) -> None:
         if prehensile is None or priority is None:
             raise ValueError("a GP3 planner needs both ψ and φ weights; Planner.with_oracle() needs neither")
-        (psi, psi_cfg), (phi, phi_cfg) = prehensile, priority
+        members = _psi_members(prehensile)
+        (psi, psi_cfg), (phi, phi_cfg) = members[0], priority
         ev = network_evaluator(psi_cfg, phi_cfg, config.num_slots, len(viewpoints.angles),
                                config.prehensile_context, config.reuse_prehensile, config.chunk, config.psi_prune,
                                config.psi_pieces)
@@ -525,6 +542,10 @@ class Planner:
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
         self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
+        if len(members) > 1 and not self._tabled:
+            raise ValueError("a ψ ensemble needs ψ scores reused from the root (reuse_prehensile=True), which it "
+                             "scores once per member before the search")
+        self.psi_members = [m[0] for m in members]
         self._vq = vq
         self._front, self._views = (jnp.asarray(x) for x in pruning.front_pose_and_views(viewpoints, shelf))
 
@@ -535,6 +556,7 @@ class Planner:
         self.config = config
         self.angles = tuple(float(a) for a in angles)
         self.needs_scene = needs_scene
+        self.psi_members = [params["psi"]] if params is not None else []
         # Root ψ scores that the search reuses are computed once per scene, before the search: a fallback ladder
         # then re-runs only the search.
         self._tabled = evaluator is not ORACLE_EVALUATOR and evaluator.reuse_prehensile
@@ -544,12 +566,21 @@ class Planner:
     @classmethod
     def pretrained(cls, config: PlannerConfig = PlannerConfig(), weights: str | None = None,
                    viewpoints: sensing.Viewpoints = sensing.PAPER_VIEWPOINTS, shelf: ShelfSpec = ShelfSpec(),
-                   compute_dtype: str = "float32") -> "Planner":
+                   compute_dtype: str = "float32", extra_psi: Sequence[str] = ()) -> "Planner":
         """GP3 on the ψ/φ weights in `weights` (default: the package's `gp3jax/weights/`), their grouped layers
-        run in `compute_dtype` (NetConfig.compute_dtype: "bfloat16" halves their activation memory on a GPU)."""
-        (psi, psi_cfg), (phi, phi_cfg) = load_weights(weights)
-        run = lambda cfg: dataclasses.replace(cfg, compute_dtype=compute_dtype)
-        return cls((psi, run(psi_cfg)), (phi, run(phi_cfg)), config, viewpoints, shelf)
+        run in `compute_dtype` (NetConfig.compute_dtype: "bfloat16" halves their activation memory on a GPU).
+
+        extra_psi: more ψ weight files of the same config; with them ψ is an ensemble whose members' scores
+        combine as the samplings' do (`aggregate_samples`, over members x samplings)."""
+        from gp3jax.nets.io import load_params
+
+        psi, phi = load_weights(weights)
+        for path in extra_psi:
+            if not os.path.exists(path):
+                raise FileNotFoundError(f"no ψ weights at {path}")
+        run = lambda net: (net[0], dataclasses.replace(net[1], compute_dtype=compute_dtype))
+        members = [run(psi)] + [run(load_params(path, "prehensile")) for path in extra_psi]
+        return cls(members if extra_psi else members[0], run(phi), config, viewpoints, shelf)
 
     @classmethod
     def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES
@@ -649,13 +680,11 @@ class Planner:
         if len(samples) > 1:
             raise ValueError(f"the clouds of one batch must hold the same number of samplings, got {sorted(samples)}")
         if self._tabled:
-            stacked = jax.tree.map(lambda *x: jnp.stack(x), *inputs)
-            tables = psi_table(self.evaluator, self.config.search.eval_states)(self.params, stacked.data,
-                                                                               stacked.removed)
+            tables = self.psi_tables(inputs)
             inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
         shard_over = local_devices(devices)
-        ladder = self.config.ladder(samples.pop() if samples else 1)
+        ladder = self.config.ladder((samples.pop() if samples else 1) * max(1, len(self.psi_members)))
         results = self._search_all(*ladder[0], inputs, keys, shard_over)
         for threshold, pessimism in ladder[1:]:
             again = [k for k, r in enumerate(results) if not r.found]
@@ -665,6 +694,15 @@ class Planner:
                                                     keys[np.array(again)], shard_over)):
                 results[k] = r
         return results
+
+    def psi_tables(self, inputs: Sequence[mcts.SearchInput]) -> jax.Array:
+        """Root ψ scores [B, E * N, S, S, K] of a batch of scenes whose clouds hold N samplings, for each of the E
+        ψ members in turn: a member's samplings join the samplings axis, so that `aggregate_samples` combines
+        members and samplings alike."""
+        stacked = jax.tree.map(lambda *x: jnp.stack(x), *inputs)
+        score = psi_table(self.evaluator, self.config.search.eval_states)
+        return jnp.concatenate([score(dict(self.params, psi=p), stacked.data, stacked.removed)
+                                for p in self.psi_members], axis=1)
 
     def _search_all(self, threshold: float, pessimism: float, inputs: list[mcts.SearchInput], keys: jax.Array,
                     shard_over: tuple) -> list[PlanResult]:

@@ -444,6 +444,58 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
         planner.PlannerConfig(psi_aggregate="max")
 
 
+def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scene2, tmp_path):
+    """Each ψ member's root table joins the samplings axis; an ensemble plans on the members' combined scores
+    (the ladder's min, then mean), not on its first member's alone; members must share one config."""
+    import dataclasses
+
+    import jax
+
+    from gp3jax.nets.io import save_params
+
+    (psi, net_cfg), phi = small_nets
+    last = sorted(psi["head"])[-1]
+    unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
+    bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
+    unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = 0.450 everywhere
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4))
+    sure_planner = planner.Planner((psi, net_cfg), phi, cfg)
+    ens = planner.Planner([(unsure, net_cfg), (psi, net_cfg)], phi, cfg)
+    assert len(ens.psi_members) == 2
+
+    def one_input(gp3):
+        valid, rem = gp3._check(small_cloud, scene2.target, None, None)
+        return mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(scene2.target), removed=jnp.asarray(rem),
+                                data=gp3._data(small_cloud, None))
+
+    tables = ens.psi_tables([one_input(ens)])
+    assert tables.shape == (1, 2, 12, 12, 7)
+    np.testing.assert_allclose(tables[0, 0], jax.nn.sigmoid(-0.2), atol=1e-6)
+    np.testing.assert_allclose(tables[0, 1], sure_planner.psi_tables([one_input(sure_planner)])[0, 0], atol=1e-6)
+
+    # ψ = (0.45 + sure) / 2 passes 0.7 exactly where the sure member's 0 / 1 scores pass; the unsure member alone
+    # would plan only at the 0.4 fallback.
+    sure, both = sure_planner.plan(small_cloud, scene2.target), ens.plan(small_cloud, scene2.target)
+    assert sure.found and sure.threshold == pytest.approx(0.7)
+    assert (both.threshold, both.pessimism) == (pytest.approx(0.7), 0.0)
+    assert (both.objects, both.views, both.target_view) == (sure.objects, sure.views, sure.target_view)
+
+    with pytest.raises(ValueError, match="another config"):
+        planner.Planner([(psi, net_cfg), (psi, dataclasses.replace(net_cfg, compute_dtype="bfloat16"))], phi)
+    with pytest.raises(ValueError, match="reused from the root"):
+        planner.Planner([(psi, net_cfg)] * 2, phi, dataclasses.replace(cfg, reuse_prehensile=False))
+    with pytest.raises(ValueError, match="at least one member"):
+        planner.Planner([], phi)
+    folder = tmp_path / "w"
+    folder.mkdir()
+    save_params(str(folder / "prehensile.npz"), psi, net_cfg, "prehensile")
+    save_params(str(folder / "priority.npz"), phi[0], phi[1], "priority")
+    with pytest.raises(FileNotFoundError, match="no ψ weights at"):
+        planner.Planner.pretrained(cfg, weights=str(folder), extra_psi=[str(tmp_path / "missing.npz")])
+    loaded = planner.Planner.pretrained(cfg, weights=str(folder), extra_psi=[str(folder / "prehensile.npz")])
+    assert len(loaded.psi_members) == 2
+
+
 def _oracle_batch(specs):
     s, k = 12, 7
     tables = np.ones((len(specs), s, s, k), np.float32)
