@@ -334,7 +334,10 @@ class PlannerConfig:
     scored ones).
     psi_pieces: None (the default) scores every object whole; a `pieces.PieceConfig` scores the widest objects
     of a scene as pieces where they are the other object of a pair (`pieces`: ψ(P_{j,i}) = min over i's pieces,
-    as if each were an object of its own), for objects wider than ψ was trained on."""
+    as if each were an object of its own), for objects wider than ψ was trained on.
+    psi_mirror: also read ψ on the scene mirrored across the shelf's centre plane (`pointcloud.mirrored`), from
+    the mirrored viewpoints: the same questions in states ψ sees differently, its scores combined with the
+    samplings' (`aggregate_samples`). Twice the ψ states; needs mirror-symmetric viewpoints."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -347,6 +350,7 @@ class PlannerConfig:
     psi_aggregate: str = "min-mean"
     psi_prune: float | None = None
     psi_pieces: pieces.PieceConfig | None = None
+    psi_mirror: bool = False
 
     def __post_init__(self) -> None:
         if self.fallback_thresholds is None:
@@ -542,9 +546,11 @@ class Planner:
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
         self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
-        if len(members) > 1 and not self._tabled:
-            raise ValueError("a ψ ensemble needs ψ scores reused from the root (reuse_prehensile=True), which it "
-                             "scores once per member before the search")
+        if (len(members) > 1 or config.psi_mirror) and not self._tabled:
+            raise ValueError("a ψ ensemble or psi_mirror needs ψ scores reused from the root "
+                             "(reuse_prehensile=True), which it scores once per member before the search")
+        if config.psi_mirror:
+            sensing.check_mirror_symmetric(viewpoints)
         self.psi_members = [m[0] for m in members]
         self._vq = vq
         self._front, self._views = (jnp.asarray(x) for x in pruning.front_pose_and_views(viewpoints, shelf))
@@ -684,7 +690,8 @@ class Planner:
             inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
         shard_over = local_devices(devices)
-        ladder = self.config.ladder((samples.pop() if samples else 1) * max(1, len(self.psi_members)))
+        readings = max(1, len(self.psi_members)) * (2 if self.config.psi_mirror else 1)
+        ladder = self.config.ladder((samples.pop() if samples else 1) * readings)
         results = self._search_all(*ladder[0], inputs, keys, shard_over)
         for threshold, pessimism in ladder[1:]:
             again = [k for k, r in enumerate(results) if not r.found]
@@ -701,8 +708,14 @@ class Planner:
         members and samplings alike."""
         stacked = jax.tree.map(lambda *x: jnp.stack(x), *inputs)
         score = psi_table(self.evaluator, self.config.search.eval_states)
-        return jnp.concatenate([score(dict(self.params, psi=p), stacked.data, stacked.removed)
-                                for p in self.psi_members], axis=1)
+        tables = []
+        for p in self.psi_members:
+            params = dict(self.params, psi=p)
+            tables.append(score(params, stacked.data, stacked.removed))
+            if self.config.psi_mirror:  # the mirrored scene from the mirrored viewpoints: viewpoint axis reversed
+                data = dict(stacked.data, cloud=pointcloud.mirrored(stacked.data["cloud"]))
+                tables.append(score(params, data, stacked.removed)[..., ::-1])
+        return jnp.concatenate(tables, axis=1)
 
     def _search_all(self, threshold: float, pessimism: float, inputs: list[mcts.SearchInput], keys: jax.Array,
                     shard_over: tuple) -> list[PlanResult]:

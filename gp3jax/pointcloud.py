@@ -207,6 +207,13 @@ def remove(cloud: Cloud, removed: jax.Array) -> Cloud:
     return Cloud(xyz=cloud.xyz, obj=cloud.obj, valid=cloud.valid & ~gone)
 
 
+def mirrored(cloud: Cloud) -> Cloud:
+    """The cloud of the scene reflected across the shelf's centre plane, which is the front-view frame's x = 0
+    plane: front-view x negated (any leading axes). Seen from viewpoint K - 1 - k of a mirror-symmetric set
+    (`sensing.check_mirror_symmetric`), it shows what the original shows from viewpoint k, camera x negated."""
+    return Cloud(xyz=cloud.xyz * jnp.asarray([-1.0, 1.0, 1.0], cloud.xyz.dtype), obj=cloud.obj, valid=cloud.valid)
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Validated entry point
 

@@ -71,6 +71,16 @@ REAL_VIEWPOINTS = Viewpoints(REAL_ANGLES)
 """Five viewpoints from -20 to +20 degrees (paper VI-C, the real-robot set-up)."""
 
 
+def check_mirror_symmetric(viewpoints: Viewpoints) -> None:
+    """Raise ValueError unless the viewpoints are their own mirror image across the shelf's centre plane, which
+    mirror augmentation and ψ's mirrored reading need: angles symmetric about 0 (viewpoint k mirrors to K - 1 - k)
+    and the front view at 0 degrees (the front-view frame is its own mirror image, camera x negated)."""
+    a = np.sort(np.asarray(viewpoints.angles, np.float64))
+    if not np.allclose(a, -a[::-1], atol=1e-9) or not np.isclose(viewpoints.angles[viewpoints.front_index], 0.0):
+        raise ValueError(f"a mirrored reading needs viewpoint angles symmetric about a front view at 0 degrees, "
+                         f"got {tuple(viewpoints.angles)}")
+
+
 @dataclass(frozen=True)
 class DepthNoise:
     """Depth noise of a structured-light camera: Gaussian with std sigma0 + sigma2 * z^2 (z in metres), and

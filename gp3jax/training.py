@@ -111,15 +111,6 @@ def viewpoint_transforms(shelf: ShelfSpec = ShelfSpec(), viewpoints: sensing.Vie
     return pointcloud.viewpoint_transforms(jnp.asarray(np.c_[pos, quat], jnp.float32), viewpoints.front_index)
 
 
-def check_mirror_symmetric(viewpoints: sensing.Viewpoints) -> None:
-    """Raise ValueError unless mirror augmentation is exact for `viewpoints`: angles symmetric about 0 (viewpoint
-    k mirrors to K - 1 - k) and the front view at 0 degrees (φ's front-view frame is its own mirror image)."""
-    a = np.sort(np.asarray(viewpoints.angles, np.float64))
-    if not np.allclose(a, -a[::-1], atol=1e-9) or not np.isclose(viewpoints.angles[viewpoints.front_index], 0.0):
-        raise ValueError(f"mirror augmentation needs viewpoint angles symmetric about a front view at 0 degrees, "
-                         f"got {tuple(viewpoints.angles)}")
-
-
 def mirrored(points: jax.Array, flip: np.ndarray) -> jax.Array:
     """States [B, ..., 4] (camera xyz, feature) with camera x negated in the samples where flip [B] is True."""
     sign = np.where(np.asarray(flip, bool), -1.0, 1.0).astype(np.float32)
@@ -362,7 +353,7 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
     held_out = [raw for _, raw in zip(range(cfg.eval_batches), evaluator.epoch())]
     vq = viewpoint_transforms()
     if "mirror" in cfg.augment:
-        check_mirror_symmetric(sensing.PAPER_VIEWPOINTS)
+        sensing.check_mirror_symmetric(sensing.PAPER_VIEWPOINTS)
     train_cfg = TrainConfig(learning_rate=cfg.learning_rate)
     start = None
     if cfg.init is not None:

@@ -94,9 +94,9 @@ def test_simulator_labels_of_a_mirrored_scene_are_the_viewpoints_reversed():
 
 
 def test_mirror_augmentation_needs_symmetric_viewpoints():
-    training.check_mirror_symmetric(sensing.PAPER_VIEWPOINTS)
-    training.check_mirror_symmetric(sensing.REAL_VIEWPOINTS)
+    sensing.check_mirror_symmetric(sensing.PAPER_VIEWPOINTS)
+    sensing.check_mirror_symmetric(sensing.REAL_VIEWPOINTS)
     with pytest.raises(ValueError, match="symmetric about a front view"):
-        training.check_mirror_symmetric(sensing.Viewpoints((0.0, 10.0, 20.0)))
+        sensing.check_mirror_symmetric(sensing.Viewpoints((0.0, 10.0, 20.0)))
     with pytest.raises(ValueError, match="symmetric about a front view"):
-        training.check_mirror_symmetric(sensing.Viewpoints((-15.0, -5.0, 5.0, 15.0)))
+        sensing.check_mirror_symmetric(sensing.Viewpoints((-15.0, -5.0, 5.0, 15.0)))

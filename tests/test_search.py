@@ -496,6 +496,41 @@ def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scen
     assert len(loaded.psi_members) == 2
 
 
+def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_nets, small_cloud, scene2):
+    """psi_mirror adds, per member, the table of the mirrored cloud with its viewpoint axis reversed: on a cloud
+    that is itself mirrored, the plain and mirrored readings trade places, reversed."""
+    import dataclasses
+
+    import jax
+
+    from gp3jax import pointcloud, sensing
+    from gp3jax.nets import prehensile
+
+    (_, net_cfg), phi = small_nets
+    raw = prehensile.init(jax.random.key(0), net_cfg)  # unscaled: scores off 0 and 1, so the readings differ
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_mirror=True)
+    gp3 = planner.Planner((raw, net_cfg), phi, cfg)
+
+    def tables(cloud):
+        valid, rem = gp3._check(cloud, scene2.target, None, None)
+        return gp3.psi_tables([mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(scene2.target),
+                                                removed=jnp.asarray(rem), data=gp3._data(cloud, None))])[0]
+
+    flipped = pointcloud.mirrored(small_cloud)
+    np.testing.assert_array_equal(pointcloud.mirrored(flipped).xyz, small_cloud.xyz)
+    a, b = tables(small_cloud), tables(flipped)
+    assert a.shape == (2, 12, 12, 7)
+    assert float(jnp.abs(a[0] - a[1]).max()) > 1e-3  # ψ reads the mirrored states differently
+    np.testing.assert_allclose(a[1], b[0][..., ::-1], atol=1e-5)
+    np.testing.assert_allclose(a[0], b[1][..., ::-1], atol=1e-5)
+    assert gp3.plan(small_cloud, scene2.target).found
+
+    with pytest.raises(ValueError, match="symmetric about a front view"):
+        planner.Planner((raw, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((0.0, 10.0, 20.0)))
+    with pytest.raises(ValueError, match="psi_mirror needs"):
+        planner.Planner((raw, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False))
+
+
 def _oracle_batch(specs):
     s, k = 12, 7
     tables = np.ones((len(specs), s, s, k), np.float32)
