@@ -119,6 +119,9 @@ def main(argv: list[str] | None = None) -> int:
                          "samplings' are")
     ap.add_argument("--mirror", action="store_true",
                     help="also read ψ on the mirrored scene from the mirrored viewpoints (PlannerConfig.psi_mirror)")
+    ap.add_argument("--view-support", action="store_true",
+                    help="a pair passes from a viewpoint only where it passes from one beside it too "
+                         "(PlannerConfig.psi_view_support)")
     ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),
                     help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
     ap.add_argument("--compute-dtype", default="float32", choices=("float32", "bfloat16"),
@@ -153,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
                                                          decision=args.decision),
                                 fallback_thresholds=None if args.fallback is None else tuple(args.fallback),
                                 cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune,
-                                psi_pieces=split, psi_mirror=args.mirror)
+                                psi_pieces=split, psi_mirror=args.mirror,
+                                psi_view_support=args.view_support)
     gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
            else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype,
                                            extra_psi=args.extra_psi))
@@ -189,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
                 "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,
                 "prune": args.prune, "compared_with": args.compare, "extra_psi": list(args.extra_psi),
-                "mirror": args.mirror,
+                "mirror": args.mirror, "view_support": args.view_support,
                 "pieces": None if split is None else dataclasses.asdict(split),
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)

@@ -263,6 +263,15 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
     )
 
 
+def view_support(scores: jax.Array) -> jax.Array:
+    """ψ scores [..., K] (viewpoints in order of angle) -> min(ψ_k, max(ψ_{k-1}, ψ_{k+1})): a score counts only as
+    far as a neighbouring viewpoint supports it (the end viewpoints have one neighbour)."""
+    low = jnp.full_like(scores[..., :1], -jnp.inf)
+    left = jnp.concatenate([low, scores[..., :-1]], axis=-1)
+    right = jnp.concatenate([scores[..., 1:], low], axis=-1)
+    return jnp.minimum(scores, jnp.maximum(left, right))
+
+
 def _tabled_prehensile(params: Any, data: Any, removed: jax.Array) -> jax.Array:
     return aggregate_samples(data["psi"], data["pessimism"])
 
@@ -337,7 +346,10 @@ class PlannerConfig:
     as if each were an object of its own), for objects wider than ψ was trained on.
     psi_mirror: also read ψ on the scene mirrored across the shelf's centre plane (`pointcloud.mirrored`), from
     the mirrored viewpoints: the same questions in states ψ sees differently, its scores combined with the
-    samplings' (`aggregate_samples`). Twice the ψ states; needs mirror-symmetric viewpoints."""
+    samplings' (`aggregate_samples`). Twice the ψ states; needs mirror-symmetric viewpoints.
+    psi_view_support: a pair passes from a viewpoint only where it would also pass from one beside it
+    (`view_support`): an approach corridor turns with the angle, so a pair free from one viewpoint alone is more
+    often a ψ error than a narrow gap (0.5-0.6 % of the oracle's free pair-viewpoints of scenarios 1-3 are)."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -351,6 +363,7 @@ class PlannerConfig:
     psi_prune: float | None = None
     psi_pieces: pieces.PieceConfig | None = None
     psi_mirror: bool = False
+    psi_view_support: bool = False
 
     def __post_init__(self) -> None:
         if self.fallback_thresholds is None:
@@ -546,9 +559,12 @@ class Planner:
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
         self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
-        if (len(members) > 1 or config.psi_mirror) and not self._tabled:
-            raise ValueError("a ψ ensemble or psi_mirror needs ψ scores reused from the root "
-                             "(reuse_prehensile=True), which it scores once per member before the search")
+        if (len(members) > 1 or config.psi_mirror or config.psi_view_support) and not self._tabled:
+            raise ValueError("a ψ ensemble, psi_mirror or psi_view_support needs ψ scores reused from the root "
+                             "(reuse_prehensile=True), which are scored once before the search")
+        if (config.psi_mirror or config.psi_view_support) and not np.all(np.diff(viewpoints.angles) > 0):
+            raise ValueError(f"psi_mirror and psi_view_support need viewpoint angles in increasing order, got "
+                             f"{tuple(viewpoints.angles)}")
         if config.psi_mirror:
             sensing.check_mirror_symmetric(viewpoints)
         self.psi_members = [m[0] for m in members]
@@ -715,7 +731,8 @@ class Planner:
             if self.config.psi_mirror:  # the mirrored scene from the mirrored viewpoints: viewpoint axis reversed
                 data = dict(stacked.data, cloud=pointcloud.mirrored(stacked.data["cloud"]))
                 tables.append(score(params, data, stacked.removed)[..., ::-1])
-        return jnp.concatenate(tables, axis=1)
+        tables = jnp.concatenate(tables, axis=1)
+        return view_support(tables) if self.config.psi_view_support else tables
 
     def _search_all(self, threshold: float, pessimism: float, inputs: list[mcts.SearchInput], keys: jax.Array,
                     shard_over: tuple) -> list[PlanResult]:

@@ -527,8 +527,29 @@ def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_
 
     with pytest.raises(ValueError, match="symmetric about a front view"):
         planner.Planner((raw, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((0.0, 10.0, 20.0)))
-    with pytest.raises(ValueError, match="psi_mirror needs"):
+    with pytest.raises(ValueError, match="increasing order"):
+        planner.Planner((raw, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((10.0, 0.0, -10.0)))
+    with pytest.raises(ValueError, match="psi_mirror or psi_view_support needs"):
         planner.Planner((raw, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False))
+
+
+def test_view_support_keeps_a_score_only_as_far_as_a_neighbouring_viewpoint_backs_it(small_nets):
+    import dataclasses
+
+    from gp3jax import sensing
+
+    scores = jnp.asarray([[0.9, 0.1, 0.8, 0.75, 0.2], [0.9, 0.95, 0.1, 0.1, 0.6]])
+    np.testing.assert_allclose(planner.view_support(scores), [[0.1, 0.1, 0.75, 0.75, 0.2],
+                                                              [0.9, 0.9, 0.1, 0.1, 0.1]])
+    # On the oracle's 0 / 1 answers it blocks exactly the viewpoints free alone.
+    free = jnp.asarray([1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(planner.view_support(free), [0, 0, 1, 1, 0, 0, 0])
+    (psi, net_cfg), phi = small_nets
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_view_support=True)
+    with pytest.raises(ValueError, match="increasing order"):
+        planner.Planner((psi, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((10.0, 0.0, -10.0)))
+    with pytest.raises(ValueError, match="psi_view_support needs ψ scores reused"):
+        planner.Planner((psi, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False))
 
 
 def _oracle_batch(specs):
