@@ -503,6 +503,9 @@ def _compiled_search(evaluator: mcts.Evaluator, cfg: mcts.SearchConfig) -> tuple
 
 
 Network = tuple[Any, NetConfig]
+"""Trained network weights: (params pytree, NetConfig), as `nets.io.load_params` returns them."""
+
+WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
 
 
 def _psi_members(prehensile: Network | Sequence[Network]) -> list[Network]:
@@ -518,9 +521,6 @@ def _psi_members(prehensile: Network | Sequence[Network]) -> list[Network]:
         if m[1] != members[0][1]:
             raise ValueError(f"ψ member {k} has another config than member 0: {m[1]} against {members[0][1]}")
     return members
-"""Trained network weights: (params pytree, NetConfig), as `nets.io.load_params` returns them."""
-
-WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
 
 
 def load_weights(folder: str | None = None) -> tuple[Network, Network]:
@@ -701,13 +701,14 @@ class Planner:
         samples = {int(x.data["cloud"].obj.shape[0]) for x in inputs if "cloud" in x.data}
         if len(samples) > 1:
             raise ValueError(f"the clouds of one batch must hold the same number of samplings, got {sorted(samples)}")
+        readings = samples.pop() if samples else 1
         if self._tabled:
             tables = self.psi_tables(inputs)
+            readings = tables.shape[1]  # samplings x ψ members x (plain, mirrored)
             inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
         shard_over = local_devices(devices)
-        readings = max(1, len(self.psi_members)) * (2 if self.config.psi_mirror else 1)
-        ladder = self.config.ladder((samples.pop() if samples else 1) * readings)
+        ladder = self.config.ladder(readings)
         results = self._search_all(*ladder[0], inputs, keys, shard_over)
         for threshold, pessimism in ladder[1:]:
             again = [k for k, r in enumerate(results) if not r.found]

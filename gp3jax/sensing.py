@@ -77,7 +77,7 @@ def check_mirror_symmetric(viewpoints: Viewpoints) -> None:
     and the front view at 0 degrees (the front-view frame is its own mirror image, camera x negated)."""
     a = np.sort(np.asarray(viewpoints.angles, np.float64))
     if not np.allclose(a, -a[::-1], atol=1e-9) or not np.isclose(viewpoints.angles[viewpoints.front_index], 0.0):
-        raise ValueError(f"a mirrored reading needs viewpoint angles symmetric about a front view at 0 degrees, "
+        raise ValueError(f"mirroring needs viewpoint angles symmetric about a front view at 0 degrees, "
                          f"got {tuple(viewpoints.angles)}")
 
 
