@@ -602,7 +602,7 @@ class Planner:
                 raise FileNotFoundError(f"no ψ weights at {path}")
         run = lambda net: (net[0], dataclasses.replace(net[1], compute_dtype=compute_dtype))
         members = [run(psi)] + [run(load_params(path, "prehensile")) for path in extra_psi]
-        return cls(members if extra_psi else members[0], run(phi), config, viewpoints, shelf)
+        return cls(members, run(phi), config, viewpoints, shelf)
 
     @classmethod
     def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES
@@ -692,12 +692,8 @@ class Planner:
             raise ValueError("plan_batch needs at least one scene")
         if len(clouds) != b or (scenes is not None and len(scenes) != b):
             raise ValueError("clouds, targets and scenes must have the same length")
-        inputs = []
-        for k in range(b):
-            scene = None if scenes is None else scenes[k]
-            valid, rem = self._check(clouds[k], targets[k], scene, None if removed is None else removed[k])
-            inputs.append(mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(targets[k]),
-                                           removed=jnp.asarray(rem), data=self._data(clouds[k], scene)))
+        inputs = [self.search_input(clouds[k], targets[k], None if scenes is None else scenes[k],
+                                    None if removed is None else removed[k]) for k in range(b)]
         samples = {int(x.data["cloud"].obj.shape[0]) for x in inputs if "cloud" in x.data}
         if len(samples) > 1:
             raise ValueError(f"the clouds of one batch must hold the same number of samplings, got {sorted(samples)}")
@@ -718,6 +714,13 @@ class Planner:
                                                     keys[np.array(again)], shard_over)):
                 results[k] = r
         return results
+
+    def search_input(self, cloud: Cloud | None, target: int, scene: SceneSpec | None = None,
+                     removed: np.ndarray | None = None) -> mcts.SearchInput:
+        """One scene's checked search input, as `plan_batch` builds it (ValueError for bad input)."""
+        valid, rem = self._check(cloud, target, scene, removed)
+        return mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(target), removed=jnp.asarray(rem),
+                                data=self._data(cloud, scene))
 
     def psi_tables(self, inputs: Sequence[mcts.SearchInput]) -> jax.Array:
         """Root ψ scores [B, E * N, S, S, K] of a batch of scenes whose clouds hold N samplings, for each of the E

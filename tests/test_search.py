@@ -463,15 +463,11 @@ def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scen
     ens = planner.Planner([(unsure, net_cfg), (psi, net_cfg)], phi, cfg)
     assert len(ens.psi_members) == 2
 
-    def one_input(gp3):
-        valid, rem = gp3._check(small_cloud, scene2.target, None, None)
-        return mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(scene2.target), removed=jnp.asarray(rem),
-                                data=gp3._data(small_cloud, None))
-
-    tables = ens.psi_tables([one_input(ens)])
+    tables = ens.psi_tables([ens.search_input(small_cloud, scene2.target)])
     assert tables.shape == (1, 2, 12, 12, 7)
     np.testing.assert_allclose(tables[0, 0], jax.nn.sigmoid(-0.2), atol=1e-6)
-    np.testing.assert_allclose(tables[0, 1], sure_planner.psi_tables([one_input(sure_planner)])[0, 0], atol=1e-6)
+    single = sure_planner.psi_tables([sure_planner.search_input(small_cloud, scene2.target)])
+    np.testing.assert_allclose(tables[0, 1], single[0, 0], atol=1e-6)
 
     # ψ = (0.45 + sure) / 2 passes 0.7 exactly where the sure member's 0 / 1 scores pass; the unsure member alone
     # would plan only at the 0.4 fallback.
@@ -512,9 +508,7 @@ def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_
     gp3 = planner.Planner((raw, net_cfg), phi, cfg)
 
     def tables(cloud):
-        valid, rem = gp3._check(cloud, scene2.target, None, None)
-        return gp3.psi_tables([mcts.SearchInput(valid=jnp.asarray(valid), target=jnp.int32(scene2.target),
-                                                removed=jnp.asarray(rem), data=gp3._data(cloud, None))])[0]
+        return gp3.psi_tables([gp3.search_input(cloud, scene2.target)])[0]
 
     flipped = pointcloud.mirrored(small_cloud)
     np.testing.assert_array_equal(pointcloud.mirrored(flipped).xyz, small_cloud.xyz)
