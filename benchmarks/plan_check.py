@@ -122,6 +122,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--view-support", action="store_true",
                     help="a pair passes from a viewpoint only where it passes from one beside it too "
                          "(PlannerConfig.psi_view_support)")
+    ap.add_argument("--veto", type=float, default=None, metavar="MARGIN",
+                    help="score 0 every pair whose other object shows points inside the approach corridor narrowed "
+                         "by MARGIN metres (PlannerConfig.psi_veto)")
+    ap.add_argument("--veto-points", type=int, default=planner.PlannerConfig.psi_veto_points,
+                    help="points of the other object inside the corridor that veto a pair")
     ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),
                     help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
     ap.add_argument("--compute-dtype", default="float32", choices=("float32", "bfloat16"),
@@ -144,6 +149,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--samples must be at least 1")
     if args.prune is not None and args.prune < 0:
         ap.error("--prune must be a margin >= 0 metres")
+    if args.veto is not None and args.veto < 0:
+        ap.error("--veto must be a margin >= 0 metres")
+    if args.veto_points < 1:
+        ap.error("--veto-points must be at least 1")
     try:
         split = (pieces.PieceConfig(args.pieces, args.pieces_objects, args.pieces_extent) if args.pieces
                  else None)
@@ -157,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
                                 fallback_thresholds=None if args.fallback is None else tuple(args.fallback),
                                 cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune,
                                 psi_pieces=split, psi_mirror=args.mirror,
-                                psi_view_support=args.view_support)
+                                psi_view_support=args.view_support, psi_veto=args.veto,
+                                psi_veto_points=args.veto_points)
     gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
            else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype,
                                            extra_psi=args.extra_psi))
@@ -193,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
                 "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,
                 "prune": args.prune, "compared_with": args.compare, "extra_psi": list(args.extra_psi),
-                "mirror": args.mirror, "view_support": args.view_support,
+                "mirror": args.mirror, "view_support": args.view_support, "veto": args.veto,
+                "veto_points": args.veto_points,
                 "pieces": None if split is None else dataclasses.asdict(split),
                 "seconds": round(time.perf_counter() - t0, 1), "runs": runs})
     write_json(args.out, doc)

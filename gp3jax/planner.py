@@ -307,6 +307,17 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
     return jax.jit(all_tables)
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _veto_table(data: dict, margin: float, num_slots: int, min_points: int) -> jax.Array:
+    """[B, S, S, K] bool: the pairs `pruning.blocked_pairs` finds blocked in some sampling of a batch's clouds
+    (data["cloud"] fields [B, N, M, ...])."""
+    def one(cloud: Cloud, front: jax.Array, views: jax.Array) -> jax.Array:
+        return pruning.blocked_pairs(cloud, front, views, num_slots, margin, min_points)
+
+    per_sampling = jax.vmap(jax.vmap(one, in_axes=(0, None, None)))(data["cloud"], data["front"], data["views"])
+    return per_sampling.any(axis=1)
+
+
 NETWORK_FALLBACK = (0.4, 0.3, 0.2, 0.1, 0.05, 0.02)
 """The ψ thresholds a network planner retries a scene at, in turn, when the search at its threshold finds no plan
 (those below the threshold). A ψ that wrongly calls one approach blocked otherwise ends an episode that one
@@ -349,7 +360,10 @@ class PlannerConfig:
     samplings' (`aggregate_samples`). Twice the ψ states; needs mirror-symmetric viewpoints.
     psi_view_support: a pair passes from a viewpoint only where it would also pass from one beside it
     (`view_support`): an approach corridor turns with the angle, so a pair free from one viewpoint alone is more
-    often a ψ error than a narrow gap (0.5-0.6 % of the oracle's free pair-viewpoints of scenarios 1-3 are)."""
+    often a ψ error than a narrow gap (0.5-0.6 % of the oracle's free pair-viewpoints of scenarios 1-3 are).
+    psi_veto: None (the default) trusts ψ; a margin in metres scores 0 every pair whose other object shows at least
+    `psi_veto_points` points inside the approach corridor narrowed by that margin in some sampling
+    (`pruning.blocked_pairs`): a collision the cloud itself shows, at every threshold of the ladder."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -364,6 +378,8 @@ class PlannerConfig:
     psi_pieces: pieces.PieceConfig | None = None
     psi_mirror: bool = False
     psi_view_support: bool = False
+    psi_veto: float | None = None
+    psi_veto_points: int = 2
 
     def __post_init__(self) -> None:
         if self.fallback_thresholds is None:
@@ -382,6 +398,10 @@ class PlannerConfig:
             raise ValueError(f"psi_pieces must be None or a pieces.PieceConfig, got {self.psi_pieces!r}")
         if self.psi_pieces is not None and self.prehensile_context != "pair":
             raise ValueError("psi_pieces needs prehensile_context 'pair'")
+        if self.psi_veto is not None and not (isinstance(self.psi_veto, (int, float)) and self.psi_veto >= 0):
+            raise ValueError(f"psi_veto must be None or a margin >= 0 metres, got {self.psi_veto!r}")
+        if not (isinstance(self.psi_veto_points, int) and self.psi_veto_points >= 1):
+            raise ValueError(f"psi_veto_points must be an integer >= 1, got {self.psi_veto_points!r}")
 
     def ladder(self, samples: int) -> list[tuple[float, float]]:
         """The searches a scene may need, in turn: (ψ threshold, pessimism of `aggregate_samples`), for clouds
@@ -559,9 +579,10 @@ class Planner:
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
         self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
-        if (len(members) > 1 or config.psi_mirror or config.psi_view_support) and not self._tabled:
-            raise ValueError("a ψ ensemble, psi_mirror or psi_view_support needs ψ scores reused from the root "
-                             "(reuse_prehensile=True), which are scored once before the search")
+        if (len(members) > 1 or config.psi_mirror or config.psi_view_support or config.psi_veto is not None
+                ) and not self._tabled:
+            raise ValueError("a ψ ensemble, psi_mirror, psi_view_support or psi_veto needs ψ scores reused from the "
+                             "root (reuse_prehensile=True), which are scored once before the search")
         if (config.psi_mirror or config.psi_view_support) and not np.all(np.diff(viewpoints.angles) > 0):
             raise ValueError(f"psi_mirror and psi_view_support need viewpoint angles in increasing order, got "
                              f"{tuple(viewpoints.angles)}")
@@ -736,7 +757,12 @@ class Planner:
                 data = dict(stacked.data, cloud=pointcloud.mirrored(stacked.data["cloud"]))
                 tables.append(score(params, data, stacked.removed)[..., ::-1])
         tables = jnp.concatenate(tables, axis=1)
-        return view_support(tables) if self.config.psi_view_support else tables
+        tables = view_support(tables) if self.config.psi_view_support else tables
+        if self.config.psi_veto is not None:
+            blocked = _veto_table(stacked.data, float(self.config.psi_veto), self.config.num_slots,
+                                  self.config.psi_veto_points)
+            tables = jnp.where(blocked[:, None], 0.0, tables)
+        return tables
 
     def _search_all(self, threshold: float, pessimism: float, inputs: list[mcts.SearchInput], keys: jax.Array,
                     shard_over: tuple) -> list[PlanResult]:

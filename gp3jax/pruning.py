@@ -69,6 +69,42 @@ def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_
     return jnp.moveaxis(jax.vmap(one_view)(view_xy), 0, -1)
 
 
+def blocked_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_slots: int, margin: float,
+                  min_points: int, gripper: GripperSpec = ROBOTIQ_2F85) -> jax.Array:
+    """blocked [S, S, K] bool: [j, i, k] when at least `min_points` valid points of object i (i != j) lie inside
+    the corridor the pre-shaped fingers sweep on the way to j from viewpoint k, narrowed by `margin` on each side:
+    a collision the cloud shows, whatever ψ says.
+
+    The corridor is the oracle's (`geometry.approach_corridor`) read off the cloud: it runs from the viewpoint
+    along the line to j's visible centroid and ends there, its half-width `corridor_half_width` of j's visible
+    width across that line. Every estimate errs short of the true corridor (a cloud sees the camera side of j,
+    so its centroid and width fall short of j's), so a point inside is inside the true corridor.
+
+    cloud: [M] fields, front-view frame; front_pose, view_xy: as `relevant_pairs`; margin: metres (>= 0)."""
+    xy = top_view(cloud, front_pose)  # [M, 2]
+    slots = jnp.arange(num_slots)
+    member = (cloud.obj[None, :] == slots[:, None]) & cloud.valid[None, :]  # [S, M]
+    count = member.sum(-1)
+    centre = (member[..., None] * xy[None]).sum(1) / jnp.maximum(count, 1)[:, None]  # [S, 2]
+
+    def one_view(v: jax.Array) -> jax.Array:  # [S, S] for one viewpoint
+        d = centre - v
+        d = d / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-9)  # [S(j), 2]
+        rel = xy[None] - v  # [1, M, 2]
+        along = (rel * d[:, None]).sum(-1)  # [S(j), M]
+        across = rel[..., 1] * d[:, None, 0] - rel[..., 0] * d[:, None, 1]  # signed
+        lo = jnp.min(jnp.where(member, across, jnp.inf), axis=-1)
+        hi = jnp.max(jnp.where(member, across, -jnp.inf), axis=-1)
+        width = jnp.where(count > 0, hi - lo, 0.0)  # [S(j)]
+        half = jnp.minimum(width + gripper.preshape, gripper.opening) / 2 + gripper.finger - margin
+        end = ((centre - v) * d).sum(-1)  # [S(j)]: j's visible centroid along its line
+        inside = (jnp.abs(across) < half[:, None]) & (along > 0) & (along < end[:, None])  # [S(j), M]
+        hits = (inside[:, None, :] & member[None, :, :]).sum(-1)  # [S(j), S(i)]
+        return (hits >= min_points) & ~jnp.eye(num_slots, dtype=bool) & (count[:, None] > 0)
+
+    return jnp.moveaxis(jax.vmap(one_view)(view_xy), 0, -1)
+
+
 def front_pose_and_views(viewpoints, shelf) -> tuple[np.ndarray, np.ndarray]:
     """(front camera pose [7], viewpoint top-view positions [K, 2]) of `sensing.Viewpoints` about a shelf."""
     pos, quat = viewpoints.poses(shelf)

@@ -84,3 +84,48 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
         planner.PlannerConfig(psi_prune=-1.0)
     with pytest.raises(ValueError, match="pair"):
         planner.PlannerConfig(psi_prune=0.03, prehensile_context="scene")
+
+
+def _blocked(scene, cloud, margin=0.005, points=2):
+    front, views = pruning.front_pose_and_views(VIEWS, scene.shelf)
+    return np.asarray(pruning.blocked_pairs(cloud, jnp.asarray(front), jnp.asarray(views), 12, margin, points))
+
+
+def test_veto_blocks_what_the_oracle_blocks_and_little_else():
+    vetoed = wrong = blocked = 0
+    for scenario, seed in ((1, 11), (2, 12), (3, 13)):
+        scene = scenes.sample(scenario, seed)
+        cloud = pointcloud.cloud_from_observation(sensing.observe(scene), scene.shelf, num_points=1024,
+                                                  num_slots=12)
+        veto = _blocked(scene, cloud)
+        n = scene.num_objects
+        off = ~np.eye(n, dtype=bool)[:, :, None]
+        free = oracle.pair_table(scene, VIEWS.angles)
+        vetoed += veto[:n, :n].sum()
+        wrong += (veto[:n, :n] & free).sum()
+        blocked += (~free & off).sum()
+        assert not veto[np.arange(12), np.arange(12)].any()  # the self term is ψ's alone
+        assert not veto[n:].any() and not veto[:, n:].any()  # empty slots
+        narrower = _blocked(scene, cloud, margin=0.02)
+        assert (narrower <= veto).all() and narrower.sum() < veto.sum()
+        assert (_blocked(scene, cloud, points=6) <= veto).all()
+    assert vetoed > 0.4 * blocked and wrong <= 0.03 * vetoed
+
+
+def test_veto_on_a_hand_built_cloud_sees_an_object_in_the_corridor_and_not_beside_it():
+    shelf = scenes.sample(1, 0).shelf
+    front, views = (jnp.asarray(x) for x in pruning.front_pose_and_views(VIEWS, shelf))
+    rot = pointcloud.quat_to_mat(front[3:])
+    straight = VIEWS.front_index
+
+    def cloud(offset):  # j: a 3 cm strip 20 cm deep on the centre line; i: 10 points 8 cm before it
+        j = np.stack([np.linspace(-0.015, 0.015, 10), np.full(10, 0.20)], -1)
+        i = np.stack([np.linspace(-0.01, 0.01, 10) + offset, np.full(10, 0.12)], -1)
+        world = np.concatenate([np.r_[j, i], np.full((20, 1), 0.05)], -1)
+        xyz = (jnp.asarray(world, jnp.float32) - front[:3]) @ rot
+        return pointcloud.Cloud(xyz=xyz, obj=jnp.asarray([0] * 10 + [1] * 10, jnp.int32), valid=jnp.ones(20, bool))
+
+    in_way = np.asarray(pruning.blocked_pairs(cloud(0.0), front, views, 2, 0.005, 2))
+    beside = np.asarray(pruning.blocked_pairs(cloud(0.09), front, views, 2, 0.005, 2))
+    assert in_way[0, 1, straight] and not beside[0, 1, straight]
+    assert not in_way[1, 0, straight]  # j lies behind i: approaching i never reaches it

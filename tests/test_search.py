@@ -523,7 +523,7 @@ def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_
         planner.Planner((raw, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((0.0, 10.0, 20.0)))
     with pytest.raises(ValueError, match="increasing order"):
         planner.Planner((raw, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((10.0, 0.0, -10.0)))
-    with pytest.raises(ValueError, match="psi_mirror or psi_view_support needs"):
+    with pytest.raises(ValueError, match="psi_view_support or psi_veto needs"):
         planner.Planner((raw, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False))
 
 
@@ -542,8 +542,46 @@ def test_view_support_keeps_a_score_only_as_far_as_a_neighbouring_viewpoint_back
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_view_support=True)
     with pytest.raises(ValueError, match="increasing order"):
         planner.Planner((psi, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((10.0, 0.0, -10.0)))
-    with pytest.raises(ValueError, match="psi_view_support needs ψ scores reused"):
+    with pytest.raises(ValueError, match="psi_veto needs ψ scores reused"):
         planner.Planner((psi, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False))
+
+
+def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, scene2, obs2):
+    """psi_veto scores 0 the pairs `pruning.blocked_pairs` finds in some sampling, in every reading, and leaves
+    every other score as ψ gave it."""
+    import dataclasses
+
+    import jax
+
+    from gp3jax import pointcloud, pruning, sensing
+
+    (psi, net_cfg), phi = small_nets
+    clouds = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12, samples=2)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=16, max_depth=6), psi_mirror=True)
+    vetoing = dataclasses.replace(cfg, psi_veto=0.005, psi_veto_points=2)
+    plain, gp3 = planner.Planner((psi, net_cfg), phi, cfg), planner.Planner((psi, net_cfg), phi, vetoing)
+    a = np.asarray(plain.psi_tables([plain.search_input(clouds, scene2.target)]))[0]
+    b = np.asarray(gp3.psi_tables([gp3.search_input(clouds, scene2.target)]))[0]
+    front, views = (jnp.asarray(x) for x in pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene2.shelf))
+    blocked = np.zeros((12, 12, 7), bool)
+    for n in range(2):
+        one = jax.tree.map(lambda x: x[n], clouds)
+        blocked |= np.asarray(pruning.blocked_pairs(one, front, views, 12, 0.005, 2))
+    assert a.shape == b.shape == (4, 12, 12, 7) and blocked.sum() > 20 and (a[:, blocked] > 0.5).any()
+    assert (b[:, blocked] == 0).all()
+    np.testing.assert_array_equal(b[:, ~blocked], a[:, ~blocked])
+    result = gp3.plan(clouds, scene2.target)
+    assert result.found
+    present = np.array(gp3.search_input(clouds, scene2.target).valid)  # objects with too few points block none
+    for o, v in [*zip(result.objects, result.views), (scene2.target, result.target_view)]:
+        assert not (blocked[o, :, v] & present).any()  # no move passes an object the cloud shows in its way
+        present[o] = False
+
+    for bad in (dict(psi_veto=-0.01), dict(psi_veto="near"), dict(psi_veto_points=0)):
+        with pytest.raises(ValueError, match="psi_veto"):
+            dataclasses.replace(cfg, **bad)
+    with pytest.raises(ValueError, match="psi_veto needs ψ scores reused"):
+        planner.Planner((psi, net_cfg), phi, dataclasses.replace(vetoing, psi_mirror=False, reuse_prehensile=False))
 
 
 def _oracle_batch(specs):
