@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import decision, mcts, pieces, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
+from gp3jax.evaluate import margin_or_off  # noqa: E402
 from gp3jax.execute import PhysicalExecutor  # noqa: E402
 
 
@@ -122,9 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--view-support", action="store_true",
                     help="a pair passes from a viewpoint only where it passes from one beside it too "
                          "(PlannerConfig.psi_view_support)")
-    ap.add_argument("--veto", type=float, default=None, metavar="MARGIN",
+    ap.add_argument("--veto", type=margin_or_off, default=planner.PlannerConfig.psi_veto, metavar="MARGIN|off",
                     help="score 0 every pair whose other object shows points inside the approach corridor narrowed "
-                         "by MARGIN metres (PlannerConfig.psi_veto)")
+                         "by MARGIN metres (PlannerConfig.psi_veto, default %(default)s); off: trust ψ")
     ap.add_argument("--veto-points", type=int, default=planner.PlannerConfig.psi_veto_points,
                     help="points of the other object inside the corridor that veto a pair")
     ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),

@@ -40,7 +40,8 @@ def run_key(config: dict) -> str:
     """"kinematic", or "<executor>-<gripper>" (physical or robosuite), with "-psi-network" where the -psi
     baselines ran on the ψ network, "real-" before it for the Table II set-up, and "-threshold-T" where GP3 ran at
     another ψ threshold than the default ("-decision-D" another decision reading, "-samples-N" another number of
-    cloud samplings, "-prune-M" ψ pair pruning at margin M): runs of different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run
+    cloud samplings, "-prune-M" ψ pair pruning at margin M, "-veto-M" / "-veto-off" another ψ veto margin than the
+    default): runs of different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run
     from before the default became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
     key = ("real-" if config.get("setting") == "real" else "") + key + (
@@ -55,6 +56,9 @@ def run_key(config: dict) -> str:
         key += f"-samples-{config.get('cloud_samples', 1)}"
     if "gp3" in config["planners"] and config.get("psi_prune") is not None:
         key += f"-prune-{config['psi_prune']}"
+    # Runs from before the option trusted ψ and carry no psi_veto.
+    if "gp3" in config["planners"] and config.get("psi_veto") != EvalConfig.psi_veto:
+        key += "-veto-" + ("off" if config.get("psi_veto") is None else str(config["psi_veto"]))
     return key
 
 

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from gp3jax import compile_cache
+from gp3jax.evaluate import EvalConfig, margin_or_off
 
 
 def _viewpoints(setting: str):
@@ -67,12 +68,14 @@ def cmd_observe(args: argparse.Namespace) -> int:
     return 0
 
 
-def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = 0):
+def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = 0,
+             psi_veto: float | None = EvalConfig.psi_veto):
     from gp3jax import mcts, pieces, planner
 
     split = pieces.PieceConfig(psi_pieces) if psi_pieces and not oracle else None  # raises for bad counts
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims),
-                                psi_prune=None if oracle else psi_prune, psi_pieces=split)
+                                psi_prune=None if oracle else psi_prune, psi_pieces=split,
+                                psi_veto=None if oracle else psi_veto)
     if oracle:
         return planner.Planner.with_oracle(cfg)
     try:
@@ -86,7 +89,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     scene = scenes.real_setting(args.scenario, args.seed) if args.setting == "real" else scenes.sample(
         args.scenario, args.seed)
-    p = _planner(args.oracle, args.simulations, args.psi_prune, args.psi_pieces)
+    p = _planner(args.oracle, args.simulations, args.psi_prune, args.psi_pieces, args.psi_veto)
     cloud, truth = None, scene
     if not p.needs_scene:  # networks plan from what the cameras see
         from gp3jax import pointcloud, sensing
@@ -188,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--psi-pieces", type=int, default=0, metavar="N",
                    help="score the widest object as N pieces where it is in the way (PlannerConfig.psi_pieces; "
                         "0, the default: whole objects)")
+    p.add_argument("--psi-veto", type=margin_or_off, default=EvalConfig.psi_veto, metavar="METRES|off",
+                   help="score ψ 0 on pairs whose other object shows points in the approach corridor narrowed by "
+                        "this margin (PlannerConfig.psi_veto); off: trust ψ (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.set_defaults(func=cmd_plan)
 

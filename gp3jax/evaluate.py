@@ -48,8 +48,9 @@ class EvalConfig:
     threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
     lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
     for `planner.default_fallback(threshold)`); decision: GP3's reading of eq. (2) (`gp3jax.decision.MODES`);
-    cloud_samples / psi_aggregate / psi_prune: GP3's samplings of each observation, how their ψ scores combine,
-    and its ψ pair pruning margin or None (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per
+    cloud_samples / psi_aggregate / psi_prune / psi_veto: GP3's samplings of each observation, how their ψ scores
+    combine, its ψ pair pruning margin or None, and the corridor margin of its ψ veto from the cloud or None
+    (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per
     episode, or None."""
 
     scenarios: tuple[int, ...]
@@ -72,6 +73,7 @@ class EvalConfig:
     cloud_samples: int = 4  # planner.PlannerConfig's defaults
     psi_aggregate: str = "min-mean"
     psi_prune: float | None = None
+    psi_veto: float | None = None
     render: str | None = None
 
 
@@ -124,7 +126,7 @@ def check_config(cfg: EvalConfig) -> None:
     from gp3jax.planner import PlannerConfig
 
     PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
-                  psi_prune=cfg.psi_prune)  # raises for bad values
+                  psi_prune=cfg.psi_prune, psi_veto=cfg.psi_veto)  # raises for bad values
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -181,13 +183,14 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
         key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf,
-               cfg.cloud_samples, cfg.psi_aggregate, cfg.psi_prune)
+               cfg.cloud_samples, cfg.psi_aggregate, cfg.psi_prune, cfg.psi_veto)
         if key not in _GP3_CACHE:
             pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
                                                                 threshold=cfg.threshold, decision=cfg.decision),
                                        num_slots=slots, fallback_thresholds=fallback_of(cfg),
                                        cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
-                                       psi_prune=None if name == "gp3-oracle" else cfg.psi_prune)
+                                       psi_prune=None if name == "gp3-oracle" else cfg.psi_prune,
+                                       psi_veto=None if name == "gp3-oracle" else cfg.psi_veto)
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -379,9 +382,10 @@ RUN_FILE = "run.json"
 _EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max_collisions", "num_points")
 _SEARCH_SETTINGS = ("simulations", "decision")
 # ψ pass marks only matter to network scores: the oracle's are 0 or 1, and its planner has no fallback.
-_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate", "psi_prune")
+_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate", "psi_prune", "psi_veto")
 # Settings added after run records existed: a record without one ran with this value.
-_LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean", "psi_prune": None}
+_LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean", "psi_prune": None,
+                   "psi_veto": None}
 
 
 def _digest(path: str) -> str:
@@ -522,7 +526,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                       simulations=args.simulations, threshold=args.threshold,
                       fallback=None if args.fallback is None else tuple(args.fallback), decision=args.decision,
                       cloud_samples=args.cloud_samples, psi_aggregate=args.psi_aggregate, psi_prune=args.psi_prune,
-                      render=args.render)
+                      psi_veto=args.psi_veto, render=args.render)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -530,6 +534,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(result["table"])
     print(f"wrote {args.out}/episodes.jsonl, summary.json, table.txt, table1.png in {result['seconds']} s")
     return 0
+
+
+def margin_or_off(text: str) -> float | None:
+    """An argparse type: a margin in metres, or "off" (also "none") for None."""
+    if text.strip().lower() in ("off", "none"):
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a margin in metres or 'off', got {text!r}") from None
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -569,6 +583,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
                    help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
                         "(PlannerConfig.psi_prune; an approximation); default: every pair")
+    p.add_argument("--psi-veto", type=margin_or_off, default=EvalConfig.psi_veto, metavar="METRES|off",
+                   help="score ψ 0 on pairs whose other object shows points in the approach corridor narrowed by "
+                        "this margin (PlannerConfig.psi_veto); off: trust ψ (default %(default)s)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
 

@@ -61,6 +61,14 @@ def test_plan_with_a_negative_pruning_margin_is_a_clear_error(capsys):
     assert "psi_prune must be None or a margin >= 0 metres" in capsys.readouterr().err
 
 
+def test_plan_with_a_bad_veto_margin_is_a_clear_error(capsys):
+    assert cli.main(["plan", "--scenario", "1", "--psi-veto", "-0.5"]) == 2
+    assert "psi_veto must be None or a margin >= 0 metres" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["plan", "--scenario", "1", "--psi-veto", "near"])
+    assert "expected a margin in metres or 'off'" in capsys.readouterr().err
+
+
 def test_plan_with_one_piece_is_a_clear_error(capsys):
     assert cli.main(["plan", "--scenario", "3", "--psi-pieces", "1"]) == 2
     assert "gp3 plan: error: an object needs at least 2 pieces, got num=1" in capsys.readouterr().err

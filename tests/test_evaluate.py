@@ -240,3 +240,32 @@ def test_the_psi_aggregate_choices_are_the_planners():
     action = next(a for a in p._actions if a.dest == "psi_aggregate")
     assert tuple(action.choices) == planner.AGGREGATES and action.default == planner.PlannerConfig.psi_aggregate
     assert p.get_default("cloud_samples") == planner.PlannerConfig.cloud_samples
+    assert p.get_default("psi_veto") == EvalConfig.psi_veto == planner.PlannerConfig.psi_veto
+
+
+def test_psi_veto_is_part_of_gp3s_identity_only_and_parsed():
+    import argparse
+
+    import gp3jax.evaluate as ev
+    from benchmarks.table1 import run_key
+
+    cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))
+    other = 0.01 if cfg.psi_veto is None else None
+    changed = EvalConfig(**{**cfg.__dict__, "psi_veto": other})
+    assert ev.planner_identity(changed, "gp3")["psi_veto"] == other
+    assert ev.planner_identity(cfg, "gp3") != ev.planner_identity(changed, "gp3")
+    assert "psi_veto" not in ev.planner_identity(changed, "gp3-oracle")
+    assert ev._LATER_SETTINGS["psi_veto"] is None  # records from before the option trusted ψ
+    base = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
+                decision="physical", cloud_samples=4, psi_veto=cfg.psi_veto)
+    assert run_key(base) == "physical-box-psi-network"
+    assert run_key({**base, "psi_veto": 0.02}) == "physical-box-psi-network-veto-0.02"
+    assert run_key({**base, "planners": ["lee"], "psi_veto": 0.02}) == "physical-box-psi-network"
+    if cfg.psi_veto is not None:  # a record from before the option
+        assert run_key({k: v for k, v in base.items() if k != "psi_veto"}).endswith("-veto-off")
+    assert ev.margin_or_off("off") is None and ev.margin_or_off(" None ") is None
+    assert ev.margin_or_off("0.01") == 0.01
+    with pytest.raises(argparse.ArgumentTypeError, match="metres or 'off'"):
+        ev.margin_or_off("near")
+    with pytest.raises(ValueError, match="psi_veto"):
+        ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_veto": -0.1}))
