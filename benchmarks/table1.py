@@ -78,6 +78,21 @@ def previous_runs(path: str) -> list[dict]:
         return [r for r in json.load(f).get("runs", []) if "key" in r]
 
 
+def merge_runs(previous: list[dict], run: dict) -> list[dict]:
+    """`previous` runs with `run` added, replacing the run of its key that ran the same settings. A run that the
+    key named before one of its settings' defaults changed keeps its place under the key its settings give now
+    (e.g. "-veto-off"), so that no run is lost to a newer one of other settings."""
+    kept = []
+    for r in previous:
+        if r.get("key") == run["key"]:
+            now = run_key(r["config"])
+            if now == run["key"]:
+                continue
+            r = {**r, "key": now}
+        kept.append(r)
+    return kept + [run]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     add_config_arguments(ap)
@@ -100,7 +115,7 @@ def main() -> int:
            "table": result["table"],
            "summary": result["summary"],
            "paper": paper_numbers(real)}
-    runs = [r for r in previous_runs(result_path) if r.get("key") != key] + [run]
+    runs = merge_runs(previous_runs(result_path), run)
     doc = {"device": device, "versions": versions, "command": command, "date": date, "runs": runs}
     write_json(result_path, doc)
     return 0

@@ -73,7 +73,7 @@ class EvalConfig:
     cloud_samples: int = 4  # planner.PlannerConfig's defaults
     psi_aggregate: str = "min-mean"
     psi_prune: float | None = None
-    psi_veto: float | None = None
+    psi_veto: float | None = 0.005  # planner.PlannerConfig's default
     render: str | None = None
 
 

@@ -342,8 +342,9 @@ class PlannerConfig:
     for `default_fallback(search.threshold)`, () for none. The oracle planner has none (its answers are 0 or 1).
     cloud_samples: how many samplings of each observation the closed loop and the command line build
     (`pointcloud.cloud_from_observation(samples=...)`); a planner scores ψ on every sampling a cloud holds. With
-    4 (the default) `benchmarks/plan_check.py` confirmed 0.90 / 0.90 / 0.82 of its open-loop plans, against
-    0.86 / 0.88 / 0.72 with 1 (`plan_check_samples4.json`, `plan_check.json`), for ψ scored 4 times per plan.
+    4 (the default) and ψ trusted (psi_veto None) `benchmarks/plan_check.py` confirmed 0.90 / 0.90 / 0.82 of
+    its open-loop plans, against 0.86 / 0.88 / 0.72 with 1 (`plan_check_samples4.json`, `plan_check.json`), for
+    ψ scored 4 times per plan.
     psi_aggregate: how the samplings' ψ scores combine (`aggregate_samples`): "mean", "min", or "min-mean" (the
     default): search on the minimum first, then, where that finds no plan, on the mean at the same threshold,
     then the fallback thresholds on the mean. With one sampling all three are the plain scores.
@@ -361,9 +362,11 @@ class PlannerConfig:
     psi_view_support: a pair passes from a viewpoint only where it would also pass from one beside it
     (`view_support`): an approach corridor turns with the angle, so a pair free from one viewpoint alone is more
     often a ψ error than a narrow gap (0.5-0.6 % of the oracle's free pair-viewpoints of scenarios 1-3 are).
-    psi_veto: None (the default) trusts ψ; a margin in metres scores 0 every pair whose other object shows at least
+    psi_veto: a margin in metres (0.005, the default) scores 0 every pair whose other object shows at least
     `psi_veto_points` points inside the approach corridor narrowed by that margin in some sampling
-    (`pruning.blocked_pairs`): a collision the cloud itself shows, at every threshold of the ladder."""
+    (`pruning.blocked_pairs`): a collision the cloud itself shows, at every threshold of the ladder; None trusts
+    ψ. With it the plan check confirmed 0.92 / 0.90 / 0.88 (`plan_check_veto_sc12.json`, `plan_check_veto.json`)
+    against 0.90 / 0.90 / 0.82 trusting ψ, and broke no scene that ψ alone had right."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -378,7 +381,7 @@ class PlannerConfig:
     psi_pieces: pieces.PieceConfig | None = None
     psi_mirror: bool = False
     psi_view_support: bool = False
-    psi_veto: float | None = None
+    psi_veto: float | None = 0.005
     psi_veto_points: int = 2
 
     def __post_init__(self) -> None:
@@ -579,10 +582,13 @@ class Planner:
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
         self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
-        if (len(members) > 1 or config.psi_mirror or config.psi_view_support or config.psi_veto is not None
-                ) and not self._tabled:
-            raise ValueError("a ψ ensemble, psi_mirror, psi_view_support or psi_veto needs ψ scores reused from the "
-                             "root (reuse_prehensile=True), which are scored once before the search")
+        asks = [name for name, on in (("a ψ ensemble", len(members) > 1), ("psi_mirror", config.psi_mirror),
+                                      ("psi_view_support", config.psi_view_support),
+                                      ("psi_veto", config.psi_veto is not None)) if on]
+        if asks and not self._tabled:
+            off = "; psi_veto is on by default, psi_veto=None turns it off" if "psi_veto" in asks else ""
+            raise ValueError(f"{' and '.join(asks)} {'need' if len(asks) > 1 else 'needs'} ψ scores reused from the "
+                             f"root (reuse_prehensile=True), which are scored once before the search{off}")
         if (config.psi_mirror or config.psi_view_support) and not np.all(np.diff(viewpoints.angles) > 0):
             raise ValueError(f"psi_mirror and psi_view_support need viewpoint angles in increasing order, got "
                              f"{tuple(viewpoints.angles)}")

@@ -202,7 +202,7 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     from benchmarks.table1 import run_key
 
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3", "lee"], threshold=0.7,
-                decision="physical", cloud_samples=4)
+                decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto)
     assert run_key(base) == "physical-box-psi-network"
     assert run_key({**base, "cloud_samples": 2}) == "physical-box-psi-network-samples-2"
     old = {k: v for k, v in base.items() if k != "cloud_samples"}  # a record from before the option: one sampling
@@ -214,6 +214,24 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     assert run_key({**base, "planners": ["lee"], "decision": "joint"}) == "physical-box-psi-network"
     assert run_key({**base, "psi_prune": 0.03}) == "physical-box-psi-network-prune-0.03"
     assert run_key({**base, "psi_prune": None}) == "physical-box-psi-network"
+
+
+def test_table1_keeps_a_run_whose_key_a_changed_default_now_gives_to_other_settings():
+    from benchmarks.table1 import merge_runs, run_key
+
+    now = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
+               decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto)
+    before = {k: v for k, v in now.items() if k != "psi_veto"}  # ran before the veto had a setting
+    if EvalConfig.psi_veto is None:
+        before["psi_veto"] = 0.01
+    key = run_key(now)
+    old = {"key": key, "config": before, "table": "old"}
+    same = {"key": key, "config": dict(now), "table": "same"}
+    other = {"key": "kinematic", "config": {"executor": "kinematic", "planners": ["lee"]}, "table": "other"}
+    new = {"key": key, "config": dict(now), "table": "new"}
+    runs = merge_runs([other, old, same], new)
+    assert [r["table"] for r in runs] == ["other", "old", "new"]  # the same settings replaced, nothing lost
+    assert runs[1]["key"] == run_key(before) != key
 
 
 def test_psi_pruning_is_part_of_gp3s_identity_only_and_checked():

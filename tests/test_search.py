@@ -458,7 +458,8 @@ def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scen
     unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = 0.450 everywhere
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4))
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4),
+                                psi_veto=None)  # the members' scores as they give them
     sure_planner = planner.Planner((psi, net_cfg), phi, cfg)
     ens = planner.Planner([(unsure, net_cfg), (psi, net_cfg)], phi, cfg)
     assert len(ens.psi_members) == 2
@@ -478,7 +479,7 @@ def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scen
 
     with pytest.raises(ValueError, match="another config"):
         planner.Planner([(psi, net_cfg), (psi, dataclasses.replace(net_cfg, compute_dtype="bfloat16"))], phi)
-    with pytest.raises(ValueError, match="reused from the root"):
+    with pytest.raises(ValueError, match="a ψ ensemble needs ψ scores reused from the root"):
         planner.Planner([(psi, net_cfg)] * 2, phi, dataclasses.replace(cfg, reuse_prehensile=False))
     with pytest.raises(ValueError, match="at least one member"):
         planner.Planner([], phi)
@@ -504,7 +505,8 @@ def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_
 
     (_, net_cfg), phi = small_nets
     raw = prehensile.init(jax.random.key(0), net_cfg)  # unscaled: scores off 0 and 1, so the readings differ
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_mirror=True)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_mirror=True,
+                                psi_veto=None)  # the readings as ψ gives them
     gp3 = planner.Planner((raw, net_cfg), phi, cfg)
 
     def tables(cloud):
@@ -523,7 +525,7 @@ def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_
         planner.Planner((raw, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((0.0, 10.0, 20.0)))
     with pytest.raises(ValueError, match="increasing order"):
         planner.Planner((raw, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((10.0, 0.0, -10.0)))
-    with pytest.raises(ValueError, match="psi_view_support or psi_veto needs"):
+    with pytest.raises(ValueError, match="psi_mirror needs ψ scores reused"):
         planner.Planner((raw, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False))
 
 
@@ -542,8 +544,8 @@ def test_view_support_keeps_a_score_only_as_far_as_a_neighbouring_viewpoint_back
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_view_support=True)
     with pytest.raises(ValueError, match="increasing order"):
         planner.Planner((psi, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((10.0, 0.0, -10.0)))
-    with pytest.raises(ValueError, match="psi_veto needs ψ scores reused"):
-        planner.Planner((psi, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False))
+    with pytest.raises(ValueError, match="psi_view_support needs ψ scores reused"):
+        planner.Planner((psi, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False, psi_veto=None))
 
 
 def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, scene2, obs2):
@@ -557,7 +559,8 @@ def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, s
 
     (psi, net_cfg), phi = small_nets
     clouds = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12, samples=2)
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=16, max_depth=6), psi_mirror=True)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=16, max_depth=6), psi_mirror=True,
+                                psi_veto=None)
     vetoing = dataclasses.replace(cfg, psi_veto=0.005, psi_veto_points=2)
     plain, gp3 = planner.Planner((psi, net_cfg), phi, cfg), planner.Planner((psi, net_cfg), phi, vetoing)
     a = np.asarray(plain.psi_tables([plain.search_input(clouds, scene2.target)]))[0]
@@ -580,8 +583,9 @@ def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, s
     for bad in (dict(psi_veto=-0.01), dict(psi_veto="near"), dict(psi_veto_points=0)):
         with pytest.raises(ValueError, match="psi_veto"):
             dataclasses.replace(cfg, **bad)
-    with pytest.raises(ValueError, match="psi_veto needs ψ scores reused"):
+    with pytest.raises(ValueError, match="psi_veto needs ψ scores reused .* psi_veto=None turns it off"):
         planner.Planner((psi, net_cfg), phi, dataclasses.replace(vetoing, psi_mirror=False, reuse_prehensile=False))
+    assert planner.PlannerConfig().psi_veto == 0.005  # on by default
 
 
 def _oracle_batch(specs):
