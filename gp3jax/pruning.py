@@ -13,6 +13,8 @@ front camera's pose. Pure JAX, vmap-able over clouds.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -39,6 +41,25 @@ def top_view(cloud: Cloud, front_pose: jax.Array) -> jax.Array:
     return (cloud.xyz @ quat_to_mat(front_pose[3:]).T + front_pose[:3])[:, :2]
 
 
+def _approach_lines(cloud: Cloud, front_pose: jax.Array, num_slots: int) -> tuple[jax.Array, jax.Array, jax.Array,
+                                                                                   Callable]:
+    """(member [S, M], count [S], centre [S, 2], lines): each slot's valid points, their number and top-view
+    centroid (metres), and lines(v) -> (d [S, 2], along [S, M], across [S, M]): the unit direction from
+    viewpoint v ([2]) to each slot's centroid, and every point's distance along and signed offset across it."""
+    xy = top_view(cloud, front_pose)  # [M, 2]
+    member = (cloud.obj[None, :] == jnp.arange(num_slots)[:, None]) & cloud.valid[None, :]
+    count = member.sum(-1)
+    centre = (member[..., None] * xy[None]).sum(1) / jnp.maximum(count, 1)[:, None]
+
+    def lines(v: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        d = centre - v
+        d = d / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-9)
+        rel = xy[None] - v  # [1, M, 2]
+        return d, (rel * d[:, None]).sum(-1), rel[..., 1] * d[:, None, 0] - rel[..., 0] * d[:, None, 1]
+
+    return member, count, centre, lines
+
+
 def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_slots: int, half_width: float,
                    overshoot: float) -> jax.Array:
     """relevant [S, S, K] bool: [j, i, k] when some valid point of object i lies in the corridor of approaching j
@@ -49,20 +70,12 @@ def relevant_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_
     quaternion w x y z); view_xy: [K, 2] viewpoint positions in the world's top view (metres); half_width,
     overshoot: `corridor_reach`. The corridor of (j, k) runs from the viewpoint along the line to j's visible
     centroid and ends `overshoot` past the farthest point of j along that line."""
-    xy = top_view(cloud, front_pose)  # [M, 2]
-    slots = jnp.arange(num_slots)
-    member = (cloud.obj[None, :] == slots[:, None]) & cloud.valid[None, :]  # [S, M]
-    count = member.sum(-1)
-    centre = (member[..., None] * xy[None]).sum(1) / jnp.maximum(count, 1)[:, None]  # [S, 2]
+    member, _, _, lines = _approach_lines(cloud, front_pose, num_slots)
 
     def one_view(v: jax.Array) -> jax.Array:  # [S, S] for one viewpoint
-        d = centre - v
-        d = d / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-9)  # [S(j), 2]
-        rel = xy[None] - v  # [1, M, 2]
-        along = (rel * d[:, None]).sum(-1)  # [S(j), M]
-        across = jnp.abs(rel[..., 0] * d[:, None, 1] - rel[..., 1] * d[:, None, 0])
+        _, along, across = lines(v)
         far = jnp.max(jnp.where(member, along, -jnp.inf), axis=-1)  # [S(j)]: j's farthest point along its line
-        inside = (across < half_width) & (along > 0) & (along < far[:, None] + overshoot)  # [S(j), M]
+        inside = (jnp.abs(across) < half_width) & (along > 0) & (along < far[:, None] + overshoot)  # [S(j), M]
         hit = jnp.any(inside[:, None, :] & member[None, :, :], axis=-1)  # [S(j), S(i)]
         return hit | jnp.eye(num_slots, dtype=bool)
 
@@ -81,18 +94,10 @@ def blocked_pairs(cloud: Cloud, front_pose: jax.Array, view_xy: jax.Array, num_s
     so its centroid and width fall short of j's), so a point inside is inside the true corridor.
 
     cloud: [M] fields, front-view frame; front_pose, view_xy: as `relevant_pairs`; margin: metres (>= 0)."""
-    xy = top_view(cloud, front_pose)  # [M, 2]
-    slots = jnp.arange(num_slots)
-    member = (cloud.obj[None, :] == slots[:, None]) & cloud.valid[None, :]  # [S, M]
-    count = member.sum(-1)
-    centre = (member[..., None] * xy[None]).sum(1) / jnp.maximum(count, 1)[:, None]  # [S, 2]
+    member, count, centre, lines = _approach_lines(cloud, front_pose, num_slots)
 
     def one_view(v: jax.Array) -> jax.Array:  # [S, S] for one viewpoint
-        d = centre - v
-        d = d / jnp.maximum(jnp.linalg.norm(d, axis=-1, keepdims=True), 1e-9)  # [S(j), 2]
-        rel = xy[None] - v  # [1, M, 2]
-        along = (rel * d[:, None]).sum(-1)  # [S(j), M]
-        across = rel[..., 1] * d[:, None, 0] - rel[..., 0] * d[:, None, 1]  # signed
+        d, along, across = lines(v)
         lo = jnp.min(jnp.where(member, across, jnp.inf), axis=-1)
         hi = jnp.max(jnp.where(member, across, -jnp.inf), axis=-1)
         width = jnp.where(count > 0, hi - lo, 0.0)  # [S(j)]

@@ -1,6 +1,8 @@
 """ψ pair pruning: the corridors keep what the oracle says blocks, the pruned network call equals the full one on
 the pairs it scores, and a pruning planner plans."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,6 +14,19 @@ from gp3jax.nets import get_config, prehensile, priority
 VIEWS = sensing.PAPER_VIEWPOINTS
 
 
+@functools.lru_cache(maxsize=1)
+def _scene_clouds() -> tuple:
+    """One scene of each scenario, its 1,024-point cloud and the oracle's pair table ([N, N, K] bool, True where
+    free), built once for the tests that compare a cloud's corridors with the oracle."""
+    out = []
+    for scenario, seed in ((1, 11), (2, 12), (3, 13)):
+        scene = scenes.sample(scenario, seed)
+        cloud = pointcloud.cloud_from_observation(sensing.observe(scene), scene.shelf, num_points=1024,
+                                                  num_slots=12)
+        out.append((scene, cloud, oracle.pair_table(scene, VIEWS.angles)))
+    return tuple(out)
+
+
 def _relevant(scene, cloud, margin=pruning.DEFAULT_MARGIN):
     front, views = pruning.front_pose_and_views(VIEWS, scene.shelf)
     hw, ov = pruning.corridor_reach(margin=margin)
@@ -20,14 +35,10 @@ def _relevant(scene, cloud, margin=pruning.DEFAULT_MARGIN):
 
 def test_corridors_keep_what_the_oracle_says_blocks_and_drop_most_pairs():
     blocked = missed = kept = total = 0
-    for scenario, seed in ((1, 11), (2, 12), (3, 13)):
-        scene = scenes.sample(scenario, seed)
-        cloud = pointcloud.cloud_from_observation(sensing.observe(scene), scene.shelf, num_points=1024,
-                                                  num_slots=12)
+    for scene, cloud, table in _scene_clouds():
         rel = _relevant(scene, cloud)
         n = scene.num_objects
         off = ~np.eye(n, dtype=bool)[:, :, None]
-        table = oracle.pair_table(scene, VIEWS.angles)
         block = (table < 0.5) & off
         blocked += block.sum()
         missed += (block & ~rel[:n, :n]).sum()
@@ -93,14 +104,10 @@ def _blocked(scene, cloud, margin=0.005, points=2):
 
 def test_veto_blocks_what_the_oracle_blocks_and_little_else():
     vetoed = wrong = blocked = 0
-    for scenario, seed in ((1, 11), (2, 12), (3, 13)):
-        scene = scenes.sample(scenario, seed)
-        cloud = pointcloud.cloud_from_observation(sensing.observe(scene), scene.shelf, num_points=1024,
-                                                  num_slots=12)
+    for scene, cloud, free in _scene_clouds():
         veto = _blocked(scene, cloud)
         n = scene.num_objects
         off = ~np.eye(n, dtype=bool)[:, :, None]
-        free = oracle.pair_table(scene, VIEWS.angles)
         vetoed += veto[:n, :n].sum()
         wrong += (veto[:n, :n] & free).sum()
         blocked += (~free & off).sum()
