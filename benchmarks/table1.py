@@ -41,8 +41,8 @@ def run_key(config: dict) -> str:
     baselines ran on the ψ network, "real-" before it for the Table II set-up, and "-threshold-T" where GP3 ran at
     another ψ threshold than the default ("-decision-D" another decision reading, "-samples-N" another number of
     cloud samplings, "-prune-M" ψ pair pruning at margin M, "-veto-M" / "-veto-off" another ψ veto margin than the
-    default): runs of different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run
-    from before the default became 0.7 ran at 0.5)."""
+    default, "-pieces-N" ψ on N pieces of the widest object): runs of different executors, ψ sources, set-ups
+    and GP3 settings are kept side by side (a run from before the default became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
     key = ("real-" if config.get("setting") == "real" else "") + key + (
         "-psi-network" if config.get("psi") == "network" else "")
@@ -59,6 +59,8 @@ def run_key(config: dict) -> str:
     # Runs from before the option trusted ψ and carry no psi_veto.
     if "gp3" in config["planners"] and config.get("psi_veto") != EvalConfig.psi_veto:
         key += "-veto-" + ("off" if config.get("psi_veto") is None else str(config["psi_veto"]))
+    if "gp3" in config["planners"] and config.get("psi_pieces", 0):
+        key += f"-pieces-{config['psi_pieces']}"
     return key
 
 

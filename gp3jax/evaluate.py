@@ -48,10 +48,11 @@ class EvalConfig:
     threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
     lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
     for `planner.default_fallback(threshold)`); decision: GP3's reading of eq. (2) (`gp3jax.decision.MODES`);
-    cloud_samples / psi_aggregate / psi_prune / psi_veto: GP3's samplings of each observation, how their ψ scores
-    combine, its ψ pair pruning margin or None, and the corridor margin of its ψ veto from the cloud or None
-    (`planner.PlannerConfig`); render: a folder for one picture per move (`viz.save_move`), one subfolder per
-    episode, or None."""
+    cloud_samples / psi_aggregate / psi_prune / psi_veto / psi_pieces: GP3's samplings of each observation, how
+    their ψ scores combine, its ψ pair pruning margin or None, the corridor margin of its ψ veto from the cloud or
+    None, and the pieces it scores the widest object as where it is in the way, or 0 for whole objects
+    (`planner.PlannerConfig`, `pieces.PieceConfig(num)`); render: a folder for one picture per move
+    (`viz.save_move`), one subfolder per episode, or None."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -74,6 +75,7 @@ class EvalConfig:
     psi_aggregate: str = "min-mean"
     psi_prune: float | None = None
     psi_veto: float | None = 0.005  # planner.PlannerConfig's default
+    psi_pieces: int = 0
     render: str | None = None
 
 
@@ -125,8 +127,8 @@ def check_config(cfg: EvalConfig) -> None:
         raise ValueError(f"unknown decision {cfg.decision!r}: expected one of {', '.join(MODES)}")
     from gp3jax.planner import PlannerConfig
 
-    PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
-                  psi_prune=cfg.psi_prune, psi_veto=cfg.psi_veto)  # raises for bad values
+    PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate, psi_prune=cfg.psi_prune,
+                  psi_veto=cfg.psi_veto, psi_pieces=_piece_config(cfg.psi_pieces))  # raises for bad values
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -175,6 +177,15 @@ def fallback_of(cfg: EvalConfig) -> tuple[float, ...]:
     return default_fallback(cfg.threshold) if cfg.fallback is None else tuple(cfg.fallback)
 
 
+def _piece_config(num: int):
+    """`pieces.PieceConfig(num)`, or None for 0 (whole objects); ValueError for a count that is neither."""
+    if num == 0:
+        return None
+    from gp3jax import pieces
+
+    return pieces.PieceConfig(num)
+
+
 def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
     from gp3jax import baselines, mcts, planner, sensing
@@ -183,14 +194,15 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
         key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf,
-               cfg.cloud_samples, cfg.psi_aggregate, cfg.psi_prune, cfg.psi_veto)
+               cfg.cloud_samples, cfg.psi_aggregate, cfg.psi_prune, cfg.psi_veto, cfg.psi_pieces)
         if key not in _GP3_CACHE:
             pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
                                                                 threshold=cfg.threshold, decision=cfg.decision),
                                        num_slots=slots, fallback_thresholds=fallback_of(cfg),
                                        cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
                                        psi_prune=None if name == "gp3-oracle" else cfg.psi_prune,
-                                       psi_veto=None if name == "gp3-oracle" else cfg.psi_veto)
+                                       psi_veto=None if name == "gp3-oracle" else cfg.psi_veto,
+                                       psi_pieces=None if name == "gp3-oracle" else _piece_config(cfg.psi_pieces))
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
@@ -382,10 +394,11 @@ RUN_FILE = "run.json"
 _EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max_collisions", "num_points")
 _SEARCH_SETTINGS = ("simulations", "decision")
 # ψ pass marks only matter to network scores: the oracle's are 0 or 1, and its planner has no fallback.
-_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate", "psi_prune", "psi_veto")
+_NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate", "psi_prune", "psi_veto",
+                            "psi_pieces")
 # Settings added after run records existed: a record without one ran with this value.
 _LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean", "psi_prune": None,
-                   "psi_veto": None}
+                   "psi_veto": None, "psi_pieces": 0}
 
 
 def _digest(path: str) -> str:
@@ -526,7 +539,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                       simulations=args.simulations, threshold=args.threshold,
                       fallback=None if args.fallback is None else tuple(args.fallback), decision=args.decision,
                       cloud_samples=args.cloud_samples, psi_aggregate=args.psi_aggregate, psi_prune=args.psi_prune,
-                      psi_veto=args.psi_veto, render=args.render)
+                      psi_veto=args.psi_veto, psi_pieces=args.psi_pieces, render=args.render)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -586,6 +599,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--psi-veto", type=margin_or_off, default=EvalConfig.psi_veto, metavar="METRES|off",
                    help="score ψ 0 on pairs whose other object shows points in the approach corridor narrowed by "
                         "this margin (PlannerConfig.psi_veto); off: trust ψ (default %(default)s)")
+    p.add_argument("--psi-pieces", type=int, default=EvalConfig.psi_pieces, metavar="N",
+                   help="score the widest object as N pieces where it is in the way (PlannerConfig.psi_pieces; "
+                        "0, the default: whole objects)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
 

@@ -247,6 +247,31 @@ def test_psi_pruning_is_part_of_gp3s_identity_only_and_checked():
         ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_prune": -0.1}))
 
 
+def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
+    import gp3jax.evaluate as ev
+    from benchmarks.table1 import run_key
+    from gp3jax.scenes import sample
+
+    cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))
+    split = EvalConfig(**{**cfg.__dict__, "psi_pieces": 3})
+    assert ev.planner_identity(cfg, "gp3")["psi_pieces"] == 0
+    assert ev.planner_identity(split, "gp3")["psi_pieces"] == 3
+    assert "psi_pieces" not in ev.planner_identity(split, "gp3-oracle")
+    assert ev._LATER_SETTINGS["psi_pieces"] == 0  # records from before the option scored whole objects
+    assert ev._piece_config(0) is None and ev._piece_config(3).num == 3
+    base = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
+                decision="physical", cloud_samples=4, psi_veto=cfg.psi_veto)
+    assert run_key({**base, "psi_pieces": 3}) == "physical-box-psi-network-pieces-3"
+    assert run_key({**base, "psi_pieces": 0}) == run_key(base) == "physical-box-psi-network"
+    for bad in (1, -2):
+        with pytest.raises(ValueError, match="at least 2 pieces"):
+            ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_pieces": bad}))
+    scene = sample(1, 0)
+    assert ev.make_planner(split, "gp3", scene).config.psi_pieces.num == 3  # the planner the episodes run
+    assert ev.make_planner(cfg, "gp3", scene).config.psi_pieces is None
+    assert ev.make_planner(split, "gp3-oracle", scene).config.psi_pieces is None
+
+
 def test_the_psi_aggregate_choices_are_the_planners():
     import argparse
 
@@ -259,6 +284,7 @@ def test_the_psi_aggregate_choices_are_the_planners():
     assert tuple(action.choices) == planner.AGGREGATES and action.default == planner.PlannerConfig.psi_aggregate
     assert p.get_default("cloud_samples") == planner.PlannerConfig.cloud_samples
     assert p.get_default("psi_veto") == EvalConfig.psi_veto == planner.PlannerConfig.psi_veto
+    assert p.get_default("psi_pieces") == EvalConfig.psi_pieces == 0 and planner.PlannerConfig.psi_pieces is None
 
 
 def test_psi_veto_is_part_of_gp3s_identity_only_and_parsed():
