@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
+from gp3jax.planner import default_fallback  # noqa: E402
 from gp3jax.evaluate import (PAPER_TABLE1, PAPER_TABLE2, EvalConfig, add_config_arguments,  # noqa: E402
                              config_from_args, evaluate)
 
@@ -41,8 +42,9 @@ def run_key(config: dict) -> str:
     baselines ran on the ψ network, "real-" before it for the Table II set-up, and "-threshold-T" where GP3 ran at
     another ψ threshold than the default ("-decision-D" another decision reading, "-samples-N" another number of
     cloud samplings, "-prune-M" ψ pair pruning at margin M, "-veto-M" / "-veto-off" another ψ veto margin than the
-    default, "-pieces-N" ψ on N pieces of the widest object): runs of different executors, ψ sources, set-ups
-    and GP3 settings are kept side by side (a run from before the default became 0.7 ran at 0.5)."""
+    default, "-fallback-T,..." another fallback ladder, "-pieces-N" ψ on N pieces of the widest object): runs of
+    different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run from before the default
+    became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
     key = ("real-" if config.get("setting") == "real" else "") + key + (
         "-psi-network" if config.get("psi") == "network" else "")
@@ -59,6 +61,10 @@ def run_key(config: dict) -> str:
     # Runs from before the option trusted ψ and carry no psi_veto.
     if "gp3" in config["planners"] and config.get("psi_veto") != EvalConfig.psi_veto:
         key += "-veto-" + ("off" if config.get("psi_veto") is None else str(config["psi_veto"]))
+    # Fallback ladders are stored resolved; a run that stored none ran its threshold's default ladder.
+    if "gp3" in config["planners"] and config.get("fallback") is not None and \
+            tuple(config["fallback"]) != default_fallback(config["threshold"]):
+        key += "-fallback-" + (",".join(f"{t:g}" for t in config["fallback"]) or "none")
     if "gp3" in config["planners"] and config.get("psi_pieces", 0):
         key += f"-pieces-{config['psi_pieces']}"
     return key

@@ -214,6 +214,10 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     assert run_key({**base, "planners": ["lee"], "decision": "joint"}) == "physical-box-psi-network"
     assert run_key({**base, "psi_prune": 0.03}) == "physical-box-psi-network-prune-0.03"
     assert run_key({**base, "psi_prune": None}) == "physical-box-psi-network"
+    assert run_key({**base, "fallback": [0.4, 0.3, 0.2, 0.1, 0.05, 0.02]}) == "physical-box-psi-network"  # default
+    assert run_key({**base, "fallback": [0.65, 0.5]}) == "physical-box-psi-network-fallback-0.65,0.5"
+    assert run_key({**base, "fallback": []}) == "physical-box-psi-network-fallback-none"
+    assert run_key({**base, "planners": ["lee"], "fallback": []}) == "physical-box-psi-network"
 
 
 def test_table1_keeps_a_run_whose_key_a_changed_default_now_gives_to_other_settings():
