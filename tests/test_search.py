@@ -319,20 +319,20 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = sigmoid(-0.2) = 0.45
     search = mcts.SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
-    strict = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=()))
+    base = planner.PlannerConfig(search=search, psi_veto=None)  # ψ alone decides: 0.45 on every pair
+    strict = planner.Planner((unsure, cfg), phi, dataclasses.replace(base, fallback_thresholds=()))
     assert not strict.plan(small_cloud, scene2.target).found
     # By default a network planner falls back down planner.NETWORK_FALLBACK: 0.4 is the first that lets ψ = 0.45 pass.
-    assert planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search)).plan(
-        small_cloud, scene2.target).threshold == pytest.approx(0.4)
+    assert planner.Planner((unsure, cfg), phi, base).plan(small_cloud, scene2.target).threshold == pytest.approx(0.4)
     batched, single = strict._search
     compiled = single._cache_size(), batched._cache_size()
-    ladder = planner.Planner((unsure, cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.47, 0.4)))
+    ladder = planner.Planner((unsure, cfg), phi, dataclasses.replace(base, fallback_thresholds=(0.47, 0.4)))
     plan = ladder.plan(small_cloud, scene2.target)
     # Every pair passes at 0.4, not at 0.47: the target comes out directly, planned at the second fallback.
     assert plan.found and plan.objects == [] and plan.threshold == pytest.approx(0.4)
     both = ladder.plan_batch([small_cloud, small_cloud], [scene2.target, scene2.target])
     assert [p.threshold for p in both] == [pytest.approx(0.4)] * 2
-    at_04 = planner.PlannerConfig(search=dataclasses.replace(search, threshold=0.4))
+    at_04 = planner.PlannerConfig(search=dataclasses.replace(search, threshold=0.4), psi_veto=None)
     loose = planner.Planner((unsure, cfg), phi, at_04)
     assert loose.plan(small_cloud, scene2.target).objects == []
     # The threshold is an input of the compiled search: every threshold above ran on the one compiled single-scene
@@ -428,7 +428,8 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = 0.45 on every sampling
     search = mcts.SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
-    ladder = planner.Planner((unsure, net_cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.4,)))
+    ladder = planner.Planner((unsure, net_cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.4,),
+                                                                           psi_veto=None))  # ψ alone decides
     plan = ladder.plan(clouds, scene2.target)
     assert plan.found and plan.threshold == pytest.approx(0.4) and plan.pessimism == 0.0
     sure = planner.Planner(*small_nets, config=cfg).plan(clouds, scene2.target)
