@@ -318,6 +318,25 @@ def _veto_table(data: dict, margin: float, num_slots: int, min_points: int) -> j
     return per_sampling.any(axis=1)
 
 
+def _vetoed_prehensile(params: Any, data: Any, removed: jax.Array, prehensile: Callable, margin: float,
+                       num_slots: int, min_points: int) -> jax.Array:
+    """`prehensile`'s node scores [S, S, K], 0 where `pruning.blocked_pairs` finds the pair blocked in some
+    sampling of data["cloud"] ([N, M, ...]): a node's objects keep their points, so the root's veto holds at every
+    node."""
+    def one(cloud: Cloud) -> jax.Array:
+        return pruning.blocked_pairs(cloud, data["front"], data["views"], num_slots, margin, min_points)
+
+    return jnp.where(jax.vmap(one)(data["cloud"]).any(0), 0.0, prehensile(params, data, removed))
+
+
+@functools.lru_cache(maxsize=32)
+def vetoed_evaluator(ev: mcts.Evaluator, margin: float, num_slots: int, min_points: int) -> mcts.Evaluator:
+    """`ev` with the ψ veto applied to the scores it computes at every node: the veto of a planner whose ψ is
+    not scored once at the root (`PlannerConfig.reuse_prehensile=False`)."""
+    return dataclasses.replace(ev, prehensile=functools.partial(
+        _vetoed_prehensile, prehensile=ev.prehensile, margin=margin, num_slots=num_slots, min_points=min_points))
+
+
 NETWORK_FALLBACK = (0.4, 0.3, 0.2, 0.1, 0.05, 0.02)
 """The ψ thresholds a network planner retries a scene at, in turn, when the search at its threshold finds no plan
 (those below the threshold). A ψ that wrongly calls one approach blocked otherwise ends an episode that one
@@ -364,9 +383,10 @@ class PlannerConfig:
     often a ψ error than a narrow gap (0.5-0.6 % of the oracle's free pair-viewpoints of scenarios 1-3 are).
     psi_veto: a margin in metres (0.005, the default) scores 0 every pair whose other object shows at least
     `psi_veto_points` points inside the approach corridor narrowed by that margin in some sampling
-    (`pruning.blocked_pairs`): a collision the cloud itself shows, at every threshold of the ladder; None trusts
-    ψ. With it the plan check confirmed 0.92 / 0.90 / 0.88 (`plan_check_veto_sc12.json`, `plan_check_veto.json`)
-    against 0.90 / 0.90 / 0.82 trusting ψ, and broke no scene that ψ alone had right."""
+    (`pruning.blocked_pairs`): a collision the cloud itself shows, at every threshold of the ladder and at every
+    node of a search that scores ψ per node; None trusts ψ. With it the plan check confirmed 0.92 / 0.90 / 0.88
+    (`plan_check_veto_sc12.json`, `plan_check_veto.json`) against 0.90 / 0.90 / 0.82 trusting ψ, and broke no
+    scene that ψ alone had right."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -578,17 +598,17 @@ class Planner:
         ev = network_evaluator(psi_cfg, phi_cfg, config.num_slots, len(viewpoints.angles),
                                config.prehensile_context, config.reuse_prehensile, config.chunk, config.psi_prune,
                                config.psi_pieces)
+        if config.psi_veto is not None and not ev.reuse_prehensile:  # else `psi_tables` vetoes the root table
+            ev = vetoed_evaluator(ev, float(config.psi_veto), config.num_slots, config.psi_veto_points)
         pos, quat = viewpoints.poses(shelf)
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
         self._setup(ev, {"psi": psi, "phi": phi}, config, viewpoints.angles, needs_scene=False)
         asks = [name for name, on in (("a ψ ensemble", len(members) > 1), ("psi_mirror", config.psi_mirror),
-                                      ("psi_view_support", config.psi_view_support),
-                                      ("psi_veto", config.psi_veto is not None)) if on]
+                                      ("psi_view_support", config.psi_view_support)) if on]
         if asks and not self._tabled:
-            off = "; psi_veto is on by default, psi_veto=None turns it off" if "psi_veto" in asks else ""
             raise ValueError(f"{' and '.join(asks)} {'need' if len(asks) > 1 else 'needs'} ψ scores reused from the "
-                             f"root (reuse_prehensile=True), which are scored once before the search{off}")
+                             f"root (reuse_prehensile=True), which are scored once before the search")
         if (config.psi_mirror or config.psi_view_support) and not np.all(np.diff(viewpoints.angles) > 0):
             raise ValueError(f"psi_mirror and psi_view_support need viewpoint angles in increasing order, got "
                              f"{tuple(viewpoints.angles)}")

@@ -584,9 +584,18 @@ def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, s
     for bad in (dict(psi_veto=-0.01), dict(psi_veto="near"), dict(psi_veto_points=0)):
         with pytest.raises(ValueError, match="psi_veto"):
             dataclasses.replace(cfg, **bad)
-    with pytest.raises(ValueError, match="psi_veto needs ψ scores reused .* psi_veto=None turns it off"):
-        planner.Planner((psi, net_cfg), phi, dataclasses.replace(vetoing, psi_mirror=False, reuse_prehensile=False))
     assert planner.PlannerConfig().psi_veto == 0.005  # on by default
+
+    # A search that scores ψ at every node vetoes the same pairs there, whatever the node has removed.
+    per_node = dataclasses.replace(vetoing, psi_mirror=False, reuse_prehensile=False)
+    trusting = planner.Planner((psi, net_cfg), phi, dataclasses.replace(per_node, psi_veto=None))
+    node = planner.Planner((psi, net_cfg), phi, per_node)
+    data = node._data(clouds, None)
+    removed = jnp.zeros(12, bool).at[int(np.argmax(blocked.sum((0, 2))))].set(True)
+    raw = np.asarray(jax.jit(trusting.evaluator.prehensile)(trusting.params, data, removed))
+    vetoed = np.asarray(jax.jit(node.evaluator.prehensile)(node.params, data, removed))
+    assert (vetoed[blocked] == 0).all() and (raw[blocked] > 0.5).any()
+    np.testing.assert_array_equal(vetoed[~blocked], raw[~blocked])
 
 
 def _oracle_batch(specs):
