@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from gp3jax import compile_cache
-from gp3jax.evaluate import EvalConfig, margin_or_off
+from gp3jax.evaluate import EvalConfig, add_psi_reading_arguments
 
 
 def _viewpoints(setting: str):
@@ -188,12 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
                    help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
                         "(PlannerConfig.psi_prune; an approximation)")
-    p.add_argument("--psi-pieces", type=int, default=0, metavar="N",
-                   help="score the widest object as N pieces where it is in the way (PlannerConfig.psi_pieces; "
-                        "0, the default: whole objects)")
-    p.add_argument("--psi-veto", type=margin_or_off, default=EvalConfig.psi_veto, metavar="METRES|off",
-                   help="score ψ 0 on pairs whose other object shows points in the approach corridor narrowed by "
-                        "this margin (PlannerConfig.psi_veto); off: trust ψ (default %(default)s)")
+    add_psi_reading_arguments(p)
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.set_defaults(func=cmd_plan)
 

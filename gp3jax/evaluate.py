@@ -559,6 +559,16 @@ def margin_or_off(text: str) -> float | None:
         raise argparse.ArgumentTypeError(f"expected a margin in metres or 'off', got {text!r}") from None
 
 
+def add_psi_reading_arguments(p: argparse.ArgumentParser) -> None:
+    """--psi-veto and --psi-pieces, GP3's readings of ψ that `gp3 plan` and `gp3 evaluate` share."""
+    p.add_argument("--psi-veto", type=margin_or_off, default=EvalConfig.psi_veto, metavar="METRES|off",
+                   help="score ψ 0 on pairs whose other object shows points in the approach corridor narrowed by "
+                        "this margin (PlannerConfig.psi_veto); off: trust ψ (default %(default)s)")
+    p.add_argument("--psi-pieces", type=int, default=EvalConfig.psi_pieces, metavar="N",
+                   help="score the widest object as N pieces where it is in the way (PlannerConfig.psi_pieces; "
+                        "0, the default: whole objects)")
+
+
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """The options of an evaluation (all of EvalConfig), for `gp3 evaluate` and benchmarks/table1.py."""
     p.add_argument("--scenario", "--scenarios", dest="scenario", type=int, nargs="+", default=[1, 2, 3],
@@ -596,12 +606,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
                    help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
                         "(PlannerConfig.psi_prune; an approximation); default: every pair")
-    p.add_argument("--psi-veto", type=margin_or_off, default=EvalConfig.psi_veto, metavar="METRES|off",
-                   help="score ψ 0 on pairs whose other object shows points in the approach corridor narrowed by "
-                        "this margin (PlannerConfig.psi_veto); off: trust ψ (default %(default)s)")
-    p.add_argument("--psi-pieces", type=int, default=EvalConfig.psi_pieces, metavar="N",
-                   help="score the widest object as N pieces where it is in the way (PlannerConfig.psi_pieces; "
-                        "0, the default: whole objects)")
+    add_psi_reading_arguments(p)
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
 

@@ -307,26 +307,26 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
     return jax.jit(all_tables)
 
 
+def _vetoed_pairs(data: dict, margin: float, num_slots: int, min_points: int) -> jax.Array:
+    """[S, S, K] bool: the pairs `pruning.blocked_pairs` finds blocked in some sampling of one scene's cloud
+    (data["cloud"] fields [N, M, ...])."""
+    def one(cloud: Cloud) -> jax.Array:
+        return pruning.blocked_pairs(cloud, data["front"], data["views"], num_slots, margin, min_points)
+
+    return jax.vmap(one)(data["cloud"]).any(0)
+
+
 @functools.partial(jax.jit, static_argnums=(1, 2, 3))
 def _veto_table(data: dict, margin: float, num_slots: int, min_points: int) -> jax.Array:
-    """[B, S, S, K] bool: the pairs `pruning.blocked_pairs` finds blocked in some sampling of a batch's clouds
-    (data["cloud"] fields [B, N, M, ...])."""
-    def one(cloud: Cloud, front: jax.Array, views: jax.Array) -> jax.Array:
-        return pruning.blocked_pairs(cloud, front, views, num_slots, margin, min_points)
-
-    per_sampling = jax.vmap(jax.vmap(one, in_axes=(0, None, None)))(data["cloud"], data["front"], data["views"])
-    return per_sampling.any(axis=1)
+    """[B, S, S, K] bool: `_vetoed_pairs` of a batch of scenes (data fields [B, ...])."""
+    return jax.vmap(lambda d: _vetoed_pairs(d, margin, num_slots, min_points))(data)
 
 
 def _vetoed_prehensile(params: Any, data: Any, removed: jax.Array, prehensile: Callable, margin: float,
                        num_slots: int, min_points: int) -> jax.Array:
-    """`prehensile`'s node scores [S, S, K], 0 where `pruning.blocked_pairs` finds the pair blocked in some
-    sampling of data["cloud"] ([N, M, ...]): a node's objects keep their points, so the root's veto holds at every
-    node."""
-    def one(cloud: Cloud) -> jax.Array:
-        return pruning.blocked_pairs(cloud, data["front"], data["views"], num_slots, margin, min_points)
-
-    return jnp.where(jax.vmap(one)(data["cloud"]).any(0), 0.0, prehensile(params, data, removed))
+    """`prehensile`'s node scores [S, S, K], 0 where `_vetoed_pairs` finds the pair blocked: a node's objects keep
+    their points, so the root's veto holds at every node."""
+    return jnp.where(_vetoed_pairs(data, margin, num_slots, min_points), 0.0, prehensile(params, data, removed))
 
 
 @functools.lru_cache(maxsize=32)
