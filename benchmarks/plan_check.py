@@ -134,9 +134,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="dtype of the networks' grouped layers (NetConfig.compute_dtype)")
     ap.add_argument("--prune", type=float, default=None,
                     help="ψ pair pruning with this corridor margin in metres (PlannerConfig.psi_prune)")
-    ap.add_argument("--pieces", type=int, default=0,
+    ap.add_argument("--pieces", type=int, default=planner.DEFAULT_PIECES.num,
                     help="score the widest object of each scene as this many pieces where it is in the way "
-                         "(PlannerConfig.psi_pieces; 0: whole objects)")
+                         "(PlannerConfig.psi_pieces, default %(default)s; 0: whole objects)")
     ap.add_argument("--pieces-objects", type=int, default=1, help="how many of the widest objects are split")
     ap.add_argument("--pieces-extent", type=float, default=0.0,
                     help="metres of visible length an object needs to be split")

@@ -42,7 +42,8 @@ def run_key(config: dict) -> str:
     baselines ran on the ψ network, "real-" before it for the Table II set-up, and "-threshold-T" where GP3 ran at
     another ψ threshold than the default ("-decision-D" another decision reading, "-samples-N" another number of
     cloud samplings, "-prune-M" ψ pair pruning at margin M, "-veto-M" / "-veto-off" another ψ veto margin than the
-    default, "-fallback-T,..." another fallback ladder, "-pieces-N" ψ on N pieces of the widest object): runs of
+    default, "-fallback-T,..." another fallback ladder, "-pieces-N" / "-pieces-off" ψ on another number of pieces
+    of the widest object than the default, or on whole objects): runs of
     different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run from before the default
     became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
@@ -65,8 +66,10 @@ def run_key(config: dict) -> str:
     if "gp3" in config["planners"] and config.get("fallback") is not None and \
             tuple(config["fallback"]) != default_fallback(config["threshold"]):
         key += "-fallback-" + (",".join(f"{t:g}" for t in config["fallback"]) or "none")
-    if "gp3" in config["planners"] and config.get("psi_pieces", 0):
-        key += f"-pieces-{config['psi_pieces']}"
+    # Runs from before the option scored whole objects and carry no psi_pieces (or None).
+    num_pieces = config.get("psi_pieces") or 0
+    if "gp3" in config["planners"] and num_pieces != EvalConfig.psi_pieces:
+        key += f"-pieces-{num_pieces or 'off'}"
     return key
 
 

@@ -68,7 +68,7 @@ def cmd_observe(args: argparse.Namespace) -> int:
     return 0
 
 
-def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = 0,
+def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = EvalConfig.psi_pieces,
              psi_veto: float | None = EvalConfig.psi_veto):
     from gp3jax import mcts, pieces, planner
 

@@ -75,7 +75,7 @@ class EvalConfig:
     psi_aggregate: str = "min-mean"
     psi_prune: float | None = None
     psi_veto: float | None = 0.005  # planner.PlannerConfig's default
-    psi_pieces: int = 0
+    psi_pieces: int = 3  # planner.DEFAULT_PIECES.num
     render: str | None = None
 
 
@@ -566,7 +566,7 @@ def add_psi_reading_arguments(p: argparse.ArgumentParser) -> None:
                         "this margin (PlannerConfig.psi_veto); off: trust ψ (default %(default)s)")
     p.add_argument("--psi-pieces", type=int, default=EvalConfig.psi_pieces, metavar="N",
                    help="score the widest object as N pieces where it is in the way (PlannerConfig.psi_pieces; "
-                        "0, the default: whole objects)")
+                        "default %(default)s; 0: whole objects)")
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:

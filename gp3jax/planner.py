@@ -337,10 +337,18 @@ def vetoed_evaluator(ev: mcts.Evaluator, margin: float, num_slots: int, min_poin
         _vetoed_prehensile, prehensile=ev.prehensile, margin=margin, num_slots=num_slots, min_points=min_points))
 
 
-NETWORK_FALLBACK = (0.4, 0.3, 0.2, 0.1, 0.05, 0.02)
+NETWORK_FALLBACK = (0.65, 0.6, 0.55, 0.5, 0.45, 0.4, 0.35, 0.3, 0.25, 0.2, 0.1, 0.05, 0.02)
 """The ψ thresholds a network planner retries a scene at, in turn, when the search at its threshold finds no plan
 (those below the threshold). A ψ that wrongly calls one approach blocked otherwise ends an episode that one
-relocation would solve; a plan on a less confident pair may collide, but it is the most confident plan there is."""
+relocation would solve; a plan on a less confident pair may collide, but it is the most confident plan there is.
+The rungs are 0.05 apart down to 0.2, so a scene plans at about the highest threshold any plan passes (the ladder
+before, `COARSE_FALLBACK`, went from 0.7 straight to 0.4)."""
+
+COARSE_FALLBACK = (0.4, 0.3, 0.2, 0.1, 0.05, 0.02)
+"""The fallback ladder before `NETWORK_FALLBACK` (and stored with the runs that used it)."""
+
+DEFAULT_PIECES = pieces.PieceConfig(3)
+"""ψ on pieces (`PlannerConfig.psi_pieces="auto"`, the default, in the pair context)."""
 
 
 def default_fallback(threshold: float) -> tuple[float, ...]:
@@ -372,9 +380,13 @@ class PlannerConfig:
     the rest prehensile (an approximation: `pruning`; `benchmarks/plan_check.py --prune` measures what it
     changes). PlanResult.stats["states"] counts every pair still (`plan_latency.pruned_psi_states` counts the
     scored ones).
-    psi_pieces: None (the default) scores every object whole; a `pieces.PieceConfig` scores the widest objects
-    of a scene as pieces where they are the other object of a pair (`pieces`: ψ(P_{j,i}) = min over i's pieces,
-    as if each were an object of its own), for objects wider than ψ was trained on.
+    psi_pieces: a `pieces.PieceConfig` scores the widest objects of a scene as pieces where they are the other
+    object of a pair (`pieces`: ψ(P_{j,i}) = min over i's pieces, as if each were an object of its own), for
+    objects wider than ψ was trained on; None scores every object whole; "auto" (the default) is
+    `DEFAULT_PIECES` (the widest object as 3 pieces) in the pair context and None in the scene context, whose
+    states hold no pairs (`piece_config` resolves it). With it and `NETWORK_FALLBACK` the plan check confirmed
+    0.95 / 0.90 / 0.90 of 100 scenes per scenario (seeds 5000-5099) against 0.93 / 0.90 / 0.86 with whole objects
+    and `COARSE_FALLBACK`.
     psi_mirror: also read ψ on the scene mirrored across the shelf's centre plane (`pointcloud.mirrored`), from
     the mirrored viewpoints: the same questions in states ψ sees differently, its scores combined with the
     samplings' (`aggregate_samples`). Twice the ψ states; needs mirror-symmetric viewpoints.
@@ -384,9 +396,9 @@ class PlannerConfig:
     psi_veto: a margin in metres (0.005, the default) scores 0 every pair whose other object shows at least
     `psi_veto_points` points inside the approach corridor narrowed by that margin in some sampling
     (`pruning.blocked_pairs`): a collision the cloud itself shows, at every threshold of the ladder and at every
-    node of a search that scores ψ per node; None trusts ψ. With it the plan check confirmed 0.92 / 0.90 / 0.88
-    (`plan_check_veto_sc12.json`, `plan_check_veto.json`) against 0.90 / 0.90 / 0.82 trusting ψ, and broke no
-    scene that ψ alone had right."""
+    node of a search that scores ψ per node; None trusts ψ. With it (whole objects, `COARSE_FALLBACK`) the plan
+    check confirmed 0.92 / 0.90 / 0.88 (`plan_check_veto_sc12.json`, `plan_check_veto.json`) against 0.90 / 0.90 /
+    0.82 trusting ψ, and broke no scene that ψ alone had right."""
 
     search: mcts.SearchConfig = field(default_factory=mcts.SearchConfig)
     num_slots: int = 12
@@ -398,7 +410,7 @@ class PlannerConfig:
     cloud_samples: int = 4
     psi_aggregate: str = "min-mean"
     psi_prune: float | None = None
-    psi_pieces: pieces.PieceConfig | None = None
+    psi_pieces: pieces.PieceConfig | None | str = "auto"
     psi_mirror: bool = False
     psi_view_support: bool = False
     psi_veto: float | None = 0.005
@@ -417,14 +429,23 @@ class PlannerConfig:
             raise ValueError(f"psi_prune must be None or a margin >= 0 metres, got {self.psi_prune!r}")
         if self.psi_prune is not None and self.prehensile_context != "pair":
             raise ValueError("psi_prune needs prehensile_context 'pair'")
-        if self.psi_pieces is not None and not isinstance(self.psi_pieces, pieces.PieceConfig):
-            raise ValueError(f"psi_pieces must be None or a pieces.PieceConfig, got {self.psi_pieces!r}")
-        if self.psi_pieces is not None and self.prehensile_context != "pair":
+        if not (self.psi_pieces is None or isinstance(self.psi_pieces, pieces.PieceConfig)
+                or (isinstance(self.psi_pieces, str) and self.psi_pieces == "auto")):
+            raise ValueError(f"psi_pieces must be 'auto', None or a pieces.PieceConfig, got {self.psi_pieces!r}")
+        if isinstance(self.psi_pieces, pieces.PieceConfig) and self.prehensile_context != "pair":
             raise ValueError("psi_pieces needs prehensile_context 'pair'")
         if self.psi_veto is not None and not (isinstance(self.psi_veto, (int, float)) and self.psi_veto >= 0):
             raise ValueError(f"psi_veto must be None or a margin >= 0 metres, got {self.psi_veto!r}")
         if not (isinstance(self.psi_veto_points, int) and self.psi_veto_points >= 1):
             raise ValueError(f"psi_veto_points must be an integer >= 1, got {self.psi_veto_points!r}")
+
+    @property
+    def piece_config(self) -> pieces.PieceConfig | None:
+        """The pieces ψ scores the widest objects as (`psi_pieces` with "auto" resolved for the context), or None
+        for whole objects."""
+        if isinstance(self.psi_pieces, str):
+            return DEFAULT_PIECES if self.prehensile_context == "pair" else None
+        return self.psi_pieces
 
     def ladder(self, samples: int) -> list[tuple[float, float]]:
         """The searches a scene may need, in turn: (ψ threshold, pessimism of `aggregate_samples`), for clouds
@@ -597,7 +618,7 @@ class Planner:
         (psi, psi_cfg), (phi, phi_cfg) = members[0], priority
         ev = network_evaluator(psi_cfg, phi_cfg, config.num_slots, len(viewpoints.angles),
                                config.prehensile_context, config.reuse_prehensile, config.chunk, config.psi_prune,
-                               config.psi_pieces)
+                               config.piece_config)
         if config.psi_veto is not None and not ev.reuse_prehensile:  # else `psi_tables` vetoes the root table
             ev = vetoed_evaluator(ev, float(config.psi_veto), config.num_slots, config.psi_veto_points)
         pos, quat = viewpoints.poses(shelf)

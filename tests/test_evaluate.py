@@ -201,8 +201,10 @@ def test_real_setting_observes_with_depth_noise(tmp_path, monkeypatch):
 def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     from benchmarks.table1 import run_key
 
+    from gp3jax.planner import COARSE_FALLBACK, default_fallback
+
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3", "lee"], threshold=0.7,
-                decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto)
+                decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto, psi_pieces=EvalConfig.psi_pieces)
     assert run_key(base) == "physical-box-psi-network"
     assert run_key({**base, "cloud_samples": 2}) == "physical-box-psi-network-samples-2"
     old = {k: v for k, v in base.items() if k != "cloud_samples"}  # a record from before the option: one sampling
@@ -214,7 +216,10 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     assert run_key({**base, "planners": ["lee"], "decision": "joint"}) == "physical-box-psi-network"
     assert run_key({**base, "psi_prune": 0.03}) == "physical-box-psi-network-prune-0.03"
     assert run_key({**base, "psi_prune": None}) == "physical-box-psi-network"
-    assert run_key({**base, "fallback": [0.4, 0.3, 0.2, 0.1, 0.05, 0.02]}) == "physical-box-psi-network"  # default
+    assert run_key({**base, "fallback": list(default_fallback(0.7))}) == "physical-box-psi-network"
+    # Runs of the ladder before the finer default keep a key of their own.
+    assert run_key({**base, "fallback": list(COARSE_FALLBACK)}) == \
+        "physical-box-psi-network-fallback-0.4,0.3,0.2,0.1,0.05,0.02"
     assert run_key({**base, "fallback": [0.65, 0.5]}) == "physical-box-psi-network-fallback-0.65,0.5"
     assert run_key({**base, "fallback": []}) == "physical-box-psi-network-fallback-none"
     assert run_key({**base, "planners": ["lee"], "fallback": []}) == "physical-box-psi-network"
@@ -224,7 +229,7 @@ def test_table1_keeps_a_run_whose_key_a_changed_default_now_gives_to_other_setti
     from benchmarks.table1 import merge_runs, run_key
 
     now = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
-               decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto)
+               decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto, psi_pieces=EvalConfig.psi_pieces)
     before = {k: v for k, v in now.items() if k != "psi_veto"}  # ran before the veto had a setting
     if EvalConfig.psi_veto is None:
         before["psi_veto"] = 0.01
@@ -256,8 +261,8 @@ def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
     from benchmarks.table1 import run_key
     from gp3jax.scenes import sample
 
-    cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))
-    split = EvalConfig(**{**cfg.__dict__, "psi_pieces": 3})
+    split = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))  # 3 pieces, the default
+    cfg = EvalConfig(**{**split.__dict__, "psi_pieces": 0})
     assert ev.planner_identity(cfg, "gp3")["psi_pieces"] == 0
     assert ev.planner_identity(split, "gp3")["psi_pieces"] == 3
     assert "psi_pieces" not in ev.planner_identity(split, "gp3-oracle")
@@ -265,8 +270,11 @@ def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
     assert ev._piece_config(0) is None and ev._piece_config(3).num == 3
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
                 decision="physical", cloud_samples=4, psi_veto=cfg.psi_veto)
-    assert run_key({**base, "psi_pieces": 3}) == "physical-box-psi-network-pieces-3"
-    assert run_key({**base, "psi_pieces": 0}) == run_key(base) == "physical-box-psi-network"
+    assert run_key({**base, "psi_pieces": 3}) == "physical-box-psi-network"
+    assert run_key({**base, "psi_pieces": 4}) == "physical-box-psi-network-pieces-4"
+    # Runs from before the option (no psi_pieces, or None) scored whole objects.
+    assert run_key({**base, "psi_pieces": 0}) == run_key(base) == run_key({**base, "psi_pieces": None}) == \
+        "physical-box-psi-network-pieces-off"
     for bad in (1, -2):
         with pytest.raises(ValueError, match="at least 2 pieces"):
             ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_pieces": bad}))
@@ -288,7 +296,8 @@ def test_the_psi_aggregate_choices_are_the_planners():
     assert tuple(action.choices) == planner.AGGREGATES and action.default == planner.PlannerConfig.psi_aggregate
     assert p.get_default("cloud_samples") == planner.PlannerConfig.cloud_samples
     assert p.get_default("psi_veto") == EvalConfig.psi_veto == planner.PlannerConfig.psi_veto
-    assert p.get_default("psi_pieces") == EvalConfig.psi_pieces == 0 and planner.PlannerConfig.psi_pieces is None
+    assert p.get_default("psi_pieces") == EvalConfig.psi_pieces == planner.DEFAULT_PIECES.num
+    assert planner.PlannerConfig().piece_config == planner.DEFAULT_PIECES
 
 
 def test_psi_veto_is_part_of_gp3s_identity_only_and_parsed():
@@ -305,7 +314,7 @@ def test_psi_veto_is_part_of_gp3s_identity_only_and_parsed():
     assert "psi_veto" not in ev.planner_identity(changed, "gp3-oracle")
     assert ev._LATER_SETTINGS["psi_veto"] is None  # records from before the option trusted ψ
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
-                decision="physical", cloud_samples=4, psi_veto=cfg.psi_veto)
+                decision="physical", cloud_samples=4, psi_veto=cfg.psi_veto, psi_pieces=cfg.psi_pieces)
     assert run_key(base) == "physical-box-psi-network"
     assert run_key({**base, "psi_veto": 0.02}) == "physical-box-psi-network-veto-0.02"
     assert run_key({**base, "planners": ["lee"], "psi_veto": 0.02}) == "physical-box-psi-network"

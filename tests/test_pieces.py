@@ -1,6 +1,8 @@
 """ψ on object pieces: pieces of equal counts in order along an object's axis, robust visible lengths, the widest
 objects picked, and split scores equal to the smallest pair score over the piece clouds."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -104,3 +106,11 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
         planner.PlannerConfig(psi_pieces=split, prehensile_context="scene")
     with pytest.raises(ValueError, match="PieceConfig"):
         planner.PlannerConfig(psi_pieces=3)
+    with pytest.raises(ValueError, match="PieceConfig"):
+        planner.PlannerConfig(psi_pieces="whole")
+    # "auto", the default, splits in the pair context and scores the scene context's states (no pairs) whole.
+    auto = planner.PlannerConfig()
+    assert auto.psi_pieces == "auto" and auto.piece_config == planner.DEFAULT_PIECES == pieces.PieceConfig(3)
+    assert dataclasses.replace(auto, prehensile_context="scene").piece_config is None
+    assert planner.PlannerConfig(psi_pieces=None).piece_config is None
+    assert planner.PlannerConfig(psi_pieces=split).piece_config is split

@@ -253,7 +253,9 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4))
     gp3 = planner.Planner(*small_nets, config=cfg)
     plan = gp3.plan(small_cloud, scene2.target)
-    assert plan.stats["states"] == 12 * 12 * 7 + 12 * plan.stats["evaluations"]
+    # Every (j, i, k) pair once at the root, the widest object's pieces as the other object of every (j, k), and
+    # 12 φ states a node.
+    assert plan.stats["states"] == 12 * 12 * 7 + 12 * 7 * planner.DEFAULT_PIECES.num + 12 * plan.stats["evaluations"]
     data = gp3._data(small_cloud, None)
     scores = gp3.evaluator.prehensile(gp3.params, data, jnp.zeros(12, bool))
     present = jnp.asarray(np.bincount(np.asarray(small_cloud.obj)[np.asarray(small_cloud.valid)] + 1,
@@ -322,8 +324,10 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     base = planner.PlannerConfig(search=search, psi_veto=None)  # ψ alone decides: 0.45 on every pair
     strict = planner.Planner((unsure, cfg), phi, dataclasses.replace(base, fallback_thresholds=()))
     assert not strict.plan(small_cloud, scene2.target).found
-    # By default a network planner falls back down planner.NETWORK_FALLBACK: 0.4 is the first that lets ψ = 0.45 pass.
-    assert planner.Planner((unsure, cfg), phi, base).plan(small_cloud, scene2.target).threshold == pytest.approx(0.4)
+    # By default a network planner falls back down planner.NETWORK_FALLBACK, whose first rung below 0.5 is 0.45:
+    # ψ = 0.4502 passes it.
+    assert base.fallback_thresholds[:2] == (0.45, 0.4)
+    assert planner.Planner((unsure, cfg), phi, base).plan(small_cloud, scene2.target).threshold == pytest.approx(0.45)
     batched, single = strict._search
     compiled = single._cache_size(), batched._cache_size()
     ladder = planner.Planner((unsure, cfg), phi, dataclasses.replace(base, fallback_thresholds=(0.47, 0.4)))
@@ -419,7 +423,7 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     assert (a.objects, a.views, a.target_view, a.found) == (b.objects, b.views, b.target_view, b.found)
 
     assert cfg.ladder(1) == [(0.7, 0.0)] + [(t, 0.0) for t in planner.default_fallback(0.7)]
-    assert cfg.ladder(4)[:3] == [(0.7, 1.0), (0.7, 0.0), (0.4, 0.0)]
+    assert cfg.ladder(4)[:3] == [(0.7, 1.0), (0.7, 0.0), (0.65, 0.0)]
     assert all(w == 1.0 for _, w in dataclasses.replace(cfg, psi_aggregate="min").ladder(4))
     assert all(w == 0.0 for _, w in dataclasses.replace(cfg, psi_aggregate="mean").ladder(4))
 
@@ -472,7 +476,7 @@ def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scen
     np.testing.assert_allclose(tables[0, 1], single[0, 0], atol=1e-6)
 
     # ψ = (0.45 + sure) / 2 passes 0.7 exactly where the sure member's 0 / 1 scores pass; the unsure member alone
-    # would plan only at the 0.4 fallback.
+    # would plan only at a fallback (0.45).
     sure, both = sure_planner.plan(small_cloud, scene2.target), ens.plan(small_cloud, scene2.target)
     assert sure.found and sure.threshold == pytest.approx(0.7)
     assert (both.threshold, both.pessimism) == (pytest.approx(0.7), 0.0)
