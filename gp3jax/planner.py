@@ -106,7 +106,7 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
         relevant = pruning.relevant_pairs(cloud, data["front"], data["views"], s, half_width, overshoot)
     logits = _pair_logits(params["psi"], cloud, vq, s, cfg, chunk, relevant)
     if split is not None:
-        logits = _split_logits(params["psi"], cloud, vq, data["front"], s, cfg, chunk, split, logits)
+        logits = _split_logits(params["psi"], cloud, vq, data["front"], s, cfg, chunk, split, logits, relevant)
     return jax.nn.sigmoid(logits)
 
 
@@ -147,10 +147,13 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
 
 
 def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
-                  chunk: int | None, split: pieces.PieceConfig, logits: jax.Array) -> jax.Array:
+                  chunk: int | None, split: pieces.PieceConfig, logits: jax.Array,
+                  relevant: jax.Array | None = None) -> jax.Array:
     """`logits` [S, S, K] with the column of each object that `pieces.split_slots` picks, rows j != that object,
     replaced by the smallest logit over its pieces: ψ(P_{j,i_p}) for the state that shows j, piece p of i and
-    the background (one FPS and ball query per (j, piece) for all viewpoints)."""
+    the background (one FPS and ball query per (j, piece) for all viewpoints). With `relevant` (ψ pair pruning,
+    `_pair_logits`), the units that pruning left unscored keep their logits: no piece of i lies in a corridor
+    that the whole of i does not reach."""
     xy = pruning.top_view(cloud, front)
     split_at, live = pieces.split_slots(cloud, xy, s, split)
     slots = jnp.arange(s)
@@ -169,11 +172,14 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
         out = jax.vmap(unit)(units) if per_call is None else jax.lax.map(unit, units, batch_size=per_call)
         return out.reshape(split.num, s, -1).min(0)
 
+    scored = None if relevant is None else relevant | relevant.transpose(1, 0, 2)
     for z in range(split_at.shape[0]):  # a few objects, each its own column
         big = split_at[z]
         col = one(big)
-        use = live[z] & (slots != big)
-        logits = logits.at[:, big].set(jnp.where(use[:, None], col, logits[:, big]))
+        use = (live[z] & (slots != big))[:, None]
+        if scored is not None:
+            use = use & scored[:, big]
+        logits = logits.at[:, big].set(jnp.where(use, col, logits[:, big]))
     return logits
 
 

@@ -89,6 +89,7 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
     scores = np.asarray(table(gp3.params, jax.tree.map(lambda x: x[None], data), jnp.zeros((1, 12), bool)))[0, 0]
     rel = _relevant(scene2, pointcloud.first_sampling(data["cloud"]))
     pruned = ~(rel | rel.transpose(1, 0, 2))
+    assert cfg.piece_config is not None  # ψ on pieces, the default, keeps the pruned pairs prehensile too
     assert pruned.any() and (scores[pruned] == 1.0).all()
     assert all(0 <= o < scene2.num_objects and o != scene2.target for o in result.objects)
     with pytest.raises(ValueError, match="psi_prune"):
