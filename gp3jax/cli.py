@@ -72,7 +72,7 @@ def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces
              psi_veto: float | None = EvalConfig.psi_veto):
     from gp3jax import mcts, pieces, planner
 
-    split = pieces.PieceConfig(psi_pieces) if psi_pieces and not oracle else None  # raises for bad counts
+    split = None if oracle else pieces.from_count(psi_pieces)  # raises for bad counts
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims),
                                 psi_prune=None if oracle else psi_prune, psi_pieces=split,
                                 psi_veto=None if oracle else psi_veto)

@@ -125,10 +125,11 @@ def check_config(cfg: EvalConfig) -> None:
 
     if cfg.decision not in MODES:
         raise ValueError(f"unknown decision {cfg.decision!r}: expected one of {', '.join(MODES)}")
+    from gp3jax import pieces
     from gp3jax.planner import PlannerConfig
 
     PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate, psi_prune=cfg.psi_prune,
-                  psi_veto=cfg.psi_veto, psi_pieces=_piece_config(cfg.psi_pieces))  # raises for bad values
+                  psi_veto=cfg.psi_veto, psi_pieces=pieces.from_count(cfg.psi_pieces))  # raises for bad values
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -177,18 +178,9 @@ def fallback_of(cfg: EvalConfig) -> tuple[float, ...]:
     return default_fallback(cfg.threshold) if cfg.fallback is None else tuple(cfg.fallback)
 
 
-def _piece_config(num: int):
-    """`pieces.PieceConfig(num)`, or None for 0 (whole objects); ValueError for a count that is neither."""
-    if num == 0:
-        return None
-    from gp3jax import pieces
-
-    return pieces.PieceConfig(num)
-
-
 def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
-    from gp3jax import baselines, mcts, planner, sensing
+    from gp3jax import baselines, mcts, pieces, planner, sensing
 
     angles = _angles(cfg)
     slots = max(12, scene.num_objects)
@@ -202,7 +194,7 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
                                        cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
                                        psi_prune=None if name == "gp3-oracle" else cfg.psi_prune,
                                        psi_veto=None if name == "gp3-oracle" else cfg.psi_veto,
-                                       psi_pieces=None if name == "gp3-oracle" else _piece_config(cfg.psi_pieces))
+                                       psi_pieces=None if name == "gp3-oracle" else pieces.from_count(cfg.psi_pieces))
             if name == "gp3-oracle":
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:

@@ -40,6 +40,12 @@ class PieceConfig:
             raise ValueError(f"min_extent must be >= 0 metres, got {self.min_extent!r}")
 
 
+def from_count(num: int) -> PieceConfig | None:
+    """`PieceConfig(num)`, or None for 0 (whole objects), as the command lines and `EvalConfig` give a count;
+    ValueError for a count that is neither."""
+    return None if num == 0 else PieceConfig(num)
+
+
 def _principal_projection(xy: jax.Array, member: jax.Array) -> jax.Array:
     """Each point's coordinate [M] along the principal axis of the member points' top view (centred on them)."""
     w = member.astype(xy.dtype)

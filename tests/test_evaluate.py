@@ -267,7 +267,9 @@ def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
     assert ev.planner_identity(split, "gp3")["psi_pieces"] == 3
     assert "psi_pieces" not in ev.planner_identity(split, "gp3-oracle")
     assert ev._LATER_SETTINGS["psi_pieces"] == 0  # records from before the option scored whole objects
-    assert ev._piece_config(0) is None and ev._piece_config(3).num == 3
+    from gp3jax.pieces import from_count
+
+    assert from_count(0) is None and from_count(3).num == 3
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
                 decision="physical", cloud_samples=4, psi_veto=cfg.psi_veto)
     assert run_key({**base, "psi_pieces": 3}) == "physical-box-psi-network"
