@@ -7,7 +7,9 @@ Scenes are scenario-2 shelves (12 objects, 7 viewpoints), observed and merged in
 `--scenes` distinct scenes are tiled to fill a batch. The networks have random weights, so to give the trees the
 shape they have with trained networks, decisions come from the geometric oracle while ψ and φ still run in full
 on every state (their outputs enter the scores with a weight of 1e-3, below any decision margin). The network
-work per plan is therefore exactly that of a trained planner.
+work per plan is therefore exactly that of a trained planner: with "reuse" and "pruned", the widest object is
+also scored as `--pieces` pieces (`PlannerConfig.psi_pieces`, 3 by default as in the planner; 0 for whole
+objects), S x K x pieces more ψ states per plan.
 
 Modes: "reuse" scores ψ on pair states once at the root and reuses them (exact; the default planner), "pruned"
 does so on the pairs that lie in some approach corridor only (`PlannerConfig.psi_prune`, an approximation; its
@@ -44,7 +46,7 @@ from results_io import write_json  # noqa: E402
 import reference_mcts  # noqa: E402
 from leaf_eval import add_kernel_args, flops_per_state, merge_runs, use_kernel_args  # noqa: E402
 
-from gp3jax import mcts, oracle, planner, pointcloud, pruning, scenes, sensing  # noqa: E402
+from gp3jax import mcts, oracle, pieces, planner, pointcloud, pruning, scenes, sensing  # noqa: E402
 from gp3jax.nets import get_config, pointnet2, prehensile, priority  # noqa: E402
 from gp3jax.provenance import device_name  # noqa: E402
 
@@ -52,8 +54,8 @@ DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"
 S, K = 12, 7
 
 
-def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None):
-    psi = planner._network_prehensile(params, data, removed, cfg, context, chunk, prune=prune)
+def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None, split=None):
+    psi = planner._network_prehensile(params, data, removed, cfg, context, chunk, prune=prune, split=split)
     return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
 
 
@@ -63,17 +65,20 @@ def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
 
 
 @functools.lru_cache(maxsize=32)
-def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32") -> mcts.Evaluator:
+def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32",
+                    num_pieces: int = 0) -> mcts.Evaluator:
     """chunk: ψ states of one scene evaluated at once, which bounds memory: the paper network holds about 16 MB
     of activations per state. Across the batch, the search scores its roots `SearchConfig.eval_states` states at
     a time (`mcts.score_roots`) and packs its node evaluations into calls of as many. dtype: the networks'
-    compute dtype (NetConfig.compute_dtype)."""
+    compute dtype (NetConfig.compute_dtype). num_pieces: the widest object's pieces in the pair context
+    (`pieces.from_count`: 0 for whole objects); the per-node mode scores whole objects, as the planner does."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
     prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
+    split = pieces.from_count(num_pieces) if reuse else None
     return mcts.Evaluator(
         prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
-                                     prune=prune),
+                                     prune=prune, split=split),
         priority=functools.partial(_bench_priority, cfg=cfg, chunk=None),
         reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
     )
@@ -145,7 +150,7 @@ def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "search", "batch", "num_points", "simulations", "fps",
-                          "sa", "compute_dtype"))
+                          "sa", "compute_dtype", "pieces"))
     name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
     write_json(path, doc)
@@ -170,9 +175,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-seconds", type=float, default=1e9, help="skip the remaining configurations after this")
     ap.add_argument("--no-transpositions", action="store_true",
                     help="search without its transposition table (SearchConfig.transpositions), for comparison")
+    ap.add_argument("--pieces", type=int, default=planner.DEFAULT_PIECES.num,
+                    help="pieces of the widest object in the reuse and pruned modes (0: whole objects)")
     ap.add_argument("--out", default=DEFAULT_OUT)
     add_kernel_args(ap)
     args = ap.parse_args(argv)
+    try:
+        pieces.from_count(args.pieces)
+    except ValueError as e:
+        ap.error(str(e))
     use_kernel_args(args)
     dtype = args.dtype
     start = time.perf_counter()
@@ -204,7 +215,8 @@ def main(argv: list[str] | None = None) -> None:
                     print("time budget spent: skipping the rest", flush=True)
                     break
                 chunk = ref_chunk  # the search scores roots in groups of eval_states states (mcts.score_roots)
-                ev = bench_evaluator(cfg_name, mode, chunk, dtype)
+                num_pieces = args.pieces if mode != "per-node" else 0
+                ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces)
                 batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
                 single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
                 keys = jax.random.split(jax.random.key(0), b)
@@ -223,6 +235,7 @@ def main(argv: list[str] | None = None) -> None:
                 psi_states = S * S * K
                 if mode == "pruned":
                     psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)])
+                psi_states += S * K * num_pieces  # the pieces are scored for every j, pruned or not
                 states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
                 states_per_plan = float(np.mean(states))
                 run = dict(device=device_name(), config=cfg_name, mode=mode,
@@ -239,7 +252,7 @@ def main(argv: list[str] | None = None) -> None:
                            reference_ms_per_plan=round(ref_s * 1e3, 2),
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
                            sa=pointnet2.impl("sa"),
-                           compute_dtype=dtype,
+                           compute_dtype=dtype, pieces=num_pieces,
                            plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)
