@@ -103,17 +103,27 @@ def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
     return out
 
 
-def pruned_psi_states(batch: list[mcts.SearchInput]) -> int:
+def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0) -> int:
     """ψ states per scene that the "pruned" mode scores for a batch of scenes: as many passes of PRUNE_CAPACITY
-    units (two states each) as its busiest scene needs, and the S x K states of each object alone."""
+    units (two states each) as its busiest scene needs, the S x K states of each object alone, and as many passes
+    of PIECE_CAPACITY (piece, row) units (K states each) as the busiest scene's relevant rows of its widest
+    object need."""
     a, b = np.triu_indices(S, 1)
     cap = int(np.ceil(planner.PRUNE_CAPACITY * len(a) * K))
-    passes = 0
+    piece_cap = int(np.ceil(planner.PIECE_CAPACITY * num_pieces * S))
+    passes = piece_passes = 0
     for inp in batch:
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
         passes = max(passes, -(-int((rel[a, b] | rel[b, a]).sum()) // cap))
-    return 2 * cap * passes + S * K
+        if num_pieces:
+            scored = rel | rel.transpose(1, 0, 2)
+            split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
+                                                pieces.PieceConfig(num_pieces))
+            big = int(split_at[0])
+            rows = scored[:, big].any(1) & (np.arange(S) != big) & bool(live[0])
+            piece_passes = max(piece_passes, -(-(int(rows.sum()) * num_pieces) // piece_cap))
+    return 2 * cap * passes + S * K + piece_cap * piece_passes * K
 
 
 def plan_digest(plan: Any) -> str:
@@ -234,8 +244,9 @@ def main(argv: list[str] | None = None) -> None:
                 evals = np.atleast_1d(plan.num_evaluations)
                 psi_states = S * S * K
                 if mode == "pruned":
-                    psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)])
-                psi_states += S * K * num_pieces  # the pieces are scored for every j, pruned or not
+                    psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)], num_pieces)
+                elif mode == "reuse":
+                    psi_states += S * K * num_pieces  # every row of the widest object's column, from each view
                 states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
                 states_per_plan = float(np.mean(states))
                 run = dict(device=device_name(), config=cfg_name, mode=mode,

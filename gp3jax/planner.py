@@ -152,13 +152,15 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
     """`logits` [S, S, K] with the column of each object that `pieces.split_slots` picks, rows j != that object,
     replaced by the smallest logit over its pieces: ψ(P_{j,i_p}) for the state that shows j, piece p of i and
     the background (one FPS and ball query per (j, piece) for all viewpoints). With `relevant` (ψ pair pruning,
-    `_pair_logits`), the units that pruning left unscored keep their logits: no piece of i lies in a corridor
-    that the whole of i does not reach."""
+    `_pair_logits`), the units that pruning left unscored keep their logits, since no piece of i lies in a
+    corridor that the whole of i does not reach, and only the rows j with some scored viewpoint are run, in passes
+    of PIECE_CAPACITY of the (piece, row) units."""
     xy = pruning.top_view(cloud, front)
     split_at, live = pieces.split_slots(cloud, xy, s, split)
     slots = jnp.arange(s)
+    scored = None if relevant is None else relevant | relevant.transpose(1, 0, 2)
 
-    def one(big: jax.Array) -> jax.Array:  # [S(j), K]: min over pieces of the logit of (j, piece of big)
+    def one(big: jax.Array, rows: jax.Array | None) -> jax.Array:  # [S(j), K]: min over pieces of (j, piece of big)
         piece = pieces.piece_index(cloud, xy, big, split.num)
 
         def unit(u: jax.Array) -> jax.Array:
@@ -167,18 +169,22 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
                 pieces.piece_cloud(cloud, piece, p), (slots != j) & (slots != big), j[None])
             return regressor_frames(psi, xyz, valid, feats[0, big][None], vq, cfg)[:, 0]
 
-        units = jnp.arange(split.num * s)
+        units = jnp.arange(split.num * s)  # unit u: piece u // S, row u % S
         per_call = None if chunk is None else max(1, chunk // vq.shape[0])
-        out = jax.vmap(unit)(units) if per_call is None else jax.lax.map(unit, units, batch_size=per_call)
+        if rows is not None:
+            out = _score_live(unit, jnp.tile(rows, split.num), PIECE_CAPACITY, vq.shape[0])
+        elif per_call is None:
+            out = jax.vmap(unit)(units)
+        else:
+            out = jax.lax.map(unit, units, batch_size=per_call)
         return out.reshape(split.num, s, -1).min(0)
 
-    scored = None if relevant is None else relevant | relevant.transpose(1, 0, 2)
     for z in range(split_at.shape[0]):  # a few objects, each its own column
         big = split_at[z]
-        col = one(big)
         use = (live[z] & (slots != big))[:, None]
         if scored is not None:
             use = use & scored[:, big]
+        col = one(big, None if scored is None else use.any(1))
         logits = logits.at[:, big].set(jnp.where(use, col, logits[:, big]))
     return logits
 
@@ -190,18 +196,39 @@ def _alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
     return regressor_frames(psi, xyz, valid, feats[0, j][None], vq, cfg)[:, 0]
 
 
+PIECE_CAPACITY = 0.25
+"""(piece, row) units of a split object scored per pass when pruning: 6-9 of a 12-object scene's 11 rows are
+relevant to its widest object (scenarios 1-3, seeds 5000-5007): two or three passes of 9 units (3 rows) of 36."""
+
+
+def _score_live(unit: Any, live: jax.Array, capacity: float, width: int) -> jax.Array:
+    """unit(u) -> [width] for the live units u of `live` [U] bool only, in passes of ceil(capacity U) units (a
+    while loop: as many passes as there are live units); the other rows hold PRUNED_LOGIT. -> [U, width]"""
+    units = live.shape[0]
+    cap = max(1, int(np.ceil(capacity * units)))
+    passes = -(-units // cap)
+    n = live.sum()
+    # Live units first; the tail is padded with a spare row (index `units`) that is dropped at the end.
+    order = jnp.concatenate([jnp.argsort(~live, stable=True), jnp.full(passes * cap - units, units)])
+
+    def one_pass(carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
+        c, out = carry
+        idx = jax.lax.dynamic_slice(order, (c * cap,), (cap,))
+        ok = (c * cap + jnp.arange(cap)) < n
+        got = jax.vmap(lambda u: unit(jnp.minimum(u, units - 1)))(idx)
+        return c + 1, out.at[idx].set(jnp.where(ok[:, None], got, PRUNED_LOGIT))
+
+    init = jnp.full((units + 1, width), PRUNED_LOGIT, jnp.float32)
+    _, out = jax.lax.while_loop(lambda carry: carry[0] * cap < n, one_pass, (jnp.int32(0), init))
+    return out[:units]
+
+
 def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
                         relevant: jax.Array) -> jax.Array:
     """`_pair_logits` on the relevant (pair, viewpoint) units only (see there)."""
     slots, k_n = jnp.arange(s), vq.shape[0]
     a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
-    units = a.shape[0] * k_n
-    cap = max(1, int(np.ceil(PRUNE_CAPACITY * units)))
-    passes = -(-units // cap)
     live_unit = (relevant[a, b] | relevant[b, a]).reshape(-1)  # [P * K], unit u = pair u // K, viewpoint u % K
-    n = live_unit.sum()
-    # Relevant units first; the tail is padded with a spare row (index `units`) that is dropped at the end.
-    order = jnp.concatenate([jnp.argsort(~live_unit, stable=True), jnp.full(passes * cap - units, units)])
 
     # Each pair's FPS and ball query once, in the cloud's frame, for whichever of its viewpoints are scored.
     def pair_geometry(j: jax.Array, i: jax.Array) -> tuple:
@@ -212,20 +239,11 @@ def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetC
     xyz = cloud.xyz.astype(jnp.float32)  # removing objects only clears validity: every pair shares the xyz
 
     def unit(u: jax.Array) -> jax.Array:  # logits [2] of (j, i) and (i, j) from viewpoint k
-        p, k = jnp.minimum(u, units - 1) // k_n, u % k_n
+        p, k = u // k_n, u % k_n
         levels = transform_levels(jax.tree.map(lambda x: x[p], levels_p), vq[k])
         return regressor_levels(psi, pointcloud.transform(xyz, vq[k]), valid_p[p], feats_p[p], levels, cfg)
 
-    def one_pass(carry: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
-        c, out = carry
-        idx = jax.lax.dynamic_slice(order, (c * cap,), (cap,))
-        live = (c * cap + jnp.arange(cap)) < n
-        logits = jax.vmap(unit)(idx)
-        return c + 1, out.at[idx].set(jnp.where(live[:, None], logits, PRUNED_LOGIT))
-
-    init = jnp.full((units + 1, 2), PRUNED_LOGIT, jnp.float32)
-    _, out = jax.lax.while_loop(lambda carry: carry[0] * cap < n, one_pass, (jnp.int32(0), init))
-    off = out[:units].reshape(a.shape[0], k_n, 2)
+    off = _score_live(unit, live_unit, PRUNE_CAPACITY, 2).reshape(a.shape[0], k_n, 2)
 
     diag = jax.vmap(lambda j: _alone_logits(psi, cloud, vq, s, cfg, j))(slots)
     full = jnp.zeros((s, s, k_n), jnp.float32).at[a, b].set(off[..., 0]).at[b, a].set(off[..., 1])
