@@ -9,7 +9,7 @@ shape they have with trained networks, decisions come from the geometric oracle 
 on every state (their outputs enter the scores with a weight of 1e-3, below any decision margin). The network
 work per plan is therefore exactly that of a trained planner: with "reuse" and "pruned", the widest object is
 also scored as `--pieces` pieces (`PlannerConfig.psi_pieces`, 3 by default as in the planner; 0 for whole
-objects), S x K x pieces more ψ states per plan.
+objects), S x K x pieces more ψ states per plan (with pruning, only the rows that the corridors need).
 
 Modes: "reuse" scores ψ on pair states once at the root and reuses them (exact; the default planner), "pruned"
 does so on the pairs that lie in some approach corridor only (`PlannerConfig.psi_prune`, an approximation; its
