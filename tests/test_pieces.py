@@ -83,8 +83,9 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     logits = jax.jit(planner._pair_logits, static_argnames=("s", "cfg", "chunk"))
     whole = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
     front = jnp.asarray(pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene.shelf)[0])
-    got = np.asarray(jax.jit(planner._split_logits, static_argnames=("s", "cfg", "chunk", "split"))(
-        psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split, logits=jnp.asarray(whole)))
+    split_logits = jax.jit(planner._split_logits, static_argnames=("s", "cfg", "chunk", "split"))
+    got = np.asarray(split_logits(psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split,
+                                  logits=jnp.asarray(whole)))
     xy = pruning.top_view(one, front)
     big = int(pieces.split_slots(one, xy, 12, split)[0][0])
     assert big == int(np.argmax(np.asarray(pieces.extents(one, xy, 12))))
@@ -101,9 +102,8 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     # With ψ pair pruning, only the rows that some scored viewpoint needs are run, and they score as above.
     views = jnp.asarray(pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene.shelf)[1])
     rel = pruning.relevant_pairs(one, front, views, 12, *pruning.corridor_reach())
-    pruned = np.asarray(jax.jit(planner._split_logits, static_argnames=("s", "cfg", "chunk", "split"))(
-        psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split, logits=jnp.asarray(whole),
-        relevant=rel))
+    pruned = np.asarray(split_logits(psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split,
+                                     logits=jnp.asarray(whole), relevant=rel))
     use = np.asarray(rel | rel.transpose(1, 0, 2))[:, big] & others[:, None]  # [S(j), K]
     assert use.any() and not use.any(1)[others].all()  # some rows are run, some skipped
     np.testing.assert_allclose(pruned[:, big][use], got[:, big][use], atol=1e-4)
