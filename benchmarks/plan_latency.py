@@ -117,11 +117,9 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0) -> int
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
         passes = max(passes, -(-int((rel[a, b] | rel[b, a]).sum()) // cap))
         if num_pieces:
-            scored = rel | rel.transpose(1, 0, 2)
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
-            big = int(split_at[0])
-            rows = scored[:, big].any(1) & (np.arange(S) != big) & bool(live[0])
+            rows = np.asarray(planner.piece_units(rel, split_at[0], live[0], S)).any(1)
             piece_passes = max(piece_passes, -(-(int(rows.sum()) * num_pieces) // piece_cap))
     return 2 * cap * passes + S * K + piece_cap * piece_passes * K
 

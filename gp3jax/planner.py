@@ -158,7 +158,6 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
     xy = pruning.top_view(cloud, front)
     split_at, live = pieces.split_slots(cloud, xy, s, split)
     slots = jnp.arange(s)
-    scored = None if relevant is None else relevant | relevant.transpose(1, 0, 2)
 
     def one(big: jax.Array, rows: jax.Array | None) -> jax.Array:  # [S(j), K]: min over pieces of (j, piece of big)
         piece = pieces.piece_index(cloud, xy, big, split.num)
@@ -181,12 +180,20 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
 
     for z in range(split_at.shape[0]):  # a few objects, each its own column
         big = split_at[z]
-        use = (live[z] & (slots != big))[:, None]
-        if scored is not None:
-            use = use & scored[:, big]
-        col = one(big, None if scored is None else use.any(1))
+        use = piece_units(relevant, big, live[z], s)
+        col = one(big, None if relevant is None else use.any(1))
         logits = logits.at[:, big].set(jnp.where(use, col, logits[:, big]))
     return logits
+
+
+def piece_units(relevant: jax.Array | None, big: jax.Array, live: jax.Array, s: int) -> jax.Array:
+    """The units of split object `big`'s column whose logits its pieces replace: every row j != big when the split
+    is `live`, and with ψ pair pruning (`relevant` [S, S, K], `pruning.relevant_pairs`) only the (j, viewpoint)
+    units that pruning scores, in either order of the pair. -> [S, 1] bool, or [S, K] with `relevant`."""
+    use = (live & (jnp.arange(s) != big))[:, None]
+    if relevant is None:
+        return use
+    return use & (relevant | relevant.transpose(1, 0, 2))[:, big]
 
 
 def _alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, j: jax.Array) -> jax.Array:
