@@ -103,25 +103,27 @@ def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
     return out
 
 
-def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0) -> int:
-    """ψ states per scene that the "pruned" mode scores for a batch of scenes: as many passes of PRUNE_CAPACITY
-    units (two states each) as its busiest scene needs, the S x K states of each object alone, and as many passes
-    of PIECE_CAPACITY (piece, row) units (K states each) as the busiest scene's relevant rows of its widest
-    object need."""
+def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group: int = 1) -> np.ndarray:
+    """ψ states [B] that the "pruned" mode scores for each scene of a batch whose roots are scored `group` scenes
+    at a time (`mcts.score_roots`): as many passes of PRUNE_CAPACITY units (two states each) as the busiest scene
+    of its group needs, the S x K states of each object alone, and as many passes of PIECE_CAPACITY (piece, row)
+    units (K states each) as the busiest scene of its group needs for the relevant rows of its widest object."""
     a, b = np.triu_indices(S, 1)
     cap = int(np.ceil(planner.PRUNE_CAPACITY * len(a) * K))
     piece_cap = int(np.ceil(planner.PIECE_CAPACITY * num_pieces * S))
-    passes = piece_passes = 0
-    for inp in batch:
+    passes, piece_passes = np.zeros(len(batch), int), np.zeros(len(batch), int)
+    for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
-        passes = max(passes, -(-int((rel[a, b] | rel[b, a]).sum()) // cap))
+        passes[n] = -(-int((rel[a, b] | rel[b, a]).sum()) // cap)
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
             rows = np.asarray(planner.piece_units(rel, split_at[0], live[0], S)).any(1)
-            piece_passes = max(piece_passes, -(-(int(rows.sum()) * num_pieces) // piece_cap))
-    return 2 * cap * passes + S * K + piece_cap * piece_passes * K
+            piece_passes[n] = -(-(int(rows.sum()) * num_pieces) // piece_cap)
+    # lax.map(batch_size=group) scores consecutive groups; a remainder is a group of its own.
+    busiest = lambda x: np.concatenate([np.full(len(c), c.max()) for c in np.split(x, range(group, len(x), group))])
+    return 2 * cap * busiest(passes) + S * K + piece_cap * busiest(piece_passes) * K
 
 
 def plan_digest(plan: Any) -> str:
@@ -158,7 +160,7 @@ def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "search", "batch", "num_points", "simulations", "fps",
-                          "sa", "compute_dtype", "pieces"))
+                          "sa", "compute_dtype", "pieces", "packing_step"))
     name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
     write_json(path, doc)
@@ -185,18 +187,21 @@ def main(argv: list[str] | None = None) -> None:
                     help="search without its transposition table (SearchConfig.transpositions), for comparison")
     ap.add_argument("--pieces", type=int, default=planner.DEFAULT_PIECES.num,
                     help="pieces of the widest object in the reuse and pruned modes (0: whole objects)")
+    ap.add_argument("--packing-step", type=int, default=mcts.SearchConfig.packing_step,
+                    help="SearchConfig.packing_step: ratio of the node-evaluation call widths (0: one width, padded)")
     ap.add_argument("--out", default=DEFAULT_OUT)
     add_kernel_args(ap)
     args = ap.parse_args(argv)
     try:
         pieces.from_count(args.pieces)
+        cfg = mcts.SearchConfig(num_simulations=args.simulations, transpositions=not args.no_transpositions,
+                                eval_states=args.max_states or mcts.SearchConfig.eval_states,
+                                packing_step=args.packing_step)
     except ValueError as e:
         ap.error(str(e))
     use_kernel_args(args)
     dtype = args.dtype
     start = time.perf_counter()
-    cfg = mcts.SearchConfig(num_simulations=args.simulations, transpositions=not args.no_transpositions,
-                            eval_states=args.max_states or mcts.SearchConfig.eval_states)
     inputs = make_inputs(args.scenes, args.points)
     peak = matmul_tflops(8192 if jax.devices()[0].platform == "gpu" else 2048, dtype)
     print(f"device {device_name()}: {dtype} matmul {peak:.1f} TFLOP/s", flush=True)
@@ -242,7 +247,8 @@ def main(argv: list[str] | None = None) -> None:
                 evals = np.atleast_1d(plan.num_evaluations)
                 psi_states = S * S * K
                 if mode == "pruned":
-                    psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)], num_pieces)
+                    group = mcts.group_size(cfg.eval_states, ev.prehensile_states, b)
+                    psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)], num_pieces, group)
                 elif mode == "reuse":
                     psi_states += S * K * num_pieces  # every row of the widest object's column, from each view
                 states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
@@ -261,7 +267,7 @@ def main(argv: list[str] | None = None) -> None:
                            reference_ms_per_plan=round(ref_s * 1e3, 2),
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
                            sa=pointnet2.impl("sa"),
-                           compute_dtype=dtype, pieces=num_pieces,
+                           compute_dtype=dtype, pieces=num_pieces, packing_step=cfg.packing_step,
                            plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)

@@ -59,6 +59,9 @@ class SearchConfig:
                      are packed into calls of eval_states // (states per node) scenes (at least one; 0: the
                      whole batch in one call, as a plain vmap would); the roots' ψ scores are made in groups of
                      as many states (`score_roots`).
+    packing_step:    ratio of successive call widths when packing (`packing_widths`): the calls are each the
+                     widest that the scenes still needing an evaluation fill, so none scores a padding scene;
+                     0: calls of one width, padded (fewer programs to compile).
     """
 
     num_simulations: int = 32
@@ -70,6 +73,7 @@ class SearchConfig:
     threshold: float = 0.7
     transpositions: bool = True
     eval_states: int = 1024
+    packing_step: int = 4
 
     def __post_init__(self) -> None:
         if self.num_simulations < 0:
@@ -78,6 +82,8 @@ class SearchConfig:
             raise ValueError(f"max_depth must be >= 1, got {self.max_depth}")
         if self.eval_states < 0:
             raise ValueError(f"eval_states must be >= 0, got {self.eval_states}")
+        if self.packing_step == 1 or self.packing_step < 0:
+            raise ValueError(f"packing_step must be 0 (one call width) or >= 2, got {self.packing_step}")
         if self.decision not in MODES:
             raise ValueError(f"unknown decision mode {self.decision!r}: expected one of {MODES}")
 
@@ -216,33 +222,55 @@ def group_size(budget: int, per_item: int, items: int) -> int:
 
 
 def packing_width(ev: Evaluator, cfg: SearchConfig, batch: int) -> int:
-    """Scenes per node-evaluation call: `group_size` at `SearchConfig.eval_states` states."""
+    """Scenes per node-evaluation call, at most: `group_size` at `SearchConfig.eval_states` states."""
     return group_size(cfg.eval_states, ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states),
                       batch)
+
+
+def packing_widths(width: int, step: int) -> tuple[int, ...]:
+    """The call widths of `evaluate_many`, widest first: `width`, then width // step^n down to 1; `width` alone
+    with step 0."""
+    out = [width]
+    while step and out[-1] > 1:
+        out.append(max(1, out[-1] // step))
+    return tuple(out)
+
+
+def next_call(widths: tuple[int, ...], left: jax.Array) -> jax.Array:
+    """Index into `widths` (`packing_widths`) of the next call when `left` >= 1 scenes still need an evaluation:
+    the widest call that they fill, or the narrowest width when none is filled (one width, padded)."""
+    return jnp.minimum(jnp.sum(jnp.asarray(widths) > left), len(widths) - 1)
 
 
 def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
                   root_scores: jax.Array, need: jax.Array, is_root: bool = False) -> NodeEval:
     """Evaluate the nodes (removal masks [B, S]) of the scenes where need [B]; the others get zeros.
 
-    The scenes that need one are packed into calls of `packing_width` scenes, and only as many calls run as
-    they fill: under a plain vmap every call would score every scene, including those whose rollout has ended
-    or whose node came from the transposition table."""
+    The scenes that need one are packed into calls, each the widest of `packing_widths` that they still fill, so
+    that no call scores a padding scene: under a plain vmap every call would score every scene, including those
+    whose rollout has ended or whose node came from the transposition table, and a rollout's last steps often
+    need only a few scenes of the batch. With `SearchConfig.packing_step` 0 the calls have one width, the last
+    one padded."""
     b, s = removed.shape
-    width = packing_width(ev, cfg, b)
+    widths = packing_widths(packing_width(ev, cfg, b), cfg.packing_step)
     order = jnp.nonzero(need, size=b, fill_value=b)[0]
-    order = jnp.concatenate([order, jnp.full((-b) % width, b, order.dtype)])
+    order = jnp.concatenate([order, jnp.full(widths[0] - 1, b, order.dtype)])  # the padding of a one-width call
     count = need.sum()
     one = jax.vmap(lambda i, r, sc: evaluate(ev, cfg, params, i, r, sc, is_root))
 
-    def body(carry):
-        k, out = carry
-        idx = jax.lax.dynamic_slice(order, (k * width,), (width,))
+    def call(width: int, start: jax.Array, out: NodeEval) -> NodeEval:
+        idx = jax.lax.dynamic_slice(order, (start,), (width,))
         take = lambda x: x[jnp.minimum(idx, b - 1)]
         e = one(jax.tree.map(take, inp), take(removed), take(root_scores))
-        return k + 1, jax.tree.map(lambda o, v: o.at[idx].set(v, mode="drop"), out, e)
+        return jax.tree.map(lambda o, v: o.at[idx].set(v, mode="drop"), out, e)
 
-    _, out = jax.lax.while_loop(lambda c: c[0] * width < count, body, (jnp.int32(0), _empty_evals((b,), s)))
+    def body(carry):
+        start, out = carry
+        pick = next_call(widths, count - start)
+        out = jax.lax.switch(pick, [functools.partial(call, w) for w in widths], start, out)
+        return start + jnp.asarray(widths)[pick], out
+
+    _, out = jax.lax.while_loop(lambda c: c[0] < count, body, (jnp.int32(0), _empty_evals((b,), s)))
     return out
 
 

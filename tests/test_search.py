@@ -632,9 +632,11 @@ def test_transpositions_keep_the_plans_and_save_evaluations(random_scenes):
     assert with_table.num_evaluations.sum() < 0.6 * without.num_evaluations.sum()
 
 
-def test_packed_evaluations_equal_one_by_one(random_scenes):
+@pytest.mark.parametrize("step", [0, 2])
+def test_packed_evaluations_equal_one_by_one(random_scenes, step):
     """evaluate_many packs the scenes that need a node evaluated into calls of a few scenes: each gets what
-    evaluate gives it alone, the others zeros; packing_width follows eval_states."""
+    evaluate gives it alone, the others zeros, whichever calls the count takes (one width padded, or the widest
+    that the rest fills); packing_width follows eval_states."""
     import dataclasses
 
     import jax
@@ -642,17 +644,48 @@ def test_packed_evaluations_equal_one_by_one(random_scenes):
     specs = random_scenes[:5]
     inp = _oracle_batch(specs)
     ev = dataclasses.replace(planner.ORACLE_EVALUATOR, priority_states=12)
-    cfg = mcts.SearchConfig(eval_states=24)
-    assert mcts.packing_width(ev, cfg, 5) == 2 and mcts.packing_width(ev, cfg, 1) == 1
+    cfg = mcts.SearchConfig(eval_states=48, packing_step=step)
+    assert mcts.packing_width(ev, cfg, 5) == 4 and mcts.packing_width(ev, cfg, 1) == 1
     assert mcts.packing_width(planner.ORACLE_EVALUATOR, cfg, 5) == 5
     removed = jnp.zeros((5, 12), bool).at[:, 0].set(True).at[1, 3].set(True)
-    need = jnp.array([True, False, True, True, False])
-    got = mcts.evaluate_many(ev, cfg, None, inp, removed, inp.data["table"], need)
-    for b in range(5):
-        one = jax.tree.map(lambda x: x[b], inp)
-        want = mcts.evaluate(ev, cfg, None, one, removed[b], inp.data["table"][b])
-        for field in ("prehensile", "best_view", "priority", "actions", "target_ok"):
-            g, w = np.asarray(getattr(got, field)[b]), np.asarray(getattr(want, field))
-            np.testing.assert_array_equal(g, w if need[b] else np.zeros_like(w), err_msg=f"{field} of scene {b}")
+    want = [mcts.evaluate(ev, cfg, None, jax.tree.map(lambda x: x[b], inp), removed[b], inp.data["table"][b])
+            for b in range(5)]
+    many = jax.jit(lambda need: mcts.evaluate_many(ev, cfg, None, inp, removed, inp.data["table"], need))
+    # Counts 0, 1, 3 (a call of 2 and one of 1 with step 2), 4 (one full call) and 5 (a full call and one more).
+    for need in ([0, 0, 0, 0, 0], [0, 0, 0, 1, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 1], [1, 1, 1, 1, 1]):
+        got = many(jnp.array(need, bool))
+        for b in range(5):
+            for field in ("prehensile", "best_view", "priority", "actions", "target_ok"):
+                g, w = np.asarray(getattr(got, field)[b]), np.asarray(getattr(want[b], field))
+                np.testing.assert_array_equal(g, w if need[b] else np.zeros_like(w),
+                                              err_msg=f"{field} of scene {b}, need {need}")
+
+
+def test_packing_widths_and_their_plans(random_scenes):
+    """The call widths step down to one scene (or stay one width with step 0), and the search plans the same
+    scenes the same way with either packing."""
+    import functools
+
+    import jax
+
+    assert mcts.packing_widths(85, 4) == (85, 21, 5, 1)
+    assert mcts.packing_widths(16, 2) == (16, 8, 4, 2, 1)
+    assert mcts.packing_widths(85, 0) == (85,) and mcts.packing_widths(1, 4) == (1,)
+    calls = lambda widths, left: [widths[int(mcts.next_call(widths, jnp.int32(n)))] for n in left]
+    assert calls((85, 21, 5, 1), [200, 85, 84, 21, 20, 5, 4, 1]) == [85, 85, 21, 21, 5, 5, 1, 1]
+    assert calls((4,), [9, 4, 3, 1]) == [4, 4, 4, 4]
+    specs = random_scenes[::4]
+    inp, keys = _oracle_batch(specs), jax.random.split(jax.random.key(3), len(specs))
+    plans = []
+    for step in (0, 2):
+        cfg = mcts.SearchConfig(num_simulations=12, packing_step=step)
+        plans.append(jax.device_get(jax.jit(functools.partial(mcts.search_batch, planner.ORACLE_EVALUATOR, cfg))(
+            None, inp, keys)))
+    for field in ("objects", "views", "length", "target_view", "found", "value", "num_nodes", "num_evaluations"):
+        np.testing.assert_array_equal(getattr(plans[0], field), getattr(plans[1], field), err_msg=field)
+    assert plans[0].found.any() and plans[0].length.max() >= 2
     with pytest.raises(ValueError, match="eval_states"):
         mcts.SearchConfig(eval_states=-1)
+    for bad in (1, -2):
+        with pytest.raises(ValueError, match="packing_step"):
+            mcts.SearchConfig(packing_step=bad)
