@@ -22,8 +22,9 @@ are made for the whole batch):
   and a rollout that reaches a known mask ends there with that mask's rollout. The plans are those of the search
   without the table (`SearchConfig(transpositions=False)`), with about a third of its node evaluations.
 - Packing: under a plain vmap, every rollout step would score every scene of the batch, also those whose rollout
-  has ended. `evaluate_many` gathers the scenes that need an evaluation into calls of `SearchConfig.eval_states`
-  network states and runs only the calls they fill.
+  has ended. `evaluate_many` gathers the scenes that need an evaluation into calls of at most
+  `SearchConfig.eval_states` network states, each the widest of a few widths that they fill, so that no call
+  scores a padding scene.
 """
 
 from __future__ import annotations
