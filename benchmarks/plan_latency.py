@@ -66,12 +66,14 @@ def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
 
 @functools.lru_cache(maxsize=32)
 def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32",
-                    num_pieces: int = 0) -> mcts.Evaluator:
+                    num_pieces: int = 0, group_by_call: bool = True) -> mcts.Evaluator:
     """chunk: ψ states of one scene evaluated at once, which bounds memory: the paper network holds about 16 MB
     of activations per state. Across the batch, the search scores its roots `SearchConfig.eval_states` states at
     a time (`mcts.score_roots`) and packs its node evaluations into calls of as many. dtype: the networks'
     compute dtype (NetConfig.compute_dtype). num_pieces: the widest object's pieces in the pair context
-    (`pieces.from_count`: 0 for whole objects); the per-node mode scores whole objects, as the planner does."""
+    (`pieces.from_count`: 0 for whole objects); the per-node mode scores whole objects, as the planner does.
+    group_by_call: score as many roots together as fit the largest call of one root's ψ scoring
+    (`mcts.Evaluator.root_states`, as the planner's evaluator does); False: as fit all of one root's states."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
     prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
@@ -81,6 +83,9 @@ def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: s
                                      prune=prune, split=split),
         priority=functools.partial(_bench_priority, cfg=cfg, chunk=None),
         reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
+        root_states=planner.pair_call_states(S, K, chunk, prune is not None, split) if reuse and group_by_call else 0,
+        root_cost=(functools.partial(planner.pruned_root_cost, num_slots=S, margin=prune)
+                   if prune is not None and group_by_call else None),
     )
 
 
@@ -103,26 +108,35 @@ def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
     return out
 
 
-def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group: int = 1) -> np.ndarray:
+def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group: int = 1,
+                      by_cost: bool = False) -> np.ndarray:
     """ψ states [B] that the "pruned" mode scores for each scene of a batch whose roots are scored `group` scenes
-    at a time (`mcts.score_roots`): as many passes of PRUNE_CAPACITY units (two states each) as the busiest scene
-    of its group needs, the S x K states of each object alone, and as many passes of PIECE_CAPACITY (piece, row)
-    units (K states each) as the busiest scene of its group needs for the relevant rows of its widest object."""
+    at a time (`mcts.map_roots`; by_cost: grouped in order of `planner.pruned_root_cost`): as many passes of
+    PRUNE_CAPACITY units (two states each) as the busiest scene of its group needs, the S x K states of each
+    object alone, and as many passes of PIECE_CAPACITY (piece, row) units (K states each) as the busiest scene of
+    its group needs for the relevant rows of its widest object."""
     a, b = np.triu_indices(S, 1)
     cap = int(np.ceil(planner.PRUNE_CAPACITY * len(a) * K))
     piece_cap = int(np.ceil(planner.PIECE_CAPACITY * num_pieces * S))
-    passes, piece_passes = np.zeros(len(batch), int), np.zeros(len(batch), int)
+    passes, piece_passes, units = (np.zeros(len(batch), int) for _ in range(3))
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
-        passes[n] = -(-int((rel[a, b] | rel[b, a]).sum()) // cap)
+        units[n] = int((rel[a, b] | rel[b, a]).sum())  # planner.pruned_root_cost
+        passes[n] = -(-units[n] // cap)
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
             rows = np.asarray(planner.piece_units(rel, split_at[0], live[0], S)).any(1)
             piece_passes[n] = -(-(int(rows.sum()) * num_pieces) // piece_cap)
-    # lax.map(batch_size=group) scores consecutive groups; a remainder is a group of its own.
-    busiest = lambda x: np.concatenate([np.full(len(c), c.max()) for c in np.split(x, range(group, len(x), group))])
+    # lax.map(batch_size=group) scores consecutive groups (of the scenes in order of cost, when sorted); a
+    # remainder is a group of its own.
+    order = np.argsort(units, kind="stable") if by_cost and 1 < group < len(batch) else np.arange(len(batch))
+
+    def busiest(x: np.ndarray) -> np.ndarray:
+        per = np.concatenate([np.full(len(c), c.max()) for c in np.split(x[order], range(group, len(x), group))])
+        return per[np.argsort(order)]
+
     return 2 * cap * busiest(passes) + S * K + piece_cap * busiest(piece_passes) * K
 
 
@@ -160,7 +174,7 @@ def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "search", "batch", "num_points", "simulations", "fps",
-                          "sa", "compute_dtype", "pieces", "packing_step"))
+                          "sa", "compute_dtype", "pieces", "packing_step", "root_group"))
     name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
     write_json(path, doc)
@@ -189,6 +203,10 @@ def main(argv: list[str] | None = None) -> None:
                     help="pieces of the widest object in the reuse and pruned modes (0: whole objects)")
     ap.add_argument("--packing-step", type=int, default=mcts.SearchConfig.packing_step,
                     help="SearchConfig.packing_step: ratio of the node-evaluation call widths (0: one width, padded)")
+    ap.add_argument("--root-grouping", choices=("call", "total"), default="call",
+                    help="scenes whose roots are scored together: as many as fit --max-states at the largest call "
+                         "of one root's ψ scoring, in order of cost ('call', as the planner does), or at all of a "
+                         "root's ψ states ('total')")
     ap.add_argument("--out", default=DEFAULT_OUT)
     add_kernel_args(ap)
     args = ap.parse_args(argv)
@@ -229,7 +247,8 @@ def main(argv: list[str] | None = None) -> None:
                     break
                 chunk = ref_chunk  # the search scores roots in groups of eval_states states (mcts.score_roots)
                 num_pieces = args.pieces if mode != "per-node" else 0
-                ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces)
+                ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces, args.root_grouping == "call")
+                root_group = mcts.root_group(ev, cfg.eval_states, b)
                 batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
                 single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
                 keys = jax.random.split(jax.random.key(0), b)
@@ -247,8 +266,8 @@ def main(argv: list[str] | None = None) -> None:
                 evals = np.atleast_1d(plan.num_evaluations)
                 psi_states = S * S * K
                 if mode == "pruned":
-                    group = mcts.group_size(cfg.eval_states, ev.prehensile_states, b)
-                    psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)], num_pieces, group)
+                    psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)], num_pieces, root_group,
+                                                   ev.root_cost is not None)
                 elif mode == "reuse":
                     psi_states += S * K * num_pieces  # every row of the widest object's column, from each view
                 states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
@@ -268,6 +287,7 @@ def main(argv: list[str] | None = None) -> None:
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
                            sa=pointnet2.impl("sa"),
                            compute_dtype=dtype, pieces=num_pieces, packing_step=cfg.packing_step,
+                           root_group=root_group,
                            plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)

@@ -98,6 +98,13 @@ class Evaluator:
     reuse_prehensile: score pairs once at the root and reuse them in every node. Exact when a pair's state does
         not depend on the other objects (the oracle, or ψ on pair-only states); an approximation otherwise.
     prehensile_states / priority_states: how many network states one call evaluates (for statistics).
+    root_states: the network states of the largest batched call that one `prehensile` call makes, when less than
+        prehensile_states (a scorer that runs its states in several calls, such as passes over the pairs that
+        matter): memory bounds how many of those are in flight at once, so `root_group` sets how many scenes'
+        roots are scored together by it. 0: prehensile_states.
+    root_cost(data) -> int32 scalar, or None: how many of those calls one scene's scoring runs, or any measure
+        that orders scenes by it. Scenes scored together run as many calls as the costliest of them needs, so
+        `map_roots` groups scenes of similar cost.
     """
 
     prehensile: Callable[..., jax.Array]
@@ -105,6 +112,8 @@ class Evaluator:
     reuse_prehensile: bool = True
     prehensile_states: int = 0
     priority_states: int = 0
+    root_states: int = 0
+    root_cost: Callable[..., jax.Array] | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -220,6 +229,27 @@ def group_size(budget: int, per_item: int, items: int) -> int:
     if budget <= 0 or per_item <= 0:
         return items
     return max(1, min(items, budget // per_item))
+
+
+def root_group(ev: Evaluator, budget: int, items: int) -> int:
+    """Scenes whose roots one `ev.prehensile` call scores together (vmapped) at `budget` states in flight:
+    `group_size` at the evaluator's largest call (root_states), all of them for an evaluator without network
+    states."""
+    per_call = (ev.root_states or ev.prehensile_states) if ev.prehensile_states else 0
+    return group_size(budget, per_call, items)
+
+
+def map_roots(ev: Evaluator, budget: int, fn: Callable[[Any], jax.Array], xs: Any, data: Any) -> jax.Array:
+    """fn over the leading axis of xs, `root_group` items at a time at `budget` states; where the evaluator
+    gives a root_cost of its items' data (a pytree with the same leading axis), the items are grouped in order
+    of cost, so that a group's items need about as many calls each, and the results come back in their order."""
+    items = jax.tree.leaves(xs)[0].shape[0]
+    group = root_group(ev, budget, items)
+    if group == 1 or group >= items or ev.root_cost is None:
+        return jax.lax.map(fn, xs, batch_size=group)
+    order = jnp.argsort(jax.vmap(ev.root_cost)(data), stable=True)
+    out = jax.lax.map(fn, jax.tree.map(lambda x: x[order], xs), batch_size=group)
+    return jnp.zeros_like(out).at[order].set(out)
 
 
 def packing_width(ev: Evaluator, cfg: SearchConfig, batch: int) -> int:
@@ -439,10 +469,9 @@ def _empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
 
 
 def score_roots(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> jax.Array:
-    """The roots' pair scores [B, S, S, K], `group_size` scenes at a time at eval_states states, so that memory
+    """The roots' pair scores [B, S, S, K], `root_group` scenes at a time at eval_states states, so that memory
     stays bounded however many scenes a batch holds."""
-    group = group_size(cfg.eval_states, ev.prehensile_states, inp.valid.shape[0])
-    return jax.lax.map(lambda i: ev.prehensile(params, i.data, i.removed), inp, batch_size=group)
+    return map_roots(ev, cfg.eval_states, lambda i: ev.prehensile(params, i.data, i.removed), inp, inp.data)
 
 
 def init_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[Tree, jax.Array]:

@@ -284,6 +284,7 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
         raise ValueError("ψ on object pieces (split=...) needs the 'pair' context, whose states show only j, i and "
                          "the background")
     extra = 0 if split is None else min(split.objects, num_slots) * split.num * num_slots * num_views
+    root = 0 if context == "scene" else pair_call_states(num_slots, num_views, chunk, prune is not None, split)
     return mcts.Evaluator(
         prehensile=functools.partial(_network_prehensile, cfg=psi_cfg, context=context, chunk=chunk, prune=prune,
                                      split=split),
@@ -291,7 +292,39 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
         reuse_prehensile=reuse,
         prehensile_states=num_slots * num_slots * num_views + extra,
         priority_states=num_slots,
+        root_states=root,
+        root_cost=None if prune is None else functools.partial(pruned_root_cost, num_slots=num_slots, margin=prune),
     )
+
+
+def pruned_root_cost(data: Any, num_slots: int, margin: float) -> jax.Array:
+    """The (pair, viewpoint) units that ψ pair pruning scores for one scene's cloud (summed over its samplings,
+    if it has a leading samples axis): what its number of passes grows with (`mcts.Evaluator.root_cost`)."""
+    cloud = data["cloud"]
+    if cloud.xyz.ndim == 3:
+        return jax.vmap(lambda c: pruned_root_cost(dict(data, cloud=c), num_slots, margin))(cloud).sum()
+    rel = pruning.relevant_pairs(cloud, data["front"], data["views"], num_slots, *pruning.corridor_reach(margin=margin))
+    a, b = np.triu_indices(num_slots, 1)
+    return (rel[a, b] | rel[b, a]).sum().astype(jnp.int32)
+
+
+def pair_call_states(num_slots: int, num_views: int, chunk: int | None, pruned: bool,
+                     split: pieces.PieceConfig | None) -> int:
+    """The network states of the largest batched call of one pair-context ψ scoring (`mcts.Evaluator.root_states`):
+    the ordered pairs from every viewpoint (in chunks, or in passes of PRUNE_CAPACITY units when pruned), the
+    objects alone, and the (piece, row) units of a split object (in passes of PIECE_CAPACITY when pruned)."""
+    s, k = num_slots, num_views
+    units = s * (s - 1) // 2 * k
+    if pruned:
+        calls = [2 * int(np.ceil(PRUNE_CAPACITY * units)), s * k]
+        if split is not None:
+            calls.append(int(np.ceil(PIECE_CAPACITY * split.num * s)) * k)
+        return max(calls)
+    per_call = None if chunk is None else max(1, chunk // (2 * k))
+    calls = [2 * units if per_call is None else 2 * k * per_call, s * k if per_call is None else k * per_call]
+    if split is not None:
+        calls.append(split.num * s * k if chunk is None else k * max(1, chunk // k))
+    return max(calls)
 
 
 def view_support(scores: jax.Array) -> jax.Array:
@@ -313,7 +346,8 @@ def tabled_evaluator(ev: mcts.Evaluator) -> mcts.Evaluator:
     by `psi_table`) instead of computed in the search. Exact for an evaluator that reuses its root scores: the
     planner then scores ψ once per scene, however many searches its fallback ladder runs. A table read scores no
     network states, so the search reads every root's at once (`mcts.score_roots`)."""
-    return dataclasses.replace(ev, prehensile=_tabled_prehensile, reuse_prehensile=True, prehensile_states=0)
+    return dataclasses.replace(ev, prehensile=_tabled_prehensile, reuse_prehensile=True, prehensile_states=0,
+                               root_states=0, root_cost=None)
 
 
 @functools.lru_cache(maxsize=32)
@@ -330,9 +364,8 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
         rows = jax.tree.map(per_sampling, {k: v for k, v in data.items() if k != "cloud"})
         clouds = jax.tree.map(lambda x: x.reshape((b * n,) + x.shape[2:]), data["cloud"])
         rem = per_sampling(removed)
-        group = mcts.group_size(max_states, ev.prehensile_states, b * n)
-        tables = jax.lax.map(lambda x: ev.prehensile(params, dict(x[0], cloud=x[1]), x[2]), (rows, clouds, rem),
-                             batch_size=group)
+        items = dict(rows, cloud=clouds)
+        tables = mcts.map_roots(ev, max_states, lambda x: ev.prehensile(params, x[0], x[1]), (items, rem), items)
         return tables.reshape((b, n) + tables.shape[1:])
 
     return jax.jit(all_tables)

@@ -137,3 +137,37 @@ def test_veto_on_a_hand_built_cloud_sees_an_object_in_the_corridor_and_not_besid
     beside = np.asarray(pruning.blocked_pairs(cloud(0.09), front, views, 2, 0.005, 2))
     assert in_way[0, 1, straight] and not beside[0, 1, straight]
     assert not in_way[1, 0, straight]  # j lies behind i: approaching i never reaches it
+
+
+def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, scene2):
+    """The pruned scorer runs its pairs in passes of PRUNE_CAPACITY units, so roots are grouped by that call
+    (`mcts.root_group` at `Evaluator.root_states`), not by all of a root's states: eight scenes' passes at the
+    default 1,024 states. A group runs as many passes as its busiest scene needs; each scene keeps its own scores."""
+    from gp3jax import mcts
+
+    gp3 = planner.Planner(*nets, config=planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1))
+    ev = gp3.evaluator
+    units = 12 * 11 // 2 * 7
+    assert ev.root_states == 2 * int(np.ceil(planner.PRUNE_CAPACITY * units)) < ev.prehensile_states
+    assert mcts.root_group(ev, 1024, 256) == 1024 // ev.root_states == 8
+    assert mcts.root_group(planner.tabled_evaluator(ev), 1024, 256) == 256  # a table read: every root at once
+    whole = planner.Planner(*nets, config=planner.PlannerConfig(cloud_samples=1)).evaluator
+    assert whole.root_states == 2 * units  # every ordered pair from every viewpoint in one call
+    assert mcts.root_group(whole, 1024, 256) == 1
+
+    cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
+    fewer = pointcloud.Cloud(xyz=cloud.xyz, obj=cloud.obj, valid=cloud.valid & (cloud.obj < 5))  # 5 objects left
+    rel = [_relevant(scene2, c) for c in (cloud, fewer)]
+    passes = [-(-int((r | r.transpose(1, 0, 2))[np.triu_indices(12, 1)].sum()) // (ev.root_states // 2)) for r in rel]
+    assert passes[0] > passes[1]
+    one = [gp3._data(c, None) for c in (cloud, fewer)]
+    cost = [int(planner.pruned_root_cost(d, 12, pruning.DEFAULT_MARGIN)) for d in one]
+    assert cost[0] > cost[1]
+    # In pairs: in order of cost, the two `fewer` scenes go together, and so do the two whole ones.
+    data = jax.tree.map(lambda *x: jnp.stack(x), *[one[i] for i in (0, 1, 0, 1)])
+    removed = jnp.zeros((4, 12), bool)
+    together = np.asarray(planner.psi_table(ev, 2 * ev.root_states)(gp3.params, data, removed))
+    apart = np.asarray(planner.psi_table(ev, ev.root_states)(gp3.params, data, removed))
+    np.testing.assert_allclose(together, apart, atol=1e-5)
+    np.testing.assert_allclose(apart[:2], apart[2:], atol=1e-5)
+    assert not np.allclose(apart[0], apart[1])

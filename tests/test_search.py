@@ -1,6 +1,8 @@
 """GP3 search on the geometric oracle: hand-built scenes with known answers, optimality against exhaustive search,
 validity of every move, batch/single equivalence and determinism."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -385,6 +387,11 @@ def test_roots_scored_in_groups_equal_those_scored_at_once():
         got = mcts.score_roots(ev, mcts.SearchConfig(eval_states=per_call * s * s * k), None, inp)
         assert got.shape == (b, s, s, k)
         np.testing.assert_allclose(got[:, 0, 0, 0], expect)
+    # Grouped by the largest call (root_states) and in order of a cost: the scores still come back in order.
+    costly = dataclasses.replace(ev, root_states=s, root_cost=lambda data: -data["tag"])
+    assert mcts.root_group(costly, 2 * s, b) == 2 and mcts.root_group(ev, 2 * s, b) == 1
+    got = mcts.score_roots(costly, mcts.SearchConfig(eval_states=2 * s), None, inp)
+    np.testing.assert_allclose(got[:, 0, 0, 0], expect)
 
 
 def test_psi_over_several_samplings(small_nets, obs2, scene2):
