@@ -73,8 +73,8 @@ for step in "${steps[@]}"; do
                    # step profile
       python3 -c "import warp" 2>/dev/null || { echo "datagen-warp: warp-lang is not installed"; continue; }
       dt="python3 benchmarks/datagen_throughput.py --mix boxes --workers 16 --cpu-scenes 16 --prepare-workers 15"
-      timeout 300 $dt --impl warp --batches 1024 4096 --max-seconds 200 --out "$RESULTS/datagen.json"
-      timeout 120 $dt --impl jax --batches 1024 --out "$RESULTS/datagen.json"
+      timeout 300 $dt --impl warp --batches 1024 4096 --max-seconds 200 --out "$RESULTS/datagen_warp.json"
+      timeout 120 $dt --impl jax --batches 1024 --out "$RESULTS/datagen_boxes_jax.json"
       timeout 130 python3 benchmarks/mjx_profile.py --impl warp --mix boxes --batch 1024 --steps 150 --variants default \
         --workers 16 --out "$RESULTS/mjx_profile_warp.json" ;;
     agreement)

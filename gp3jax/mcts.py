@@ -58,8 +58,8 @@ class SearchConfig:
     transpositions:  reuse the evaluation and rollout of every removal mask met before in the tree (exact).
     eval_states:     network states per evaluation call across the batch: the scenes that need a node evaluated
                      are packed into calls of eval_states // (states per node) scenes (at least one; 0: the
-                     whole batch in one call, as a plain vmap would); the roots' ψ scores are made in groups of
-                     as many states (`score_roots`).
+                     whole batch in one call, as a plain vmap would); the roots' ψ scores are made in groups
+                     whose largest call holds as many states (`score_roots`, `root_group`).
     packing_step:    ratio of successive call widths when packing (`packing_widths`): the calls are each the
                      widest that the scenes still needing an evaluation fill, so none scores a padding scene;
                      0: calls of one width, padded (fewer programs to compile).
