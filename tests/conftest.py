@@ -6,9 +6,19 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_
 # The suite shares in-process jit caches; the `gp3` commands it runs leave the on-disk cache alone.
 os.environ.setdefault("GP3_COMPILE_CACHE", "off")
 
+import jax  # noqa: E402
 import pytest  # noqa: E402
 
 from gp3jax import scenes, sensing  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _drop_compiled_programs():
+    """Each program XLA compiles for the CPU holds a few memory mappings, and a process may hold only so many
+    (vm.max_map_count, 65,530 by default): the whole suite in one process ran out of them. A module's programs
+    are dropped when it ends, so the suite holds one module's at a time."""
+    yield
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="session")
