@@ -122,7 +122,7 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
-        units[n] = int((rel[a, b] | rel[b, a]).sum())  # planner.pruned_root_cost
+        units[n] = int(planner.pruned_root_cost(d, S, pruning.DEFAULT_MARGIN))  # the order mcts.map_roots sorts by
         passes[n] = -(-units[n] // cap)
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
