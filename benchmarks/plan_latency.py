@@ -116,8 +116,8 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     object alone, and as many passes of PIECE_CAPACITY (piece, row) units (K states each) as the busiest scene of
     its group needs for the relevant rows of its widest object."""
     a, b = np.triu_indices(S, 1)
-    cap = int(np.ceil(planner.PRUNE_CAPACITY * len(a) * K))
-    piece_cap = int(np.ceil(planner.PIECE_CAPACITY * num_pieces * S))
+    cap = planner.pass_units(planner.PRUNE_CAPACITY, len(a) * K)
+    piece_cap = planner.pass_units(planner.PIECE_CAPACITY, num_pieces * S)
     passes, piece_passes, units = (np.zeros(len(batch), int) for _ in range(3))
     for n, inp in enumerate(batch):
         d = inp.data

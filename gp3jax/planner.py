@@ -208,11 +208,16 @@ PIECE_CAPACITY = 0.25
 relevant to its widest object (scenarios 1-3, seeds 5000-5007): two or three passes of 9 units (3 rows) of 36."""
 
 
+def pass_units(capacity: float, units: int) -> int:
+    """Units scored per pass of a pruned scoring over `units` candidates: ceil(capacity * units), at least 1."""
+    return max(1, int(np.ceil(capacity * units)))
+
+
 def _score_live(unit: Any, live: jax.Array, capacity: float, width: int) -> jax.Array:
-    """unit(u) -> [width] for the live units u of `live` [U] bool only, in passes of ceil(capacity U) units (a
-    while loop: as many passes as there are live units); the other rows hold PRUNED_LOGIT. -> [U, width]"""
+    """unit(u) -> [width] for the live units u of `live` [U] bool only, in passes of `pass_units(capacity, U)`
+    units (a while loop: as many passes as there are live units); the other rows hold PRUNED_LOGIT. -> [U, width]"""
     units = live.shape[0]
-    cap = max(1, int(np.ceil(capacity * units)))
+    cap = pass_units(capacity, units)
     passes = -(-units // cap)
     n = live.sum()
     # Live units first; the tail is padded with a spare row (index `units`) that is dropped at the end.
@@ -316,9 +321,9 @@ def pair_call_states(num_slots: int, num_views: int, chunk: int | None, pruned: 
     s, k = num_slots, num_views
     units = s * (s - 1) // 2 * k
     if pruned:
-        calls = [2 * int(np.ceil(PRUNE_CAPACITY * units)), s * k]
+        calls = [2 * pass_units(PRUNE_CAPACITY, units), s * k]
         if split is not None:
-            calls.append(int(np.ceil(PIECE_CAPACITY * split.num * s)) * k)
+            calls.append(pass_units(PIECE_CAPACITY, split.num * s) * k)
         return max(calls)
     per_call = None if chunk is None else max(1, chunk // (2 * k))
     calls = [2 * units if per_call is None else 2 * k * per_call, s * k if per_call is None else k * per_call]
