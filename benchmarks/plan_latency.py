@@ -207,6 +207,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="scenes whose roots are scored together: as many as fit --max-states at the largest call "
                          "of one root's ψ scoring, in order of cost ('call', as the planner does), or at all of a "
                          "root's ψ states ('total')")
+    ap.add_argument("--time-roots", action="store_true",
+                    help="also time the roots' ψ tables alone (mcts.score_roots) in the modes that score them once, "
+                         "recorded as root_seconds")
     ap.add_argument("--out", default=DEFAULT_OUT)
     add_kernel_args(ap)
     args = ap.parse_args(argv)
@@ -262,6 +265,11 @@ def main(argv: list[str] | None = None) -> None:
                 except Exception as e:  # out of memory at the largest sizes: record and go on
                     print(f"{cfg_name} {mode} batch {b}: failed ({type(e).__name__}: {str(e)[:200]})", flush=True)
                     continue
+                root_sec = None
+                if args.time_roots and ev.reuse_prehensile:  # the roots' ψ tables alone, as the search scores them
+                    roots = jax.jit(lambda p, i, ev=ev: mcts.score_roots(ev, cfg, p, i))
+                    stacked = batch if b > 1 else jax.tree.map(lambda x: x[None], inputs[0])
+                    root_sec = timed(lambda: roots(params, stacked), args.repeats)
                 plan = jax.device_get(fn())
                 evals = np.atleast_1d(plan.num_evaluations)
                 psi_states = S * S * K
@@ -278,7 +286,8 @@ def main(argv: list[str] | None = None) -> None:
                            num_viewpoints=K,
                            num_points=args.points, simulations=args.simulations,
                            latency_ms=round(sec * 1e3, 3),
-                           batch_seconds=round(sec, 5), scenes_per_s=round(b / sec, 3),
+                           batch_seconds=round(sec, 5),
+                           root_seconds=None if root_sec is None else round(root_sec, 5), scenes_per_s=round(b / sec, 3),
                            states_per_plan=round(states_per_plan, 1), flops_per_state=fps,
                            network_tflops=round(b * states_per_plan * fps / sec / 1e12, 4),
                            fraction_of_matmul=round(b * states_per_plan * fps / sec / 1e12 / peak, 4),
