@@ -59,6 +59,11 @@ def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None, sp
     return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
 
 
+def _bench_prehensile_group(params, data, removed, cfg, context, chunk, prune=None, split=None):
+    psi = planner._network_prehensile_group(params, data, removed, cfg, context, chunk, prune=prune, split=split)
+    return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
+
+
 def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
     phi = planner._network_priority(params, data, removed, scores, present, target, cfg, chunk)
     return planner.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
@@ -66,26 +71,33 @@ def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
 
 @functools.lru_cache(maxsize=32)
 def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32",
-                    num_pieces: int = 0, group_by_call: bool = True) -> mcts.Evaluator:
+                    num_pieces: int = 0, root_grouping: str = "pooled") -> mcts.Evaluator:
     """chunk: ψ states of one scene evaluated at once, which bounds memory: the paper network holds about 16 MB
     of activations per state. Across the batch, the search scores its roots `SearchConfig.eval_states` states at
     a time (`mcts.score_roots`) and packs its node evaluations into calls of as many. dtype: the networks'
     compute dtype (NetConfig.compute_dtype). num_pieces: the widest object's pieces in the pair context
     (`pieces.from_count`: 0 for whole objects); the per-node mode scores whole objects, as the planner does.
-    group_by_call: score as many roots together as fit the largest call of one root's ψ scoring
-    (`mcts.Evaluator.root_states`, as the planner's evaluator does); False: as fit all of one root's states."""
+    root_grouping: "pooled" (as the planner's evaluator does): score as many roots together as fit the largest call
+    of one root's ψ scoring (`mcts.Evaluator.root_states`), their live units in one list
+    (`mcts.Evaluator.prehensile_group`); "call": as many, each in its own passes; "total": as fit all of one
+    root's states."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
     prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
+    by_call = root_grouping in ("pooled", "call")
+    pooled = prune is not None and root_grouping == "pooled"
     split = pieces.from_count(num_pieces) if reuse else None
     return mcts.Evaluator(
         prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
                                      prune=prune, split=split),
         priority=functools.partial(_bench_priority, cfg=cfg, chunk=None),
         reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
-        root_states=planner.pair_call_states(S, K, chunk, prune is not None, split) if reuse and group_by_call else 0,
+        root_states=(planner.pair_call_states(S, K, chunk, prune is not None, split, pooled=pooled)
+                     if reuse and by_call else 0),
         root_cost=(functools.partial(planner.pruned_root_cost, num_slots=S, margin=prune)
-                   if prune is not None and group_by_call else None),
+                   if prune is not None and by_call else None),
+        prehensile_group=(functools.partial(_bench_prehensile_group, cfg=cfg, context="pair", chunk=chunk, prune=prune,
+                                            split=split) if pooled else None),
     )
 
 
@@ -109,21 +121,24 @@ def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
 
 
 def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group: int = 1,
-                      by_cost: bool = False) -> np.ndarray:
+                      by_cost: bool = False, pooled: bool = False) -> np.ndarray:
     """ψ states [B] that the "pruned" mode scores for each scene of a batch whose roots are scored `group` scenes
-    at a time (`mcts.map_roots`; by_cost: grouped in order of `planner.pruned_root_cost`): as many passes of
-    PRUNE_CAPACITY units (two states each) as the busiest scene of its group needs, the S x K states of each
+    at a time (`mcts.map_roots`; by_cost: grouped in order of `planner.pruned_root_cost`).
+
+    Each scene's (pair, viewpoint) units (two states each) run in passes of PRUNE_CAPACITY of its units, as many
+    as the busiest scene of its group needs, or, pooled (`mcts.Evaluator.prehensile_group`), in as many passes of
+    `planner.pair_pass_units` as the group's live units fill (each scene its share). Then the S x K states of each
     object alone, and as many passes of PIECE_CAPACITY (piece, row) units (K states each) as the busiest scene of
-    its group needs for the relevant rows of its widest object."""
+    its call needs for the relevant rows of its widest object (a call: the group, or pooled, as many of its scenes
+    as fit a pair pass)."""
     a, b = np.triu_indices(S, 1)
-    cap = planner.pass_units(planner.PRUNE_CAPACITY, len(a) * K)
+    per_scene = len(a) * K
     piece_cap = planner.pass_units(planner.PIECE_CAPACITY, num_pieces * S)
-    passes, piece_passes, units = (np.zeros(len(batch), int) for _ in range(3))
+    piece_passes, units = (np.zeros(len(batch), int) for _ in range(2))
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
         units[n] = int(planner.pruned_root_cost(d, S, pruning.DEFAULT_MARGIN))  # the order mcts.map_roots sorts by
-        passes[n] = -(-units[n] // cap)
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
@@ -132,12 +147,19 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     # lax.map(batch_size=group) scores consecutive groups (of the scenes in order of cost, when sorted); a
     # remainder is a group of its own.
     order = np.argsort(units, kind="stable") if by_cost and 1 < group < len(batch) else np.arange(len(batch))
-
-    def busiest(x: np.ndarray) -> np.ndarray:
-        per = np.concatenate([np.full(len(c), c.max()) for c in np.split(x[order], range(group, len(x), group))])
-        return per[np.argsort(order)]
-
-    return 2 * cap * busiest(passes) + S * K + piece_cap * busiest(piece_passes) * K
+    pair, piece = np.zeros(len(batch)), np.zeros(len(batch))
+    for g in np.split(order, range(group, len(batch), group)):
+        if pooled:
+            cap = planner.pair_pass_units(len(g), per_scene)
+            pair[g] = 2 * cap * -(-units[g].sum() // cap) / len(g)
+            calls = max(1, min(len(g), 2 * cap // (piece_cap * K))) if num_pieces else len(g)
+        else:
+            cap = planner.pass_units(planner.PRUNE_CAPACITY, per_scene)
+            pair[g] = 2 * cap * -(-units[g].max() // cap)
+            calls = len(g)
+        for c in np.split(g, range(calls, len(g), calls)):
+            piece[c] = piece_cap * K * piece_passes[c].max()
+    return pair + S * K + piece
 
 
 def plan_digest(plan: Any) -> str:
@@ -174,7 +196,7 @@ def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "search", "batch", "num_points", "simulations", "fps",
-                          "sa", "compute_dtype", "pieces", "packing_step", "root_group"))
+                          "sa", "compute_dtype", "pieces", "packing_step", "root_group", "root_pooling"))
     name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
     write_json(path, doc)
@@ -203,9 +225,10 @@ def main(argv: list[str] | None = None) -> None:
                     help="pieces of the widest object in the reuse and pruned modes (0: whole objects)")
     ap.add_argument("--packing-step", type=int, default=mcts.SearchConfig.packing_step,
                     help="SearchConfig.packing_step: ratio of the node-evaluation call widths (0: one width, padded)")
-    ap.add_argument("--root-grouping", choices=("call", "total"), default="call",
+    ap.add_argument("--root-grouping", choices=("pooled", "call", "total"), default="pooled",
                     help="scenes whose roots are scored together: as many as fit --max-states at the largest call "
-                         "of one root's ψ scoring, in order of cost ('call', as the planner does), or at all of a "
+                         "of one root's ψ scoring, in order of cost, their live units scored as one list ('pooled', "
+                         "as the planner does) or each scene's in its own passes ('call'), or as many as fit all of a "
                          "root's ψ states ('total')")
     ap.add_argument("--time-roots", action="store_true",
                     help="also time the roots' ψ tables alone (mcts.score_roots) in the modes that score them once, "
@@ -250,7 +273,7 @@ def main(argv: list[str] | None = None) -> None:
                     break
                 chunk = ref_chunk  # the search scores roots in groups of eval_states states (mcts.score_roots)
                 num_pieces = args.pieces if mode != "per-node" else 0
-                ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces, args.root_grouping == "call")
+                ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces, args.root_grouping)
                 root_group = mcts.root_group(ev, cfg.eval_states, b)
                 batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
                 single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
@@ -275,7 +298,7 @@ def main(argv: list[str] | None = None) -> None:
                 psi_states = S * S * K
                 if mode == "pruned":
                     psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)], num_pieces, root_group,
-                                                   ev.root_cost is not None)
+                                                   ev.root_cost is not None, ev.prehensile_group is not None)
                 elif mode == "reuse":
                     psi_states += S * K * num_pieces  # every row of the widest object's column, from each view
                 states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
@@ -296,7 +319,7 @@ def main(argv: list[str] | None = None) -> None:
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
                            sa=pointnet2.impl("sa"),
                            compute_dtype=dtype, pieces=num_pieces, packing_step=cfg.packing_step,
-                           root_group=root_group,
+                           root_group=root_group, root_pooling=ev.prehensile_group is not None,
                            plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)

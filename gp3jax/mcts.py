@@ -105,6 +105,9 @@ class Evaluator:
     root_cost(data) -> int32 scalar, or None: how many of those calls one scene's scoring runs, or any measure
         that orders scenes by it. Scenes scored together run as many calls as the costliest of them needs, so
         `map_roots` groups scenes of similar cost.
+    prehensile_group(params, data [G, ...], removed [G, S]) -> scores [G, S, S, K], or None: the roots of a group
+        of scenes scored together by a scorer that does better than a vmap of `prehensile` (one list of the
+        group's units instead of each scene's passes); it must equal `prehensile` on each scene. None: the vmap.
     """
 
     prehensile: Callable[..., jax.Array]
@@ -114,6 +117,7 @@ class Evaluator:
     priority_states: int = 0
     root_states: int = 0
     root_cost: Callable[..., jax.Array] | None = None
+    prehensile_group: Callable[..., jax.Array] | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -239,17 +243,29 @@ def root_group(ev: Evaluator, budget: int, items: int) -> int:
     return group_size(budget, per_call, items)
 
 
-def map_roots(ev: Evaluator, budget: int, fn: Callable[[Any], jax.Array], xs: Any, data: Any) -> jax.Array:
+def map_roots(ev: Evaluator, budget: int, fn: Callable[[Any], jax.Array], xs: Any, data: Any,
+              group_fn: Callable[[Any], jax.Array] | None = None) -> jax.Array:
     """fn over the leading axis of xs, `root_group` items at a time at `budget` states; where the evaluator
     gives a root_cost of its items' data (a pytree with the same leading axis), the items are grouped in order
-    of cost, so that a group's items need about as many calls each, and the results come back in their order."""
+    of cost, so that a group's items need about as many calls each, and the results come back in their order.
+    group_fn: fn of a whole group (items [G, ...] -> [G, ...]), used instead of a vmap of fn where given; the
+    items left over after whole groups form one smaller group."""
     items = jax.tree.leaves(xs)[0].shape[0]
     group = root_group(ev, budget, items)
-    if group == 1 or group >= items or ev.root_cost is None:
-        return jax.lax.map(fn, xs, batch_size=group)
-    order = jnp.argsort(jax.vmap(ev.root_cost)(data), stable=True)
-    out = jax.lax.map(fn, jax.tree.map(lambda x: x[order], xs), batch_size=group)
-    return jnp.zeros_like(out).at[order].set(out)
+    order = None
+    if 1 < group < items and ev.root_cost is not None:
+        order = jnp.argsort(jax.vmap(ev.root_cost)(data), stable=True)
+        xs = jax.tree.map(lambda x: x[order], xs)
+    if group_fn is None or group == 1:
+        out = jax.lax.map(fn, xs, batch_size=group)
+    else:
+        whole = items // group * group
+        head = jax.tree.map(lambda x: x[:whole].reshape((whole // group, group) + x.shape[1:]), xs)
+        out = jax.lax.map(group_fn, head)
+        out = out.reshape((whole,) + out.shape[2:])
+        if whole < items:
+            out = jnp.concatenate([out, group_fn(jax.tree.map(lambda x: x[whole:], xs))])
+    return out if order is None else jnp.zeros_like(out).at[order].set(out)
 
 
 def packing_width(ev: Evaluator, cfg: SearchConfig, batch: int) -> int:
@@ -471,7 +487,9 @@ def _empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
 def score_roots(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> jax.Array:
     """The roots' pair scores [B, S, S, K], `root_group` scenes at a time at eval_states states, so that memory
     stays bounded however many scenes a batch holds."""
-    return map_roots(ev, cfg.eval_states, lambda i: ev.prehensile(params, i.data, i.removed), inp, inp.data)
+    group_fn = None if ev.prehensile_group is None else lambda i: ev.prehensile_group(params, i.data, i.removed)
+    return map_roots(ev, cfg.eval_states, lambda i: ev.prehensile(params, i.data, i.removed), inp, inp.data,
+                     group_fn)
 
 
 def init_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[Tree, jax.Array]:

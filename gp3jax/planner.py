@@ -100,13 +100,37 @@ def _network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConf
         points, valid = jax.vmap(lambda j: jax.vmap(lambda i: pair_states(j, i))(slots))(targets)  # [R, S, K, M, 4]
         return jax.nn.sigmoid(apply_batched(functools.partial(prehensile_net.logit_one, cfg=cfg), params["psi"],
                                             points, valid, chunk))
-    relevant = None
-    if prune is not None:
-        half_width, overshoot = pruning.corridor_reach(margin=prune)
-        relevant = pruning.relevant_pairs(cloud, data["front"], data["views"], s, half_width, overshoot)
-    logits = _pair_logits(params["psi"], cloud, vq, s, cfg, chunk, relevant)
+    if prune is not None:  # a group of one
+        one = lambda x: x[None]
+        return _network_prehensile_group(params, jax.tree.map(one, data), removed[None], cfg, context, chunk,
+                                         prune, split)[0]
+    logits = _pair_logits(params["psi"], cloud, vq, s, cfg, chunk)
     if split is not None:
-        logits = _split_logits(params["psi"], cloud, vq, data["front"], s, cfg, chunk, split, logits, relevant)
+        logits = _split_logits(params["psi"], cloud, vq, data["front"], s, cfg, chunk, split, logits)
+    return jax.nn.sigmoid(logits)
+
+
+def _network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
+                              chunk: int | None, prune: float | None = None,
+                              split: pieces.PieceConfig | None = None) -> jax.Array:
+    """`_network_prehensile` of a group of G scenes (data fields [G, ...], removed [G, S]) -> [G, S, S, K]. With
+    pruning, the live (pair, viewpoint) units of all G scenes are scored as one list (`_pruned_pair_logits`);
+    otherwise, and for clouds with a samples axis, each scene is scored as by itself."""
+    cloud = data["cloud"]
+    if prune is None or cloud.xyz.ndim == 4:
+        return jax.vmap(lambda d, r: _network_prehensile(params, d, r, cfg, context, chunk, prune=prune,
+                                                         split=split))(data, removed)
+    s = removed.shape[-1]
+    half_width, overshoot = pruning.corridor_reach(margin=prune)
+    relevant = jax.vmap(lambda d: pruning.relevant_pairs(d["cloud"], d["front"], d["views"], s, half_width,
+                                                         overshoot))(data)
+    logits = _pruned_pair_logits(params["psi"], cloud, data["vq"], s, cfg, relevant)
+    if split is not None:  # in calls of no more states than a pair pass
+        g, k = relevant.shape[0], relevant.shape[-1]
+        per_call = 2 * pair_pass_units(g, s * (s - 1) // 2 * k) // (pass_units(PIECE_CAPACITY, split.num * s) * k)
+        logits = jax.lax.map(lambda x: _split_logits(params["psi"], x[0]["cloud"], x[0]["vq"], x[0]["front"], s, cfg,
+                                                     chunk, split, x[1], x[2]),
+                             (data, logits, relevant), batch_size=max(1, min(g, per_call)))
     return jax.nn.sigmoid(logits)
 
 
@@ -118,16 +142,13 @@ scenario 1-3 scenes are relevant (either order in some corridor; seeds 5000-5011
 for most. A batch of scenes runs as many passes as its busiest scene needs."""
 
 
-def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None,
-                 relevant: jax.Array | None = None) -> jax.Array:
+def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None) -> jax.Array:
     """ψ logits [S, S, K] of every pair-context state. P_{j,i} and P_{i,j} show the same points (j, i and the
     background) with swapped features, in K frames that differ by rigid transforms, so each unordered pair's FPS
     and ball query run once for both orders and all viewpoints (`pointnet2.regressor_frames`).
-    relevant [S, S, K] bool: score only the (pair, viewpoint) units where either order is relevant, in passes of
-    PRUNE_CAPACITY of them (a while loop: as many passes as the scene needs); the others get PRUNED_LOGIT."""
+    With ψ pair pruning, `_pruned_pair_logits` scores only the (pair, viewpoint) units where either order is
+    relevant; the others get PRUNED_LOGIT."""
     slots = jnp.arange(s)
-    if relevant is not None:
-        return _pruned_pair_logits(psi, cloud, vq, s, cfg, relevant)
 
     def pair(j: jax.Array, i: jax.Array) -> jax.Array:  # logits [K, 2] of (j, i) and (i, j)
         keep = (slots == j) | (slots == i)
@@ -171,7 +192,8 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
         units = jnp.arange(split.num * s)  # unit u: piece u // S, row u % S
         per_call = None if chunk is None else max(1, chunk // vq.shape[0])
         if rows is not None:
-            out = _score_live(unit, jnp.tile(rows, split.num), PIECE_CAPACITY, vq.shape[0])
+            out = _score_live(unit, jnp.tile(rows, split.num), pass_units(PIECE_CAPACITY, split.num * s),
+                              vq.shape[0])
         elif per_call is None:
             out = jax.vmap(unit)(units)
         else:
@@ -213,11 +235,11 @@ def pass_units(capacity: float, units: int) -> int:
     return max(1, int(np.ceil(capacity * units)))
 
 
-def _score_live(unit: Any, live: jax.Array, capacity: float, width: int) -> jax.Array:
-    """unit(u) -> [width] for the live units u of `live` [U] bool only, in passes of `pass_units(capacity, U)`
-    units (a while loop: as many passes as there are live units); the other rows hold PRUNED_LOGIT. -> [U, width]"""
+def _score_live(unit: Any, live: jax.Array, per_pass: int, width: int) -> jax.Array:
+    """unit(u) -> [width] for the live units u of `live` [U] bool only, in passes of `per_pass` units (a while
+    loop: as many passes as there are live units); the other rows hold PRUNED_LOGIT. -> [U, width]"""
     units = live.shape[0]
-    cap = pass_units(capacity, units)
+    cap = max(1, min(per_pass, units))
     passes = -(-units // cap)
     n = live.sum()
     # Live units first; the tail is padded with a spare row (index `units`) that is dropped at the end.
@@ -235,31 +257,54 @@ def _score_live(unit: Any, live: jax.Array, capacity: float, width: int) -> jax.
     return out[:units]
 
 
+POOL_SHARE = 1 / 32
+"""(pair, viewpoint) units that each scene of a pooled group adds to a pass, as a fraction of its units: G scenes
+scored together (`_pruned_pair_logits`) run passes of G x `pass_units(POOL_SHARE, units)` units, so that a group
+wastes less than one pass in all, however its live units fall among its scenes."""
+
+
+def pair_pass_units(group: int, units: int) -> int:
+    """(pair, viewpoint) units per pass when `group` scenes of `units` each are pruned together: their pooled share,
+    and at least one scene's pass (`PRUNE_CAPACITY`), so that a single scene is not scored in tiny calls."""
+    return max(group * pass_units(POOL_SHARE, units), pass_units(PRUNE_CAPACITY, units))
+
+
 def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
                         relevant: jax.Array) -> jax.Array:
-    """`_pair_logits` on the relevant (pair, viewpoint) units only (see there)."""
-    slots, k_n = jnp.arange(s), vq.shape[0]
+    """`_pair_logits` on the relevant (pair, viewpoint) units only (see there), for a group of G scenes at once
+    (cloud fields [G, M, ...], vq [G, K, 7], relevant [G, S, S, K]) -> [G, S, S, K]. The live units of all G
+    scenes form one list scored in passes of `pair_pass_units(G, units)`, so a group runs as many passes as its
+    live units fill, not G times those of its busiest scene; the objects alone are scored in calls of no more
+    states than a pass."""
+    slots, g, k_n = jnp.arange(s), relevant.shape[0], vq.shape[1]
     a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
-    live_unit = (relevant[a, b] | relevant[b, a]).reshape(-1)  # [P * K], unit u = pair u // K, viewpoint u % K
+    per_scene = a.shape[0] * k_n
+    per_pass = pair_pass_units(g, per_scene)
+    live_unit = (relevant[:, a, b] | relevant[:, b, a]).reshape(-1)  # unit u: scene u // (P K), pair, viewpoint
 
     # Each pair's FPS and ball query once, in the cloud's frame, for whichever of its viewpoints are scored.
-    def pair_geometry(j: jax.Array, i: jax.Array) -> tuple:
-        xyz, valid, feats = states.shared_prehensile_geometry(cloud, ~((slots == j) | (slots == i)), jnp.stack([j, i]))
+    def pair_geometry(c: Cloud, j: jax.Array, i: jax.Array) -> tuple:
+        xyz, valid, feats = states.shared_prehensile_geometry(c, ~((slots == j) | (slots == i)), jnp.stack([j, i]))
         return valid, jnp.stack([feats[0, i], feats[1, j]]), sample_backbone(xyz, valid, cfg)
 
-    valid_p, feats_p, levels_p = jax.vmap(pair_geometry)(a, b)
+    valid_p, feats_p, levels_p = jax.vmap(lambda c: jax.vmap(lambda j, i: pair_geometry(c, j, i))(a, b))(cloud)
     xyz = cloud.xyz.astype(jnp.float32)  # removing objects only clears validity: every pair shares the xyz
 
     def unit(u: jax.Array) -> jax.Array:  # logits [2] of (j, i) and (i, j) from viewpoint k
-        p, k = u // k_n, u % k_n
-        levels = transform_levels(jax.tree.map(lambda x: x[p], levels_p), vq[k])
-        return regressor_levels(psi, pointcloud.transform(xyz, vq[k]), valid_p[p], feats_p[p], levels, cfg)
+        n, p, k = u // per_scene, (u % per_scene) // k_n, u % k_n
+        levels = transform_levels(jax.tree.map(lambda x: x[n, p], levels_p), vq[n, k])
+        return regressor_levels(psi, pointcloud.transform(xyz[n], vq[n, k]), valid_p[n, p], feats_p[n, p], levels,
+                                cfg)
 
-    off = _score_live(unit, live_unit, PRUNE_CAPACITY, 2).reshape(a.shape[0], k_n, 2)
+    off = _score_live(unit, live_unit, per_pass, 2).reshape(g, a.shape[0], k_n, 2)
 
-    diag = jax.vmap(lambda j: _alone_logits(psi, cloud, vq, s, cfg, j))(slots)
-    full = jnp.zeros((s, s, k_n), jnp.float32).at[a, b].set(off[..., 0]).at[b, a].set(off[..., 1])
-    return full.at[slots, slots].set(diag)
+    def scene(x: tuple) -> jax.Array:
+        c, q, o = x
+        diag = jax.vmap(lambda j: _alone_logits(psi, c, q, s, cfg, j))(slots)
+        full = jnp.zeros((s, s, k_n), jnp.float32).at[a, b].set(o[..., 0]).at[b, a].set(o[..., 1])
+        return full.at[slots, slots].set(diag)
+
+    return jax.lax.map(scene, (cloud, vq, off), batch_size=max(1, min(g, 2 * per_pass // (s * k_n))))
 
 
 def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
@@ -289,10 +334,13 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
         raise ValueError("ψ on object pieces (split=...) needs the 'pair' context, whose states show only j, i and "
                          "the background")
     extra = 0 if split is None else min(split.objects, num_slots) * split.num * num_slots * num_views
-    root = 0 if context == "scene" else pair_call_states(num_slots, num_views, chunk, prune is not None, split)
+    root = 0 if context == "scene" else pair_call_states(num_slots, num_views, chunk, prune is not None, split,
+                                                         pooled=prune is not None)
     return mcts.Evaluator(
         prehensile=functools.partial(_network_prehensile, cfg=psi_cfg, context=context, chunk=chunk, prune=prune,
                                      split=split),
+        prehensile_group=None if prune is None else functools.partial(
+            _network_prehensile_group, cfg=psi_cfg, context=context, chunk=chunk, prune=prune, split=split),
         priority=functools.partial(_network_priority, cfg=phi_cfg, chunk=chunk),
         reuse_prehensile=reuse,
         prehensile_states=num_slots * num_slots * num_views + extra,
@@ -314,12 +362,16 @@ def pruned_root_cost(data: Any, num_slots: int, margin: float) -> jax.Array:
 
 
 def pair_call_states(num_slots: int, num_views: int, chunk: int | None, pruned: bool,
-                     split: pieces.PieceConfig | None) -> int:
+                     split: pieces.PieceConfig | None, pooled: bool = False) -> int:
     """The network states of the largest batched call of one pair-context ψ scoring (`mcts.Evaluator.root_states`):
     the ordered pairs from every viewpoint (in chunks, or in passes of PRUNE_CAPACITY units when pruned), the
-    objects alone, and the (piece, row) units of a split object (in passes of PIECE_CAPACITY when pruned)."""
+    objects alone, and the (piece, row) units of a split object (in passes of PIECE_CAPACITY when pruned).
+    pooled: what one scene adds to the calls of a group pruned together (`_network_prehensile_group`): its
+    POOL_SHARE of a pass, since the group scores its objects alone and its pieces in calls no larger."""
     s, k = num_slots, num_views
     units = s * (s - 1) // 2 * k
+    if pruned and pooled:
+        return 2 * pass_units(POOL_SHARE, units)
     if pruned:
         calls = [2 * pass_units(PRUNE_CAPACITY, units), s * k]
         if split is not None:
@@ -352,7 +404,7 @@ def tabled_evaluator(ev: mcts.Evaluator) -> mcts.Evaluator:
     planner then scores ψ once per scene, however many searches its fallback ladder runs. A table read scores no
     network states, so the search reads every root's at once (`mcts.score_roots`)."""
     return dataclasses.replace(ev, prehensile=_tabled_prehensile, reuse_prehensile=True, prehensile_states=0,
-                               root_states=0, root_cost=None)
+                               root_states=0, root_cost=None, prehensile_group=None)
 
 
 @functools.lru_cache(maxsize=32)
@@ -370,7 +422,9 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
         clouds = jax.tree.map(lambda x: x.reshape((b * n,) + x.shape[2:]), data["cloud"])
         rem = per_sampling(removed)
         items = dict(rows, cloud=clouds)
-        tables = mcts.map_roots(ev, max_states, lambda x: ev.prehensile(params, x[0], x[1]), (items, rem), items)
+        tables = mcts.map_roots(ev, max_states, lambda x: ev.prehensile(params, x[0], x[1]), (items, rem), items,
+                                None if ev.prehensile_group is None else
+                                lambda x: ev.prehensile_group(params, x[0], x[1]))
         return tables.reshape((b, n) + tables.shape[1:])
 
     return jax.jit(all_tables)
@@ -403,7 +457,8 @@ def vetoed_evaluator(ev: mcts.Evaluator, margin: float, num_slots: int, min_poin
     """`ev` with the ψ veto applied to the scores it computes at every node: the veto of a planner whose ψ is
     not scored once at the root (`PlannerConfig.reuse_prehensile=False`)."""
     return dataclasses.replace(ev, prehensile=functools.partial(
-        _vetoed_prehensile, prehensile=ev.prehensile, margin=margin, num_slots=num_slots, min_points=min_points))
+        _vetoed_prehensile, prehensile=ev.prehensile, margin=margin, num_slots=num_slots, min_points=min_points),
+        prehensile_group=None)
 
 
 NETWORK_FALLBACK = (0.65, 0.6, 0.55, 0.5, 0.45, 0.4, 0.35, 0.3, 0.25, 0.2, 0.1, 0.05, 0.02)

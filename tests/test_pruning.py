@@ -70,13 +70,23 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     full = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
     rel = _relevant(scene2, one)
     assert 0.1 < rel.mean() < 0.7
-    every = np.ones_like(rel)  # all units relevant: three passes of PRUNE_CAPACITY
+    every = np.ones_like(rel)  # all units relevant: eight passes of PRUNE_CAPACITY
+    pruned = jax.jit(planner._pruned_pair_logits, static_argnames=("s", "cfg"))
+    group = lambda *x: jax.tree.map(lambda *y: jnp.stack(y), *x)
+    alone = []
     for mask in (rel, every):
-        got = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None, relevant=jnp.asarray(mask)))
+        got = np.asarray(pruned(psi, group(one), group(data["vq"]), s=12, cfg=cfg, relevant=jnp.asarray(mask)[None]))
+        alone.append(got[0])
         scored = mask | mask.transpose(1, 0, 2)  # a pair's two orders are scored together
-        np.testing.assert_allclose(got[scored], full[scored], atol=1e-4)
-        assert (got[~scored] == planner.PRUNED_LOGIT).all()
+        np.testing.assert_allclose(got[0][scored], full[scored], atol=1e-4)
+        assert (got[0][~scored] == planner.PRUNED_LOGIT).all()
     assert full.std() > 1e-2
+    # Two scenes pooled: the first one's live units end part-way through a pass that the second's fill.
+    live = int((rel | rel.transpose(1, 0, 2))[np.triu_indices(12, 1)].sum())
+    assert live % planner.pair_pass_units(2, 66 * 7) != 0
+    both = np.asarray(pruned(psi, group(one, one), group(data["vq"], data["vq"]), s=12, cfg=cfg,
+                             relevant=jnp.asarray(np.stack([rel, every]))))
+    np.testing.assert_allclose(both, np.stack(alone), atol=1e-4)
 
 
 def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
@@ -140,16 +150,20 @@ def test_veto_on_a_hand_built_cloud_sees_an_object_in_the_corridor_and_not_besid
 
 
 def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, scene2):
-    """The pruned scorer runs its pairs in passes of PRUNE_CAPACITY units, so roots are grouped by that call
-    (`mcts.root_group` at `Evaluator.root_states`), not by all of a root's states: eight scenes' passes at the
-    default 1,024 states. A group runs as many passes as its busiest scene needs; each scene keeps its own scores."""
+    """The pruned scorer pools the live units of a group of roots (`mcts.Evaluator.prehensile_group`), each
+    scene adding POOL_SHARE of its units to a pass, so roots are grouped by that share (`mcts.root_group` at
+    `Evaluator.root_states`), not by all of a root's states: 34 scenes' shares make a pass of 1,020 states at the
+    default 1,024. Each scene keeps its own scores, scored together or apart."""
     from gp3jax import mcts
 
     gp3 = planner.Planner(*nets, config=planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1))
     ev = gp3.evaluator
     units = 12 * 11 // 2 * 7
-    assert ev.root_states == 2 * int(np.ceil(planner.PRUNE_CAPACITY * units)) < ev.prehensile_states
-    assert mcts.root_group(ev, 1024, 256) == 1024 // ev.root_states == 8
+    assert ev.prehensile_group is not None
+    assert ev.root_states == 2 * int(np.ceil(planner.POOL_SHARE * units)) < ev.prehensile_states
+    assert mcts.root_group(ev, 1024, 256) == 1024 // ev.root_states == 34
+    assert 2 * planner.pair_pass_units(34, units) == 1020
+    assert planner.pair_pass_units(1, units) == int(np.ceil(planner.PRUNE_CAPACITY * units))  # one scene alone
     assert mcts.root_group(planner.tabled_evaluator(ev), 1024, 256) == 256  # a table read: every root at once
     whole = planner.Planner(*nets, config=planner.PlannerConfig(cloud_samples=1)).evaluator
     assert whole.root_states == 2 * units  # every ordered pair from every viewpoint in one call
@@ -158,7 +172,8 @@ def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, 
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
     fewer = pointcloud.Cloud(xyz=cloud.xyz, obj=cloud.obj, valid=cloud.valid & (cloud.obj < 5))  # 5 objects left
     rel = [_relevant(scene2, c) for c in (cloud, fewer)]
-    passes = [-(-int((r | r.transpose(1, 0, 2))[np.triu_indices(12, 1)].sum()) // (ev.root_states // 2)) for r in rel]
+    passes = [-(-int((r | r.transpose(1, 0, 2))[np.triu_indices(12, 1)].sum()) // planner.pair_pass_units(1, units))
+              for r in rel]
     assert passes[0] > passes[1]
     one = [gp3._data(c, None) for c in (cloud, fewer)]
     cost = [int(planner.pruned_root_cost(d, 12, pruning.DEFAULT_MARGIN)) for d in one]

@@ -3,6 +3,7 @@ validity of every move, batch/single equivalence and determinism."""
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -392,6 +393,14 @@ def test_roots_scored_in_groups_equal_those_scored_at_once():
     assert mcts.root_group(costly, 2 * s, b) == 2 and mcts.root_group(ev, 2 * s, b) == 1
     got = mcts.score_roots(costly, mcts.SearchConfig(eval_states=2 * s), None, inp)
     np.testing.assert_allclose(got[:, 0, 0, 0], expect)
+    # A group scorer sees whole groups in order of cost (here: tags falling), and the leftover scenes as one
+    # smaller group; it marks each score with its group's size.
+    sized = lambda params, data, removed: jax.vmap(prehensile, (None, 0, 0))(params, data, removed) + 1000.0 * len(
+        removed)
+    pooled = dataclasses.replace(costly, prehensile_group=sized)
+    got = np.asarray(mcts.score_roots(pooled, mcts.SearchConfig(eval_states=2 * s), None, inp))[:, 0, 0, 0]
+    np.testing.assert_allclose(got % 1000.0, expect)
+    np.testing.assert_allclose(got // 1000.0, [1, 2, 2, 2, 2])  # tags 0..40 sorted falling: 40 30 | 20 10 | 0
 
 
 def test_psi_over_several_samplings(small_nets, obs2, scene2):
