@@ -57,10 +57,10 @@ for step in "${steps[@]}"; do
       timeout $t python3 benchmarks/plan_latency.py --configs paper --modes reuse --max-states 1024 \
         --batches 256 --fps pallas --sa pallas --dtype bfloat16 --reference-scenes 1 --repeats 2 --packing-step 0 \
         --out "$RESULTS/plan_latency.json" ;;
-    plan-roots)  # plan-goal's pruned batch-256 point with the roots scored one at a time, as before root groups
-                 # were sized by their largest call (mcts.root_group), to set beside plan-goal's row
+    plan-roots)  # plan-goal's pruned batch-256 point with the roots in groups of one root's pass, each root in
+                 # its own passes (not pooled: Evaluator.prehensile_group), to set beside plan-goal's row
       timeout $t python3 benchmarks/plan_latency.py --configs paper --modes pruned --max-states 1024 \
-        --batches 256 --fps pallas --sa pallas --dtype bfloat16 --reference-scenes 1 --repeats 2 --root-grouping total \
+        --batches 256 --fps pallas --sa pallas --dtype bfloat16 --reference-scenes 1 --repeats 2 --root-grouping call \
         --out "$RESULTS/plan_latency.json" ;;
     plan-key)  # one plan and batch 256 with the paper-size nets
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
