@@ -108,6 +108,28 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
         planner.PlannerConfig(psi_prune=0.03, prehensile_context="scene")
 
 
+def test_pooled_pruning_plans_a_batch_as_it_plans_each_scene(nets):
+    """Three scenes of two samplings each are six ψ tables, pooled two at a time at 64 states (three groups): the
+    batch's plans are those of each scene planned alone (a group of two samplings)."""
+    from gp3jax import mcts
+
+    clouds, targets = [], []
+    for scenario, seed in ((1, 3), (2, 4), (3, 5)):
+        spec = scenes.sample(scenario, seed)
+        clouds.append(pointcloud.cloud_from_observation(sensing.observe(spec), spec.shelf, num_points=128,
+                                                        num_slots=12))
+        targets.append(spec.target)
+    cfg = planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=2,
+                                search=mcts.SearchConfig(num_simulations=4, eval_states=64))
+    gp3 = planner.Planner(*nets, config=cfg)
+    assert mcts.root_group(gp3.evaluator, 64, 6) == 2
+    batch = gp3.plan_batch(clouds, targets)
+    alone = [gp3.plan(c, t) for c, t in zip(clouds, targets)]
+    assert [p.objects for p in batch] == [p.objects for p in alone]
+    assert [p.views for p in batch] == [p.views for p in alone]
+    assert any(p.objects for p in batch)
+
+
 def _blocked(scene, cloud, margin=0.005, points=2):
     front, views = pruning.front_pose_and_views(VIEWS, scene.shelf)
     return np.asarray(pruning.blocked_pairs(cloud, jnp.asarray(front), jnp.asarray(views), 12, margin, points))
