@@ -107,7 +107,8 @@ class Evaluator:
         `map_roots` groups scenes of similar cost.
     prehensile_group(params, data [G, ...], removed [G, S]) -> scores [G, S, S, K], or None: the roots of a group
         of scenes scored together by a scorer that does better than a vmap of `prehensile` (one list of the
-        group's units instead of each scene's passes); it must equal `prehensile` on each scene. None: the vmap.
+        group's units instead of each scene's passes); it must equal `prehensile` on each scene, and root_states
+        is then what one scene adds to the group's largest call. None: the vmap.
     """
 
     prehensile: Callable[..., jax.Array]

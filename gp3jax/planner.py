@@ -139,7 +139,7 @@ PRUNED_LOGIT = 30.0
 PRUNE_CAPACITY = 0.125
 """(pair, viewpoint) units scored per pass when pruning, as a fraction of all of them. 34-52 % of the units of
 scenario 1-3 scenes are relevant (either order in some corridor; seeds 5000-5011): four passes, half the work,
-for most. A batch of scenes runs as many passes as its busiest scene needs."""
+for most. This is one scene's pass; scenes scored together pool their units (`pair_pass_units`)."""
 
 
 def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None) -> jax.Array:
