@@ -54,14 +54,20 @@ DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"
 S, K = 12, 7
 
 
-def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None, split=None):
-    psi = planner._network_prehensile(params, data, removed, cfg, context, chunk, prune=prune, split=split)
+def _bench_scores(data, psi):
+    """The oracle's table with the network's scores as a small perturbation, so that the plans are the oracle's
+    while the network work is the network's."""
     return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
+
+
+def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None, split=None):
+    return _bench_scores(data, planner._network_prehensile(params, data, removed, cfg, context, chunk, prune=prune,
+                                                           split=split))
 
 
 def _bench_prehensile_group(params, data, removed, cfg, context, chunk, prune=None, split=None):
-    psi = planner._network_prehensile_group(params, data, removed, cfg, context, chunk, prune=prune, split=split)
-    return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
+    return _bench_scores(data, planner._network_prehensile_group(params, data, removed, cfg, context, chunk,
+                                                                 prune=prune, split=split))
 
 
 def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
