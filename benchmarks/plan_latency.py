@@ -144,7 +144,7 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
-        units[n] = int(planner.pruned_root_cost(d, S, pruning.DEFAULT_MARGIN))  # the order mcts.map_roots sorts by
+        units[n] = int(planner.live_pair_units(rel).sum())  # planner.pruned_root_cost: what mcts.map_roots sorts by
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
@@ -158,7 +158,7 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
         if pooled:
             cap = planner.pair_pass_units(len(g), per_scene)
             pair[g] = 2 * cap * -(-units[g].sum() // cap) / len(g)
-            calls = max(1, min(len(g), 2 * cap // (piece_cap * K))) if num_pieces else len(g)
+            calls = planner.pass_scenes(len(g), S, K, piece_cap * K) if num_pieces else len(g)
         else:
             cap = planner.pass_units(planner.PRUNE_CAPACITY, per_scene)
             pair[g] = 2 * cap * -(-units[g].max() // cap)

@@ -244,28 +244,28 @@ def root_group(ev: Evaluator, budget: int, items: int) -> int:
     return group_size(budget, per_call, items)
 
 
-def map_roots(ev: Evaluator, budget: int, fn: Callable[[Any], jax.Array], xs: Any, data: Any,
-              group_fn: Callable[[Any], jax.Array] | None = None) -> jax.Array:
-    """fn over the leading axis of xs, `root_group` items at a time at `budget` states; where the evaluator
-    gives a root_cost of its items' data (a pytree with the same leading axis), the items are grouped in order
-    of cost, so that a group's items need about as many calls each, and the results come back in their order.
-    group_fn: fn of a whole group (items [G, ...] -> [G, ...]), used instead of a vmap of fn where given; the
-    items left over after whole groups form one smaller group."""
-    items = jax.tree.leaves(xs)[0].shape[0]
+def map_roots(ev: Evaluator, budget: int, params: Any, data: Any, removed: jax.Array) -> jax.Array:
+    """The evaluator's pair scores [N, S, S, K] of N roots (data: a pytree with leading axis N; removed [N, S]),
+    `root_group` roots at a time at `budget` states. Where the evaluator gives a root_cost, the roots are grouped
+    in order of cost, so that a group's roots need about as many calls each; the scores come back in the roots'
+    order. Where it gives a prehensile_group, each group is scored by it in one call, and the roots left over
+    after whole groups form one smaller group; otherwise a group is a vmap of `prehensile`."""
+    items = removed.shape[0]
     group = root_group(ev, budget, items)
     order = None
     if 1 < group < items and ev.root_cost is not None:
         order = jnp.argsort(jax.vmap(ev.root_cost)(data), stable=True)
-        xs = jax.tree.map(lambda x: x[order], xs)
-    if group_fn is None or group == 1:
-        out = jax.lax.map(fn, xs, batch_size=group)
+        data, removed = jax.tree.map(lambda x: x[order], (data, removed))
+    if ev.prehensile_group is None or group == 1:
+        out = jax.lax.map(lambda x: ev.prehensile(params, *x), (data, removed), batch_size=group)
     else:
+        score = lambda x: ev.prehensile_group(params, *x)
         whole = items // group * group
-        head = jax.tree.map(lambda x: x[:whole].reshape((whole // group, group) + x.shape[1:]), xs)
-        out = jax.lax.map(group_fn, head)
+        head = jax.tree.map(lambda x: x[:whole].reshape((whole // group, group) + x.shape[1:]), (data, removed))
+        out = jax.lax.map(score, head)
         out = out.reshape((whole,) + out.shape[2:])
         if whole < items:
-            out = jnp.concatenate([out, group_fn(jax.tree.map(lambda x: x[whole:], xs))])
+            out = jnp.concatenate([out, score(jax.tree.map(lambda x: x[whole:], (data, removed)))])
     return out if order is None else jnp.zeros_like(out).at[order].set(out)
 
 
@@ -488,9 +488,7 @@ def _empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
 def score_roots(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> jax.Array:
     """The roots' pair scores [B, S, S, K], `root_group` scenes at a time at eval_states states, so that memory
     stays bounded however many scenes a batch holds."""
-    group_fn = None if ev.prehensile_group is None else lambda i: ev.prehensile_group(params, i.data, i.removed)
-    return map_roots(ev, cfg.eval_states, lambda i: ev.prehensile(params, i.data, i.removed), inp, inp.data,
-                     group_fn)
+    return map_roots(ev, cfg.eval_states, params, inp.data, inp.removed)
 
 
 def init_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[Tree, jax.Array]:

@@ -127,10 +127,10 @@ def _network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: N
     logits = _pruned_pair_logits(params["psi"], cloud, data["vq"], s, cfg, relevant)
     if split is not None:  # in calls of no more states than a pair pass
         g, k = relevant.shape[0], relevant.shape[-1]
-        per_call = 2 * pair_pass_units(g, s * (s - 1) // 2 * k) // (pass_units(PIECE_CAPACITY, split.num * s) * k)
+        per_call = pass_scenes(g, s, k, pass_units(PIECE_CAPACITY, split.num * s) * k)
         logits = jax.lax.map(lambda x: _split_logits(params["psi"], x[0]["cloud"], x[0]["vq"], x[0]["front"], s, cfg,
                                                      chunk, split, x[1], x[2]),
-                             (data, logits, relevant), batch_size=max(1, min(g, per_call)))
+                             (data, logits, relevant), batch_size=per_call)
     return jax.nn.sigmoid(logits)
 
 
@@ -269,6 +269,20 @@ def pair_pass_units(group: int, units: int) -> int:
     return max(group * pass_units(POOL_SHARE, units), pass_units(PRUNE_CAPACITY, units))
 
 
+def pass_scenes(group: int, s: int, k: int, scene_states: int) -> int:
+    """Scenes of a pruned group of `group` (S slots, K viewpoints) per call of a side scoring that takes
+    `scene_states` ψ states a scene: as many as fit in one pair pass's states (`pair_pass_units`, 2 states a
+    unit), at least 1 and at most the group."""
+    return max(1, min(group, 2 * pair_pass_units(group, s * (s - 1) // 2 * k) // scene_states))
+
+
+def live_pair_units(relevant: jax.Array) -> jax.Array:
+    """[..., P, K] bool: the (unordered pair, viewpoint) units that ψ pair pruning scores, of `relevant` [..., S, S,
+    K] (`pruning.relevant_pairs`): those where either order is relevant; pairs in `np.triu_indices(S, 1)` order."""
+    a, b = np.triu_indices(relevant.shape[-2], 1)
+    return relevant[..., a, b, :] | relevant[..., b, a, :]
+
+
 def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
                         relevant: jax.Array) -> jax.Array:
     """`_pair_logits` on the relevant (pair, viewpoint) units only (see there), for a group of G scenes at once
@@ -280,7 +294,7 @@ def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetC
     a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
     per_scene = a.shape[0] * k_n
     per_pass = pair_pass_units(g, per_scene)
-    live_unit = (relevant[:, a, b] | relevant[:, b, a]).reshape(-1)  # unit u: scene u // (P K), pair, viewpoint
+    live_unit = live_pair_units(relevant).reshape(-1)  # unit u: scene u // (P K), pair, viewpoint
 
     # Each pair's FPS and ball query once, in the cloud's frame, for whichever of its viewpoints are scored.
     def pair_geometry(c: Cloud, j: jax.Array, i: jax.Array) -> tuple:
@@ -304,7 +318,7 @@ def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetC
         full = jnp.zeros((s, s, k_n), jnp.float32).at[a, b].set(o[..., 0]).at[b, a].set(o[..., 1])
         return full.at[slots, slots].set(diag)
 
-    return jax.lax.map(scene, (cloud, vq, off), batch_size=max(1, min(g, 2 * per_pass // (s * k_n))))
+    return jax.lax.map(scene, (cloud, vq, off), batch_size=pass_scenes(g, s, k_n, s * k_n))
 
 
 def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
@@ -357,8 +371,7 @@ def pruned_root_cost(data: Any, num_slots: int, margin: float) -> jax.Array:
     if cloud.xyz.ndim == 3:
         return jax.vmap(lambda c: pruned_root_cost(dict(data, cloud=c), num_slots, margin))(cloud).sum()
     rel = pruning.relevant_pairs(cloud, data["front"], data["views"], num_slots, *pruning.corridor_reach(margin=margin))
-    a, b = np.triu_indices(num_slots, 1)
-    return (rel[a, b] | rel[b, a]).sum().astype(jnp.int32)
+    return live_pair_units(rel).sum().astype(jnp.int32)
 
 
 def pair_call_states(num_slots: int, num_views: int, chunk: int | None, pruned: bool,
@@ -420,11 +433,7 @@ def psi_table(ev: mcts.Evaluator, max_states: int = 0) -> Callable:
         per_sampling = lambda x: jnp.repeat(x, n, axis=0)  # [B, ...] -> [B * N, ...], scene-major like the clouds
         rows = jax.tree.map(per_sampling, {k: v for k, v in data.items() if k != "cloud"})
         clouds = jax.tree.map(lambda x: x.reshape((b * n,) + x.shape[2:]), data["cloud"])
-        rem = per_sampling(removed)
-        items = dict(rows, cloud=clouds)
-        tables = mcts.map_roots(ev, max_states, lambda x: ev.prehensile(params, x[0], x[1]), (items, rem), items,
-                                None if ev.prehensile_group is None else
-                                lambda x: ev.prehensile_group(params, x[0], x[1]))
+        tables = mcts.map_roots(ev, max_states, params, dict(rows, cloud=clouds), per_sampling(removed))
         return tables.reshape((b, n) + tables.shape[1:])
 
     return jax.jit(all_tables)
