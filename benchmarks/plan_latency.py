@@ -75,9 +75,16 @@ def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
     return planner.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
 
 
+def _bench_priority_group(params, data, removed, scores, present, target, live, cfg):
+    phi = planner._network_priority_group(params, data, removed, scores, present, target, live, cfg)
+    oracle = jax.vmap(lambda *a: planner.oracle_priority(params, *a))(data, removed, scores, present, target)
+    return oracle + 1e-3 * jnp.tanh(phi)
+
+
 @functools.lru_cache(maxsize=32)
 def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32",
-                    num_pieces: int = 0, root_grouping: str = "pooled") -> mcts.Evaluator:
+                    num_pieces: int = 0, root_grouping: str = "pooled", priority_scoring: str = "live"
+                    ) -> mcts.Evaluator:
     """chunk: ψ states of one scene evaluated at once, which bounds memory: the paper network holds about 16 MB
     of activations per state. Across the batch, the search scores its roots `SearchConfig.eval_states` states at
     a time (`mcts.score_roots`) and packs its node evaluations into calls of as many. dtype: the networks'
@@ -86,7 +93,8 @@ def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: s
     root_grouping: "pooled" (as the planner's evaluator does): score as many roots together as fit the largest call
     of one root's ψ scoring (`mcts.Evaluator.root_states`), their live units in one list
     (`mcts.Evaluator.prehensile_group`); "call": as many, each in its own passes; "total": as fit all of one
-    root's states."""
+    root's states. priority_scoring: "live" (as the planner's evaluator does): φ only on the slots the search
+    reads, pooled over a call's nodes (`mcts.Evaluator.priority_group`); "all": every slot of every node."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
     prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
@@ -97,7 +105,9 @@ def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: s
         prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
                                      prune=prune, split=split),
         priority=functools.partial(_bench_priority, cfg=cfg, chunk=None),
-        reuse_prehensile=reuse, prehensile_states=S * S * K, priority_states=S,
+        priority_group=(functools.partial(_bench_priority_group, cfg=cfg) if priority_scoring == "live" else None),
+        reuse_prehensile=reuse, prehensile_states=S * S * K,
+        priority_states=planner.priority_share(S) if priority_scoring == "live" else S,
         root_states=(planner.pair_call_states(S, K, chunk, prune is not None, split, pooled=pooled)
                      if reuse and by_call else 0),
         root_cost=(functools.partial(planner.pruned_root_cost, num_slots=S, margin=prune)
@@ -202,7 +212,8 @@ def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float
     """Merge runs into the results file now, so that a run cut short keeps what it measured."""
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "search", "batch", "num_points", "simulations", "fps",
-                          "sa", "compute_dtype", "pieces", "packing_step", "root_group", "root_pooling"))
+                          "sa", "compute_dtype", "pieces", "packing_step", "root_group", "root_pooling",
+                          "priority_scoring"))
     name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
     write_json(path, doc)
@@ -231,6 +242,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="pieces of the widest object in the reuse and pruned modes (0: whole objects)")
     ap.add_argument("--packing-step", type=int, default=mcts.SearchConfig.packing_step,
                     help="SearchConfig.packing_step: ratio of the node-evaluation call widths (0: one width, padded)")
+    ap.add_argument("--priority-scoring", choices=("live", "all"), default="live",
+                    help="φ only on the slots that the search reads, pooled over each call's nodes ('live', as the "
+                         "planner does), or on every slot of every node ('all')")
     ap.add_argument("--root-grouping", choices=("pooled", "call", "total"), default="pooled",
                     help="scenes whose roots are scored together: as many as fit --max-states at the largest call "
                          "of one root's ψ scoring, in order of cost, their live units scored as one list ('pooled', "
@@ -279,7 +293,8 @@ def main(argv: list[str] | None = None) -> None:
                     break
                 chunk = ref_chunk  # the search scores roots in groups of eval_states states (mcts.score_roots)
                 num_pieces = args.pieces if mode != "per-node" else 0
-                ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces, args.root_grouping)
+                ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces, args.root_grouping,
+                                     args.priority_scoring)
                 root_group = mcts.root_group(ev, cfg.eval_states, b)
                 batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
                 single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
@@ -307,7 +322,8 @@ def main(argv: list[str] | None = None) -> None:
                                                    ev.root_cost is not None, ev.prehensile_group is not None)
                 elif mode == "reuse":
                     psi_states += S * K * num_pieces  # every row of the widest object's column, from each view
-                states = psi_states * (1 if ev.reuse_prehensile else evals) + S * evals
+                phi_states = np.atleast_1d(plan.num_priority_states)
+                states = psi_states * (1 if ev.reuse_prehensile else evals) + phi_states
                 states_per_plan = float(np.mean(states))
                 run = dict(device=device_name(), config=cfg_name, mode=mode,
                            search="transpositions" if cfg.transpositions else "plain", batch=b, chunk=chunk,
@@ -317,7 +333,8 @@ def main(argv: list[str] | None = None) -> None:
                            latency_ms=round(sec * 1e3, 3),
                            batch_seconds=round(sec, 5),
                            root_seconds=None if root_sec is None else round(root_sec, 5), scenes_per_s=round(b / sec, 3),
-                           states_per_plan=round(states_per_plan, 1), flops_per_state=fps,
+                           states_per_plan=round(states_per_plan, 1),
+                           priority_states_per_plan=round(float(np.mean(phi_states)), 1), flops_per_state=fps,
                            network_tflops=round(b * states_per_plan * fps / sec / 1e12, 4),
                            fraction_of_matmul=round(b * states_per_plan * fps / sec / 1e12 / peak, 4),
                            matmul_tflops=round(peak, 2),
@@ -326,6 +343,7 @@ def main(argv: list[str] | None = None) -> None:
                            sa=pointnet2.impl("sa"),
                            compute_dtype=dtype, pieces=num_pieces, packing_step=cfg.packing_step,
                            root_group=root_group, root_pooling=ev.prehensile_group is not None,
+                           priority_scoring=args.priority_scoring,
                            plan_digest=plan_digest(plan))
                 runs.append(run)
                 print(json.dumps(run), flush=True)

@@ -109,6 +109,11 @@ class Evaluator:
         of scenes scored together by a scorer that does better than a vmap of `prehensile` (one list of the
         group's units instead of each scene's passes); it must equal `prehensile` on each scene, and root_states
         is then what one scene adds to the group's largest call. None: the vmap.
+    priority_group(params, data [W, ...], removed [W, S], scores [W, S, S, K], present [W, S], target [W],
+        live [W, S]) -> values [W, S], or None: `priority` of W nodes scored together, on their live slots only
+        (the others are read as 0). A node's φ is read only on its movable slots (present, prehensile, not the
+        target) and not at all at a success node, so the search asks for those alone (`evaluate_group`);
+        priority_states is then one node's share of the call. None: `priority` on every slot of each node.
     """
 
     prehensile: Callable[..., jax.Array]
@@ -119,6 +124,7 @@ class Evaluator:
     root_states: int = 0
     root_cost: Callable[..., jax.Array] | None = None
     prehensile_group: Callable[..., jax.Array] | None = None
+    priority_group: Callable[..., jax.Array] | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -144,6 +150,7 @@ class NodeEval:
     priority: jax.Array  # [S] float32: φ(Q_{t,i}^X)
     actions: jax.Array  # [S] bool: actions selection may take
     target_ok: jax.Array  # bool: X is a success node
+    priority_states: jax.Array  # int32: φ states scored for X (its live slots, with a group φ scorer)
 
 
 @jax.tree_util.register_dataclass
@@ -171,6 +178,7 @@ class Tree:
     evals: NodeEval  # fields [Nn, ...]
     num_nodes: jax.Array  # int32
     num_evaluations: jax.Array  # int32: node evaluations made, rollouts included
+    num_priority_states: jax.Array  # int32: φ states those evaluations scored
     chain_removed: jax.Array  # [Nn, D + 1, S] bool
     chain_evals: NodeEval  # fields [Nn, D + 1, ...]
     chain_size: jax.Array  # [Nn] int32: states of chain c that were evaluated
@@ -196,25 +204,51 @@ class Plan:
     value: jax.Array
     num_nodes: jax.Array
     num_evaluations: jax.Array
+    num_priority_states: jax.Array
+
+
+def _decide(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
+            root_scores: jax.Array, is_root: bool) -> tuple:
+    """A node's pair scores [S, S, K], present [S], eq. (2)'s prehensile objects [S] with their viewpoints [S],
+    and its movable slots [S]: present, prehensile and not the target, the only ones whose φ the search reads."""
+    scores = root_scores if (ev.reuse_prehensile or is_root) else ev.prehensile(params, inp.data, removed)
+    present = inp.valid & ~removed
+    threshold = cfg.threshold if inp.threshold is None else inp.threshold
+    ok, _, best = decide_all(scores, present, cfg.decision, threshold)
+    movable = present & (jnp.arange(present.shape[0]) != inp.target) & ok
+    return scores, present, ok, best, movable
+
+
+def _node_eval(cfg: SearchConfig, ok: jax.Array, best: jax.Array, movable: jax.Array, prio: jax.Array,
+               target: jax.Array, scored: jax.Array) -> NodeEval:
+    kept = movable & (prio >= cfg.prune_below)
+    # Pruning narrows the search; it never empties a node that has prehensile moves (an untrained or pessimistic
+    # φ would otherwise turn solvable scenes into "no plan").
+    actions = jnp.where(kept.any(), kept, movable)
+    return NodeEval(prehensile=ok, best_view=best, priority=prio.astype(jnp.float32), actions=actions,
+                    target_ok=ok[target], priority_states=jnp.asarray(scored, jnp.int32))
 
 
 def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
              root_scores: jax.Array, is_root: bool = False) -> NodeEval:
     """Score one node (removal mask [S]) with the evaluator; the root's pair scores serve the root itself and,
     when the evaluator reuses them, every other node."""
-    scores = root_scores if (ev.reuse_prehensile or is_root) else ev.prehensile(params, inp.data, removed)
-    present = inp.valid & ~removed
-    threshold = cfg.threshold if inp.threshold is None else inp.threshold
-    ok, _, best = decide_all(scores, present, cfg.decision, threshold)
+    scores, present, ok, best, movable = _decide(ev, cfg, params, inp, removed, root_scores, is_root)
     prio = ev.priority(params, inp.data, removed, scores, present, inp.target)
-    slots = jnp.arange(present.shape[0])
-    movable = present & (slots != inp.target) & ok
-    kept = movable & (prio >= cfg.prune_below)
-    # Pruning narrows the search; it never empties a node that has prehensile moves (an untrained or pessimistic
-    # φ would otherwise turn solvable scenes into "no plan").
-    actions = jnp.where(kept.any(), kept, movable)
-    return NodeEval(prehensile=ok, best_view=best, priority=prio.astype(jnp.float32), actions=actions,
-                    target_ok=ok[inp.target])
+    return _node_eval(cfg, ok, best, movable, prio, inp.target, ev.priority_states)
+
+
+def evaluate_group(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
+                   root_scores: jax.Array, real: jax.Array, is_root: bool = False) -> NodeEval:
+    """`evaluate` of W nodes (inp fields, removed and root_scores with a leading axis W) with the evaluator's
+    priority_group: φ is scored only on the live slots (movable, at a node that is not a success node) of the
+    nodes where real [W], in one call. Slots that are not live get φ 0; the search never reads them."""
+    scores, present, ok, best, movable = jax.vmap(
+        lambda i, r, sc: _decide(ev, cfg, params, i, r, sc, is_root))(inp, removed, root_scores)
+    target_ok = jnp.take_along_axis(ok, inp.target[:, None], axis=1)
+    live = movable & ~target_ok & real[:, None]
+    prio = jnp.where(live, ev.priority_group(params, inp.data, removed, scores, present, inp.target, live), 0.0)
+    return jax.vmap(functools.partial(_node_eval, cfg))(ok, best, movable, prio, inp.target, live.sum(-1))
 
 
 def _tree_where(pred: jax.Array, a: Any, b: Any) -> Any:
@@ -225,7 +259,7 @@ def _tree_where(pred: jax.Array, a: Any, b: Any) -> Any:
 def _empty_evals(shape: tuple[int, ...], s: int) -> NodeEval:
     return NodeEval(prehensile=jnp.zeros(shape + (s,), bool), best_view=jnp.zeros(shape + (s,), jnp.int32),
                     priority=jnp.zeros(shape + (s,), jnp.float32), actions=jnp.zeros(shape + (s,), bool),
-                    target_ok=jnp.zeros(shape, bool))
+                    target_ok=jnp.zeros(shape, bool), priority_states=jnp.zeros(shape, jnp.int32))
 
 
 def group_size(budget: int, per_item: int, items: int) -> int:
@@ -309,7 +343,11 @@ def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInpu
     def call(width: int, start: jax.Array, out: NodeEval) -> NodeEval:
         idx = jax.lax.dynamic_slice(order, (start,), (width,))
         take = lambda x: x[jnp.minimum(idx, b - 1)]
-        e = one(jax.tree.map(take, inp), take(removed), take(root_scores))
+        if ev.priority_group is None:
+            e = one(jax.tree.map(take, inp), take(removed), take(root_scores))
+        else:
+            e = evaluate_group(ev, cfg, params, jax.tree.map(take, inp), take(removed), take(root_scores), idx < b,
+                               is_root)
         return jax.tree.map(lambda o, v: o.at[idx].set(v, mode="drop"), out, e)
 
     def body(carry):
@@ -383,7 +421,7 @@ def _rollout_advance(cfg: SearchConfig, tree: Tree, target: jax.Array, c: dict, 
                  status=e_new.target_ok.astype(jnp.int32), target_view=e_new.best_view[target],
                  chain_removed=c["chain_removed"].at[r + 1].set(nxt),
                  chain_evals=jax.tree.map(lambda x, v: x.at[r + 1].set(v), c["chain_evals"], e_new),
-                 size=r + 2, n_eval=c["n_eval"] + 1)
+                 size=r + 2, n_eval=c["n_eval"] + 1, n_phi=c["n_phi"] + e_new.priority_states)
     out = jax.tree.map(lambda j, f: jnp.where(hit, j, f), joined, fresh)
     out = jax.tree.map(lambda f, o: jnp.where(stuck, f, o), dict(c, status=jnp.int32(2)), out)
     return jax.tree.map(lambda o, old: jnp.where(c["status"] == 0, o, old), out, c)
@@ -400,7 +438,7 @@ def _rollouts(ev, cfg, params, inp, trees, removed, e, depth, root_scores, run) 
     init = dict(removed=removed, eval=e, r=jnp.zeros(b, jnp.int32), actions=jnp.full((b, d), -1, jnp.int32),
                 views=jnp.full((b, d), -1, jnp.int32), status=jnp.where(run, 0, 3).astype(jnp.int32),
                 target_view=jnp.full(b, -1, jnp.int32), chain_removed=chain_removed, chain_evals=chain_evals,
-                size=jnp.ones(b, jnp.int32), n_eval=jnp.zeros(b, jnp.int32))
+                size=jnp.ones(b, jnp.int32), n_eval=jnp.zeros(b, jnp.int32), n_phi=jnp.zeros(b, jnp.int32))
 
     def body(c):
         step = jax.vmap(functools.partial(_rollout_step, cfg))(trees, c, depth)
@@ -450,6 +488,8 @@ def _store(cfg: SearchConfig, tree: Tree, grow: jax.Array, n: jax.Array, removed
         chain_views=put(tree.chain_views, ro["views"]), chain_length=put(tree.chain_length, c_length),
         chain_success=put(tree.chain_success, c_success), chain_target_view=put(tree.chain_target_view, c_view),
         num_evaluations=tree.num_evaluations + jnp.where(grow, jnp.where(hit, 0, 1) + ro["n_eval"], 0),
+        num_priority_states=tree.num_priority_states
+        + jnp.where(grow, jnp.where(hit, 0, e.priority_states) + ro["n_phi"], 0),
     )
 
 
@@ -478,6 +518,7 @@ def _empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
         target_view=jnp.full((b, nn), -1, jnp.int32), children=jnp.full((b, nn, s), -1, jnp.int32),
         child_value=jnp.zeros((b, nn, s), jnp.float32), evals=_empty_evals((b, nn), s),
         num_nodes=jnp.zeros(b, jnp.int32), num_evaluations=jnp.zeros(b, jnp.int32),
+        num_priority_states=jnp.zeros(b, jnp.int32),
         chain_removed=jnp.zeros((b, nn, d + 1, s), bool), chain_evals=_empty_evals((b, nn, d + 1), s),
         chain_size=jnp.zeros((b, nn), jnp.int32), chain_actions=jnp.full((b, nn, d), -1, jnp.int32),
         chain_views=jnp.full((b, nn, d), -1, jnp.int32), chain_length=jnp.zeros((b, nn), jnp.int32),
@@ -618,7 +659,8 @@ def extract_plan(cfg: SearchConfig, tree: Tree) -> Plan:
     found = root_success | (tree.value[0] > 0.0)
     return Plan(objects=jnp.where(found, out["objects"], -1), views=jnp.where(found, out["views"], -1),
                 length=jnp.where(found, out["n"], 0), target_view=jnp.where(found, out["target_view"], -1),
-                found=found, value=tree.value[0], num_nodes=tree.num_nodes, num_evaluations=tree.num_evaluations)
+                found=found, value=tree.value[0], num_nodes=tree.num_nodes, num_evaluations=tree.num_evaluations,
+                num_priority_states=tree.num_priority_states)
 
 
 def search_trees(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, keys: jax.Array) -> Tree:

@@ -329,6 +329,36 @@ def _network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Ar
     return regressor_shared(params["phi"], xyz, valid, feats, cfg, chunk)
 
 
+PRIORITY_SHARE = 0.25
+"""φ states a node adds to a pass of `_network_priority_group`, as a fraction of its slots: 3 of 12. The nodes
+that the benchmark's eight scenes evaluated had 2.3 movable slots each on average (small random nets, M = 128, 32
+simulations), so a call's nodes mostly fit one pass; a busier call runs more."""
+
+
+def priority_share(num_slots: int) -> int:
+    """φ states a node adds to a pooled pass (`mcts.Evaluator.priority_states` of the group scorer)."""
+    return pass_units(PRIORITY_SHARE, num_slots)
+
+
+def _network_priority_group(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
+                            target: jax.Array, live: jax.Array, cfg: NetConfig) -> jax.Array:
+    """φ(Q_{t,i}^X) [W, S] of the live slots (live [W, S]) of W nodes (data fields [W, ...], removed [W, S],
+    target [W]; scores and present unread); the other slots hold PRUNED_LOGIT. Each node's FPS and ball query run once; the live (node, slot)
+    states of all W nodes form one list scored in passes of PRIORITY_SHARE of the W x S states, so the work grows
+    with the slots the search reads, not with all of them."""
+    w, s = live.shape
+    xyz, valid, feats = jax.vmap(lambda d, r, t: states.shared_priority_states(
+        pointcloud.first_sampling(d["cloud"]), r, t))(data, removed, target)
+    levels = jax.vmap(lambda x, v: sample_backbone(x, v, cfg))(xyz, valid)
+
+    def unit(u: jax.Array) -> jax.Array:  # [1]: φ of slot u % S of node u // S
+        n, i = u // s, u % s
+        return regressor_levels(params["phi"], xyz[n], valid[n], feats[n, i][None],
+                                jax.tree.map(lambda x: x[n], levels), cfg)
+
+    return _score_live(unit, live.reshape(-1), pass_units(PRIORITY_SHARE, w * s), 1).reshape(w, s)
+
+
 @functools.lru_cache(maxsize=32)
 def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, num_views: int,
                       context: str = "scene", reuse: bool = False, chunk: int | None = None,
@@ -356,9 +386,10 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
         prehensile_group=None if prune is None else functools.partial(
             _network_prehensile_group, cfg=psi_cfg, context=context, chunk=chunk, prune=prune, split=split),
         priority=functools.partial(_network_priority, cfg=phi_cfg, chunk=chunk),
+        priority_group=functools.partial(_network_priority_group, cfg=phi_cfg),
         reuse_prehensile=reuse,
         prehensile_states=num_slots * num_slots * num_views + extra,
-        priority_states=num_slots,
+        priority_states=priority_share(num_slots),
         root_states=root,
         root_cost=None if prune is None else functools.partial(pruned_root_cost, num_slots=num_slots, margin=prune),
     )
@@ -633,7 +664,7 @@ class PlanResult:
 def _to_results(plan: mcts.Plan, ev: mcts.Evaluator, threshold: float, pessimism: float = 0.0
                 ) -> list[PlanResult]:
     """Plain-Python plans; `states` counts ψ/φ network states: ψ once at the root (reused) or at every
-    evaluated node, φ at every evaluated node."""
+    evaluated node, and the φ states the search scored (`mcts.Plan.num_priority_states`)."""
     p = jax.tree.map(np.asarray, plan)
     out = []
     for b in range(p.found.shape[0]):
@@ -643,8 +674,9 @@ def _to_results(plan: mcts.Plan, ev: mcts.Evaluator, threshold: float, pessimism
             objects=[int(x) for x in p.objects[b, :n]], views=[int(x) for x in p.views[b, :n]],
             target_view=int(p.target_view[b]), found=bool(p.found[b]), value=float(p.value[b]),
             stats={"nodes": int(p.num_nodes[b]), "evaluations": evals,
+                   "priority_states": int(p.num_priority_states[b]),
                    "states": ev.prehensile_states * (1 if ev.reuse_prehensile else evals)
-                   + ev.priority_states * evals},
+                   + int(p.num_priority_states[b])},
             threshold=threshold, pessimism=pessimism,
         ))
     return out

@@ -257,8 +257,10 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
     gp3 = planner.Planner(*small_nets, config=cfg)
     plan = gp3.plan(small_cloud, scene2.target)
     # Every (j, i, k) pair once at the root, the widest object's pieces as the other object of every (j, k), and
-    # 12 φ states a node.
-    assert plan.stats["states"] == 12 * 12 * 7 + 12 * 7 * planner.DEFAULT_PIECES.num + 12 * plan.stats["evaluations"]
+    # φ on the slots that the search reads: fewer than 12 a node.
+    phi_states = plan.stats["priority_states"]
+    assert plan.stats["states"] == 12 * 12 * 7 + 12 * 7 * planner.DEFAULT_PIECES.num + phi_states
+    assert 0 < phi_states < 12 * plan.stats["evaluations"]
     data = gp3._data(small_cloud, None)
     scores = gp3.evaluator.prehensile(gp3.params, data, jnp.zeros(12, bool))
     present = jnp.asarray(np.bincount(np.asarray(small_cloud.obj)[np.asarray(small_cloud.valid)] + 1,
@@ -269,6 +271,52 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
     if plan.found:
         assert bool(decision.decide(scores[scene2.target], present, scene2.target)[0])
     assert jax.tree.leaves(gp3.params)
+
+
+def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets, small_cloud):
+    """φ of a call's nodes scored on their live slots only, as one list in passes (`planner._network_priority_group`),
+    equals φ of every slot of each node on those slots, across a pass boundary (9 of 36 states a pass)."""
+    import jax
+
+    (_, _), (phi, cfg) = small_nets
+    data = planner.Planner(*small_nets)._data(small_cloud, None)
+    removed = jnp.zeros((3, 12), bool).at[1, 4].set(True).at[2, :6].set(True)
+    target = jnp.array([0, 2, 7], jnp.int32)
+    live = jnp.asarray(np.random.default_rng(0).random((3, 12)) < 0.5) & ~removed
+    assert int(live.sum()) > planner.pass_units(planner.PRIORITY_SHARE, 36)  # more than one pass
+    group = jax.tree.map(lambda x: jnp.stack([x] * 3), data)
+    got = jax.jit(planner._network_priority_group, static_argnames="cfg")(
+        {"phi": phi}, group, removed, None, None, target, live, cfg=cfg)
+    each = jnp.stack([planner._network_priority({"phi": phi}, data, removed[n], None, None, target[n], cfg, None)
+                      for n in range(3)])
+    np.testing.assert_allclose(np.asarray(got)[np.asarray(live)], np.asarray(each)[np.asarray(live)], atol=1e-5)
+    assert float(each.std()) > 1e-4
+
+
+def test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot(small_nets):
+    """φ read only where the search reads it (`mcts.Evaluator.priority_group`: movable slots of nodes that are not
+    success nodes) plans exactly as φ on every slot of every node, and scores far fewer φ states."""
+    from gp3jax import pointcloud, sensing
+
+    clouds, targets = [], []
+    for scenario, seed in ((1, 3), (2, 4), (3, 5)):
+        spec = scenes.sample(scenario, seed)
+        clouds.append(pointcloud.cloud_from_observation(sensing.observe(spec), spec.shelf, num_points=128,
+                                                        num_slots=12))
+        targets.append(spec.target)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=6, max_depth=4, eval_states=64),
+                                cloud_samples=1)
+    live = planner.Planner(*small_nets, config=cfg)
+    assert live.evaluator.priority_group is not None
+    every = planner.Planner(*small_nets, config=cfg)
+    every._setup(dataclasses.replace(live.evaluator, priority_group=None, priority_states=12), live.params, cfg,
+                 live.angles, needs_scene=False)
+    got, want = live.plan_batch(clouds, targets), every.plan_batch(clouds, targets)
+    assert [(p.objects, p.views, p.value) for p in got] == [(p.objects, p.views, p.value) for p in want]
+    assert [p.stats["evaluations"] for p in got] == [p.stats["evaluations"] for p in want]
+    assert all(p.stats["priority_states"] == 12 * p.stats["evaluations"] for p in want)
+    assert sum(p.stats["priority_states"] for p in got) < 0.5 * sum(p.stats["priority_states"] for p in want)
+    assert any(p.objects for p in got)
 
 
 @pytest.mark.parametrize("context", ["pair", "scene"])
