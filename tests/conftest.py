@@ -29,3 +29,17 @@ def scene2():
 @pytest.fixture(scope="session")
 def obs2(scene2):
     return sensing.observe(scene2)
+
+
+@pytest.fixture(scope="session")
+def three_scenes():
+    """Clouds (M = 128, 12 slots) and targets of a scenario 1, 2 and 3 scene (seeds 3, 4, 5)."""
+    from gp3jax import pointcloud
+
+    clouds, targets = [], []
+    for scenario, seed in ((1, 3), (2, 4), (3, 5)):
+        spec = scenes.sample(scenario, seed)
+        clouds.append(pointcloud.cloud_from_observation(sensing.observe(spec), spec.shelf, num_points=128,
+                                                        num_slots=12))
+        targets.append(spec.target)
+    return clouds, targets

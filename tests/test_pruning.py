@@ -108,17 +108,12 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
         planner.PlannerConfig(psi_prune=0.03, prehensile_context="scene")
 
 
-def test_pooled_pruning_plans_a_batch_as_it_plans_each_scene(nets):
+def test_pooled_pruning_plans_a_batch_as_it_plans_each_scene(nets, three_scenes):
     """Three scenes of two samplings each are six ψ tables, pooled two at a time at 64 states (three groups): the
     batch's plans are those of each scene planned alone (a group of two samplings)."""
     from gp3jax import mcts
 
-    clouds, targets = [], []
-    for scenario, seed in ((1, 3), (2, 4), (3, 5)):
-        spec = scenes.sample(scenario, seed)
-        clouds.append(pointcloud.cloud_from_observation(sensing.observe(spec), spec.shelf, num_points=128,
-                                                        num_slots=12))
-        targets.append(spec.target)
+    clouds, targets = three_scenes
     cfg = planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=2,
                                 search=mcts.SearchConfig(num_simulations=4, eval_states=64))
     gp3 = planner.Planner(*nets, config=cfg)

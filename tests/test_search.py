@@ -293,17 +293,10 @@ def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets,
     assert float(each.std()) > 1e-4
 
 
-def test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot(small_nets):
+def test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot(small_nets, three_scenes):
     """φ read only where the search reads it (`mcts.Evaluator.priority_group`: movable slots of nodes that are not
     success nodes) plans exactly as φ on every slot of every node, and scores far fewer φ states."""
-    from gp3jax import pointcloud, sensing
-
-    clouds, targets = [], []
-    for scenario, seed in ((1, 3), (2, 4), (3, 5)):
-        spec = scenes.sample(scenario, seed)
-        clouds.append(pointcloud.cloud_from_observation(sensing.observe(spec), spec.shelf, num_points=128,
-                                                        num_slots=12))
-        targets.append(spec.target)
+    clouds, targets = three_scenes
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=6, max_depth=4, eval_states=64),
                                 cloud_samples=1)
     live = planner.Planner(*small_nets, config=cfg)
