@@ -144,13 +144,13 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     Each scene's (pair, viewpoint) units (two states each) run in passes of PRUNE_CAPACITY of its units, as many
     as the busiest scene of its group needs, or, pooled (`mcts.Evaluator.prehensile_group`), in as many passes of
     `planner.pair_pass_units` as the group's live units fill (each scene its share). Then the S x K states of each
-    object alone, and as many passes of PIECE_CAPACITY (piece, row) units (K states each) as the busiest scene of
-    its call needs for the relevant rows of its widest object (a call: the group, or pooled, as many of its scenes
-    as fit a pair pass)."""
+    object alone, and the (piece, row) units (K states each) of the relevant rows of its widest object: in
+    passes of PIECE_CAPACITY, as many as the busiest scene of its group needs, or, pooled, in as many passes of
+    `planner.piece_pass_units` as the group's units fill."""
     a, b = np.triu_indices(S, 1)
     per_scene = len(a) * K
     piece_cap = planner.pass_units(planner.PIECE_CAPACITY, num_pieces * S)
-    piece_passes, units = (np.zeros(len(batch), int) for _ in range(2))
+    piece_units, units = (np.zeros(len(batch), int) for _ in range(2))
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
@@ -159,7 +159,7 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
             rows = np.asarray(planner.piece_units(rel, split_at[0], live[0], S)).any(1)
-            piece_passes[n] = -(-(int(rows.sum()) * num_pieces) // piece_cap)
+            piece_units[n] = int(rows.sum()) * num_pieces
     # lax.map(batch_size=group) scores consecutive groups (of the scenes in order of cost, when sorted); a
     # remainder is a group of its own.
     order = np.argsort(units, kind="stable") if by_cost and 1 < group < len(batch) else np.arange(len(batch))
@@ -168,13 +168,13 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
         if pooled:
             cap = planner.pair_pass_units(len(g), per_scene)
             pair[g] = 2 * cap * -(-units[g].sum() // cap) / len(g)
-            calls = planner.pass_scenes(len(g), S, K, piece_cap * K) if num_pieces else len(g)
+            if num_pieces:
+                cap = planner.piece_pass_units(len(g), num_pieces * S)
+                piece[g] = K * cap * -(-piece_units[g].sum() // cap) / len(g)
         else:
             cap = planner.pass_units(planner.PRUNE_CAPACITY, per_scene)
             pair[g] = 2 * cap * -(-units[g].max() // cap)
-            calls = len(g)
-        for c in np.split(g, range(calls, len(g), calls)):
-            piece[c] = piece_cap * K * piece_passes[c].max()
+            piece[g] = piece_cap * K * -(-piece_units[g].max() // piece_cap)
     return pair + S * K + piece
 
 

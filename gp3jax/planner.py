@@ -114,8 +114,9 @@ def _network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: N
                               chunk: int | None, prune: float | None = None,
                               split: pieces.PieceConfig | None = None) -> jax.Array:
     """`_network_prehensile` of a group of G scenes (data fields [G, ...], removed [G, S]) -> [G, S, S, K]. With
-    pruning, the live (pair, viewpoint) units of all G scenes are scored as one list (`_pruned_pair_logits`);
-    otherwise, and for clouds with a samples axis, each scene is scored as by itself."""
+    pruning, the live (pair, viewpoint) units of all G scenes are scored as one list (`_pruned_pair_logits`), and
+    so are their pieces' units (`_pooled_split_logits`); otherwise, and for clouds with a samples axis, each scene
+    is scored as by itself."""
     cloud = data["cloud"]
     if prune is None or cloud.xyz.ndim == 4:
         return jax.vmap(lambda d, r: _network_prehensile(params, d, r, cfg, context, chunk, prune=prune,
@@ -125,12 +126,9 @@ def _network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: N
     relevant = jax.vmap(lambda d: pruning.relevant_pairs(d["cloud"], d["front"], d["views"], s, half_width,
                                                          overshoot))(data)
     logits = _pruned_pair_logits(params["psi"], cloud, data["vq"], s, cfg, relevant)
-    if split is not None:  # in calls of no more states than a pair pass
-        g, k = relevant.shape[0], relevant.shape[-1]
-        per_call = pass_scenes(g, s, k, pass_units(PIECE_CAPACITY, split.num * s) * k)
-        logits = jax.lax.map(lambda x: _split_logits(params["psi"], x[0]["cloud"], x[0]["vq"], x[0]["front"], s, cfg,
-                                                     chunk, split, x[1], x[2]),
-                             (data, logits, relevant), batch_size=per_call)
+    if split is not None:
+        logits = _pooled_split_logits(params["psi"], cloud, data["vq"], data["front"], s, cfg, split, logits,
+                                      relevant)
     return jax.nn.sigmoid(logits)
 
 
@@ -205,6 +203,47 @@ def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: in
         use = piece_units(relevant, big, live[z], s)
         col = one(big, None if relevant is None else use.any(1))
         logits = logits.at[:, big].set(jnp.where(use, col, logits[:, big]))
+    return logits
+
+
+PIECE_SHARE = 1 / 9
+"""(piece, row) units that each scene of a pooled group adds to a pass of its pieces (`_pooled_split_logits`), as
+a fraction of its units: 4 of 36 (three pieces, 12 rows), so that 34 scenes' passes (136 units, 952 states) stay
+within a pair pass (1,020 states)."""
+
+
+def piece_pass_units(group: int, units: int) -> int:
+    """(piece, row) units per pass when `group` scenes of `units` each are pooled: their shares, and at least one
+    scene's pass (`PIECE_CAPACITY`)."""
+    return max(group * pass_units(PIECE_SHARE, units), pass_units(PIECE_CAPACITY, units))
+
+
+def _pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
+                         split: pieces.PieceConfig, logits: jax.Array, relevant: jax.Array) -> jax.Array:
+    """`_split_logits` with `relevant` of a pruned group of G scenes (cloud fields [G, M, ...], vq [G, K, 7],
+    front [G, 7], logits and relevant [G, S, S, K]) -> [G, S, S, K]: for each split object, the (piece, row)
+    units of all G scenes form one list scored in passes of `piece_pass_units(G, units)`, so the group runs as
+    many passes as its units fill, not as many as its busiest scene needs."""
+    g, k, num = relevant.shape[0], vq.shape[1], split.num
+    slots = jnp.arange(s)
+    xy = jax.vmap(pruning.top_view)(cloud, front)
+    split_at, live = jax.vmap(lambda c, p: pieces.split_slots(c, p, s, split))(cloud, xy)  # [G, Z] each
+    for z in range(split_at.shape[1]):  # a few objects, each its own column
+        big = split_at[:, z]
+        use = jax.vmap(lambda r, b, l: piece_units(r, b, l, s))(relevant, big, live[:, z])  # [G, S, K]
+        piece = jax.vmap(lambda c, p, b: pieces.piece_index(c, p, b, num))(cloud, xy, big)  # [G, M]
+
+        def unit(u: jax.Array) -> jax.Array:  # [K]: ψ of row j against piece p of scene n's split object
+            n, p, j = u // (num * s), (u // s) % num, u % s
+            c = jax.tree.map(lambda x: x[n], cloud)
+            xyz, valid, feats = states.shared_prehensile_geometry(
+                pieces.piece_cloud(c, piece[n], p), (slots != j) & (slots != big[n]), j[None])
+            return regressor_frames(psi, xyz, valid, feats[0, big[n]][None], vq[n], cfg)[:, 0]
+
+        rows = jnp.repeat(use.any(-1)[:, None], num, axis=1).reshape(-1)  # unit u: scene, piece, row
+        out = _score_live(unit, rows, piece_pass_units(g, num * s), k).reshape(g, num, s, k).min(1)
+        at = jnp.arange(g)
+        logits = logits.at[at, :, big].set(jnp.where(use, out, logits[at, :, big]))
     return logits
 
 
@@ -411,11 +450,13 @@ def pair_call_states(num_slots: int, num_views: int, chunk: int | None, pruned: 
     the ordered pairs from every viewpoint (in chunks, or in passes of PRUNE_CAPACITY units when pruned), the
     objects alone, and the (piece, row) units of a split object (in passes of PIECE_CAPACITY when pruned).
     pooled: what one scene adds to the calls of a group pruned together (`_network_prehensile_group`): its
-    POOL_SHARE of a pass, since the group scores its objects alone and its pieces in calls no larger."""
+    POOL_SHARE of a pair pass or its PIECE_SHARE of a piece pass, the larger, since the group scores its objects
+    alone in calls no larger than a pair pass."""
     s, k = num_slots, num_views
     units = s * (s - 1) // 2 * k
     if pruned and pooled:
-        return 2 * pass_units(POOL_SHARE, units)
+        share = 2 * pass_units(POOL_SHARE, units)
+        return share if split is None else max(share, pass_units(PIECE_SHARE, split.num * s) * k)
     if pruned:
         calls = [2 * pass_units(PRUNE_CAPACITY, units), s * k]
         if split is not None:

@@ -181,10 +181,11 @@ def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, 
     assert mcts.root_group(ev, 1024, 256) == 1024 // ev.root_states == 34
     assert 2 * planner.pair_pass_units(34, units) == 1020
     assert planner.pair_pass_units(1, units) == int(np.ceil(planner.PRUNE_CAPACITY * units))  # one scene alone
-    # The objects alone (S K = 84 states a scene) and the pieces (9 units of 7 viewpoints) go in calls of no more
-    # states than a pass: 12 and 16 scenes of 34; a single scene's pass (116 states) takes one scene of either.
-    assert planner.pass_scenes(34, 12, 7, 12 * 7) == 12 and planner.pass_scenes(34, 12, 7, 9 * 7) == 16
-    assert planner.pass_scenes(1, 12, 7, 12 * 7) == planner.pass_scenes(3, 12, 7, 9 * 7) == 1
+    # The objects alone (S K = 84 states a scene) go in calls of no more states than a pass: 12 scenes of 34, and
+    # one scene at a time with a single scene's pass (116 states). The pieces' (piece, row) units of 34 scenes are
+    # pooled too, 4 of 36 a scene: passes of 136 units (952 states); a scene alone keeps its 9.
+    assert planner.pass_scenes(34, 12, 7, 12 * 7) == 12 and planner.pass_scenes(1, 12, 7, 12 * 7) == 1
+    assert planner.piece_pass_units(34, 3 * 12) == 136 and planner.piece_pass_units(1, 3 * 12) == 9
     assert mcts.root_group(planner.tabled_evaluator(ev), 1024, 256) == 256  # a table read: every root at once
     whole = planner.Planner(*nets, config=planner.PlannerConfig(cloud_samples=1)).evaluator
     assert whole.root_states == 2 * units  # every ordered pair from every viewpoint in one call
