@@ -2,7 +2,7 @@
 # GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (see README), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
-#   bash benchmarks/run_gpu.sh [install|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-goal|plan-packing|plan-roots|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
+#   bash benchmarks/run_gpu.sh [install|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-goal|plan-packing|plan-roots|plan-phi|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
 # BUDGET_S=N skips every step whose time limit no longer fits in N seconds from the start, so that a job with a
 # hard wall-clock limit finishes the steps it starts instead of losing the last one half-way.
 set -uo pipefail
@@ -18,7 +18,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 steps=("$@")
 [ ${#steps[@]} -eq 0 ] && steps=(leaf plan-paper)
 declare -A limit=([leaf]=180 [leaf-key]=90 [leaf-node]=120 [kernels]=420 [plan-key]=280 [plan-goal]=440
-                  [plan-packing]=150 [plan-roots]=150 [plan-paper]=130 [plan-small]=160 [datagen]=330 [datagen-warp]=560
+                  [plan-packing]=150 [plan-roots]=150 [plan-phi]=150 [plan-paper]=130 [plan-small]=160 [datagen]=330 [datagen-warp]=560
                   [agreement]=330 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 ))
                   [psi-grow]=$(( ${GEN_S:-300} + ${TRAIN_S:-200} + 150 )) [install]=0)
 for step in "${steps[@]}"; do
@@ -61,6 +61,11 @@ for step in "${steps[@]}"; do
                  # its own passes (not pooled: Evaluator.prehensile_group), to set beside plan-goal's row
       timeout $t python3 benchmarks/plan_latency.py --configs paper --modes pruned --max-states 1024 \
         --batches 256 --fps pallas --sa pallas --dtype bfloat16 --reference-scenes 1 --repeats 2 --root-grouping call \
+        --out "$RESULTS/plan_latency.json" ;;
+    plan-phi)  # plan-goal's pruned batch-256 point with φ on every slot of every node, to set beside plan-goal's
+               # row, whose φ runs on the slots the search reads (Evaluator.priority_group)
+      timeout $t python3 benchmarks/plan_latency.py --configs paper --modes pruned --max-states 1024 \
+        --batches 256 --fps pallas --sa pallas --dtype bfloat16 --reference-scenes 1 --repeats 2 --priority-scoring all \
         --out "$RESULTS/plan_latency.json" ;;
     plan-key)  # one plan and batch 256 with the paper-size nets
       timeout $t python3 benchmarks/plan_latency.py --configs paper --batches 1 256 --per-node-batches 1 \
