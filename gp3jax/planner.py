@@ -382,9 +382,9 @@ def priority_share(num_slots: int) -> int:
 def _network_priority_group(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
                             target: jax.Array, live: jax.Array, cfg: NetConfig) -> jax.Array:
     """φ(Q_{t,i}^X) [W, S] of the live slots (live [W, S]) of W nodes (data fields [W, ...], removed [W, S],
-    target [W]; scores and present unread); the other slots hold PRUNED_LOGIT. Each node's FPS and ball query run once; the live (node, slot)
-    states of all W nodes form one list scored in passes of PRIORITY_SHARE of the W x S states, so the work grows
-    with the slots the search reads, not with all of them."""
+    target [W]; scores and present unread); the other slots hold PRUNED_LOGIT. Each node's FPS and ball query run
+    once; the live (node, slot) states of all W nodes form one list scored in passes of PRIORITY_SHARE of the
+    W x S states, so the work grows with the slots the search reads, not with all of them."""
     w, s = live.shape
     xyz, valid, feats = jax.vmap(lambda d, r, t: states.shared_priority_states(
         pointcloud.first_sampling(d["cloud"]), r, t))(data, removed, target)
