@@ -166,44 +166,33 @@ def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, 
 
 
 def _split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
-                  chunk: int | None, split: pieces.PieceConfig, logits: jax.Array,
-                  relevant: jax.Array | None = None) -> jax.Array:
+                  chunk: int | None, split: pieces.PieceConfig, logits: jax.Array) -> jax.Array:
     """`logits` [S, S, K] with the column of each object that `pieces.split_slots` picks, rows j != that object,
     replaced by the smallest logit over its pieces: ψ(P_{j,i_p}) for the state that shows j, piece p of i and
-    the background (one FPS and ball query per (j, piece) for all viewpoints). With `relevant` (ψ pair pruning,
-    `_pair_logits`), the units that pruning left unscored keep their logits, since no piece of i lies in a
-    corridor that the whole of i does not reach, and only the rows j with some scored viewpoint are run, in passes
-    of PIECE_CAPACITY of the (piece, row) units."""
+    the background (one FPS and ball query per (j, piece) for all viewpoints). Pruned scenes, one or many, take
+    `_pooled_split_logits` instead."""
     xy = pruning.top_view(cloud, front)
     split_at, live = pieces.split_slots(cloud, xy, s, split)
-    slots = jnp.arange(s)
-
-    def one(big: jax.Array, rows: jax.Array | None) -> jax.Array:  # [S(j), K]: min over pieces of (j, piece of big)
-        piece = pieces.piece_index(cloud, xy, big, split.num)
-
-        def unit(u: jax.Array) -> jax.Array:
-            p, j = u // s, u % s
-            xyz, valid, feats = states.shared_prehensile_geometry(
-                pieces.piece_cloud(cloud, piece, p), (slots != j) & (slots != big), j[None])
-            return regressor_frames(psi, xyz, valid, feats[0, big][None], vq, cfg)[:, 0]
-
-        units = jnp.arange(split.num * s)  # unit u: piece u // S, row u % S
-        per_call = None if chunk is None else max(1, chunk // vq.shape[0])
-        if rows is not None:
-            out = _score_live(unit, jnp.tile(rows, split.num), pass_units(PIECE_CAPACITY, split.num * s),
-                              vq.shape[0])
-        elif per_call is None:
-            out = jax.vmap(unit)(units)
-        else:
-            out = jax.lax.map(unit, units, batch_size=per_call)
-        return out.reshape(split.num, s, -1).min(0)
-
+    units = jnp.arange(split.num * s)  # unit u: piece u // S, row u % S
+    per_call = None if chunk is None else max(1, chunk // vq.shape[0])
     for z in range(split_at.shape[0]):  # a few objects, each its own column
         big = split_at[z]
-        use = piece_units(relevant, big, live[z], s)
-        col = one(big, None if relevant is None else use.any(1))
-        logits = logits.at[:, big].set(jnp.where(use, col, logits[:, big]))
+        piece = pieces.piece_index(cloud, xy, big, split.num)
+        unit = lambda u: _piece_logits(psi, cloud, piece, u // s, u % s, big, vq, s, cfg)
+        out = jax.vmap(unit)(units) if per_call is None else jax.lax.map(unit, units, batch_size=per_call)
+        col = out.reshape(split.num, s, -1).min(0)  # [S(j), K]: min over pieces of (j, piece of big)
+        logits = logits.at[:, big].set(jnp.where(piece_units(None, big, live[z], s), col, logits[:, big]))
     return logits
+
+
+def _piece_logits(psi: Any, cloud: Cloud, piece: jax.Array, p: jax.Array, j: jax.Array, big: jax.Array,
+                  vq: jax.Array, s: int, cfg: NetConfig) -> jax.Array:
+    """ψ logits [K] of P_{j,big_p}: object j, piece p of object `big` (`piece` [M], `pieces.piece_index`) and the
+    background, from every viewpoint (one FPS and ball query for all of them)."""
+    slots = jnp.arange(s)
+    xyz, valid, feats = states.shared_prehensile_geometry(
+        pieces.piece_cloud(cloud, piece, p), (slots != j) & (slots != big), j[None])
+    return regressor_frames(psi, xyz, valid, feats[0, big][None], vq, cfg)[:, 0]
 
 
 PIECE_SHARE = 1 / 9
@@ -220,12 +209,13 @@ def piece_pass_units(group: int, units: int) -> int:
 
 def _pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
                          split: pieces.PieceConfig, logits: jax.Array, relevant: jax.Array) -> jax.Array:
-    """`_split_logits` with `relevant` of a pruned group of G scenes (cloud fields [G, M, ...], vq [G, K, 7],
-    front [G, 7], logits and relevant [G, S, S, K]) -> [G, S, S, K]: for each split object, the (piece, row)
-    units of all G scenes form one list scored in passes of `piece_pass_units(G, units)`, so the group runs as
-    many passes as its units fill, not as many as its busiest scene needs."""
+    """`_split_logits` of a pruned group of G scenes (cloud fields [G, M, ...], vq [G, K, 7], front [G, 7], logits
+    and `relevant` [G, S, S, K], `pruning.relevant_pairs`) -> [G, S, S, K]. The units that pruning left unscored
+    keep their logits, since no piece of i lies in a corridor that the whole of i does not reach, and only the
+    rows j with some scored viewpoint are run: for each split object, the (piece, row) units of all G scenes form
+    one list scored in passes of `piece_pass_units(G, units)`, so the group runs as many passes as its units
+    fill, not as many as its busiest scene needs."""
     g, k, num = relevant.shape[0], vq.shape[1], split.num
-    slots = jnp.arange(s)
     xy = jax.vmap(pruning.top_view)(cloud, front)
     split_at, live = jax.vmap(lambda c, p: pieces.split_slots(c, p, s, split))(cloud, xy)  # [G, Z] each
     for z in range(split_at.shape[1]):  # a few objects, each its own column
@@ -234,11 +224,9 @@ def _pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array
         piece = jax.vmap(lambda c, p, b: pieces.piece_index(c, p, b, num))(cloud, xy, big)  # [G, M]
 
         def unit(u: jax.Array) -> jax.Array:  # [K]: ψ of row j against piece p of scene n's split object
-            n, p, j = u // (num * s), (u // s) % num, u % s
-            c = jax.tree.map(lambda x: x[n], cloud)
-            xyz, valid, feats = states.shared_prehensile_geometry(
-                pieces.piece_cloud(c, piece[n], p), (slots != j) & (slots != big[n]), j[None])
-            return regressor_frames(psi, xyz, valid, feats[0, big[n]][None], vq[n], cfg)[:, 0]
+            n = u // (num * s)
+            return _piece_logits(psi, jax.tree.map(lambda x: x[n], cloud), piece[n], (u // s) % num, u % s,
+                                 big[n], vq[n], s, cfg)
 
         rows = jnp.repeat(use.any(-1)[:, None], num, axis=1).reshape(-1)  # unit u: scene, piece, row
         out = _score_live(unit, rows, piece_pass_units(g, num * s), k).reshape(g, num, s, k).min(1)

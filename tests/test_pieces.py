@@ -99,11 +99,14 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     rest = np.ones((12, 12), bool)
     rest[others, big] = False
     np.testing.assert_array_equal(got[rest], whole[rest])  # every other score is the whole object's
-    # With ψ pair pruning, only the rows that some scored viewpoint needs are run, and they score as above.
+    # With ψ pair pruning (a pooled group of one), only the rows that some scored viewpoint needs are run, and they
+    # score as above.
     views = jnp.asarray(pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene.shelf)[1])
     rel = pruning.relevant_pairs(one, front, views, 12, *pruning.corridor_reach())
-    pruned = np.asarray(split_logits(psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split,
-                                     logits=jnp.asarray(whole), relevant=rel))
+    pooled = jax.jit(planner._pooled_split_logits, static_argnames=("s", "cfg", "split"))
+    group = lambda x: jnp.asarray(x)[None]
+    pruned = np.asarray(pooled(psi, jax.tree.map(group, one), group(data["vq"]), group(front), s=12, cfg=cfg,
+                               split=split, logits=group(whole), relevant=group(rel)))[0]
     use = np.asarray(rel | rel.transpose(1, 0, 2))[:, big] & others[:, None]  # [S(j), K]
     assert use.any() and not use.any(1)[others].all()  # some rows are run, some skipped
     np.testing.assert_allclose(pruned[:, big][use], got[:, big][use], atol=1e-4)
