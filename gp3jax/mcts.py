@@ -235,7 +235,8 @@ def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, re
     when the evaluator reuses them, every other node."""
     scores, present, ok, best, movable = _decide(ev, cfg, params, inp, removed, root_scores, is_root)
     prio = ev.priority(params, inp.data, removed, scores, present, inp.target)
-    return _node_eval(cfg, ok, best, movable, prio, inp.target, ev.priority_states)
+    # `priority` scores every slot, whatever share of a group call priority_states gives; 0 means no network.
+    return _node_eval(cfg, ok, best, movable, prio, inp.target, removed.shape[0] if ev.priority_states else 0)
 
 
 def evaluate_group(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,

@@ -707,12 +707,16 @@ def test_packed_evaluations_equal_one_by_one(random_scenes, step):
     removed = jnp.zeros((5, 12), bool).at[:, 0].set(True).at[1, 3].set(True)
     want = [mcts.evaluate(ev, cfg, None, jax.tree.map(lambda x: x[b], inp), removed[b], inp.data["table"][b])
             for b in range(5)]
+    assert all(int(w.priority_states) == 12 for w in want)
+    share = dataclasses.replace(ev, priority_states=3)  # a group scorer's share: `evaluate` still scores 12
+    assert int(mcts.evaluate(share, cfg, None, jax.tree.map(lambda x: x[0], inp), removed[0],
+                             inp.data["table"][0]).priority_states) == 12
     many = jax.jit(lambda need: mcts.evaluate_many(ev, cfg, None, inp, removed, inp.data["table"], need))
     # Counts 0, 1, 3 (a call of 2 and one of 1 with step 2), 4 (one full call) and 5 (a full call and one more).
     for need in ([0, 0, 0, 0, 0], [0, 0, 0, 1, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 1], [1, 1, 1, 1, 1]):
         got = many(jnp.array(need, bool))
         for b in range(5):
-            for field in ("prehensile", "best_view", "priority", "actions", "target_ok"):
+            for field in ("prehensile", "best_view", "priority", "actions", "target_ok", "priority_states"):
                 g, w = np.asarray(getattr(got, field)[b]), np.asarray(getattr(want[b], field))
                 np.testing.assert_array_equal(g, w if need[b] else np.zeros_like(w),
                                               err_msg=f"{field} of scene {b}, need {need}")
