@@ -141,20 +141,20 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     """ψ states [B] that the "pruned" mode scores for each scene of a batch whose roots are scored `group` scenes
     at a time (`mcts.map_roots`; by_cost: grouped in order of `planner.pruned_root_cost`).
 
-    Each scene's (pair, viewpoint) units (two states each) run in passes of PRUNE_CAPACITY of its units, as many
-    as the busiest scene of its group needs, or, pooled (`mcts.Evaluator.prehensile_group`), in as many passes of
-    `planner.pair_pass_units` as the group's live units fill (each scene its share). Then the S x K states of each
-    object alone, and the (piece, row) units (K states each) of the relevant rows of its widest object: in
-    passes of PIECE_CAPACITY, as many as the busiest scene of its group needs, or, pooled, in as many passes of
+    Each scene's relevant ordered pair states run in passes of PRUNE_CAPACITY of its (pair, viewpoint) units (two
+    states each), as many as the busiest scene of its group needs, or, pooled (`mcts.Evaluator.prehensile_group`),
+    in as many passes of `planner.pair_pass_units` as the group's live states fill (each scene its share). Then the
+    S x K states of each object alone, and the (piece, row) units (K states each) of the relevant rows of its
+    widest object: in passes of PIECE_CAPACITY, as many as the busiest scene of its group needs, or, pooled, in as many passes of
     `planner.piece_pass_units` as the group's units fill."""
     a, b = np.triu_indices(S, 1)
     per_scene = len(a) * K
     piece_cap = planner.pass_units(planner.PIECE_CAPACITY, num_pieces * S)
-    piece_units, units = (np.zeros(len(batch), int) for _ in range(2))
+    piece_units, pair_live = (np.zeros(len(batch), int) for _ in range(2))
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
-        units[n] = int(planner.live_pair_units(rel).sum())  # planner.pruned_root_cost: what mcts.map_roots sorts by
+        pair_live[n] = int(planner.live_pair_states(rel).sum())  # planner.pruned_root_cost: what mcts.map_roots sorts by
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
@@ -162,18 +162,18 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
             piece_units[n] = int(rows.sum()) * num_pieces
     # lax.map(batch_size=group) scores consecutive groups (of the scenes in order of cost, when sorted); a
     # remainder is a group of its own.
-    order = np.argsort(units, kind="stable") if by_cost and 1 < group < len(batch) else np.arange(len(batch))
+    order = np.argsort(pair_live, kind="stable") if by_cost and 1 < group < len(batch) else np.arange(len(batch))
     pair, piece = np.zeros(len(batch)), np.zeros(len(batch))
     for g in np.split(order, range(group, len(batch), group)):
         if pooled:
-            cap = planner.pair_pass_units(len(g), per_scene)
-            pair[g] = 2 * cap * -(-units[g].sum() // cap) / len(g)
+            cap = 2 * planner.pair_pass_units(len(g), per_scene)
+            pair[g] = cap * -(-pair_live[g].sum() // cap) / len(g)
             if num_pieces:
                 cap = planner.piece_pass_units(len(g), num_pieces * S)
                 piece[g] = K * cap * -(-piece_units[g].sum() // cap) / len(g)
         else:
-            cap = planner.pass_units(planner.PRUNE_CAPACITY, per_scene)
-            pair[g] = 2 * cap * -(-units[g].max() // cap)
+            cap = 2 * planner.pass_units(planner.PRUNE_CAPACITY, per_scene)
+            pair[g] = cap * -(-pair_live[g].max() // cap)
             piece[g] = piece_cap * K * -(-piece_units[g].max() // piece_cap)
     return pair + S * K + piece
 
@@ -332,7 +332,8 @@ def main(argv: list[str] | None = None) -> None:
                            num_points=args.points, simulations=args.simulations,
                            latency_ms=round(sec * 1e3, 3),
                            batch_seconds=round(sec, 5),
-                           root_seconds=None if root_sec is None else round(root_sec, 5), scenes_per_s=round(b / sec, 3),
+                           root_seconds=None if root_sec is None else round(root_sec, 5),
+                           scenes_per_s=round(b / sec, 3),
                            states_per_plan=round(states_per_plan, 1),
                            priority_states_per_plan=round(float(np.mean(phi_states)), 1), flops_per_state=fps,
                            network_tflops=round(b * states_per_plan * fps / sec / 1e12, 4),

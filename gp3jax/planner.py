@@ -135,17 +135,18 @@ def _network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: N
 PRUNED_LOGIT = 30.0
 """The ψ logit of a pruned pair: sigmoid 1.0 in float32."""
 PRUNE_CAPACITY = 0.125
-"""(pair, viewpoint) units scored per pass when pruning, as a fraction of all of them. 34-52 % of the units of
-scenario 1-3 scenes are relevant (either order in some corridor; seeds 5000-5011): four passes, half the work,
-for most. This is one scene's pass; scenes scored together pool their units (`pair_pass_units`)."""
+"""(pair, viewpoint) units (2 states each) scored per pass when pruning, as a fraction of all of them. 34-52 % of
+the units of scenario 1-3 scenes have a relevant order (seeds 5000-5011), and only the relevant states of those
+are scored (`_pruned_pair_logits`). This is one scene's pass; scenes scored together pool their states
+(`pair_pass_units`)."""
 
 
 def _pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None) -> jax.Array:
     """ψ logits [S, S, K] of every pair-context state. P_{j,i} and P_{i,j} show the same points (j, i and the
     background) with swapped features, in K frames that differ by rigid transforms, so each unordered pair's FPS
     and ball query run once for both orders and all viewpoints (`pointnet2.regressor_frames`).
-    With ψ pair pruning, `_pruned_pair_logits` scores only the (pair, viewpoint) units where either order is
-    relevant; the others get PRUNED_LOGIT."""
+    With ψ pair pruning, `_pruned_pair_logits` scores only the relevant ordered states; the others get
+    PRUNED_LOGIT."""
     slots = jnp.arange(s)
 
     def pair(j: jax.Array, i: jax.Array) -> jax.Array:  # logits [K, 2] of (j, i) and (i, j)
@@ -238,11 +239,11 @@ def _pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array
 def piece_units(relevant: jax.Array | None, big: jax.Array, live: jax.Array, s: int) -> jax.Array:
     """The units of split object `big`'s column whose logits its pieces replace: every row j != big when the split
     is `live`, and with ψ pair pruning (`relevant` [S, S, K], `pruning.relevant_pairs`) only the (j, viewpoint)
-    units that pruning scores, in either order of the pair. -> [S, 1] bool, or [S, K] with `relevant`."""
+    units that pruning scores: where big reaches j's corridor. -> [S, 1] bool, or [S, K] with `relevant`."""
     use = (live & (jnp.arange(s) != big))[:, None]
     if relevant is None:
         return use
-    return use & (relevant | relevant.transpose(1, 0, 2))[:, big]
+    return use & relevant[:, big]
 
 
 def _alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, j: jax.Array) -> jax.Array:
@@ -303,27 +304,30 @@ def pass_scenes(group: int, s: int, k: int, scene_states: int) -> int:
     return max(1, min(group, 2 * pair_pass_units(group, s * (s - 1) // 2 * k) // scene_states))
 
 
-def live_pair_units(relevant: jax.Array) -> jax.Array:
-    """[..., P, K] bool: the (unordered pair, viewpoint) units that ψ pair pruning scores, of `relevant` [..., S, S,
-    K] (`pruning.relevant_pairs`): those where either order is relevant; pairs in `np.triu_indices(S, 1)` order."""
+def live_pair_states(relevant: jax.Array) -> jax.Array:
+    """[..., P, K, 2] bool: the ordered pair states that ψ pair pruning scores, of `relevant` [..., S, S, K]
+    (`pruning.relevant_pairs`): (j, i) from viewpoint k where i reaches j's corridor, and (i, j) where j reaches
+    i's; pairs (j < i) in `np.triu_indices(S, 1)` order."""
     a, b = np.triu_indices(relevant.shape[-2], 1)
-    return relevant[..., a, b, :] | relevant[..., b, a, :]
+    return jnp.stack([relevant[..., a, b, :], relevant[..., b, a, :]], axis=-1)
 
 
 def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
                         relevant: jax.Array) -> jax.Array:
-    """`_pair_logits` on the relevant (pair, viewpoint) units only (see there), for a group of G scenes at once
-    (cloud fields [G, M, ...], vq [G, K, 7], relevant [G, S, S, K]) -> [G, S, S, K]. The live units of all G
-    scenes form one list scored in passes of `pair_pass_units(G, units)`, so a group runs as many passes as its
-    live units fill, not G times those of its busiest scene; the objects alone are scored in calls of no more
-    states than a pass."""
+    """`_pair_logits` on the relevant ordered pair states only (see there), for a group of G scenes at once (cloud
+    fields [G, M, ...], vq [G, K, 7], relevant [G, S, S, K]) -> [G, S, S, K]; the others get PRUNED_LOGIT. A
+    pair's FPS and ball query run once for both orders and every viewpoint; its states are scored one by one,
+    since most live (pair, viewpoint) units have one relevant order only (111 of 180 a scene, the benchmark's
+    eight scenes at M = 256). The live states of all G scenes form one list scored in passes of
+    `pair_pass_units(G, units)` units (2 states each), so a group runs as many passes as its live states fill, not
+    G times those of its busiest scene; the objects alone are scored in calls of no more states than a pass."""
     slots, g, k_n = jnp.arange(s), relevant.shape[0], vq.shape[1]
     a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
     per_scene = a.shape[0] * k_n
-    per_pass = pair_pass_units(g, per_scene)
-    live_unit = live_pair_units(relevant).reshape(-1)  # unit u: scene u // (P K), pair, viewpoint
+    per_pass = 2 * pair_pass_units(g, per_scene)
+    live_state = live_pair_states(relevant).reshape(-1)  # state u: scene, pair, viewpoint, order
 
-    # Each pair's FPS and ball query once, in the cloud's frame, for whichever of its viewpoints are scored.
+    # Each pair's FPS and ball query once, in the cloud's frame, for whichever of its states are scored.
     def pair_geometry(c: Cloud, j: jax.Array, i: jax.Array) -> tuple:
         xyz, valid, feats = states.shared_prehensile_geometry(c, ~((slots == j) | (slots == i)), jnp.stack([j, i]))
         return valid, jnp.stack([feats[0, i], feats[1, j]]), sample_backbone(xyz, valid, cfg)
@@ -331,13 +335,13 @@ def _pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetC
     valid_p, feats_p, levels_p = jax.vmap(lambda c: jax.vmap(lambda j, i: pair_geometry(c, j, i))(a, b))(cloud)
     xyz = cloud.xyz.astype(jnp.float32)  # removing objects only clears validity: every pair shares the xyz
 
-    def unit(u: jax.Array) -> jax.Array:  # logits [2] of (j, i) and (i, j) from viewpoint k
-        n, p, k = u // per_scene, (u % per_scene) // k_n, u % k_n
+    def state(u: jax.Array) -> jax.Array:  # logit [1] of (j, i) (order 0) or (i, j) (order 1) from viewpoint k
+        n, p, k, o = u // (2 * per_scene), (u % (2 * per_scene)) // (2 * k_n), (u // 2) % k_n, u % 2
         levels = transform_levels(jax.tree.map(lambda x: x[n, p], levels_p), vq[n, k])
-        return regressor_levels(psi, pointcloud.transform(xyz[n], vq[n, k]), valid_p[n, p], feats_p[n, p], levels,
-                                cfg)
+        return regressor_levels(psi, pointcloud.transform(xyz[n], vq[n, k]), valid_p[n, p], feats_p[n, p, o][None],
+                                levels, cfg)
 
-    off = _score_live(unit, live_unit, per_pass, 2).reshape(g, a.shape[0], k_n, 2)
+    off = _score_live(state, live_state, per_pass, 1).reshape(g, a.shape[0], k_n, 2)
 
     def scene(x: tuple) -> jax.Array:
         c, q, o = x
@@ -423,13 +427,13 @@ def network_evaluator(psi_cfg: NetConfig, phi_cfg: NetConfig, num_slots: int, nu
 
 
 def pruned_root_cost(data: Any, num_slots: int, margin: float) -> jax.Array:
-    """The (pair, viewpoint) units that ψ pair pruning scores for one scene's cloud (summed over its samplings,
+    """The ordered pair states that ψ pair pruning scores for one scene's cloud (summed over its samplings,
     if it has a leading samples axis): what its number of passes grows with (`mcts.Evaluator.root_cost`)."""
     cloud = data["cloud"]
     if cloud.xyz.ndim == 3:
         return jax.vmap(lambda c: pruned_root_cost(dict(data, cloud=c), num_slots, margin))(cloud).sum()
     rel = pruning.relevant_pairs(cloud, data["front"], data["views"], num_slots, *pruning.corridor_reach(margin=margin))
-    return live_pair_units(rel).sum().astype(jnp.int32)
+    return live_pair_states(rel).sum().astype(jnp.int32)
 
 
 def pair_call_states(num_slots: int, num_views: int, chunk: int | None, pruned: bool,

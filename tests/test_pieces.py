@@ -107,7 +107,7 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     group = lambda x: jnp.asarray(x)[None]
     pruned = np.asarray(pooled(psi, jax.tree.map(group, one), group(data["vq"]), group(front), s=12, cfg=cfg,
                                split=split, logits=group(whole), relevant=group(rel)))[0]
-    use = np.asarray(rel | rel.transpose(1, 0, 2))[:, big] & others[:, None]  # [S(j), K]
+    use = np.asarray(rel)[:, big] & others[:, None]  # [S(j), K]: where big reaches j's corridor
     assert use.any() and not use.any(1)[others].all()  # some rows are run, some skipped
     np.testing.assert_allclose(pruned[:, big][use], got[:, big][use], atol=1e-4)
     np.testing.assert_array_equal(pruned[:, big][~use], whole[:, big][~use])

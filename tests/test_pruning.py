@@ -70,6 +70,7 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     full = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
     rel = _relevant(scene2, one)
     assert 0.1 < rel.mean() < 0.7
+    assert (rel != rel.transpose(1, 0, 2)).any()  # units with one relevant order: the other is not scored
     every = np.ones_like(rel)  # all units relevant: eight passes of PRUNE_CAPACITY
     pruned = jax.jit(planner._pruned_pair_logits, static_argnames=("s", "cfg"))
     group = lambda *x: jax.tree.map(lambda *y: jnp.stack(y), *x)
@@ -77,13 +78,13 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     for mask in (rel, every):
         got = np.asarray(pruned(psi, group(one), group(data["vq"]), s=12, cfg=cfg, relevant=jnp.asarray(mask)[None]))
         alone.append(got[0])
-        scored = mask | mask.transpose(1, 0, 2)  # a pair's two orders are scored together
+        scored = mask  # each relevant order by itself, and every object alone (relevant[j, j] always)
         np.testing.assert_allclose(got[0][scored], full[scored], atol=1e-4)
         assert (got[0][~scored] == planner.PRUNED_LOGIT).all()
     assert full.std() > 1e-2
     # Two scenes pooled: the first one's live units end part-way through a pass that the second's fill.
-    live = int((rel | rel.transpose(1, 0, 2))[np.triu_indices(12, 1)].sum())
-    assert live % planner.pair_pass_units(2, 66 * 7) != 0
+    live = int(np.asarray(planner.live_pair_states(jnp.asarray(rel))).sum())
+    assert live % (2 * planner.pair_pass_units(2, 66 * 7)) != 0
     both = np.asarray(pruned(psi, group(one, one), group(data["vq"], data["vq"]), s=12, cfg=cfg,
                              relevant=jnp.asarray(np.stack([rel, every]))))
     np.testing.assert_allclose(both, np.stack(alone), atol=1e-4)
