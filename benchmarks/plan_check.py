@@ -5,12 +5,13 @@ is disturbed.
 
   python benchmarks/plan_check.py                                  # 50 scenes per scenario, seeds from 5000
   python benchmarks/plan_check.py --scenes 2 --scenario 2 --out /tmp/check.json
-  python benchmarks/plan_check.py --prune 0.03 --compare benchmarks/results/plan_check_samples4.json \
-      --out benchmarks/results/plan_check_prune.json   # ψ pair pruning, and how often it changes the plan
+  python benchmarks/plan_check.py --prune 0.03 --out benchmarks/results/plan_check_prune.json \
+      --compare benchmarks/results/plan_check_veto_fine_fallback_pieces_sc12.json \
+      benchmarks/results/plan_check_veto_fine_fallback_pieces.json   # ψ pair pruning, how often it changes plans
 
 The scenes (seeds SEED..SEED+N-1) lie outside those the shipped weights were trained on (see
 gp3jax/weights/RECIPE.json). Writes benchmarks/results/plan_check.json (DESIGN.md's results format) with every
-scene's plan and outcome; with --compare, how many scenes got another plan than in an earlier run's file (another
+scene's plan and outcome; with --compare, how many scenes got another plan than in earlier runs' files (another
 object sequence, or the same sequence from other viewpoints).
 """
 
@@ -69,13 +70,18 @@ def _views(record: dict) -> list[int] | None:
     return None
 
 
-def load_plans(path: str) -> dict[int, dict[int, dict]]:
-    """An earlier plan_check results file as {scenario: {seed: record}}."""
+def load_plans(paths: list[str]) -> dict[int, dict[int, dict]]:
+    """Earlier plan_check results files as {scenario: {seed: record}}; a later file's record of the same scene
+    replaces an earlier one's."""
     import json
 
-    with open(path) as f:
-        doc = json.load(f)
-    return {run["scenario"]: {r["seed"]: r for r in run["records"]} for run in doc["runs"]}
+    plans: dict[int, dict[int, dict]] = {}
+    for path in paths:
+        with open(path) as f:
+            doc = json.load(f)
+        for run in doc["runs"]:
+            plans.setdefault(run["scenario"], {}).update({r["seed"]: r for r in run["records"]})
+    return plans
 
 
 def plan_changes(records: list[dict], earlier: dict[int, dict]) -> dict:
@@ -140,8 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pieces-objects", type=int, default=1, help="how many of the widest objects are split")
     ap.add_argument("--pieces-extent", type=float, default=0.0,
                     help="metres of visible length an object needs to be split")
-    ap.add_argument("--compare", default=None, help="an earlier run's results file: count the scenes whose plan "
-                                                    "changed (same scenario and seed)")
+    ap.add_argument("--compare", nargs="+", default=None,
+                    help="earlier runs' results files: count the scenes whose plan changed (same scenario and seed)")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
     args = ap.parse_args(argv)
     if args.scenes < 1:
