@@ -145,8 +145,8 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     states each), as many as the busiest scene of its group needs, or, pooled (`mcts.Evaluator.prehensile_group`),
     in as many passes of `planner.pair_pass_units` as the group's live states fill (each scene its share). Then the
     S x K states of each object alone, and the (piece, row) units (K states each) of the relevant rows of its
-    widest object: in passes of PIECE_CAPACITY, as many as the busiest scene of its group needs, or, pooled, in as many passes of
-    `planner.piece_pass_units` as the group's units fill."""
+    widest object: in passes of PIECE_CAPACITY, as many as the busiest scene of its group needs, or, pooled, in as
+    many passes of `planner.piece_pass_units` as the group's units fill."""
     a, b = np.triu_indices(S, 1)
     per_scene = len(a) * K
     piece_cap = planner.pass_units(planner.PIECE_CAPACITY, num_pieces * S)
@@ -154,7 +154,7 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
-        pair_live[n] = int(planner.live_pair_states(rel).sum())  # planner.pruned_root_cost: what mcts.map_roots sorts by
+        pair_live[n] = int(planner.live_pair_states(rel).sum())  # planner.pruned_root_cost: what map_roots sorts by
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
                                                 pieces.PieceConfig(num_pieces))
