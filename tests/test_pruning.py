@@ -82,7 +82,7 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
         np.testing.assert_allclose(got[0][scored], full[scored], atol=1e-4)
         assert (got[0][~scored] == planner.PRUNED_LOGIT).all()
     assert full.std() > 1e-2
-    # Two scenes pooled: the first one's live units end part-way through a pass that the second's fill.
+    # Two scenes pooled: the first one's live states end part-way through a pass that the second's fill.
     live = int(np.asarray(planner.live_pair_states(jnp.asarray(rel))).sum())
     assert live % (2 * planner.pair_pass_units(2, 66 * 7)) != 0
     both = np.asarray(pruned(psi, group(one, one), group(data["vq"], data["vq"]), s=12, cfg=cfg,
