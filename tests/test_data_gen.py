@@ -1,6 +1,7 @@
 """Data generation: rollout labels vs the oracle, CPU vs MJX, resumable atomic shards, the reader, bad input."""
 
 import argparse
+import importlib.util
 import json
 import os
 
@@ -63,8 +64,9 @@ def test_mjx_refuses_cylinder_primitives(boxes):
     rm = compile_rollout_model(spec, boxes)
     with pytest.raises(ValueError, match="object_2.*cylinder"):
         mjx_backend.check_mjx_geoms(rm.model)
-    with pytest.raises(RuntimeError, match="warp"):
-        mjx_backend.MjxRollouts(impl="warp")
+    if importlib.util.find_spec("warp") is None:  # without the [warp] extra, Warp is refused by name
+        with pytest.raises(RuntimeError, match="warp"):
+            mjx_backend.MjxRollouts(impl="warp")
     with pytest.raises(ValueError, match="implementation"):
         mjx_backend.MjxRollouts(impl="cuda")
 
