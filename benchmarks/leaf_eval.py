@@ -116,7 +116,7 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
         "ms_per_batch": 1e3 * sec,
         "sampling_ms_per_batch": 1e3 * sampling_sec,
         "fps": pointnet2.impl("fps"), "sa": pointnet2.impl("sa"),
-        "compute_dtype": cfg.compute_dtype,
+        "compute_dtype": cfg.compute_dtype, "sa_tiling": sa_tiling_label(),
     }
 
 
@@ -138,8 +138,16 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
             "num_points": num_points, "batch": S * S * K, "states_per_s": S * S * K / psi_sec,
             "node_ms": 1e3 * (psi_sec + phi_sec), "psi_ms": 1e3 * psi_sec, "phi_ms": 1e3 * phi_sec,
             "flops_per_state": flops_per_state(cfg, "prehensile", num_points), "fps": pointnet2.impl("fps"),
-            "sa": pointnet2.impl("sa"),
-            "compute_dtype": cfg.compute_dtype}
+            "sa": pointnet2.impl("sa"), "compute_dtype": cfg.compute_dtype, "sa_tiling": sa_tiling_label()}
+
+
+def sa_tiling_label() -> str | None:
+    """The SA kernel's tiling (`sa_kernel.Tiling.label`) where the kernel runs, else None."""
+    if pointnet2.impl("sa") != "pallas":
+        return None
+    from gp3jax.nets import sa_kernel
+
+    return sa_kernel.tiling().label()
 
 
 def add_kernel_args(ap: argparse.ArgumentParser) -> None:
@@ -157,7 +165,7 @@ def use_kernel_args(args: argparse.Namespace) -> None:
     pointnet2.set_impl("sa", args.sa)
 
 
-RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps", "sa", "compute_dtype")
+RUN_KEY = ("device", "config", "net", "num_points", "batch", "context", "fps", "sa", "compute_dtype", "sa_tiling")
 
 
 def merge_runs(path: str, runs: list[dict[str, Any]], command: str, key: tuple[str, ...] = RUN_KEY) -> dict[str, Any]:
@@ -195,10 +203,34 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--node", nargs="+", default=None, choices=("pair", "scene"),
                     help="time a planner's root node in these ψ contexts instead of random batches")
+    ap.add_argument("--sa-tiling", nargs="+", default=[None], type=_tiling_arg, metavar="R,T,W,S,SPLIT",
+                    help="SA kernel tilings to time one after another (sa_kernel.Tiling.parse; default: its own)")
     add_kernel_args(ap)
     args = ap.parse_args(argv)
     use_kernel_args(args)
     cfgs = [dataclasses.replace(get_config(name), compute_dtype=args.dtype) for name in args.configs]
+    runs: list[dict[str, Any]] = []
+    for tiling in args.sa_tiling:
+        if tiling is not None:
+            from gp3jax.nets import sa_kernel
+
+            sa_kernel.set_tiling(tiling)
+            jax.clear_caches()  # the tiling is read at trace time
+        runs += _time_all(args, cfgs, argv)
+    print(f"wrote {len(runs)} runs to {args.out}")
+
+
+def _tiling_arg(text: str) -> Any:
+    from gp3jax.nets import sa_kernel
+
+    try:
+        return sa_kernel.Tiling.parse(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _time_all(args: argparse.Namespace, cfgs: list[NetConfig], argv: list[str] | None) -> list[dict[str, Any]]:
+    """Every requested point under the current kernel choices, each saved as soon as it is measured."""
     runs = []
     if args.node:
         for cfg in cfgs:
@@ -210,8 +242,7 @@ def main(argv: list[str] | None = None) -> None:
                     print(f"{cfg.name:6s} node ({context}) M={m:5d}  {run['node_ms']:9.2f} ms a node (ψ "
                           f"{run['psi_ms']:.2f}, φ {run['phi_ms']:.2f}), {run['states_per_s']:10.1f} ψ states/s",
                           flush=True)
-        print(f"wrote {len(runs)} runs to {args.out}")
-        return
+        return runs
     for cfg in cfgs:
         for net in args.nets:
             for m in args.points:
@@ -223,11 +254,12 @@ def main(argv: list[str] | None = None) -> None:
                         continue
                     runs.append(run)
                     save(args.out, [run], argv)
-                    print(f"{cfg.name:6s} {net:10s} M={m:5d} B={b:5d}  {run['states_per_s']:12.1f} states/s  "
+                    print(f"{cfg.name:6s} {net:10s} M={m:5d} B={b:5d} tiling {run['sa_tiling']}  "
+                          f"{run['states_per_s']:12.1f} states/s  "
                           f"{run['ms_per_batch']:10.2f} ms/batch (sampling {run['sampling_ms_per_batch']:8.2f})  "
                           f"{run['flops_per_state'] / 1e6:9.1f} MFLOP/state",
                           flush=True)
-    print(f"wrote {len(runs)} runs to {args.out}")
+    return runs
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from results_io import write_json  # noqa: E402
 
 import reference_mcts  # noqa: E402
-from leaf_eval import add_kernel_args, flops_per_state, merge_runs, use_kernel_args  # noqa: E402
+from leaf_eval import add_kernel_args, flops_per_state, merge_runs, sa_tiling_label, use_kernel_args  # noqa: E402
 
 from gp3jax import mcts, oracle, pieces, planner, pointcloud, pruning, scenes, sensing  # noqa: E402
 from gp3jax.nets import get_config, pointnet2, prehensile, priority  # noqa: E402
@@ -213,7 +213,7 @@ def save(path: str, runs: list[dict[str, Any]], peak: float, dtype: str = "float
     doc = merge_runs(path, runs, " ".join(["python"] + sys.argv),
                      key=("device", "config", "mode", "search", "batch", "num_points", "simulations", "fps",
                           "sa", "compute_dtype", "pieces", "packing_step", "root_group", "root_pooling",
-                          "priority_scoring"))
+                          "priority_scoring", "sa_tiling"))
     name = device_name() if dtype == "float32" else f"{device_name()} {dtype}"
     doc["matmul_tflops"] = {**doc.get("matmul_tflops", {}), name: round(peak, 2)}
     write_json(path, doc)
@@ -341,7 +341,7 @@ def main(argv: list[str] | None = None) -> None:
                            matmul_tflops=round(peak, 2),
                            reference_ms_per_plan=round(ref_s * 1e3, 2),
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
-                           sa=pointnet2.impl("sa"),
+                           sa=pointnet2.impl("sa"), sa_tiling=sa_tiling_label(),
                            compute_dtype=dtype, pieces=num_pieces, packing_step=cfg.packing_step,
                            root_group=root_group, root_pooling=ev.prehensile_group is not None,
                            priority_scoring=args.priority_scoring,

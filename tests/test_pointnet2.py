@@ -182,10 +182,25 @@ def test_kernels_lower_for_a_gpu(monkeypatch):
 SA_K = pn.SAConfig(npoint=16, radius=0.25, nsample=8, mlp=(16, 16, 32))  # sizes the SA kernel takes
 
 
-@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
-def test_sa_kernel_matches_xla_values_and_gradients(dtype):
+@pytest.mark.parametrize("dtype,tiling", [("float32", ""), ("bfloat16", ""), ("float32", "16,256,4,1,1")])
+def test_sa_kernel_matches_xla_values_and_gradients(dtype, tiling):
     """A sampled level through the SA kernel (Pallas interpreter) equals the XLA level, forward and backward,
-    with an all-invalid group and padded points in the cloud."""
+    with an all-invalid group and padded points in the cloud; also with the last layer in column blocks
+    (tiling "16,256,...,1": two groups a program, the 32-wide layer as two 16-wide blocks)."""
+    from gp3jax.nets import sa_kernel
+
+    saved_tiling = sa_kernel.tiling()
+    if tiling:
+        sa_kernel.set_tiling(sa_kernel.Tiling.parse(tiling))
+        rows = sa_kernel.rows_per_program(SA_K.nsample, SA_K.mlp)
+        assert (rows, sa_kernel.last_block(rows, SA_K.mlp[-1])) == (16, 16)
+    try:
+        _check_sa_kernel(dtype)
+    finally:
+        sa_kernel.set_tiling(saved_tiling)
+
+
+def _check_sa_kernel(dtype):
     from gp3jax.nets import sa_kernel
 
     xyz, feat, valid = random_cloud(9)
