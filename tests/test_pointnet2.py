@@ -232,6 +232,22 @@ def _check_sa_kernel(dtype):
     assert not sa_kernel.supported(16, 8, (8, 16)), "dots narrower than 16 are left to XLA"
 
 
+def test_sa_tiling_is_parsed_and_checked():
+    from gp3jax.nets import sa_kernel
+
+    t = sa_kernel.Tiling.parse("128,32768,8,1,1")
+    assert t == sa_kernel.Tiling(128, 32768, 8, 1, True) and sa_kernel.Tiling.parse(t.label()) == t
+    assert sa_kernel.Tiling.parse("64") == sa_kernel.Tiling(rows=64), "trailing fields keep their defaults"
+    paper_sa2 = (128, 128, 256)
+    assert sa_kernel.rows_per_program(64, paper_sa2, sa_kernel.Tiling()) == 64
+    assert sa_kernel.rows_per_program(64, paper_sa2, t._replace(max_tile=16384)) == 128
+    assert sa_kernel.last_block(128, 256, t._replace(max_tile=16384)) == 128
+    for text, message in [("96", "power of two"), ("128,16384,4,1,2", "0 or 1"), ("a,b", "integers"),
+                          ("1,2,3,4,5,6", "integers"), ("128,128", "max_tile >= 256"), ("128,16384,4,0", "stages")]:
+        with pytest.raises(ValueError, match=message):
+            sa_kernel.Tiling.parse(text)
+
+
 def test_impl_is_checked():
     with pytest.raises(ValueError, match="unknown implementation 'cuda' for fps"):
         pn.set_impl("fps", "cuda")

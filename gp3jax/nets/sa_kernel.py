@@ -52,6 +52,8 @@ class Tiling(NamedTuple):
             raise ValueError(f"tiling {text!r}: expected up to 5 non-negative integers "
                              "rows,max_tile,num_warps,num_stages,split_last")
         values = [int(f) for f in fields]
+        if values[4:] not in ([], [0], [1]):
+            raise ValueError(f"tiling {text!r}: split_last must be 0 or 1")
         return cls(*values[:4], *[bool(v) for v in values[4:]]).checked()
 
     def checked(self) -> "Tiling":
@@ -82,14 +84,14 @@ def tiling() -> Tiling:
 def rows_per_program(nsample: int, widths: tuple[int, ...], t: Tiling | None = None) -> int:
     """Member rows of one program: whole groups, at most t.rows and max_tile / the widest layer that is not
     column-blocked (never below a group)."""
-    t = t or _tiling
+    t = _tiling if t is None else t
     bound = widths[:-1] if t.split_last and len(widths) > 1 else widths
     return max(nsample, min(t.rows, t.max_tile // max(bound)))
 
 
 def last_block(rows: int, c_out: int, t: Tiling | None = None) -> int:
     """Columns of the last layer computed (and pooled) at a time: all of them unless split_last."""
-    t = t or _tiling
+    t = _tiling if t is None else t
     return min(c_out, max(16, t.max_tile // rows)) if t.split_last else c_out
 
 
