@@ -1,0 +1,311 @@
+"""Write benchmarks/results/INDEX.md: for every results file its headline, command, device and date.
+
+    python benchmarks/results_index.py            # rewrite INDEX.md
+    python benchmarks/results_index.py --check    # exit 1 if INDEX.md is out of date
+
+The headline is derived from the file's own fields (its kind is recognised by the fields its runs hold), so the index
+never states a figure the file does not; which files are current is said in docs/results.md. `build_index()` returns
+the text without writing it (tests/test_results_index.py compares it with the committed file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+from typing import Any, Callable
+
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+INDEX = "INDEX.md"
+MAX_ITEMS = 8  # headline items listed per file before "and N more"
+
+
+def _num(x: Any, digits: int = 3) -> str:
+    """A number as the docs write it: thousands separated, at most `digits` decimals, no trailing zeros."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return str(x)
+    if abs(x) >= 1000:
+        return f"{x:,.0f}"
+    s = f"{x:.{digits}f}".rstrip("0").rstrip(".")
+    return s if s not in ("", "-0") else "0"
+
+
+def _items(parts: list[str]) -> str:
+    """The headline's items as a bullet list, the first MAX_ITEMS of them."""
+    if len(parts) > MAX_ITEMS:
+        parts = parts[:MAX_ITEMS] + [f"and {len(parts) - MAX_ITEMS} more (in the file)"]
+    return "".join(f"\n- {p}" for p in parts)
+
+
+def _rate(x: Any) -> str:
+    return f"{x:.2f}" if isinstance(x, (int, float)) and not isinstance(x, bool) else str(x)
+
+
+def _runs(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    runs = doc.get("runs")
+    return [r for r in runs if isinstance(r, dict)] if isinstance(runs, list) else []
+
+
+def _scenarios(summary: dict[str, Any], field: str, digits: int = 2) -> str:
+    keys = sorted(k for k in summary if k.startswith("scenario_"))
+    return " / ".join(_rate(summary[k].get(field)) for k in keys)
+
+
+def _episodes(summary: dict[str, Any]) -> str:
+    counts = sorted({v.get("episodes") for k, v in summary.items() if k.startswith("scenario_")}, key=str)
+    return "/".join(str(c) for c in counts)
+
+
+def _planner_line(planner: str, summary: dict[str, Any]) -> str:
+    scen = ", ".join(k.split("_")[1] for k in sorted(summary) if k.startswith("scenario_"))
+    return (f"{planner} (scenarios {scen}, {_episodes(summary)} episodes each): success "
+            f"{_scenarios(summary, 'success_rate')}, collisions {_scenarios(summary, 'collisions')}")
+
+
+# -- one headline per kind of file ------------------------------------------------------------------------------
+
+
+def _episode_table(doc: dict[str, Any]) -> str:
+    """table1.py / gp3 evaluate runs: planner -> scenario_N -> success_rate, collisions, ..."""
+    runs = _runs(doc)
+    parts = []
+    for i, r in enumerate(runs):
+        summary = r.get("summary", {})
+        name = r.get("key") or f"run {i + 1} ({str(r.get('date', ''))[:10]})"
+        planner = "gp3" if "gp3" in summary else next(iter(summary), None)
+        if planner is None:
+            continue
+        extra = f", planners {', '.join(summary)}" if len(summary) > 1 else ""
+        parts.append(f"`{name}`: {_planner_line(planner, summary[planner])}{extra}")
+    return f"{len(runs)} closed-loop runs (each run's command is in the file):" + _items(parts)
+
+
+def _plan_check(doc: dict[str, Any]) -> str:
+    """plan_check.py: open-loop first plans confirmed by the simulator, per scenario."""
+    settings = [f"planner {doc.get('planner', 'gp3')}"]
+    for k in ("threshold", "samples", "veto", "prune"):
+        if doc.get(k) is not None:
+            settings.append(f"{k} {doc[k]}")
+    pieces = doc.get("pieces")
+    settings.append(f"pieces {pieces['num']}" if isinstance(pieces, dict) else "whole objects")
+    if doc.get("fallback") is not None:
+        settings.append(f"fallback ladder of {len(doc['fallback'])}")
+    for k in ("mirror", "view_support"):
+        if doc.get(k):
+            settings.append(k.replace("_", " "))
+    parts = []
+    for r in _runs(doc):
+        seed = f", seeds from {r['first_seed']}" if "first_seed" in r else ""
+        changed = (f", {r['changed_sequences']} of {r['compared_scenes']} sequences changed"
+                   if "changed_sequences" in r else "")
+        parts.append(f"scenario {r['scenario']}: {_rate(r['confirmed'])} of {r['scenes']} scenes confirmed{seed}, "
+                     f"{_num(r.get('mean_plan_seconds'), 1)} s a plan{changed}")
+    return f"Open-loop first plans confirmed collision-free by the simulator ({', '.join(settings)}):" + _items(parts)
+
+
+def _leaf_eval(doc: dict[str, Any]) -> str:
+    """leaf_eval.py: ψ/φ states per second; the fastest run of each (device, config, net)."""
+    runs = _runs(doc)
+    best: dict[tuple, dict] = {}
+    for r in runs:
+        k = (r.get("device"), r.get("config"), r.get("net"))
+        if r.get("states_per_s") is not None and (k not in best or r["states_per_s"] > best[k]["states_per_s"]):
+            best[k] = r
+    parts = [f"{d} {c} {n}: {_num(r['states_per_s'], 1)} states/s at batch {r.get('batch')}, M = {r.get('num_points')}"
+             f" ({r.get('compute_dtype', 'float32')}, fps {r.get('fps', 'xla')}, sa {r.get('sa', 'xla')})"
+             for (d, c, n), r in sorted(best.items(), key=lambda kv: tuple(map(str, kv[0])))]
+    return f"{len(runs)} network throughput runs; the fastest of each device, config and net:" + _items(parts)
+
+
+def _fps(doc: dict[str, Any]) -> str:
+    """fps_bench.py: farthest point sampling, kernel against the XLA loop."""
+    runs = _runs(doc)
+    parts = []
+    for r in sorted(runs, key=lambda r: (str(r.get("impl")), r.get("batch", 0))):
+        if r.get("warps") not in (None, 4) and r.get("impl") == "pallas":
+            continue
+        parts.append(f"{r.get('impl')} batch {r.get('batch')}: {_num(r.get('ms_per_batch'), 2)} ms")
+    same = {r.get("same_indices_as_xla") for r in runs if "same_indices_as_xla" in r}
+    return f"{len(runs)} farthest-point-sampling runs, same indices as XLA: {sorted(same)}:" + _items(parts)
+
+
+def _plan_latency(doc: dict[str, Any]) -> str:
+    """plan_latency.py: per device the fastest single plan and the highest batched throughput."""
+    runs = _runs(doc)
+    parts = []
+    for dev in sorted({r.get("device") for r in runs}, key=str):
+        rs = [r for r in runs if r.get("device") == dev]
+        ones = [r for r in rs if r.get("batch") == 1 and r.get("latency_ms") is not None]
+        if ones:
+            r = min(ones, key=lambda r: r["latency_ms"])
+            parts.append(f"{dev}: one plan {_num(r['latency_ms'], 1)} ms ({r.get('config')} nets, M = "
+                         f"{r.get('num_points')}, {r.get('simulations')} simulations, {r.get('mode')}, "
+                         f"{r.get('compute_dtype', 'float32')})")
+        many = [r for r in rs if (r.get("batch") or 0) > 1 and r.get("scenes_per_s") is not None]
+        if many:
+            r = max(many, key=lambda r: r["scenes_per_s"])
+            parts.append(f"{dev}: {_num(r['scenes_per_s'], 2)} plans/s at batch {r.get('batch')}"
+                         f" ({_num(r.get('speedup_vs_sequential'), 1)}x the sequential reference)")
+    return f"{len(runs)} plan latency runs; per device the fastest plan and batch:" + _items(parts)
+
+
+def _datagen(doc: dict[str, Any]) -> str:
+    """datagen_throughput.py: labelled approach rollouts an hour per backend and batch."""
+    runs = _runs(doc)
+    parts = [(f"mjx batch {r.get('batch')}" if r.get("backend") == "mjx" else f"{r.get('backend')}, {r.get('workers')} workers")
+             + f": {_num(r['rollouts_per_hour'])} labelled rollouts an hour"
+             + (f" ({r['code']})" if "code" in r else "") for r in runs]
+    ratios = [f"{k.replace('_', ' ')} {_num(doc[k], 2)}" for k in ("mjx_over_cpu", "mjx_after_over_before")
+              if isinstance(doc.get(k), (int, float))]
+    tail = f" ({', '.join(ratios)})" if ratios else ""
+    return f"{len(runs)} data-generation runs{tail}:" + _items(parts)
+
+
+def _agreement(doc: dict[str, Any]) -> str:
+    """datagen_agreement.py / neighbourhood_check.py: identical labels between two ways of labelling."""
+    parts = []
+    for r in _runs(doc):
+        where = f"scenario {r['scenario']}, " if "scenario" in r else ""
+        what = f"{r.get('backend', '')} {r.get('impl', '')}".strip() or "neighbourhood"
+        parts.append(f"{what} ({where}{r.get('scenes')} scenes, {r.get('labels')} labels): "
+                     f"{_num(r.get('identical_labels'), 4)} identical")
+    return "Identical ψ labels between two ways of labelling:" + _items(parts)
+
+
+def _nets(doc: dict[str, Any]) -> str:
+    """gp3 eval-nets: ψ against simulator labels and the oracle."""
+    o = doc.get("overall", {})
+    parts = []
+    for k in ("vs_sim", "vs_oracle"):
+        if k in o:
+            parts.append(f"{k.replace('_', ' ')}: accuracy {_num(o[k].get('accuracy'))}, false prehensile "
+                         f"{_num(o[k].get('false_prehensile'))} of {o[k].get('n')} states")
+    return "ψ on held-out scenes:" + _items(parts)
+
+
+def _arm(doc: dict[str, Any]) -> str:
+    """arm_agreement.py: the UR5e against the floating grippers."""
+    parts = [f"{r.get('executor')}: success {_rate(r.get('success'))}, collisions {_rate(r.get('collisions'))} an "
+             f"episode; success agrees with {r.get('against')} in {_rate(r.get('success_agreement'))}"
+             for r in _runs(doc)]
+    return f"Arm execution, {doc.get('planner', '')} on scenario {doc.get('scenario', '')}:" + _items(parts)
+
+
+def _mjx_profile(doc: dict[str, Any]) -> str:
+    parts = [f"{r.get('variant')}: {_num(r.get('ms_per_step'), 1)} ms a step at batch {r.get('batch')}"
+             for r in _runs(doc)]
+    return "MJX rollout step profile:" + _items(parts)
+
+
+def _search_table(doc: dict[str, Any]) -> str:
+    parts = [f"{r.get('search')}: {_num(r.get('seconds'), 1)} s for {r.get('scenes')} plans, "
+             f"{_num(r.get('evaluations_per_plan'), 1)} node evaluations a plan, first call "
+             f"{_num(r.get('first_call_seconds'), 0)} s" for r in _runs(doc)]
+    return "The search with and without its transposition table:" + _items(parts)
+
+
+def _generic(doc: dict[str, Any]) -> str:
+    runs = _runs(doc)
+    fields = sorted({k for r in runs for k in r})[:8]
+    return f"{len(runs)} runs (fields: {', '.join(fields)})." if runs else "No runs."
+
+
+KINDS: list[tuple[Callable[[dict, dict], bool], Callable[[dict], str]]] = [
+    (lambda d, r: "summary" in r, _episode_table),
+    (lambda d, r: "confirmed" in r, _plan_check),
+    (lambda d, r: "states_per_s" in r, _leaf_eval),
+    (lambda d, r: "clouds_per_s" in r, _fps),
+    (lambda d, r: "latency_ms" in r, _plan_latency),
+    (lambda d, r: "rollouts_per_hour" in r, _datagen),
+    (lambda d, r: "identical_labels" in r, _agreement),
+    (lambda d, r: "success_agreement" in r, _arm),
+    (lambda d, r: "ms_per_step" in r, _mjx_profile),
+    (lambda d, r: "evaluations_per_plan" in r, _search_table),
+    (lambda d, r: "overall" in d, _nets),
+]
+
+
+def headline(doc: dict[str, Any]) -> str:
+    first = (_runs(doc) or [{}])[0]
+    for test, describe in KINDS:
+        if test(doc, first):
+            return describe(doc)
+    return _generic(doc)
+
+
+def _distinct(doc: dict[str, Any], field: str) -> list[str]:
+    top = doc.get(field)
+    if isinstance(top, list):
+        return [str(x) for x in top]
+    if top:
+        return [str(top)]
+    seen: list[str] = []
+    for r in _runs(doc):
+        v = r.get(field)
+        if v and str(v) not in seen:
+            seen.append(str(v))
+    return seen
+
+
+def entry(name: str, doc: dict[str, Any]) -> str:
+    commands = _distinct(doc, "command")
+    devices = sorted({str(doc["device"])} | {str(r["device"]) for r in _runs(doc) if r.get("device")}
+                     if doc.get("device") else set(_distinct(doc, "device")))
+    span = sorted({d[:10] for d in _distinct(doc, "date")} | {str(r["date"])[:10] for r in _runs(doc) if r.get("date")})
+    date = "—" if not span else span[0] if len(span) == 1 else f"{span[0]} to {span[-1]}"
+    if not commands:
+        command = "—"
+    elif len(commands) == 1:
+        command = f"`{commands[0]}`"
+    else:
+        command = f"{len(commands)} commands, the latest `{commands[-1]}`"
+    return "\n".join([
+        f"## [{name}]({name})",
+        "",
+        headline(doc),
+        "",
+        f"- command: {command}",
+        f"- device: {', '.join(devices) if devices else '—'}",
+        f"- date: {date}",
+        "",
+    ])
+
+
+def build_index(results: str = RESULTS) -> str:
+    """INDEX.md's text for every *.json in `results`, in name order."""
+    out = [
+        "# Results index",
+        "",
+        "Generated from the files' own fields by `python benchmarks/results_index.py`; do not edit by hand. The files'",
+        "layout is in [docs/results_format.md](../../docs/results_format.md), which files are current and which are",
+        "kept for a comparison in [docs/results.md](../../docs/results.md#which-results-files-are-current).",
+        "",
+    ]
+    for path in sorted(glob.glob(os.path.join(results, "*.json"))):
+        with open(path) as f:
+            doc = json.load(f)
+        out.append(entry(os.path.basename(path), doc))
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if INDEX.md differs from the files")
+    args = ap.parse_args(argv)
+    text = build_index()
+    path = os.path.join(RESULTS, INDEX)
+    if args.check:
+        with open(path) as f:
+            same = f.read() == text
+        print("INDEX.md is up to date" if same else "INDEX.md is out of date: run python benchmarks/results_index.py")
+        return 0 if same else 1
+    with open(path, "w") as f:
+        f.write(text)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
