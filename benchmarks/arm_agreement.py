@@ -7,7 +7,7 @@ success, and where they differ.
 Every episode runs the same planner with `gp3jax.arm_execute.ArmExecutor` (the UR5e) and with
 `gp3jax.execute.PhysicalExecutor` (a floating gripper), each with the box gripper of the oracle's footprint and
 with robosuite's 2F-85: arm against floating with the same gripper isolates the arm. Writes
-benchmarks/results/arm_agreement.json (DESIGN.md's results format), with every episode's moves and outcomes.
+benchmarks/results/arm_agreement.json (format: docs/results_format.md), with every episode's moves and outcomes.
 """
 
 from __future__ import annotations

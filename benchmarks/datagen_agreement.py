@@ -10,7 +10,7 @@ regenerated scene for scene on CPU MuJoCo here, and their labels compared entry 
 
 Scenes are 12-object scenario-2 layouts of one structure (`datagen_throughput.STRUCTURE_KINDS`), so a GPU run
 compiles once; CPU rollouts are spread over every core. A label is one (rollout, object) entry. Writes
-benchmarks/results/datagen_agreement.json (DESIGN.md's results format).
+benchmarks/results/datagen_agreement.json (format: docs/results_format.md).
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ several structures, so give it calls of several batches (--jobs-per-call):
 
   python benchmarks/datagen_throughput.py --batches 1024 --neighbourhood off bin=4 --prepare-workers 15
   python benchmarks/datagen_throughput.py --batches 16 --jobs-per-call 64 --mix boxes --neighbourhood default
-Writes benchmarks/results/datagen.json (DESIGN.md).
+Writes benchmarks/results/datagen.json (format: docs/results_format.md).
 """
 
 from __future__ import annotations

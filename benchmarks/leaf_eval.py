@@ -10,7 +10,7 @@ to `--out` (JSON): runs measured on another device are kept, runs of this device
 replaced.
 
 `--fps`, `--sa` and `--dtype` choose the Pallas kernels or XLA for farthest point sampling and for the grouped
-layers, and the compute dtype (README, "GPU kernels and compute dtype"); each run records its choices.
+layers, and the compute dtype (docs/performance.md, "GPU kernels and compute dtype"); each run records its choices.
 
 `--node pair scene` times what the planner does with a node instead: one 12-slot scene's root, ψ over every
 (j, i, k) state in that context (`planner._network_prehensile`: "pair" samples each unordered pair's points once

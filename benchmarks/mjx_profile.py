@@ -16,7 +16,7 @@ approach, where contacts start) once per variant:
 Each row: the first call's seconds (compiling), the timed call's milliseconds a step and world-steps a second,
 and, for dynamics variants, how far its outcome after `--steps` steps is from the default's: the fraction of worlds
 whose touched sets (by the gripper, by the target) and shelf hit are identical, and the largest object
-displacement difference (m). Writes benchmarks/results/mjx_profile.json (DESIGN.md's results format).
+displacement difference (m). Writes benchmarks/results/mjx_profile.json (format: docs/results_format.md).
 """
 
 from __future__ import annotations

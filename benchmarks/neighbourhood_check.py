@@ -10,7 +10,7 @@ in the neighbourhood world that MJX steps with `MjxRollouts(neighbourhood=...)` 
 and rollouts; `unseen_disturbed`, rollouts that did not escape yet whose full run disturbed (touched or moved past
 `rollout.MOVE_TOL`) a left-out object, the neighbourhood's real misses; the escape rate; the mean share of object
 bodies stepped; and CPU MuJoCo's seconds for the full against the neighbourhood rollouts (escapes re-run
-included). Writes benchmarks/results/neighbourhood.json (DESIGN.md's results format).
+included). Writes benchmarks/results/neighbourhood.json (format: docs/results_format.md).
 """
 
 from __future__ import annotations

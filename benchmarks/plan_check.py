@@ -10,7 +10,7 @@ is disturbed.
       benchmarks/results/plan_check_veto_fine_fallback_pieces.json   # ψ pair pruning, how often it changes plans
 
 The scenes (seeds SEED..SEED+N-1) lie outside those the shipped weights were trained on (see
-gp3jax/weights/RECIPE.json). Writes benchmarks/results/plan_check.json (DESIGN.md's results format) with every
+gp3jax/weights/RECIPE.json). Writes benchmarks/results/plan_check.json (format: docs/results_format.md) with every
 scene's plan and outcome; with --compare, how many scenes got another plan than in earlier runs' files (another
 object sequence, or the same sequence from other viewpoints).
 """

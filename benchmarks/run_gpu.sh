@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (see README), then run the
+# GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (the `install` step), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
 #   bash benchmarks/run_gpu.sh [install|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-goal|plan-packing|plan-roots|plan-phi|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
@@ -37,7 +37,7 @@ for step in "${steps[@]}"; do
     leaf-node)  # the goal's node as the planner evaluates it: a 12-slot root, ψ in both contexts, then φ
       timeout $t python3 benchmarks/leaf_eval.py --configs paper --points 1024 --node pair scene --repeats 3 \
         --chunk 1024 --out "$RESULTS/leaf_eval.json" ;;
-    kernels)  # the Pallas kernels and bfloat16 against XLA float32, most telling first (README, "GPU kernels")
+    kernels)  # the Pallas kernels and bfloat16 against XLA float32, most telling first (docs/performance.md)
       le="python3 benchmarks/leaf_eval.py --configs paper --nets prehensile --points 1024 --repeats 3 --chunk 1024"
       pl="python3 benchmarks/plan_latency.py --configs paper --modes reuse --max-states 1024 --reference-scenes 1"
       timeout 45 python3 benchmarks/fps_bench.py --points 1024 --batches 1 84 1008 --warps 1 4 --out "$RESULTS/fps.json"

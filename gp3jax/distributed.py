@@ -1,4 +1,4 @@
-"""Several hosts: `jax.distributed` set up from environment variables (README, "Several hosts").
+"""Several hosts: `jax.distributed` set up from environment variables (docs/multi_host.md).
 
   GP3_COORDINATOR    host:port of process 0's coordination service, reachable from every host
   GP3_NUM_PROCESSES  how many processes (one per host) take part
