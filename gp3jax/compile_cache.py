@@ -1,9 +1,8 @@
 """JAX's persistent compilation cache for the `gp3` commands.
 
-Compiling the search and the networks dominates a short run on CPU: `gp3 plan` spends about 40 s of its first plan
-compiling and 5 s planning. With the cache on, a later process that compiles the same programs reads them from disk
-instead (13-17 s for that first plan on 2 CPU cores), and worker processes started after `enable()` use the same
-folder.
+Compiling the search and the networks dominates a short run on CPU: most of `gp3 plan`'s first plan is compiling.
+With the cache on, a later process that compiles the same programs reads them from disk instead (what that saves:
+docs/cli.md, "Compiled programs on disk"), and worker processes started after `enable()` use the same folder.
 
 The `gp3` command turns it on at start. Python users call `enable()` themselves, before their first jit call: JAX
 reads the setting when it first compiles.

@@ -87,7 +87,7 @@ class NetworkPsi:
 
 @functools.lru_cache(maxsize=8)
 def _compiled_prehensile(ev: Any) -> Callable:
-    """The evaluator's ψ scoring, compiled once per evaluator (run eagerly, one plan took ~13 s on 2 CPU cores)."""
+    """The evaluator's ψ scoring, compiled once per evaluator (run eagerly, a plan takes many times as long)."""
     return jax.jit(ev.prehensile)
 
 

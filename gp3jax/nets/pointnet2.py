@@ -163,9 +163,7 @@ layers and pool of a sampled level: `sa_kernel` or XLA ops)."""
 def set_impl(stage: str, name: str) -> None:
     """Choose how `stage` ("fps" or "sa") runs: "xla" (plain JAX, any backend), "pallas" (its GPU kernel; on
     other backends through the Pallas interpreter, for tests) or "auto" (pallas on a GPU, xla elsewhere), the
-    default (or $GP3JAX_FPS / $GP3JAX_SA): on one H100 the kernels took a 1008-state paper-ψ batch from 20,461 to
-    24,117 states/s (benchmarks/results/leaf_eval.json) with identical sampled indices. Read when a function is
-    traced: functions jit-compiled before the change keep what they were traced with. Both choices give the same
+    default (or $GP3JAX_FPS / $GP3JAX_SA; their speed: docs/performance.md). Read when a function is traced: functions jit-compiled before the change keep what they were traced with. Both choices give the same
     results (up to float rounding in "sa")."""
     if stage not in _impl:
         raise ValueError(f"unknown stage {stage!r}; choose one of {sorted(_impl)}")
@@ -205,8 +203,8 @@ def farthest_point_sample(xyz: jax.Array, valid: jax.Array, npoint: int) -> tupl
 
 
 FPS_UNROLL = 4
-"""Steps of the XLA loop per iteration: fewer iterations to pay for, and XLA fuses across the unrolled steps
-(2-core CPU, 1008 clouds of 512 points to 128: 105 ms at 1, 83 at 2, 82 at 4; 84 clouds: 14.6 / 9.0 / 8.3 ms)."""
+"""Steps of the XLA loop per iteration: fewer iterations to pay for, and XLA fuses across the unrolled steps (the
+same indices; measured in docs/performance.md)."""
 
 
 def farthest_point_sample_xla(xyz: jax.Array, valid: jax.Array, npoint: int) -> tuple[jax.Array, jax.Array]:
