@@ -163,8 +163,9 @@ layers and pool of a sampled level: `sa_kernel` or XLA ops)."""
 def set_impl(stage: str, name: str) -> None:
     """Choose how `stage` ("fps" or "sa") runs: "xla" (plain JAX, any backend), "pallas" (its GPU kernel; on
     other backends through the Pallas interpreter, for tests) or "auto" (pallas on a GPU, xla elsewhere), the
-    default (or $GP3JAX_FPS / $GP3JAX_SA; their speed: docs/performance.md). Read when a function is traced: functions jit-compiled before the change keep what they were traced with. Both choices give the same
-    results (up to float rounding in "sa")."""
+    default (or $GP3JAX_FPS / $GP3JAX_SA; their speed: docs/performance.md). Read when a function is traced:
+    functions jit-compiled before the change keep what they were traced with. Both choices give the same results
+    (up to float rounding in "sa")."""
     if stage not in _impl:
         raise ValueError(f"unknown stage {stage!r}; choose one of {sorted(_impl)}")
     if name not in IMPLS:
