@@ -1,10 +1,17 @@
-"""Shared fixtures: scenes and observations are built once per session to keep the suite fast."""
+"""Shared fixtures: scenes and observations are built once per session to keep the suite fast.
+
+Compiled programs are shared too: the suite and the `gp3` commands it runs keep JAX's persistent compilation
+cache in `.pytest_cache/xla` of the checkout, so a program that several test modules (or xdist workers, or child
+processes) compile is compiled once, and a second run of the suite reads everything from disk."""
 
 import os
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
-# The suite shares in-process jit caches; the `gp3` commands it runs leave the on-disk cache alone.
-os.environ.setdefault("GP3_COMPILE_CACHE", "off")
+_CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache", "xla")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+os.environ.setdefault("GP3_COMPILE_CACHE", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -16,7 +23,7 @@ from gp3jax import scenes, sensing  # noqa: E402
 def _drop_compiled_programs():
     """Each program XLA compiles for the CPU holds a few memory mappings, and a process may hold only so many
     (vm.max_map_count, 65,530 by default): the whole suite in one process ran out of them. A module's programs
-    are dropped when it ends, so the suite holds one module's at a time."""
+    are dropped when it ends, so the suite holds one module's at a time (the disk cache keeps them)."""
     yield
     jax.clear_caches()
 

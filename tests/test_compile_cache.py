@@ -46,7 +46,19 @@ def test_a_second_process_reads_what_the_first_wrote(tmp_path):
     assert second[3:] == [f"hits={compiled}", "misses=0"], "the second process compiled again"
 
 
-def test_resolve_order_and_off(monkeypatch, tmp_path):
+@pytest.fixture
+def no_cache_named(monkeypatch):
+    """Neither the environment nor jax.config names a cache folder (the suite's own is put back after)."""
+    import jax
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    before = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None)
+    yield
+    jax.config.update("jax_compilation_cache_dir", before)
+
+
+def test_resolve_order_and_off(monkeypatch, tmp_path, no_cache_named):
     monkeypatch.delenv(compile_cache.ENV, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert compile_cache.resolve() == str(tmp_path / "gp3jax" / "xla")
@@ -64,11 +76,12 @@ def test_a_folder_that_cannot_be_made_warns_and_runs_on(monkeypatch, tmp_path):
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    with pytest.warns(UserWarning, match="compilation cache off: cannot make .*file"):
-        assert compile_cache.enable(blocker / "xla") is None
     import jax
 
-    assert not jax.config.jax_compilation_cache_dir
+    before = jax.config.jax_compilation_cache_dir
+    with pytest.warns(UserWarning, match="compilation cache off: cannot make .*file"):
+        assert compile_cache.enable(blocker / "xla") is None
+    assert jax.config.jax_compilation_cache_dir == before
 
 
 def test_a_folder_jax_already_names_is_kept(monkeypatch, tmp_path):
