@@ -1,0 +1,381 @@
+"""Where a `ViewerScene` comes from: a scenario and seed planned now, or an episode written before.
+
+    from_scenario(2, 0, oracle=True)         # plan and run an episode, keep every move
+    load("out/demo/episode.json")            # `gp3 demo`'s episode (scene.json beside it)
+    load("out/eval")                         # a `gp3 evaluate` folder: one of its episodes.jsonl records
+
+A replayed episode is observed again move by move, with the seeds, cloud size and depth noise the closed loop
+used (`planner.run_episode`), on the scene as sampled: episode files do not record where a physical executor's
+pushes left the objects, so replayed objects stand where they were sampled. ψ, the decision and φ at every move
+come from a planner's evaluator (`readout`): the geometric oracle, or the shipped ψ/φ networks.
+
+Observation files (the `.npz` of a robot's own data) have no reader yet: `from_observation_file` is where it plugs
+in. Every bad input raises ValueError with one message saying what was wrong.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from gp3jax.types import Cloud, Observation, SceneSpec
+from gp3jax.viewer.scene import Frame, Readout, ViewerScene, cameras, cloud_to_world, corridor
+
+DEFAULT_NUM_POINTS = 1024  # planner.run_episode's and EvalConfig's cloud size
+
+
+@dataclass(frozen=True)
+class Step:
+    """One move to show: index; truth: the scene as it stood; present [N]; obj / view; grasped (None: unknown);
+    collided; plan ({"objects", "views", "target_view"}) or None; observation: what the cameras saw, or None to
+    observe `truth` again; threshold / pessimism: the ψ pass mark and sampling pessimism the plan used (None:
+    the planner's config)."""
+
+    index: int
+    truth: SceneSpec
+    present: np.ndarray
+    obj: int
+    view: int
+    grasped: bool | None = None
+    collided: tuple[int, ...] = ()
+    plan: dict | None = None
+    observation: Observation | None = None
+    threshold: float | None = None
+    pessimism: float = 0.0
+
+
+def make_planner(oracle: bool, scene: SceneSpec, angles: Sequence[float], simulations: int = 32):
+    """The planner whose evaluator gives the readout (and plans `from_scenario`): on ground truth (the oracle) or
+    on the shipped ψ/φ weights. ValueError when the weights are missing."""
+    from gp3jax import mcts, planner, sensing
+
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=simulations),
+                                num_slots=max(planner.PlannerConfig().num_slots, scene.num_objects))
+    if oracle:
+        return planner.Planner.with_oracle(cfg, tuple(angles))
+    try:
+        return planner.Planner.pretrained(cfg, viewpoints=sensing.Viewpoints(tuple(angles)), shelf=scene.shelf)
+    except FileNotFoundError as e:
+        raise ValueError(f"{e}; or pass --oracle") from e
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(ev) -> tuple[Callable, Callable]:
+    import jax
+
+    return jax.jit(ev.prehensile), jax.jit(ev.priority)
+
+
+def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, threshold: float | None = None,
+            pessimism: float = 0.0) -> Readout:
+    """ψ [N, N, K], eq. (2)'s decision and φ [N] of planner `p`'s evaluator on one node: the objects `present`
+    of `truth` (the oracle reads them), or `cloud` (all its samplings, as the planner plans on them)."""
+    import jax.numpy as jnp
+
+    from gp3jax.decision import decide_all
+
+    n = truth.num_objects
+    removed = ~np.asarray(present, bool)
+    if p.needs_scene:
+        inp = p.search_input(None, truth.target, scene=truth, removed=removed)
+    else:
+        inp = p.search_input(cloud, truth.target, removed=removed)
+    ev, data = p.evaluator, inp.data
+    if getattr(p, "_tabled", False):  # scored once at the root, as the planner does before its search
+        data = dict(data, psi=p.psi_tables([inp])[0], pessimism=jnp.float32(pessimism))
+        ev = p._search_evaluator
+    psi_fn, phi_fn = _compiled(ev)
+    scores = psi_fn(p.params, data, inp.removed)
+    live = inp.valid & ~inp.removed
+    thr = float(p.config.search.threshold if threshold is None else threshold)
+    ok, views, _ = decide_all(scores, live, p.config.search.decision, thr)
+    phi = phi_fn(p.params, data, inp.removed, scores, live, inp.target)
+    return Readout(psi=np.asarray(scores, np.float32)[:n, :n], threshold=thr, prehensile=np.asarray(ok)[:n],
+                   free_views=np.asarray(views)[:n], phi=np.asarray(phi, np.float32)[:n],
+                   source="oracle" if p.needs_scene else "network")
+
+
+def _observe(truth: SceneSpec, present: np.ndarray, angles: Sequence[float], noise, seed: int) -> Observation:
+    from gp3jax import sensing, world as world_mod
+
+    w = world_mod.build(truth)
+    world_mod.set_relocated(w, ~np.asarray(present, bool))
+    return sensing.observe(w, sensing.Viewpoints(tuple(angles)), noise=noise, seed=seed)
+
+
+def build(scene: SceneSpec, steps: Sequence[Step], p, angles: Sequence[float], title: str,
+          outcome: dict | None = None, num_points: int = DEFAULT_NUM_POINTS, seed: int | None = None,
+          noise=None) -> ViewerScene:
+    """The ViewerScene of `steps`: each move's cloud (its observation merged as the closed loop merges it, seed
+    `seed + index`), approach corridor and readout by planner `p` (None: no readout)."""
+    from gp3jax import pointcloud
+
+    seed = scene.seed if seed is None else seed
+    cams = cameras(scene.shelf, angles)
+    front = cams[int(np.argmin(np.abs(np.asarray(angles))))]
+    slots = max(pointcloud.DEFAULT_NUM_SLOTS, scene.num_objects, p.config.num_slots if p is not None else 0)
+    samples = getattr(p.config, "cloud_samples", 1) if p is not None and not p.needs_scene else 1
+    frames = []
+    for s in steps:
+        obs = s.observation or _observe(s.truth, s.present, angles, noise, seed + s.index)
+        cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed + s.index,
+                                                  num_slots=slots, samples=samples)
+        xyz, obj = cloud_to_world(cloud, front)
+        r = None
+        if p is not None:
+            try:
+                r = readout(p, s.truth, s.present, cloud, s.threshold, s.pessimism)
+            except ValueError:  # e.g. the target has no points left in view: nothing to score
+                r = None
+        cor, cz = corridor(s.truth, s.obj, s.view, angles)
+        frames.append(Frame(index=s.index, objects=s.truth.objects, present=np.asarray(s.present, bool).copy(),
+                            obj=int(s.obj), view=int(s.view), grasped=s.grasped, collided=tuple(s.collided),
+                            plan=s.plan, cloud_xyz=xyz, cloud_obj=obj, corridor=cor, corridor_z=cz, readout=r))
+    return ViewerScene(scene=scene, title=title, cameras=cams, frames=frames, outcome=dict(outcome or {}))
+
+
+def _angles(setting: str) -> tuple[float, ...]:
+    from gp3jax.geometry import PAPER_ANGLES, REAL_ANGLES
+
+    return REAL_ANGLES if setting == "real" else PAPER_ANGLES
+
+
+def _sample(scenario: int, seed: int, setting: str) -> SceneSpec:
+    from gp3jax import scenes
+
+    return scenes.real_setting(scenario, seed) if setting == "real" else scenes.sample(scenario, seed)
+
+
+def _plan_dict(plan) -> dict:
+    return {"objects": list(plan.objects), "views": list(plan.views), "target_view": plan.target_view}
+
+
+class _Recording:
+    """An executor that records each move's outcome and otherwise is the executor it wraps (its world and
+    current poses stay visible to `planner.run_episode`)."""
+
+    def __init__(self, executor: Callable) -> None:
+        self.inner, self.outcomes = executor, []
+
+    def __call__(self, *args, **kwargs):
+        out = self.inner(*args, **kwargs)
+        self.outcomes.append(out)
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+
+def from_scenario(scenario: int, seed: int, setting: str = "paper", oracle: bool = False,
+                  num_points: int = DEFAULT_NUM_POINTS, simulations: int = 32, executor: str = "kinematic",
+                  max_moves: int = 12, log: Callable[[str], None] | None = None) -> ViewerScene:
+    """Sample scene (scenario, seed), run a closed-loop episode (`planner.run_episode`) with the oracle or the
+    shipped networks, moves carried out by geometry ("kinematic") or by CPU MuJoCo ("physical"), and keep every
+    move: what the planner saw, the plan and the outcome."""
+    from gp3jax import planner as planner_mod
+
+    if executor not in ("kinematic", "physical"):
+        raise ValueError(f"unknown executor {executor!r}: expected kinematic or physical")
+    scene = _sample(scenario, seed, setting)
+    angles = _angles(setting)
+    p = make_planner(oracle, scene, angles, simulations)
+    if executor == "physical":
+        from gp3jax.execute import PhysicalExecutor
+
+        run = _Recording(PhysicalExecutor(scene))
+    else:
+        run = _Recording(planner_mod.kinematic_executor)
+    views = []
+    noise = None
+    if setting == "real":
+        from gp3jax.sensing import DepthNoise
+
+        noise = DepthNoise()
+    result = planner_mod.run_episode(scene, p, executor=run, max_moves=max_moves, num_points=num_points, seed=seed,
+                                     on_move=views.append, log=log, noise=noise)
+    steps = [Step(index=mv.index, truth=mv.truth, present=mv.present, obj=mv.obj, view=mv.view,
+                  grasped=bool(out.grasped), collided=tuple(int(c) for c in out.collided), plan=_plan_dict(mv.plan),
+                  observation=mv.observation, threshold=mv.plan.threshold, pessimism=mv.plan.pessimism)
+             for mv, out in zip(views, run.outcomes)]
+    title = (f"scenario {scenario}, seed {seed}: {'oracle' if oracle else 'GP3'} planner, "
+             f"{'success' if result.success else 'failure'} ({result.reason})")
+    outcome = {"success": result.success, "reason": result.reason, "collisions": result.collisions,
+               "pick_and_places": result.pick_and_places, "planner": "gp3-oracle" if oracle else "gp3"}
+    return build(scene, steps, p, angles, title, outcome, num_points, seed, noise)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Episode files
+
+
+def replay_steps(scene: SceneSpec, moves: Sequence[Sequence[int]], grasped: Sequence[bool | None] | None = None,
+                 collided: Sequence[Sequence[int]] | None = None, plans: Sequence[dict] | None = None,
+                 success: bool | None = None) -> list[Step]:
+    """Steps of recorded moves [(object, viewpoint), ...] on `scene` as sampled. Where `grasped` is not recorded,
+    a move's object counts as taken out unless it is moved again later (the target: when the episode succeeded)."""
+    n = scene.num_objects
+    present = np.ones(n, bool)
+    steps = []
+    for m, (obj, view) in enumerate(moves):
+        obj, view = int(obj), int(view)
+        if not (0 <= obj < n and 0 <= view):
+            raise ValueError(f"move {m + 1} ({obj}, {view}) is not an object slot and viewpoint of the scene")
+        g = grasped[m] if grasped is not None and m < len(grasped) else None
+        out = g if g is not None else (obj not in [int(o) for o, _ in moves[m + 1:]]
+                                       and (obj != scene.target or success is not False))
+        rec = plans[m] if plans is not None and m < len(plans) and isinstance(plans[m], dict) else None
+        plan = None if rec is None else {k: rec.get(k) for k in ("objects", "views", "target_view")}
+        steps.append(Step(index=m, truth=scene, present=present.copy(), obj=obj, view=view, grasped=g,
+                          collided=tuple(collided[m]) if collided is not None and m < len(collided) else (),
+                          plan=plan, threshold=None if rec is None else rec.get("threshold"),
+                          pessimism=0.0 if rec is None else float(rec.get("pessimism", 0.0))))
+        if out:
+            present[obj] = False
+    return steps
+
+
+def _read_json(path: str) -> Any:
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is not a JSON file: {e}") from e
+
+
+def _read_records(path: str) -> list[dict]:
+    records = []
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut off by an interrupted run
+            if isinstance(r, dict) and "moves" in r:
+                records.append(r)
+    return records
+
+
+def _eval_config(folder: str) -> dict:
+    path = os.path.join(folder, "summary.json")
+    if os.path.exists(path):
+        try:
+            return dict(_read_json(path).get("config", {}))
+        except (ValueError, AttributeError):
+            return {}
+    return {}
+
+
+def from_record(record: dict, oracle: bool | None = None, num_points: int | None = None,
+                source: str = "") -> ViewerScene:
+    """The ViewerScene of one `gp3 evaluate` record (a line of episodes.jsonl). oracle: the readout's source
+    (None: the oracle for "gp3-oracle" episodes, the networks otherwise)."""
+    try:
+        scenario, seed = int(record["scenario"]), int(record["scene_seed"])
+        moves = record["moves"]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{source or 'the record'} is not a gp3 evaluate episode record (missing {e})") from e
+    setting = record.get("setting", "paper")
+    scene = _sample(scenario, seed, setting)
+    angles = _angles(setting)
+    name = record.get("planner", "?")
+    oracle = (name == "gp3-oracle" or not name.startswith("gp3")) if oracle is None else oracle
+    mr = record.get("move_records")
+    steps = replay_steps(scene, moves, [r.get("grasped") for r in mr] if mr else None,
+                         [r.get("collided", []) for r in mr] if mr else None, success=record.get("success"))
+    noise = None
+    if setting == "real":
+        from gp3jax.sensing import DepthNoise
+
+        noise = DepthNoise()
+    title = (f"{name}, scenario {scenario}, episode {record.get('episode', '?')} (seed {seed}): "
+             f"{'success' if record.get('success') else 'failure'} ({record.get('reason', '?')})")
+    outcome = {k: record.get(k) for k in ("planner", "success", "reason", "collisions", "pick_and_places")}
+    return build(scene, steps, make_planner(oracle, scene, angles), angles, title, outcome,
+                 num_points or DEFAULT_NUM_POINTS, seed, noise)
+
+
+def from_episode_json(path: str, scenario: int | None = None, seed: int | None = None, oracle: bool = False,
+                      num_points: int | None = None) -> ViewerScene:
+    """`gp3 demo`'s episode.json (its scene from scene.json beside it, or from `scenario` and `seed`), or one
+    `gp3 evaluate` record saved as JSON."""
+    d = _read_json(path)
+    if not isinstance(d, dict) or "moves" not in d:
+        raise ValueError(f"{path} is not an episode: it has no moves")
+    if "scene_seed" in d:
+        return from_record(d, None if not oracle else True, num_points, path)
+    beside = os.path.join(os.path.dirname(os.path.abspath(path)), "scene.json")
+    if scenario is not None and seed is not None:
+        scene = _sample(scenario, seed, "paper")
+    elif os.path.exists(beside):
+        with open(beside) as f:
+            scene = SceneSpec.from_json(f.read())
+    else:
+        raise ValueError(f"{path} does not name its scene: put its scene.json beside it or pass --scenario and "
+                         f"--seed")
+    angles = tuple(float(a) for a in scene.meta.get("angles", _angles("paper")))
+    steps = replay_steps(scene, d["moves"], plans=d.get("plans"), success=d.get("success"))
+    title = (f"{os.path.basename(path)}: scenario {scene.scenario}, seed {scene.seed}, "
+             f"{'success' if d.get('success') else 'failure'} ({d.get('reason', '?')})")
+    outcome = {k: d.get(k) for k in ("success", "reason", "collisions", "pick_and_places")}
+    return build(scene, steps, make_planner(oracle, scene, angles), angles, title, outcome,
+                 num_points or DEFAULT_NUM_POINTS, scene.seed)
+
+
+def from_evaluate_folder(folder: str, planner: str | None = None, scenario: int | None = None,
+                         episode: int | None = None, oracle: bool | None = None,
+                         records_file: str = "episodes.jsonl") -> ViewerScene:
+    """One episode of a `gp3 evaluate` folder: the first of its episodes.jsonl records (or `records_file`'s) that
+    matches `planner`, `scenario` and `episode` (each None: any)."""
+    path = os.path.join(folder, records_file)
+    records = _read_records(path) if os.path.exists(path) else []
+    if not records:
+        raise ValueError(f"{folder} holds no episodes: no episode records in {path}")
+    keep = [r for r in records if (planner is None or r.get("planner") == planner)
+            and (scenario is None or r.get("scenario") == scenario)
+            and (episode is None or r.get("episode") == episode)]
+    if not keep:
+        have = sorted({(str(r.get("planner")), r.get("scenario")) for r in records})
+        raise ValueError(f"{folder} holds no episode of planner {planner or 'any'}, scenario {scenario or 'any'}, "
+                         f"episode {'any' if episode is None else episode}; it holds (planner, scenario) {have}")
+    cfg = _eval_config(folder)
+    return from_record(keep[0], oracle, cfg.get("num_points"), path)
+
+
+def from_observation_file(path: str) -> ViewerScene:
+    """An observation file (a robot's depth views, ids and camera poses as .npz). Its reader is not part of gp3jax
+    yet: once it yields an Observation, a ShelfSpec and the target, `build` draws it as one Step (the cameras from
+    `scene.cameras_of`, the readout from a network planner: there is no ground truth)."""
+    raise ValueError(f"{path}: observation files are not supported by the viewer yet")
+
+
+def load(path: str, scenario: int | None = None, seed: int | None = None, oracle: bool | None = None,
+         planner: str | None = None, episode: int | None = None, num_points: int | None = None) -> ViewerScene:
+    """A ViewerScene from an episode.json, an episodes.jsonl, a `gp3 evaluate` or `gp3 demo` folder, or an
+    observation .npz. ValueError with one message for anything else."""
+    if os.path.isdir(path):
+        if os.path.exists(os.path.join(path, "episodes.jsonl")):
+            return from_evaluate_folder(path, planner, scenario, episode, oracle)
+        if os.path.exists(os.path.join(path, "episode.json")):
+            return from_episode_json(os.path.join(path, "episode.json"), None, None, bool(oracle), num_points)
+        raise ValueError(f"{path} holds no episodes: it has neither episodes.jsonl (gp3 evaluate) nor episode.json "
+                         f"(gp3 demo)")
+    if not os.path.exists(path):
+        raise ValueError(f"no such file or folder: {path}")
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".npz":
+        return from_observation_file(path)
+    if ext == ".jsonl":
+        return from_evaluate_folder(os.path.dirname(os.path.abspath(path)), planner, scenario, episode, oracle,
+                                    os.path.basename(path))
+    if ext == ".json":
+        return from_episode_json(path, scenario, seed, bool(oracle), num_points)
+    raise ValueError(f"{path}: unknown file type {ext or '(none)'}: gp3 view reads an episode.json, an "
+                     f"episodes.jsonl or a gp3 evaluate folder")
