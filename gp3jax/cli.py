@@ -199,7 +199,67 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_parser(sub)
     _add_eval_nets_parser(sub)
     add_evaluate_parser(sub)
+    _add_view_parser(sub)
     return parser
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from gp3jax.viewer import sources
+
+    if args.record is None:  # fail before planning when the live viewer cannot start
+        from gp3jax.viewer.server import require_viser
+
+        try:
+            require_viser()
+        except ImportError as e:
+            print(f"gp3 view: error: {e}", file=sys.stderr)
+            return 2
+    if args.source is None:
+        scenario, seed = 2 if args.scenario is None else args.scenario, 0 if args.seed is None else args.seed
+        print(f"gp3 view: planning scenario {scenario}, seed {seed} ...")
+        vs = sources.from_scenario(scenario, seed, args.setting, args.oracle,
+                                   args.num_points or sources.DEFAULT_NUM_POINTS, args.simulations, args.executor,
+                                   log=lambda m: print("  " + m))
+    else:
+        vs = sources.load(args.source, scenario=args.scenario, seed=args.seed, oracle=args.oracle or None,
+                          planner=args.planner, episode=args.episode, num_points=args.num_points)
+    if args.record is not None:
+        from gp3jax.viewer.record import write_html
+
+        print(f"wrote {write_html(vs, args.record)} (opens in a browser without a server)")
+        return 0
+    from gp3jax.viewer.server import ViewerApp
+
+    app = ViewerApp(vs, host=args.host, port=args.port)
+    if app.port != args.port:
+        print(f"port {args.port} is in use: serving on port {app.port} instead")
+    print(f"gp3 view: {vs.title}\n  open {app.url} (Ctrl-C stops)")
+    app.wait()
+    return 0
+
+
+def _add_view_parser(sub) -> None:
+    p = sub.add_parser("view", help="see a plan in 3-D: shelf, cloud, viewpoints, every move's approach and ψ, "
+                       "in the browser")
+    p.add_argument("source", nargs="?", default=None,
+                   help="an episode.json (gp3 demo), an episodes.jsonl or a gp3 evaluate folder; default: plan "
+                        "--scenario/--seed now")
+    p.add_argument("--scenario", type=int, default=None, choices=(1, 2, 3), help="scenario to plan (default 2)")
+    p.add_argument("--seed", type=int, default=None, help="scene seed (default 0)")
+    p.add_argument("--setting", choices=("paper", "real"), default="paper")
+    p.add_argument("--oracle", action="store_true",
+                   help="plan, and read ψ and φ, on exact geometric answers instead of the ψ/φ networks")
+    p.add_argument("--simulations", type=int, default=32)
+    p.add_argument("--executor", choices=("kinematic", "physical"), default="kinematic",
+                   help="how a planned episode's moves are carried out: by geometry, or in CPU MuJoCo")
+    p.add_argument("--num-points", type=int, default=None, help="points in each move's merged cloud (default 1024)")
+    p.add_argument("--planner", default=None, help="of a gp3 evaluate folder: the planner's episodes (default: any)")
+    p.add_argument("--episode", type=int, default=None, help="of a gp3 evaluate folder: the episode (default: first)")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080; taken: the next free one)")
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="write a self-contained HTML file that opens without a server, instead of serving")
+    p.set_defaults(func=cmd_view)
 
 
 def cmd_train(args: argparse.Namespace) -> int:

@@ -261,15 +261,20 @@ def describe_move(vs: ViewerScene, frame: int) -> str:
     a = vs.angles
     what = "the target" if f.obj == vs.scene.target else f"object {f.obj} ({vs.scene.objects[f.obj].kind})"
     done = {True: "taken out", False: "not grasped", None: "outcome not recorded"}[f.grasped]
-    text = f"**Move {f.index + 1} of {len(vs.frames)}**: {what} from {a[f.view]:+.0f}°, {done}"
+    text = f"**Move {f.index + 1} of {len(vs.frames)}**: {what} from {degrees(a[f.view])}, {done}"
     if f.collided:
         text += f"; disturbed {', '.join(str(c) for c in f.collided)}"
     if f.plan is not None:
-        seq = ", ".join(f"{o} from {a[v]:+.0f}°" for o, v in zip(f.plan["objects"], f.plan["views"]))
+        seq = ", ".join(f"{o} from {degrees(a[v])}" for o, v in zip(f.plan["objects"], f.plan["views"]))
         tv = f.plan.get("target_view")
-        end = f"the target from {a[tv]:+.0f}°" if tv is not None and tv >= 0 else "the target"
+        end = f"the target from {degrees(a[tv])}" if tv is not None and tv >= 0 else "the target"
         text += f".  \nPlan: {seq + ', then ' if seq else ''}{end}"
     return text + "."
+
+
+def degrees(a: float) -> str:
+    """A viewpoint angle as text: "-30°", "0°", "+10°"."""
+    return f"{a:+.0f}°" if round(a) != 0 else "0°"
 
 
 def format_psi_row(row: dict, angles: Sequence[float]) -> str:
@@ -286,5 +291,5 @@ def format_psi_row(row: dict, angles: Sequence[float]) -> str:
              f"(ψ from the {row['source']}, pass mark {row['threshold']:.2f})", "",
              "| viewpoint | blocked by |", "|---|---|"]
     for k, a in enumerate(angles):
-        lines.append(f"| {a:+.0f}° | {', '.join(per_view[k]) if k in per_view else 'free'} |")
+        lines.append(f"| {degrees(a)} | {', '.join(per_view[k]) if k in per_view else 'free'} |")
     return "\n".join(lines)

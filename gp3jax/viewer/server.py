@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from gp3jax.viewer.scene import SHELF_COLOUR, ViewerScene, describe_move, format_psi_row, point_colours, prism
+from gp3jax.viewer.scene import (SHELF_COLOUR, ViewerScene, degrees, describe_move, format_psi_row, point_colours,
+                                 prism, shelf_boxes)
 
 MISSING = "gp3 view needs viser, the viewer extra: pip install -e '.[viewer]'"
 CORRIDOR_COLOUR = (255, 140, 0)
@@ -78,15 +79,13 @@ class ViewerApp:
         cam.position = (0.0, -0.62, 0.62)
         cam.look_at = (0.0, shelf.depth * 0.55, 0.02)
         cam.up = (0.0, 0.0, 1.0)
-        from gp3jax.viewer.scene import shelf_boxes
-
         for name, centre, size in shelf_boxes(shelf):
             scene.add_box(f"/shelf/{name}", color=tuple(int(c) for c in SHELF_COLOUR), dimensions=tuple(size),
                           position=tuple(centre), wireframe=name == "top")
         for k, c in enumerate(vs.cameras):
-            scene.add_camera_frustum(f"/cameras/{k}", fov=c.fov, aspect=c.aspect, scale=0.06, color=CAMERA_COLOUR,
+            scene.add_camera_frustum(f"/cameras/{k}", fov=c.fov, aspect=c.aspect, scale=0.045, color=CAMERA_COLOUR,
                                      wxyz=tuple(c.wxyz), position=tuple(c.position), thickness=0.002)
-            scene.add_label(f"/cameras/{k}/label", f"{c.angle:+.0f}°", position=(0.0, -0.02, 0.0))
+            scene.add_label(f"/cameras/{k}/label", degrees(c.angle), position=(0.0, -0.02, 0.0))
 
     def _build_frame(self, i: int):
         vs, scene = self.vs, self.server.scene
@@ -115,12 +114,12 @@ class ViewerApp:
         verts, faces = prism(f.corridor, *f.corridor_z)
         scene.add_mesh_simple(f"{root}/corridor", verts, faces, color=CORRIDOR_COLOUR, opacity=0.4, side="double")
         c = vs.cameras[f.view]
-        scene.add_camera_frustum(f"{root}/viewpoint", fov=c.fov, aspect=c.aspect, scale=0.07,
+        scene.add_camera_frustum(f"{root}/viewpoint", fov=c.fov, aspect=c.aspect, scale=0.055,
                                  color=CHOSEN_VIEW_COLOUR, wxyz=tuple(c.wxyz), position=tuple(c.position),
                                  thickness=0.004)
         m = f.objects[f.obj]
         verb = "grasp" if f.obj == t else "take out"
-        scene.add_label(f"{root}/move_label", f"move {i + 1}: {verb} {f.obj} from {vs.angles[f.view]:+.0f}°",
+        scene.add_label(f"{root}/move_label", f"move {i + 1}: {verb} {f.obj} from {degrees(vs.angles[f.view])}",
                         position=(m.x, m.y, m.height + 0.06))
         return group
 
