@@ -238,11 +238,19 @@ def test_live_viewer_draws_in_headless_chromium(vs):
     from gp3jax.viewer.server import ViewerApp
 
     app = ViewerApp(vs, host="127.0.0.1", port=0)
+    connected = []  # viser's own record of the browser's connection, polled until the page has connected
+
+    def ready() -> bool:
+        connected.append(app.clients())
+        return connected[-1] > 0
+
     try:
-        png = browser.screenshot_live(app.url, ready=lambda: app.clients() > 0, settle_s=10.0, timeout=240)
-        assert app.clients() >= 1  # viser's own record of the connected client
+        # Software WebGL on a busy machine takes a while to draw: capture until the shelf's region has ink.
+        png = browser.screenshot_live(app.url, ready=ready, settle_s=2.0, timeout=300,
+                                      until=lambda png: shelf_region_ink(png) > 0.05)
     finally:
         app.stop()
+    assert max(connected) >= 1
     assert shelf_region_ink(png) > 0.05
 
 

@@ -81,10 +81,13 @@ def _devtools_port(profile: str, proc: subprocess.Popen, deadline: float) -> int
 
 
 def screenshot_live(url: str, ready: Callable[[], bool] | None = None, width: int = 1280, height: int = 800,
-                    settle_s: float = 4.0, timeout: float = 120.0, chromium: str | None = None) -> bytes:
+                    settle_s: float = 4.0, timeout: float = 120.0, chromium: str | None = None,
+                    until: Callable[[bytes], bool] | None = None, script: str | None = None) -> bytes:
     """PNG bytes of a live page (one that keeps a connection open, as the viser client does): load `url`, wait
-    until `ready()` holds (polled), then `settle_s` more seconds, and capture the window. TimeoutError when
-    `ready` never holds within `timeout` seconds. Needs the `websockets` package (viser brings it)."""
+    until `ready()` holds (polled), then `settle_s` more seconds, run `script` (JavaScript) in the page if given,
+    and capture the window; with `until`, capture again every second until `until(png)` holds. TimeoutError
+    when `ready` or `until` never holds within `timeout` seconds. Needs the `websockets` package (viser brings
+    it)."""
     from websockets.sync.client import connect
 
     deadline = time.monotonic() + timeout
@@ -122,7 +125,14 @@ def screenshot_live(url: str, ready: Callable[[], bool] | None = None, width: in
                         raise TimeoutError(f"the page at {url} did not become ready in {timeout:.0f} s")
                     time.sleep(0.2)
                 time.sleep(settle_s)
-                shot = call("Page.captureScreenshot", format="png")
-            return base64.b64decode(shot["data"])
+                if script:
+                    call("Runtime.evaluate", expression=script)
+                png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
+                while until is not None and not until(png):
+                    if time.monotonic() > deadline:
+                        raise TimeoutError(f"the page at {url} did not draw what was awaited in {timeout:.0f} s")
+                    time.sleep(1.0)
+                    png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
+            return png
         finally:
             _stop(proc)
