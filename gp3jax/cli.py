@@ -23,8 +23,9 @@ def _viewpoints(setting: str):
 
 def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", noise: bool = False,
                   num_points: int = 2048) -> dict:
-    """Sample a scene, observe it from every viewpoint, merge the cloud and write pictures and arrays to `out`."""
-    from gp3jax import pointcloud, scenes, sensing, viz
+    """Sample a scene, observe it from every viewpoint, merge the cloud and write pictures, scene.json and the
+    observation file observation.npz (`gp3jax.observation`'s format) to `out`."""
+    from gp3jax import observation, pointcloud, scenes, sensing, viz
 
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
@@ -38,13 +39,10 @@ def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", no
     t3 = time.perf_counter()
     with open(os.path.join(out, "scene.json"), "w") as f:
         f.write(scene.to_json())
-    np.savez_compressed(
-        os.path.join(out, "observation.npz"),
-        depth=obs.depth, ids=obs.ids, cam_pos=obs.cam_pos, cam_quat=obs.cam_quat, angles=obs.angles,
-        intrinsics=np.array([obs.intrinsics.width, obs.intrinsics.height, obs.intrinsics.fx, obs.intrinsics.fy,
-                             obs.intrinsics.cx, obs.intrinsics.cy]),
-        cloud_xyz=np.asarray(cloud.xyz), cloud_obj=np.asarray(cloud.obj), cloud_valid=np.asarray(cloud.valid),
-    )
+    # The observation file format (`gp3jax.observation`), with the simulator's ids as masks and the merged cloud.
+    observation.save(os.path.join(out, "observation.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target,
+                     cloud_xyz=np.asarray(cloud.xyz), cloud_obj=np.asarray(cloud.obj),
+                     cloud_valid=np.asarray(cloud.valid))
     pictures = viz.save_views(obs, out) + [viz.save_cloud(cloud, scene, out)]
     obj = np.asarray(cloud.obj)[np.asarray(cloud.valid)]
     return {
@@ -84,9 +82,43 @@ def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces
         raise ValueError(f"{e}; or pass --oracle") from e
 
 
+def plan_from_file(args: argparse.Namespace) -> int:
+    """`gp3 plan --observation FILE --target T`: plan on an observation file (`gp3jax.observed_plan`)."""
+    from gp3jax import mcts, observation, observed_plan, pieces
+
+    if args.target is None:
+        raise ValueError("--observation needs --target (pixel:VIEW,ROW,COL, point:X,Y,Z or an object index)")
+    if args.oracle:
+        raise ValueError("--oracle plans on a simulated scene's ground truth, not on an observation file")
+    obs = observation.load(args.observation)
+    labels = observed_plan.label(obs, args.segmentation)
+    p = observed_plan.planner_for(obs, labels.num_objects, search=mcts.SearchConfig(num_simulations=args.simulations),
+                                  psi_prune=args.psi_prune, psi_pieces=pieces.from_count(args.psi_pieces),
+                                  psi_veto=args.psi_veto)
+    t0 = time.perf_counter()
+    result = observed_plan.plan_observation(obs, args.target, p, labels=labels, seed=args.seed)
+    out = {"observation": args.observation, **result.to_dict(p.angles),
+           "seconds": round(time.perf_counter() - t0, 3)}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"{args.observation}: {out['num_objects']} objects ({out['segmentation']}), target object "
+          f"{out['target']} (id {out['target_id']})" + ("" if result.plan.found else ": no valid plan found"))
+    for m in out["moves"]:
+        a = m["approach"]
+        print(f"  {'grasp target' if m['is_target'] else 'relocate':>12s} {m['object']:2d} (id {m['object_id']}) "
+              f"at {m['centroid']} from {m['angle']:+.0f} deg: start {a['start']}, direction {a['direction']}, "
+              f"opening {a['opening']:.3f} m")
+    return 0
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     from gp3jax import scenes
 
+    if args.observation:
+        return plan_from_file(args)
+    if args.target is not None:
+        raise ValueError("--target names an object of an observation file: pass --observation FILE too")
     scene = scenes.real_setting(args.scenario, args.seed) if args.setting == "real" else scenes.sample(
         args.scenario, args.seed)
     p = _planner(args.oracle, args.simulations, args.psi_prune, args.psi_pieces, args.psi_veto)
@@ -179,7 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-points", type=int, default=2048, help="points in the merged cloud")
     p.set_defaults(func=cmd_observe)
 
-    p = sub.add_parser("plan", help="plan the relocations that free a scene's target")
+    p = sub.add_parser("plan", help="plan the relocations that free a scene's target (a sampled scene, or an "
+                       "observation file)")
     p.add_argument("--scenario", type=int, default=2, choices=(1, 2, 3))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--setting", choices=("paper", "real"), default="paper")
@@ -190,6 +223,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "(PlannerConfig.psi_prune; an approximation)")
     add_psi_reading_arguments(p)
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
+    p.add_argument("--observation", metavar="FILE", help="plan on an observation file (.npz, "
+                   "docs/observation_format.md; `gp3 observe` writes one) instead of a sampled scene")
+    p.add_argument("--target", metavar="PIXEL|POINT|INDEX", help="with --observation: the object to retrieve, as "
+                   "pixel:VIEW,ROW,COL, point:X,Y,Z (metres, shelf frame) or an object index (a mask id, or a "
+                   "segment with depth segmentation)")
+    p.add_argument("--segmentation", choices=("auto", "masks", "depth"), default="auto",
+                   help="with --observation: objects from the file's masks, or segmented from depth alone "
+                        "(auto: masks where the file has them)")
     p.set_defaults(func=cmd_plan)
 
     from data_gen.cli import add_generate_parser
