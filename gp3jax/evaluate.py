@@ -51,7 +51,9 @@ class EvalConfig:
     cloud_samples / psi_aggregate / psi_prune / psi_veto / psi_pieces: GP3's samplings of each observation, how
     their ψ scores combine, its ψ pair pruning margin or None, the corridor margin of its ψ veto from the cloud or
     None, and the pieces it scores the widest object as where it is in the way, or 0 for whole objects
-    (`planner.PlannerConfig`, `pieces.PieceConfig(num)`); render: a folder for one picture per move
+    (`planner.PlannerConfig`, `pieces.PieceConfig(num)`); segmentation: "ids" (GP3 sees objects by the
+    simulator's instance ids) or "depth" (by depth segmentation, `segmented_loop.SegmentingPlanner`; "gp3"
+    only); render: a folder for one picture per move
     (`viz.save_move`), one subfolder per episode, or None."""
 
     scenarios: tuple[int, ...]
@@ -77,6 +79,10 @@ class EvalConfig:
     psi_veto: float | None = 0.005  # planner.PlannerConfig's default
     psi_pieces: int = 3  # planner.DEFAULT_PIECES.num
     render: str | None = None
+    segmentation: str = "ids"
+
+
+SEGMENTATIONS = ("ids", "depth")
 
 
 def _shown_path(path: str) -> str:
@@ -141,6 +147,10 @@ def check_config(cfg: EvalConfig) -> None:
         raise ValueError(f"unknown gripper {cfg.gripper!r}: expected robotiq or box")
     if cfg.setting not in SETTINGS:
         raise ValueError(f"unknown setting {cfg.setting!r}: expected one of {SETTINGS}")
+    if cfg.segmentation not in SEGMENTATIONS:
+        raise ValueError(f"unknown segmentation {cfg.segmentation!r}: expected one of {SEGMENTATIONS}")
+    if cfg.segmentation == "depth" and any(n != "gp3" for n in cfg.planners):
+        raise ValueError(f"segmentation 'depth' applies to the planner 'gp3' only, got {list(cfg.planners)}")
     if cfg.max_moves < 1 or cfg.max_collisions < 0:
         raise ValueError("max_moves must be >= 1 and max_collisions >= 0")
     resolve_planners(list(cfg.planners), cfg.weights, cfg.psi)
@@ -232,6 +242,10 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     t0 = time.perf_counter()
     # The Table II set-up observes through a structured-light camera's depth noise, as the real robot did.
     noise = sensing.DepthNoise() if cfg.setting == "real" else None
+    if cfg.segmentation == "depth":
+        from gp3jax.segmented_loop import SegmentingPlanner
+
+        p = SegmentingPlanner(p, scene, executor=executor, noise=noise, num_points=cfg.num_points)
     result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
                                      max_collisions=cfg.max_collisions, num_points=cfg.num_points,
                                      seed=cfg.seed + episode, on_move=on_move, noise=noise)
@@ -239,7 +253,8 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
               "num_objects": scene.num_objects, "target": scene.target,
               "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,
               "gripper": cfg.gripper if cfg.executor != "kinematic" else None,
-              "setting": cfg.setting, "success": result.success, "pick_and_places": result.pick_and_places,
+              "setting": cfg.setting, "segmentation": cfg.segmentation, "success": result.success,
+              "pick_and_places": result.pick_and_places,
               "collisions": result.collisions, "reason": result.reason, "moves": [list(m) for m in result.moves],
               "plan_seconds": [round(t, 4) for t in result.plan_seconds],
               "episode_seconds": round(time.perf_counter() - t0, 3)}
@@ -387,10 +402,11 @@ _EPISODE_SETTINGS = ("seed", "executor", "gripper", "setting", "max_moves", "max
 _SEARCH_SETTINGS = ("simulations", "decision")
 # ψ pass marks only matter to network scores: the oracle's are 0 or 1, and its planner has no fallback.
 _NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggregate", "psi_prune", "psi_veto",
-                            "psi_pieces")
+                            "psi_pieces", "segmentation")
 # Settings added after run records existed: a record without one ran with this value.
 _LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean", "psi_prune": None,
-                   "psi_veto": None, "psi_pieces": 0}
+                   "psi_veto": None, "psi_pieces": 0,
+                   "segmentation": "ids"}
 
 
 def _digest(path: str) -> str:
@@ -531,7 +547,8 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                       simulations=args.simulations, threshold=args.threshold,
                       fallback=None if args.fallback is None else tuple(args.fallback), decision=args.decision,
                       cloud_samples=args.cloud_samples, psi_aggregate=args.psi_aggregate, psi_prune=args.psi_prune,
-                      psi_veto=args.psi_veto, psi_pieces=args.psi_pieces, render=args.render)
+                      psi_veto=args.psi_veto, psi_pieces=args.psi_pieces, render=args.render,
+                      segmentation=args.segmentation)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -599,6 +616,9 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
                         "(PlannerConfig.psi_prune; an approximation); default: every pair")
     add_psi_reading_arguments(p)
+    p.add_argument("--segmentation", choices=SEGMENTATIONS, default="ids",
+                   help="how GP3 ('gp3' only) tells objects apart: ids: the simulator's instance ids (default); "
+                        "depth: segmented from depth alone (gp3jax.segmentation)")
     p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                    "approach line, the planner's cloud) under DIR, one folder per episode")
 

@@ -48,7 +48,7 @@ class SegmentConfig:
     min_points: int = 30
     wall_margin: float = 0.006
     fit_band: float = 0.03
-    smooth_band: float = 0.01
+    smooth_band: float = 0.0
     split_levels: int = 0
     radius: float = 0.005
     link: float = 0.004

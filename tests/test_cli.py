@@ -21,8 +21,12 @@ def test_observe_writes_pictures_and_arrays(tmp_path, capsys):
     for name in ("depth.png", "ids.png", "cloud.png", "scene.json", "observation.npz"):
         assert os.path.getsize(out / name) > 0
     arr = np.load(out / "observation.npz")
-    assert arr["depth"].shape == (7, 128, 128) and arr["ids"].shape == (7, 128, 128)
+    assert arr["depth"].shape == (7, 128, 128) and arr["masks"].shape == (7, 128, 128)
     assert arr["cloud_xyz"].shape == (512, 3)
+    from gp3jax import observation
+
+    obs = observation.load(str(out / "observation.npz"))  # the observation file format
+    assert obs.num_views == 7 and obs.target == summary["target"] and obs.shelf.width == 0.6
     assert summary["cloud_points"] == 512
     assert sum(summary["points_per_object"]) + summary["background_points"] == 512
     assert "large" in summary["objects"]

@@ -1,0 +1,182 @@
+"""Observation files, depth-only segmentation and planning from an observation."""
+
+import dataclasses
+import json
+from types import SimpleNamespace
+
+import jax
+import numpy as np
+import pytest
+
+from gp3jax import mcts, observation, observed_plan, planner, pointcloud, scenes, segmentation, sensing
+from gp3jax.nets import prehensile, priority
+from gp3jax.observation import ObservationFileError
+from tiny_nets import TINY
+
+
+@pytest.fixture(scope="module")
+def scene_obs():
+    scene = scenes.sample(1, 7)
+    return scene, sensing.observe(scene, noise=sensing.DepthNoise(), seed=7)
+
+
+@pytest.fixture(scope="module")
+def entries(scene_obs):
+    scene, obs = scene_obs
+    return observation.arrays_of(obs, scene.shelf, masks=obs.ids, target=scene.target)
+
+
+@pytest.fixture(scope="module")
+def tiny_planner():
+    nets = (prehensile.init(jax.random.key(2), TINY), TINY), (priority.init(jax.random.key(1), TINY), TINY)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=4), cloud_samples=1, psi_pieces=None,
+                                psi_veto=None, fallback_thresholds=())
+    return planner.Planner(*nets, config=cfg)
+
+
+def _error(d: dict) -> ObservationFileError:
+    with pytest.raises(ObservationFileError) as e:
+        observation.validate(d)
+    return e.value
+
+
+def test_a_saved_file_loads_back_as_it_was_written(tmp_path, scene_obs):
+    scene, obs = scene_obs
+    path = observation.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target)
+    got = observation.load(path)
+    np.testing.assert_array_equal(np.isnan(got.depth), np.isnan(obs.depth))
+    np.testing.assert_array_equal(got.masks, obs.ids)
+    np.testing.assert_allclose(got.cam_pos, obs.cam_pos)
+    np.testing.assert_allclose(got.angles, obs.angles)
+    assert got.shelf == dataclasses.replace(scene.shelf, wall=got.shelf.wall) and got.target == scene.target
+    assert got.intrinsics[0] == obs.intrinsics and got.shared_intrinsics
+
+
+def test_4x4_poses_a_shelf_pose_and_zero_depth_read_as_the_same_observation(entries):
+    base = observation.validate(entries)
+    d = dict(entries)
+    shelf_pose = np.eye(4)
+    shelf_pose[:3, :3] = segmentation._quat_mat(np.array([np.cos(0.1), 0, 0, np.sin(0.1)]))
+    shelf_pose[:3, 3] = [0.3, -1.0, 0.8]  # the cameras given in a base frame the shelf stands in
+    mats = np.stack([np.eye(4)] * len(d["cam_pos"]))
+    for k, (p, q) in enumerate(zip(d.pop("cam_pos"), d.pop("cam_quat"))):
+        mats[k, :3, :3] = shelf_pose[:3, :3] @ segmentation._quat_mat(q)
+        mats[k, :3, 3] = shelf_pose[:3, :3] @ p + shelf_pose[:3, 3]
+    d.update(cam_to_shelf=mats, shelf_pose=shelf_pose, depth=np.nan_to_num(d["depth"], nan=0.0))
+    del d["angles"]  # derived from the camera positions
+    got = observation.validate(d)
+    np.testing.assert_allclose(got.cam_pos, base.cam_pos, atol=1e-9)
+    np.testing.assert_allclose(np.abs(np.sum(got.cam_quat * base.cam_quat, -1)), 1.0, atol=1e-9)
+    np.testing.assert_allclose(got.angles, base.angles, atol=1e-6)
+    np.testing.assert_array_equal(np.isnan(got.depth), np.isnan(base.depth))
+
+
+@pytest.mark.parametrize("change, field", [
+    (lambda d: d.pop("shelf_size"), "shelf_size"),
+    (lambda d: d.pop("cam_quat"), "cam_quat"),
+    (lambda d: d.update(cam_pos=d["cam_pos"][:, :2]), "cam_pos"),
+    (lambda d: d.update(masks=d["masks"][:, :10]), "masks"),
+    (lambda d: d.update(depth=d["depth"][0]), "depth"),
+    (lambda d: d.update(depth=np.full_like(d["depth"], np.nan)), "depth"),
+    (lambda d: d.update(cam_quat=d["cam_quat"] * 1.1), "cam_quat"),
+    (lambda d: d.update(intrinsics=np.eye(4)), "intrinsics"),
+    (lambda d: d.update(shelf_pose=2 * np.eye(4)), "shelf_pose"),
+])
+def test_each_bad_field_is_one_clear_error_naming_it(entries, change, field):
+    d = dict(entries)
+    change(d)
+    e = _error(d)
+    assert e.field == field and f"'{field}'" in str(e)
+
+
+def test_quaternion_error_says_unit_norm(entries):
+    e = _error(dict(entries, cam_quat=entries["cam_quat"] * 1.1))
+    assert "unit norm" in str(e) and "view 0" in str(e)
+
+
+def test_targets_by_index_pixel_and_point(entries):
+    obs = observation.validate(entries)
+    labels = observed_plan.label(obs)
+    assert labels.source == "masks"
+    t = int(entries["target"])
+    slot = observed_plan.resolve_target(t, labels)
+    assert labels.slot_ids[slot] == t
+    k, r, c = (int(x[0]) for x in np.nonzero(obs.masks == t))
+    assert observed_plan.resolve_target(f"pixel:{k},{r},{c}", labels) == slot
+    point = ",".join(str(x) for x in labels.points[k, r, c])
+    assert observed_plan.resolve_target(f"point:{point}", labels) == slot
+    with pytest.raises(ValueError, match="no object with mask id 99"):
+        observed_plan.resolve_target(99, labels)
+
+
+def test_a_target_pixel_on_the_background_is_a_clear_error(entries):
+    obs = observation.validate(entries)
+    labels = observed_plan.label(obs)
+    k, r, c = (int(x[0]) for x in np.nonzero(labels.slots < 0))
+    with pytest.raises(ValueError, match=r"target pixel .* not on an object"):
+        observed_plan.resolve_target(f"pixel:{k},{r},{c}", labels)
+    with pytest.raises(ValueError, match="expected pixel:VIEW,ROW,COL"):
+        observed_plan.parse_target("pixel:1,2")
+
+
+def test_more_objects_than_planner_slots_is_a_clear_error(entries):
+    obs = observation.validate(entries)
+    small = SimpleNamespace(config=SimpleNamespace(num_slots=4, cloud_samples=1), angles=tuple(obs.angles))
+    with pytest.raises(ObservationFileError, match=r"'masks'.* 12 mask ids but the planner has 4 object slots"):
+        observed_plan.plan_observation(obs, int(entries["target"]), small)
+
+
+def test_depth_segmentation_finds_the_objects_of_a_noisy_scene(scene_obs):
+    scene, obs = scene_obs
+    seg = segmentation.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, scene.shelf)
+    m = segmentation.match(seg.labels, obs.ids, scene.num_objects, min_true_pixels=30)
+    assert m["recall"] >= 0.9 and m["precision"] >= 0.75 and m["point_accuracy"] > 0.9
+    assert seg.labels.shape == obs.depth.shape and np.all(np.diff(seg.centroids[:, 0]) >= 0)
+
+
+def test_the_fitted_box_absorbs_a_shelf_pose_error(scene_obs):
+    scene, obs = scene_obs
+    rot = segmentation._quat_mat(np.array([np.cos(np.radians(0.75)), np.sin(np.radians(0.75)), 0, 0]))
+    quat = np.stack([observation._mat_to_quat(rot @ segmentation._quat_mat(q)) for q in obs.cam_quat])
+    pos = obs.cam_pos @ rot.T + np.array([0.002, -0.003, 0.003])  # 1.5 degrees about x, a few millimetres
+    seg = segmentation.segment(obs.depth, obs.intrinsics, pos, quat, scene.shelf)
+    m = segmentation.match(seg.labels, obs.ids, scene.num_objects, min_true_pixels=30)
+    assert m["recall"] >= 0.9 and m["precision"] >= 0.75
+
+
+def test_scores_of_a_perfect_and_a_merged_segmentation():
+    truth = np.array([[0, 0, 1, 1, 1, -1, 2]])
+    perfect = segmentation.match(truth, truth, 3)
+    assert perfect["precision"] == perfect["recall"] == perfect["point_accuracy"] == 1.0
+    merged = segmentation.match(np.array([[0, 0, 0, 0, 0, -1, 1]]), truth, 3)  # objects 0 and 1 as one segment
+    assert merged["tp"] == 2 and merged["recall"] == pytest.approx(2 / 3) and merged["precision"] == 1.0
+    assert list(merged["matched"]) == [1, 2] and merged["point_accuracy"] == pytest.approx(4 / 6)
+
+
+@pytest.mark.slow  # compiles a search (tiny networks)
+def test_a_file_plans_as_the_observation_in_memory(tmp_path, scene_obs, tiny_planner):
+    scene, obs = scene_obs
+    cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=128, num_slots=12, seed=3, samples=1)
+    want = tiny_planner.plan(cloud, scene.target, seed=3)
+    path = observation.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids)
+    got = observed_plan.plan_observation(observation.load(path), scene.target, tiny_planner, num_points=128, seed=3)
+    assert (got.plan.objects, got.plan.views, got.plan.target_view, got.plan.found) == (
+        want.objects, want.views, want.target_view, want.found)
+    assert got.plan.value == pytest.approx(want.value)
+    d = json.loads(json.dumps(got.to_dict(tiny_planner.angles)))
+    if want.found:
+        assert [m["object"] for m in d["moves"]] == want.objects + [scene.target]
+        last = d["moves"][-1]
+        assert last["is_target"] and np.isclose(np.linalg.norm(last["approach"]["direction"]), 1.0, atol=1e-4)
+        assert 0 < last["approach"]["opening"] <= 0.085 and last["approach"]["start"][1] < 0
+
+
+@pytest.mark.slow  # compiles a search unless the round trip test ran first
+def test_the_closed_loop_plans_on_depth_segmentation(scene_obs, tiny_planner):
+    from gp3jax.segmented_loop import SegmentingPlanner
+
+    scene, _ = scene_obs
+    seg_planner = SegmentingPlanner(tiny_planner, scene, noise=sensing.DepthNoise(), num_points=128)
+    result = planner.run_episode(scene, seg_planner, max_moves=2, num_points=128, noise=sensing.DepthNoise())
+    assert result.pick_and_places <= 2 and seg_planner.last["segments"] >= 10
+    assert all(0 <= o < scene.num_objects for o, _ in result.moves)
