@@ -193,7 +193,8 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     from gp3jax import baselines, mcts, pieces, planner, sensing
 
     angles = _angles(cfg)
-    slots = max(12, scene.num_objects)
+    # Depth segmentation can split an object in two: room for a few more segments than objects.
+    slots = max(16 if cfg.segmentation == "depth" else 12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
         key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf,
                cfg.cloud_samples, cfg.psi_aggregate, cfg.psi_prune, cfg.psi_veto, cfg.psi_pieces)
