@@ -67,9 +67,14 @@ def run(name: str, scenario: int, seeds: range, cfg: seg.SegmentConfig, noise: s
     acc, seconds, prec_s, rec_s = [], [], [], []
     close = [0, 0]  # matched, counted: objects within close_gap (or touch_gap with min_gap) of a neighbour
     far = [0, 0]
+    skipped = []
     for seed in seeds:
         kw = {} if min_gap is None else {"min_gap": min_gap}
-        scene = scenes.real_setting(scenario, seed, **kw) if real else scenes.sample(scenario, seed, **kw)
+        try:
+            scene = scenes.real_setting(scenario, seed, **kw) if real else scenes.sample(scenario, seed, **kw)
+        except ValueError:  # the sampler found no valid scene for this seed (e.g. scenario 3 on the small shelf)
+            skipped.append(seed)
+            continue
         vp = sensing.REAL_VIEWPOINTS if real else sensing.PAPER_VIEWPOINTS
         obs = sensing.observe(scene, vp, noise=noise, seed=seed)
         pos, quat = obs.cam_pos, obs.cam_quat
@@ -90,19 +95,23 @@ def run(name: str, scenario: int, seeds: range, cfg: seg.SegmentConfig, noise: s
         for sel, box in ((seen & near, close), (seen & ~near, far)):
             box[0] += int(hit[sel].sum())
             box[1] += int(sel.sum())
-    out = {"name": name, "scenario": scenario, "scenes": len(seeds), "first_seed": seeds.start,
+    out = {"name": name, "scenario": scenario, "scenes": len(seeds) - len(skipped), "first_seed": seeds.start,
+           "seeds_without_a_scene": skipped,
            "setting": "real" if real else "paper", "noise": dataclasses.asdict(noise),
            "config": dataclasses.asdict(cfg), "pose_error_mm_deg": list(pose_error) if pose_error else None,
            "min_gap": min_gap, "objects": num_true, "segments": num_pred,
            "precision": round(tp / max(num_pred, 1), 4), "recall": round(tp / max(num_true, 1), 4),
-           "scene_mean_precision": round(float(np.mean(prec_s)), 4),
-           "scene_mean_recall": round(float(np.mean(rec_s)), 4),
-           "point_accuracy": round(float(np.mean(acc)), 4),
+           "scene_mean_precision": round(float(np.mean(prec_s)), 4) if acc else None,
+           "scene_mean_recall": round(float(np.mean(rec_s)), 4) if acc else None,
+           "point_accuracy": round(float(np.mean(acc)), 4) if acc else None,
            "close_objects" if min_gap is None else "touching_objects": {
                "gap_below_m": close_gap if min_gap is None else touch_gap, "objects": close[1],
                "recall": round(close[0] / close[1], 4) if close[1] else None},
            "other_objects": {"objects": far[1], "recall": round(far[0] / far[1], 4) if far[1] else None},
-           "seconds_per_scene": round(float(np.mean(seconds)), 4)}
+           "seconds_per_scene": round(float(np.mean(seconds)), 4) if acc else None}
+    if not acc:
+        print(f"{name:>12s} s{scenario}: no scene could be sampled", flush=True)
+        return out
     print(f"{name:>12s} s{scenario}: P {out['precision']:.3f} R {out['recall']:.3f} acc {out['point_accuracy']:.3f}"
           f" near {close[0]}/{close[1]} ({len(seeds)} scenes, {out['seconds_per_scene']:.2f} s)", flush=True)
     return out
@@ -132,13 +141,13 @@ def main() -> None:
         runs.append(run("pose_error", sc, rseeds, cfg, noise, pose_error=tuple(args.pose_error)))
         runs.append(run("real_setting", sc, rseeds, cfg, noise, real=True))
         runs.append(run("voxel_3d", sc, rseeds, dataclasses.replace(cfg, mode="voxel"), noise))
-    stamp = provenance.stamp(["python", "benchmarks/segmentation.py", *sys.argv[1:]], packages=("numpy", "scipy",
-                                                                                                "mujoco"))
-    for r in runs:
-        r["device"] = stamp["host"]
-    write_json(args.out, {"device": stamp["host"], "versions": stamp["versions"], "command": stamp["command"],
-                          "date": stamp["date"], "seconds": round(time.perf_counter() - t0, 1),
-                          "goal": "recall >= 0.95 in scenarios 1-2 (runs named 'noise')", "runs": runs})
+        stamp = provenance.stamp(["python", "benchmarks/segmentation.py", *sys.argv[1:]],
+                                 packages=("numpy", "scipy", "mujoco"))
+        for r in runs:
+            r["device"] = stamp["host"]
+        write_json(args.out, {"device": stamp["host"], "versions": stamp["versions"], "command": stamp["command"],
+                              "date": stamp["date"], "seconds": round(time.perf_counter() - t0, 1),
+                              "goal": "recall >= 0.95 in scenarios 1-2 (runs named 'noise')", "runs": runs})
 
 
 if __name__ == "__main__":
