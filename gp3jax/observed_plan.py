@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from gp3jax import observation as obs_mod, pointcloud, segmentation as seg_mod
+from gp3jax import pointcloud, segmentation as seg_mod
 from gp3jax.geometry import ROBOTIQ_2F85, VIEW_RADIUS, corridor_half_width, grip_width, viewpoint_xy
 from gp3jax.observation import ObservationFileError, ShelfObservation
 

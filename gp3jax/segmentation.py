@@ -40,7 +40,8 @@ class SegmentConfig:
     the base one a cluster is re-labelled at to find cores of several objects bridged by noise (0: never split);
     wall_margin: points this close to a fitted shelf face are shelf (metres); fit_band: points this close to
     where the box puts a face are used to re-fit it; smooth_band: the depth median's neighbourhood (metres),
-    0 for no smoothing."""
+    0 for no smoothing. radius, link, min_density: the "density" mode's (`_density_cluster`), a top-view
+    density clustering kept for comparison."""
 
     voxel: float = 0.005
     mode: str = "topview"
