@@ -1,7 +1,7 @@
 """The `generate` sub-command of the `gp3` CLI: `add_generate_parser(subparsers)` registers it.
 
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
-               [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl jax|warp] [--mjx-batch B]
+               [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl auto|jax|warp] [--mjx-batch B]
                [--mjx-scenes S] [--mjx-options K=V,...] [--neighbourhood off|default|K=V,...]
                [--structure-bin N] [--devices all|N]
 
@@ -55,7 +55,10 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--pairs-per-scene", type=int, default=0,
                    help="(j, k) rollouts per scene, a random subset; 0 = all pairs")
     p.add_argument("--num-points", type=int, default=2048, help="points per stored cloud")
-    p.add_argument("--mjx-impl", choices=("jax", "warp"), default="jax", help="MJX implementation")
+    p.add_argument("--mjx-impl", choices=("auto", "jax", "warp"), default="auto",
+                   help="MJX implementation: warp (MuJoCo Warp; needs the [warp] extra), jax, or auto: warp where "
+                        "warp-lang is installed and a GPU is present, jax otherwise; warp is part of the run's "
+                        "identity")
     p.add_argument("--mjx-batch", type=int, default=1024, help="worlds per MJX batch")
     p.add_argument("--devices", default=None, type=lambda v: v if v == "all" else int(v),
                    help="'all' or a count: shard each MJX batch's worlds over local devices (same samples)")

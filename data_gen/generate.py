@@ -135,12 +135,14 @@ def run_backend(backend: str, mjx_options: dict[str, Any] | None, neighbourhood:
     """The backend as a run's manifest names it: 'mjx[iterations=8]' when MJX steps with other than the
     default `StepOptions`, 'cpu[neighbourhood(default)]' or 'mjx[neighbourhood(default)]' when approaches
     are stepped in neighbourhood worlds (`data_gen.neighbourhood`; for MJX also from mjx_options), joined by
-    ';': their labels may differ, so a resume cannot mix them."""
+    ';': their labels may differ, so a resume cannot mix them. MJX's Warp implementation is 'mjx[warp]' (its
+    round objects are cylinder primitives, not prisms)."""
     from data_gen.mjx_structure import StepOptions
 
     hood = neighbourhood if neighbourhood is not None or backend != "mjx" else (mjx_options or {}).get("neighbourhood")
     step = (mjx_options or {}).get("options", StepOptions()) if backend == "mjx" else StepOptions()
-    parts = ([] if step == StepOptions() else [step.describe()]) + \
+    warp = backend == "mjx" and (mjx_options or {}).get("impl") == "warp"
+    parts = (["warp"] if warp else []) + ([] if step == StepOptions() else [step.describe()]) + \
         ([] if hood is None else [f"neighbourhood({hood.describe()})"])
     return f"{backend}[{';'.join(parts)}]" if parts else backend
 
@@ -185,9 +187,10 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     check_arguments(kind, num_scenes, shard_size, backend, workers)
     if neighbourhood is not None and kind != "prehensile":
         raise ValueError("neighbourhood worlds are for ψ (prehensile) approach rollouts; φ episodes step full worlds")
-    if backend == "mjx" and (mjx_options or {}).get("impl") == "warp":
-        raise ValueError("the generator's scenes hold round objects (prism meshes of per-scene sizes), which MJX's "
-                         "Warp implementation cannot batch (data_gen.mjx_warp): use MJX impl 'jax'")
+    if backend == "mjx":  # 'auto' resolved here, so that the manifest names what runs
+        from data_gen.mjx_warp import resolve_impl
+
+        mjx_options = {**(mjx_options or {}), "impl": resolve_impl((mjx_options or {}).get("impl", "jax"))}
     if neighbourhood is not None and backend == "mjx":
         mjx_options = {**(mjx_options or {}), "neighbourhood": neighbourhood}
     rank, ranks = process

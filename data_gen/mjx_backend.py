@@ -19,8 +19,10 @@ quarter of it (the padding repeats the last rollout), and a structure's rollouts
 trajectory length. Compiled steps are cached per (structure, step options, batch width) for the life of the
 process.
 
-`impl="warp"` selects MJX's Warp implementation (`data_gen.mjx_warp`, box-only worlds); it needs the `warp`
-package (warp-lang; MJX ships the MuJoCo Warp code) and raises RuntimeError here when it is missing.
+`impl="warp"` selects MJX's Warp implementation (`data_gen.mjx_warp`), whose worlds model round objects as
+cylinder primitives (`ROUND_GEOM`), their CPU MuJoCo twins too; it needs the `warp` package (warp-lang; MJX
+ships the MuJoCo Warp code) and raises RuntimeError here when it is missing. `impl="auto"` takes Warp where it is
+installed and a GPU is present, JAX otherwise (`resolve_impl`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from data_gen import mjx_warp, samples
+from data_gen.mjx_warp import IMPL_CHOICES, IMPLS, resolve_impl
 from data_gen.neighbourhood import Neighbourhood, object_gaps, simulated_objects
 from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
@@ -43,23 +46,14 @@ from gp3jax.grasp_world import ApproachPlan, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
 
 __all__ = ["MjxRollouts", "StepOptions", "scene_records", "build_mjx_rollout_model", "check_mjx_geoms",
-           "UNSUPPORTED"]
-IMPLS = ("jax", "warp")
+           "UNSUPPORTED", "IMPLS", "IMPL_CHOICES", "resolve_impl"]
+ROUND_GEOM = {"jax": "mesh", "warp": "cylinder"}
+"""How each implementation's worlds model round objects (`world.ROUND_GEOMS`): MJX's JAX implementation as
+prism meshes (it has no cylinder collisions), Warp as cylinder primitives, whose per-world size is a batched
+Model leaf (a prism's vertices are not). A world's CPU MuJoCo twin (settling, fallbacks) uses the same."""
 MAX_STEPS = 1024
 """Trajectory capacity (steps); the longest 12-object rollout plans take about 700. Longer plans grow it."""
 MIN_WIDTH = 8
-
-
-def _load_impl(impl: str) -> None:
-    if impl not in IMPLS:
-        raise ValueError(f"unknown MJX implementation {impl!r}: expected one of {IMPLS}")
-    if impl == "warp":
-        import importlib.util
-
-        if importlib.util.find_spec("warp") is None:
-            raise RuntimeError("MJX impl 'warp' needs the package warp-lang, which is not installed: "
-                               "pip install -e '.[warp]', or use impl='jax'")
-
 
 
 @dataclass
@@ -114,7 +108,7 @@ class _WorldSet:
         # A world made elsewhere may be of a structure new here: register it from its scene compiled here (an
         # unpickled MjModel gives MJX other static fields than a freshly compiled one).
         if (world.key, self.sim.impl, self.sim.options) not in _STRUCTURES:
-            fresh = build_mjx_rollout_model(world.cpu.rm.scene, self.sim.options).model
+            fresh = build_mjx_rollout_model(world.cpu.rm.scene, self.sim.options, self.sim.round_geom).model
             self.sim.structure(world.key, self.sim.options.solver_model(fresh))
         self._index[key] = len(self.worlds)
         self.worlds.append(world)
@@ -222,7 +216,7 @@ class MjxRollouts:
                  options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None) -> None:
         from gp3jax.planner import local_devices
 
-        _load_impl(impl)
+        impl = resolve_impl(impl)
         if not isinstance(options, StepOptions):
             raise TypeError(f"options must be a data_gen.mjx_structure.StepOptions, got {type(options).__name__}")
         if neighbourhood is not None and not isinstance(neighbourhood, Neighbourhood):
@@ -239,6 +233,7 @@ class MjxRollouts:
             raise ValueError(f"batch_size {batch_size} must be a multiple of 4 x {len(self.devices)} devices "
                              "(full and quarter batches are split evenly over the devices)")
         self.impl, self.batch_size, self.max_steps, self.structure_bin = impl, batch_size, max_steps, structure_bin
+        self.round_geom = ROUND_GEOM[impl]
         self.angles = tuple(angles)
         self.cpu_fallbacks = 0  # rollouts re-run on CPU MuJoCo because their contact budget filled up
         self.compile_seconds = 0.0  # time spent in calls that compiled a new (structure, width)
@@ -266,9 +261,9 @@ class MjxRollouts:
         take the scene's geoms."""
         canon, perm = canonical_scene(scene)
         world, canon_slots = padded_scene(canon, self.structure_bin)
-        rm = build_mjx_rollout_model(world, self.options)
+        rm = build_mjx_rollout_model(world, self.options, self.round_geom)
         cpu = CpuRollouts(world, self.angles, rm=rm)  # settles the objects exactly as the CPU backend does
-        key = structure_key(world)
+        key = structure_key(world, self.round_geom)
         if self.impl == "warp":
             mjx_warp.check_structure(key)
         model = self.options.solver_model(rm.model)
@@ -291,10 +286,10 @@ class MjxRollouts:
         full = world.cpu.rm
         sub = dataclasses.replace(full.scene, objects=tuple(full.scene.objects[i] for i in members), target=0)
         padded, slots = padded_scene(sub, bin_size)
-        rm = build_mjx_rollout_model(padded, self.options)
+        rm = build_mjx_rollout_model(padded, self.options, self.round_geom)
         cpu = CpuRollouts(padded, self.angles, rm=rm)  # settles its stand-ins; the members' poses come from world
         cpu.start_as(world.cpu, members, slots)
-        key = structure_key(padded)
+        key = structure_key(padded, self.round_geom)
         model = self.options.solver_model(rm.model)
         leaves = self.structure(key, model).check(
             model, f"objects {members.tolist()} of scene seed {world.scene.seed}", self.impl)

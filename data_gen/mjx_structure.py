@@ -3,13 +3,14 @@
 An MJX model compiles to code specialised on everything static in it: geom types, contact pairs and their
 collision functions, mesh topologies, array shapes. Two scenes have the same *structure* when their rollout worlds
 agree on all of that, i.e. when, in canonical object order (boxes first, then round objects, each in scene
-order), they have the same sequence of geom types and round objects use prisms of the same number of sides.
-Within a structure one compiled step serves every world; what differs from world to world (object poses through
-qpos, box sizes, prism vertices, masses and inertias, bounding radii and boxes) is passed as batched Model leaves,
-the BATCHED_FIELDS, vmapped with `in_axes` 0 as in domain randomisation. Every other leaf must equal the
-structure's template, which `WorldLeaves.check` enforces (ValueError), so a batch never silently simulates the
-wrong geometry: each world's numbers come from compiling that very scene with MuJoCo, the same compiler the CPU
-backend uses, so both backends see the same geometry without any quantisation of sizes.
+order), they have the same sequence of geom types and round objects are modelled alike (prisms of the same
+number of sides, or cylinder primitives: `world.ROUND_GEOMS`). Within a structure one compiled step serves every
+world; what differs from world to world (object poses through qpos, box and cylinder sizes, prism vertices,
+masses and inertias, bounding radii and boxes) is passed as batched Model leaves, the BATCHED_FIELDS, vmapped
+with `in_axes` 0 as in domain randomisation. Every other leaf must equal the structure's template, which
+`WorldLeaves.check` enforces (ValueError), so a batch never silently simulates the wrong geometry: each world's
+numbers come from compiling that very scene with MuJoCo, the same compiler the CPU backend uses, so both
+backends see the same geometry without any quantisation of sizes.
 
 Contacts: the world has explicit pairs only (gripper-object, gripper-shelf, object-shelf and every object-object
 pair: a per-scene neighbour list would make every scene its own structure). Pair friction, solref and solimp
@@ -75,12 +76,14 @@ def canonical_scene(scene: SceneSpec) -> tuple[SceneSpec, np.ndarray]:
                                target=int(inv[scene.target])), perm
 
 
-def structure_key(scene: SceneSpec) -> tuple:
+def structure_key(scene: SceneSpec, round_geom: str = "mesh") -> tuple:
     """What must agree for two scenes to share a compiled model: geom types in canonical order and, when there
-    are round objects, their number of prism sides. Shapes of everything else follow from these."""
+    are round objects, how they are modelled (`world.ROUND_GEOMS`: 'mesh' prisms, with their number of sides,
+    or 'cylinder' primitives). Shapes of everything else follow from these."""
     rounds = tuple(bool(scene.objects[i].round) for i in canonical_order(scene))
-    return ("mesh" if any(rounds) else "box", rounds.count(False), rounds.count(True),
-            scene.sides if any(rounds) else 0)
+    if not any(rounds):
+        return ("box", len(rounds), 0, 0)
+    return (round_geom, rounds.count(False), rounds.count(True), scene.sides if round_geom == "mesh" else 0)
 
 
 STRUCTURE_BIN = 4
@@ -183,10 +186,13 @@ class StepOptions:
         return m
 
 
-def build_mjx_rollout_model(scene: SceneSpec, options: StepOptions = StepOptions()) -> RolloutModel:
+def build_mjx_rollout_model(scene: SceneSpec, options: StepOptions = StepOptions(),
+                            round_geom: str = "mesh") -> RolloutModel:
     """The rollout world of a scene (in its own object order) with explicit contact pairs only, the contact
-    budget (module docstring) and the broad-phase cap of `options`; checked for MJX's geom types (ValueError)."""
-    spec = build_rollout_spec(scene)
+    budget (module docstring) and the broad-phase cap of `options`; round objects as `round_geom`
+    (`world.ROUND_GEOMS`). Prism worlds are checked for the geom types of MJX's JAX implementation (ValueError);
+    cylinder worlds are for CPU MuJoCo and MJX's Warp implementation."""
+    spec = build_rollout_spec(scene, round_geom=round_geom)
     spec.modelname = MODEL_NAME
     geoms = {g.name: g for g in spec.geoms}
     objects = [geoms[f"object_{k}"] for k in range(scene.num_objects)]
@@ -210,7 +216,8 @@ def build_mjx_rollout_model(scene: SceneSpec, options: StepOptions = StepOptions
     if options.max_geom_pairs is not None:
         spec.add_numeric(name="max_geom_pairs", data=[float(options.max_geom_pairs)])
     rm = compile_rollout_model(spec, scene)
-    check_mjx_geoms(rm.model)
+    if round_geom == "mesh":
+        check_mjx_geoms(rm.model)
     return rm
 
 

@@ -15,14 +15,49 @@ inputs, but Warp keeps its state differently, so the loop is built differently:
   state would batch the pools); its outcome is read at its own last step, so it is the same.
 - Model leaves per world are those the JAX path batches; Warp reads per-world sizes and poses from them. Mesh
   vertices are not among the fields Warp batches, so worlds with prism meshes of different sizes cannot share
-  one call: `check_structure` refuses such structures with a clear error, and Warp runs box-only worlds.
+  one call: round objects are cylinder primitives here (`mjx_backend.ROUND_GEOM`), whose radius and half-height
+  are `geom_size`, a batched leaf; Warp's narrow phase collides them with boxes and with each other.
+  `check_structure` refuses prism structures with a clear error.
+- The pool holds `contact_budget(n)` contacts per world of the call and each world `row_budget(n)` rows, both
+  from the structure's object count (stand-ins included): a world's resting contacts (4 per box, up to 5 per
+  cylinder on the floor) and the approach's fit well inside, and the rare world past them is re-run on CPU.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from typing import Any
 
 from data_gen.mjx_structure import _field, contact_budget
+
+IMPLS = ("jax", "warp")
+"""MJX implementations a rollout batch can step on."""
+IMPL_CHOICES = ("auto",) + IMPLS
+WARP_INSTALL = "pip install -e '.[warp]'"
+
+
+def warp_available() -> bool:
+    """Whether the package warp-lang (module `warp`) is installed."""
+    return importlib.util.find_spec("warp") is not None
+
+
+def resolve_impl(impl: str) -> str:
+    """The implementation an `IMPL_CHOICES` name selects: 'auto' is 'warp' where warp-lang is installed and JAX's
+    default backend is a GPU, 'jax' otherwise. ValueError for an unknown name; RuntimeError, saying how to
+    install it, when 'warp' is asked for without warp-lang."""
+    if impl not in IMPL_CHOICES:
+        raise ValueError(f"unknown MJX implementation {impl!r}: expected one of {IMPL_CHOICES}")
+    if impl == "auto":
+        if not warp_available():
+            return "jax"
+        import jax
+
+        return "warp" if jax.default_backend() == "gpu" else "jax"
+    if impl == "warp" and not warp_available():
+        raise RuntimeError("MJX impl 'warp' needs the package warp-lang, which is not installed: "
+                           f"{WARP_INSTALL}, or use impl='jax'")
+    return impl
+
 
 ROWS_PER_CONTACT = 4
 """Constraint rows of a pyramidal condim-3 contact (2 (condim - 1)): a world's rows are its contact budget's."""
@@ -34,11 +69,13 @@ def row_budget(num_objects: int) -> int:
 
 
 def check_structure(key: tuple) -> None:
-    """ValueError unless a structure (`mjx_structure.structure_key`) can run batched on Warp: box-only."""
-    if key[0] != "box":
+    """ValueError unless a structure (`mjx_structure.structure_key`) can run batched on Warp: boxes and cylinder
+    primitives, whose sizes are per-world Model leaves. Prism meshes are refused: Warp shares mesh vertices
+    across the worlds of a call, so prisms of per-world sizes cannot share one."""
+    if key[0] not in ("box", "cylinder"):
         raise ValueError(f"MJX's Warp implementation cannot batch the structure {key}: its round objects are "
                          "prism meshes of per-world sizes, and Warp shares mesh vertices across the worlds of a "
-                         "call. Use impl='jax' for scenes with round objects, or box-only scenes with Warp")
+                         "call. Model round objects as cylinder primitives (MjxRollouts(impl='warp') does)")
 
 
 def make_warp_stepper(wl: Any, n: int) -> Any:

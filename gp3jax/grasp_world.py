@@ -141,10 +141,11 @@ def add_box_gripper(spec: mujoco.MjSpec, gripper: GripperSpec = ROBOTIQ_2F85, pa
     weld.solref = WELD_SOLREF
 
 
-def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85,
-                       timestep: float = TIMESTEP) -> mujoco.MjSpec:
-    """MjSpec of the scene with the box gripper, implicitfast integration at `timestep` seconds."""
-    spec = world_mod.build_spec(scene, gripper=False, timestep=timestep)
+def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85, timestep: float = TIMESTEP,
+                       round_geom: str = "mesh") -> mujoco.MjSpec:
+    """MjSpec of the scene with the box gripper, implicitfast integration at `timestep` seconds; round objects
+    as `round_geom` (`world.ROUND_GEOMS`)."""
+    spec = world_mod.build_spec(scene, gripper=False, timestep=timestep, round_geom=round_geom)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     add_box_gripper(spec, gripper)
     return spec
@@ -176,12 +177,12 @@ def compile_rollout_model(spec: mujoco.MjSpec, scene: SceneSpec, gripper: Grippe
     )
 
 
-def build_rollout_model(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85,
-                        timestep: float = TIMESTEP) -> RolloutModel:
-    """The compiled rollout world of a scene (see the module docstring)."""
+def build_rollout_model(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85, timestep: float = TIMESTEP,
+                        round_geom: str = "mesh") -> RolloutModel:
+    """The compiled rollout world of a scene (see the module docstring); round objects as `round_geom`."""
     if scene.num_objects == 0:
         raise ValueError("a scene needs at least one object")
-    return compile_rollout_model(build_rollout_spec(scene, gripper, timestep), scene, gripper)
+    return compile_rollout_model(build_rollout_spec(scene, gripper, timestep, round_geom), scene, gripper)
 
 
 def approach_quat(direction: np.ndarray) -> np.ndarray:

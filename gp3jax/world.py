@@ -69,11 +69,22 @@ def _add_shelf(spec: mujoco.MjSpec, shelf: ShelfSpec) -> None:
                                 group=SHELF_GROUP, rgba=[0.75, 0.65, 0.5, 1])
 
 
-def _add_object(spec: mujoco.MjSpec, k: int, obj: ObjectSpec, sides: int) -> None:
+ROUND_GEOMS = ("mesh", "cylinder")
+"""How a round object is modelled: a convex prism mesh of `SceneSpec.sides` sides (every backend takes it), or
+a MuJoCo cylinder primitive of the object's radius (CPU MuJoCo and MJX's Warp implementation collide it; MJX's
+JAX implementation does not)."""
+
+
+def _add_object(spec: mujoco.MjSpec, k: int, obj: ObjectSpec, sides: int, round_geom: str = "mesh") -> None:
     body = spec.worldbody.add_body(name=f"object_{k}", pos=[obj.x, obj.y, obj.height / 2], quat=yaw_quat(obj.yaw))
     body.add_freejoint(name=f"object_{k}_joint")
     rgba = [0.2, 0.5, 0.9, 1] if obj.kind != "large" else [0.5, 0.5, 0.5, 1]
-    if obj.round:
+    if obj.round and round_geom == "cylinder":
+        if obj.size[0] != obj.size[1]:
+            raise ValueError(f"object {k} has an elliptical footprint {obj.size}: a cylinder primitive is circular")
+        body.add_geom(name=f"object_{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[obj.size[0], obj.height / 2, 0],
+                      group=OBJECT_GROUP, density=OBJECT_DENSITY, rgba=rgba)
+    elif obj.round:
         mesh = object_mesh(obj, sides)
         spec.add_mesh(name=f"object_{k}_mesh", uservert=mesh.vertices.astype(np.float32).ravel().tolist(),
                       userface=mesh.faces.astype(np.int32).ravel().tolist())
@@ -116,14 +127,17 @@ def _add_gripper(spec: mujoco.MjSpec) -> None:
     frame.attach_body(gripper.body("robotiq_85_adapter_link"), "gripper/", "")
 
 
-def build_spec(scene: SceneSpec, gripper: bool = False, timestep: float = 0.002) -> mujoco.MjSpec:
-    """An MjSpec of the scene (not compiled)."""
+def build_spec(scene: SceneSpec, gripper: bool = False, timestep: float = 0.002,
+               round_geom: str = "mesh") -> mujoco.MjSpec:
+    """An MjSpec of the scene (not compiled); round objects as `round_geom` (ROUND_GEOMS)."""
+    if round_geom not in ROUND_GEOMS:
+        raise ValueError(f"unknown round_geom {round_geom!r}: expected one of {ROUND_GEOMS}")
     spec = mujoco.MjSpec()
     spec.modelname = f"gp3_shelf_s{scene.scenario}_seed{scene.seed}"
     spec.option.timestep = timestep
     _add_shelf(spec, scene.shelf)
     for k, obj in enumerate(scene.objects):
-        _add_object(spec, k, obj, scene.sides)
+        _add_object(spec, k, obj, scene.sides, round_geom)
     if gripper:
         _add_gripper(spec)
     return spec

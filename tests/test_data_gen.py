@@ -185,7 +185,7 @@ def test_priority_transitions(tmp_path):
     (dict(backend="gpu"), "unknown backend"),
     (dict(kind="priority", backend="mjx"), "cpu backend only"),
     (dict(workers=0), "workers"),
-    (dict(backend="mjx", mjx_options={"impl": "warp"}), "round objects"),
+    (dict(backend="mjx", mjx_options={"impl": "cuda"}), "unknown MJX implementation"),
 ])
 def test_bad_arguments(tmp_path, kwargs, message):
     args = dict(kind="prehensile", num_scenes=1, out=str(tmp_path), cfg=TINY, progress=False) | kwargs

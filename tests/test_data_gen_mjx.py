@@ -25,6 +25,14 @@ def three_boxes(dx: float, side: float, seed: int) -> SceneSpec:
     return SceneSpec(shelf=ShelfSpec(), objects=objs, target=0, scenario=1, seed=seed)
 
 
+def round_scene(seed: int) -> SceneSpec:
+    """A box at the back and two cylinders in front (`three_boxes` with round blockers)."""
+    objs = (ObjectSpec("square", 0.0, 0.25, 0.0, (0.05, 0.05), 0.16),
+            ObjectSpec("cylinder", 0.0, 0.10, 0.3, (0.03, 0.03), 0.15, round=True),
+            ObjectSpec("cylinder", 0.2, 0.12, 0.0, (0.035, 0.035), 0.14, round=True))
+    return SceneSpec(shelf=ShelfSpec(), objects=objs, target=0, scenario=1, seed=seed)
+
+
 @pytest.fixture(scope="module")
 def sim():
     return mjx_backend.MjxRollouts(batch_size=4)
@@ -97,18 +105,37 @@ def test_cylinder_primitive_is_refused():
         mjx_structure.check_mjx_geoms(rm.model)
 
 
-def test_warp_needs_warp_lang_and_box_only_worlds(monkeypatch):
+def test_missing_warp_lang_is_named_with_its_install_command(tmp_path, monkeypatch):
+    """Without warp-lang (its import simulated missing), asking for Warp fails before anything is written, with
+    the install command; 'auto' takes the JAX implementation."""
     import importlib.util
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "warp" else real(name, *a))
-    with pytest.raises(RuntimeError, match="warp-lang"):
+    with pytest.raises(RuntimeError, match=r"warp-lang.*pip install -e '\.\[warp\]'"):
         mjx_backend.MjxRollouts(impl="warp")
+    out = str(tmp_path / "run")
+    with pytest.raises(RuntimeError, match=r"pip install -e '\.\[warp\]'"):
+        generate.generate("prehensile", 1, out, backend="mjx", cfg=TINY, progress=False,
+                          mjx_options={"impl": "warp"})
+    assert not os.path.exists(os.path.join(out, shards.MANIFEST))
+    assert mjx_backend.resolve_impl("auto") == "jax" and mjx_backend.MjxRollouts(impl="auto").impl == "jax"
     with pytest.raises(ValueError, match="unknown MJX implementation"):
         mjx_backend.MjxRollouts(impl="cuda")
+
+
+def test_warp_takes_boxes_and_cylinders_not_prisms():
     mjx_warp.check_structure(("box", 12, 0, 0))
+    mjx_warp.check_structure(("cylinder", 8, 4, 0))
     with pytest.raises(ValueError, match="prism meshes"):
         mjx_warp.check_structure(("mesh", 8, 4, 16))
+    rm = mjx_structure.build_mjx_rollout_model(round_scene(1), round_geom="cylinder")
+    types = rm.model.geom_type[rm.object_geom].tolist()
+    assert types.count(int(mjx_structure.mujoco.mjtGeom.mjGEOM_CYLINDER)) == 2
+    np.testing.assert_allclose(rm.model.geom_size[rm.object_geom[1], :2], [0.03, 0.075])  # radius, half-height
+    canon, _ = mjx_structure.canonical_scene(round_scene(1))
+    assert mjx_structure.structure_key(canon, "cylinder") == ("cylinder", 1, 2, 0)
+    assert mjx_structure.structure_key(canon) == ("mesh", 1, 2, canon.sides)
 
 
 @pytest.mark.parametrize("argv, message", [
