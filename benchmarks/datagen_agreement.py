@@ -9,7 +9,10 @@ With --shards, the first shards of a run written by `gp3 generate` (any backend,
 regenerated scene for scene on CPU MuJoCo here, and their labels compared entry by entry.
 
 Scenes are 12-object scenario-2 layouts of one structure (`datagen_throughput.STRUCTURE_KINDS`), so a GPU run
-compiles once; CPU rollouts are spread over every core. A label is one (rollout, object) entry. Writes
+compiles once, or with `--mix scenarios` the three scenarios mixed; CPU rollouts are spread over every core. With
+`--impl warp` round objects are cylinder primitives on both backends (CPU MuJoCo as the Warp batch's twin):
+
+  python benchmarks/datagen_agreement.py --impl warp --mix scenarios --scenes 200 --pairs-per-scene 12 A label is one (rollout, object) entry. Writes
 benchmarks/results/datagen_agreement.json (DESIGN.md's results format).
 """
 
@@ -29,11 +32,12 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from benchmarks.datagen_throughput import _structured_scene  # noqa: E402
+from benchmarks.datagen_throughput import MIXES, _structured_scene  # noqa: E402
 from data_gen.mjx_structure import StepOptions  # noqa: E402
 from data_gen.neighbourhood import Neighbourhood  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
 from gp3jax import oracle, provenance  # noqa: E402
+from gp3jax.grasp_world import build_rollout_model  # noqa: E402
 
 
 def _pairs(scene, count: int, seed: int) -> list[tuple[int, int]]:
@@ -45,8 +49,9 @@ def _pairs(scene, count: int, seed: int) -> list[tuple[int, int]]:
 
 
 def _cpu_labels(args: tuple) -> list[np.ndarray]:
-    scene, pairs = args
-    sim = CpuRollouts(scene)
+    """CPU MuJoCo's labels of a scene's pairs, round objects as `round_geom` (the MJX batch's twin)."""
+    scene, pairs, round_geom = args
+    sim = CpuRollouts(scene, rm=build_rollout_model(scene, round_geom=round_geom))
     return [sim.run(j, k).labels for j, k in pairs]
 
 
@@ -92,7 +97,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pairs-per-scene", type=int, default=0, help="random (j, k) subset per scene; 0 = all 84")
     p.add_argument("--batch", type=int, default=4096, help="MJX worlds per batch")
     p.add_argument("--workers", type=int, default=os.cpu_count())
-    p.add_argument("--impl", choices=("jax", "warp"), default="jax")
+    p.add_argument("--impl", choices=("jax", "warp"), default="jax",
+                   help="MJX implementation; with warp, round objects are cylinder primitives, on CPU MuJoCo too")
+    p.add_argument("--mix", choices=sorted(MIXES), default="table1",
+                   help="the scenes (datagen_throughput.MIXES): 'scenarios' mixes scenarios 1, 2 and 3")
     p.add_argument("--mjx-options", default="default",
                    help="MJX step options, e.g. iterations=8,tolerance=1e-6 (data_gen.mjx_structure.StepOptions)")
     p.add_argument("--neighbourhood", default="off",
@@ -120,12 +128,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from data_gen import mjx_backend
 
+    if args.impl == "warp":
+        try:
+            mjx_backend.resolve_impl("warp")
+        except RuntimeError as e:
+            p.error(str(e))
+    round_geom = mjx_backend.ROUND_GEOM[args.impl]
     t0 = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-        scene_list = pool.map(_structured_scene, range(2000, 2000 + args.scenes))
+        scene_list = pool.starmap(_structured_scene, [(s, args.mix) for s in range(2000, 2000 + args.scenes)])
         pairs = [_pairs(s, args.pairs_per_scene, i) for i, s in enumerate(scene_list)]
         t1 = time.perf_counter()
-        cpu = [lab for labs in pool.map(_cpu_labels, list(zip(scene_list, pairs))) for lab in labs]
+        cpu = [lab for labs in pool.map(_cpu_labels, [(s, ps, round_geom) for s, ps in zip(scene_list, pairs)])
+               for lab in labs]
     cpu_s = time.perf_counter() - t1
     print(f"sampled {len(scene_list)} scenes in {t1 - t0:.0f} s; CPU rollouts in {cpu_s:.0f} s", flush=True)
     sim = mjx_backend.MjxRollouts(impl=args.impl, batch_size=args.batch,
@@ -141,7 +156,18 @@ def main(argv: list[str] | None = None) -> int:
     def agree(a: list[np.ndarray], b: list[np.ndarray]) -> float:
         return float(np.mean(np.concatenate([x == y for x, y in zip(a, b)])))
 
-    run = {"device": provenance.device_name(), "backend": "cpu+mjx", "impl": args.impl,
+    per_scenario = {}
+    at = 0
+    for s, ps in zip(scene_list, pairs):
+        d = per_scenario.setdefault(f"scenario_{s.scenario}", {"rollouts": 0, "same": 0, "labels": 0})
+        for r in range(at, at + len(ps)):
+            d["rollouts"] += 1
+            d["labels"] += len(cpu[r])
+            d["same"] += int((cpu[r] == mjx[r]).sum())
+        at += len(ps)
+    run = {"device": provenance.device_name(), "backend": "cpu+mjx", "impl": args.impl, "mix": args.mix,
+           "round_geom": round_geom,
+           "identical_labels_by_scenario": {k: v["same"] / v["labels"] for k, v in sorted(per_scenario.items())},
            "options": sim.options.describe(),
            "neighbourhood": "off" if hood is None else hood.describe(),
            "escaped_fraction": sim.escaped_rollouts / max(len(results), 1), "batch": args.batch,

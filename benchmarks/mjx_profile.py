@@ -2,10 +2,10 @@
 
   python benchmarks/mjx_profile.py --batch 1024 --steps 200           # on a GPU: the default variants
   python benchmarks/mjx_profile.py --batch 8 --steps 20 --variants default collision --out /tmp/prof.json
-  python benchmarks/mjx_profile.py --impl warp --mix boxes --variants default iterations=8   # Warp: boxes only
+  python benchmarks/mjx_profile.py --impl warp --mix scenarios --variants default iterations=8
 
 One chunk of `--batch` rollouts of a datagen structure (`--mix`: `datagen_throughput.MIXES`, all 84 (j, k)
-pairs of each scene), on MJX's JAX or Warp implementation (`--impl`), is stepped `--steps` steps (the
+pairs of each scene; of the three scenarios mixed, the scenes of their commonest structure), on MJX's JAX or Warp implementation (`--impl`), is stepped `--steps` steps (the
 approach, where contacts start) once per variant:
 
   default                        MJX as `MjxRollouts` steps it by default (CPU MuJoCo's solver settings);
@@ -142,12 +142,24 @@ def main(argv: list[str] | None = None) -> int:
             parse_variant(v)
         except ValueError as e:
             p.error(str(e))
-    if args.impl == "warp" and args.mix != "boxes":
-        p.error("--impl warp batches box-only worlds: add --mix boxes")
     if args.impl == "warp" and "collision" in args.variants:
         p.error("the collision variant steps the JAX implementation's stages; drop it with --impl warp")
     start = time.perf_counter()
-    scene_list = sample_scenes(-(-args.batch // 84), args.workers, mix=args.mix)
+    need = -(-args.batch // 84)
+    if MIXES[args.mix] is None:  # several structures: the chunk takes scenes of the commonest one
+        from data_gen import mjx_backend, mjx_structure as ms
+
+        def key(scene):
+            world, _ = ms.padded_scene(ms.canonical_scene(scene)[0])
+            return ms.structure_key(world, mjx_backend.ROUND_GEOM[args.impl])
+
+        pool = sample_scenes(3 * need, args.workers, mix=args.mix)
+        keys = [key(sc) for sc in pool]
+        common = max(set(keys), key=keys.count)
+        scene_list = [sc for sc, k in zip(pool, keys) if k == common]
+        scene_list = (scene_list * need)[:need]  # a rare shortfall repeats scenes (other (j, k) pairs follow)
+    else:
+        scene_list = sample_scenes(need, args.workers, mix=args.mix)
     info = provenance.stamp([sys.executable] + sys.argv)
     runs, ref = [], None
     for v in args.variants:

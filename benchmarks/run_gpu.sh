@@ -79,14 +79,15 @@ for step in "${steps[@]}"; do
     datagen)
       timeout $t python3 benchmarks/datagen_throughput.py --batches 1024 4096 --max-seconds 290 --workers 16 \
         --out "$RESULTS/datagen.json" ;;
-    datagen-warp)  # needs warp-lang (the [warp] extra): Warp and JAX rows on the same box scenes, then Warp's
-                   # step profile
+    datagen-warp)  # needs warp-lang (the [warp] extra): the three scenarios mixed on MJX's Warp implementation beside
+                   # CPU MuJoCo on all cores, Warp's step profile on the mix, then Warp vs CPU MuJoCo vs oracle labels
       python3 -c "import warp" 2>/dev/null || { echo "datagen-warp: warp-lang is not installed"; continue; }
-      dt="python3 benchmarks/datagen_throughput.py --mix boxes --workers 16 --cpu-scenes 16 --prepare-workers 15"
-      timeout 300 $dt --impl warp --batches 1024 4096 --max-seconds 200 --out "$RESULTS/datagen_warp.json"
-      timeout 120 $dt --impl jax --batches 1024 --out "$RESULTS/datagen_boxes_jax.json"
-      timeout 130 python3 benchmarks/mjx_profile.py --impl warp --mix boxes --batch 1024 --steps 150 --variants default \
-        --workers 16 --out "$RESULTS/mjx_profile_warp.json" ;;
+      timeout 330 python3 benchmarks/datagen_throughput.py --impl warp --mix scenarios --batches 1024 4096 16384 \
+        --max-seconds 300 --workers 16 --cpu-scenes 32 --prepare-workers 15 --out "$RESULTS/datagen_warp.json"
+      timeout 90 python3 benchmarks/mjx_profile.py --impl warp --mix scenarios --batch 4096 --steps 100 \
+        --variants default iterations=8 --max-seconds 45 --workers 16 --out "$RESULTS/mjx_profile_warp.json"
+      timeout 140 python3 benchmarks/datagen_agreement.py --impl warp --mix scenarios --scenes 200 --pairs-per-scene 12 \
+        --batch 4096 --workers 16 --out "$RESULTS/datagen_agreement_warp.json" ;;
     agreement)
       timeout $t python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 1024 --workers 16 \
         --out "$RESULTS/datagen_agreement.json" ;;
