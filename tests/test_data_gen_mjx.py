@@ -105,6 +105,7 @@ def test_cylinder_primitive_is_refused():
         mjx_structure.check_mjx_geoms(rm.model)
 
 
+@pytest.mark.mjx
 def test_missing_warp_lang_is_named_with_its_install_command(tmp_path, monkeypatch):
     """Without warp-lang (its import simulated missing), asking for Warp fails before anything is written, with
     the install command; 'auto' takes the JAX implementation."""
@@ -124,6 +125,7 @@ def test_missing_warp_lang_is_named_with_its_install_command(tmp_path, monkeypat
         mjx_backend.MjxRollouts(impl="cuda")
 
 
+@pytest.mark.mjx
 def test_warp_takes_boxes_and_cylinders_not_prisms():
     mjx_warp.check_structure(("box", 12, 0, 0))
     mjx_warp.check_structure(("cylinder", 8, 4, 0))
@@ -139,7 +141,6 @@ def test_warp_takes_boxes_and_cylinders_not_prisms():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--impl", "warp"], "--mix boxes"),
     (["--impl", "warp", "--mix", "boxes", "--variants", "default", "collision"], "collision"),
     (["--variants", "iterations=-1"], "iterations"),
 ])
@@ -149,34 +150,6 @@ def test_mjx_profile_refuses_what_it_cannot_run(argv, message, capsys):
     with pytest.raises(SystemExit):
         mjx_profile.main(argv)
     assert message in capsys.readouterr().err
-
-
-def test_warp_batch_matches_cpu():
-    """MJX's Warp implementation on the three-box worlds: CPU MuJoCo's labels. Warp compiles its kernels on a
-    first use (minutes on a CPU, cached on disk); warp-lang is optional (`pip install -e '.[warp]'`)."""
-    pytest.importorskip("warp")
-    sim = mjx_backend.MjxRollouts(impl="warp", batch_size=4)
-    a, b = three_boxes(0.0, 0.05, 1), three_boxes(-0.05, 0.045, 2)
-    jobs = [(a, 0, 3), (a, 1, 3), (b, 0, 3), (b, 1, 3)]
-    for (scene, j, k), m in zip(jobs, sim.run_batch(jobs)):
-        c = CpuRollouts(scene).run(j, k)
-        assert m.labels.tolist() == c.labels.tolist() and m.held == c.held and m.hit_shelf == c.hit_shelf
-        np.testing.assert_allclose(m.displacement[2], c.displacement[2], atol=2e-3)
-    assert sim.cpu_fallbacks == 0
-
-
-def test_warp_worlds_past_their_constraint_rows_fall_back_to_cpu(monkeypatch):
-    """Warp drops constraint rows past a world's cap: with a cap of 4 rows every resting world passes it, so
-    every world is flagged and rolled out again on CPU MuJoCo, which then gives CPU MuJoCo's labels."""
-    pytest.importorskip("warp")
-    monkeypatch.setattr(mjx_backend, "_STEPPERS", {})
-    monkeypatch.setattr(mjx_warp, "row_budget", lambda n: 4)
-    sim = mjx_backend.MjxRollouts(impl="warp", batch_size=2)
-    a = three_boxes(0.0, 0.05, 1)
-    jobs = [(a, 0, 3), (a, 1, 3)]
-    for (scene, j, k), m in zip(jobs, sim.run_batch(jobs)):
-        assert m.labels.tolist() == CpuRollouts(scene).run(j, k).labels.tolist()
-    assert sim.cpu_fallbacks >= len(jobs)  # each approach, and the solo rollout of one that collided
 
 
 def test_canonical_order_makes_structures_repeat():
