@@ -2,7 +2,8 @@
 
 Built with MjSpec. Round objects are convex trimesh meshes (MJX has no cylinder-box or cylinder-mesh collision and
 `mjx.ray` never hits a cylinder primitive), the others are boxes, so the same model is accepted by
-`mjx.put_model`. Geom groups say what a geom is and which rays see it:
+`mjx.put_model`; rollout worlds for MJX's Warp implementation and their CPU MuJoCo twins may ask for cylinder
+primitives instead (`ROUND_GEOMS`). Geom groups say what a geom is and which rays see it:
 
   group 0: objects     group 1: shelf     group 3: gripper collision     group 4: gripper visual
 
