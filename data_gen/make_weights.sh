@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The shipped weights, from nothing, on one machine with JAX CUDA (see README, "Training"):
+# The shipped weights, from nothing, on one machine with JAX CUDA (see docs/training.md):
 #   1. for GEN_S seconds, side by side: ψ data from approach rollouts on MJX and on CPU MuJoCo workers (both label
 #      the same way; two seeds, so two disjoint runs), and φ data from random-policy episodes on CPU workers. A
 #      time-bounded run keeps every complete shard; re-running resumes;

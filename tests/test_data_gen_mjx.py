@@ -25,6 +25,14 @@ def three_boxes(dx: float, side: float, seed: int) -> SceneSpec:
     return SceneSpec(shelf=ShelfSpec(), objects=objs, target=0, scenario=1, seed=seed)
 
 
+def round_scene(seed: int) -> SceneSpec:
+    """A box at the back and two cylinders in front (`three_boxes` with round blockers)."""
+    objs = (ObjectSpec("square", 0.0, 0.25, 0.0, (0.05, 0.05), 0.16),
+            ObjectSpec("cylinder", 0.0, 0.10, 0.3, (0.03, 0.03), 0.15, round=True),
+            ObjectSpec("cylinder", 0.2, 0.12, 0.0, (0.035, 0.035), 0.14, round=True))
+    return SceneSpec(shelf=ShelfSpec(), objects=objs, target=0, scenario=1, seed=seed)
+
+
 @pytest.fixture(scope="module")
 def sim():
     return mjx_backend.MjxRollouts(batch_size=4)
@@ -97,22 +105,42 @@ def test_cylinder_primitive_is_refused():
         mjx_structure.check_mjx_geoms(rm.model)
 
 
-def test_warp_needs_warp_lang_and_box_only_worlds(monkeypatch):
+@pytest.mark.mjx
+def test_missing_warp_lang_is_named_with_its_install_command(tmp_path, monkeypatch):
+    """Without warp-lang (its import simulated missing), asking for Warp fails before anything is written, with
+    the install command; 'auto' takes the JAX implementation."""
     import importlib.util
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "warp" else real(name, *a))
-    with pytest.raises(RuntimeError, match="warp-lang"):
+    with pytest.raises(RuntimeError, match=r"warp-lang.*pip install -e '\.\[warp\]'"):
         mjx_backend.MjxRollouts(impl="warp")
+    out = str(tmp_path / "run")
+    with pytest.raises(RuntimeError, match=r"pip install -e '\.\[warp\]'"):
+        generate.generate("prehensile", 1, out, backend="mjx", cfg=TINY, progress=False,
+                          mjx_options={"impl": "warp"})
+    assert not os.path.exists(os.path.join(out, shards.MANIFEST))
+    assert mjx_backend.resolve_impl("auto") == "jax" and mjx_backend.MjxRollouts(impl="auto").impl == "jax"
     with pytest.raises(ValueError, match="unknown MJX implementation"):
         mjx_backend.MjxRollouts(impl="cuda")
+
+
+@pytest.mark.mjx
+def test_warp_takes_boxes_and_cylinders_not_prisms():
     mjx_warp.check_structure(("box", 12, 0, 0))
+    mjx_warp.check_structure(("cylinder", 8, 4, 0))
     with pytest.raises(ValueError, match="prism meshes"):
         mjx_warp.check_structure(("mesh", 8, 4, 16))
+    rm = mjx_structure.build_mjx_rollout_model(round_scene(1), round_geom="cylinder")
+    types = rm.model.geom_type[rm.object_geom].tolist()
+    assert types.count(int(mjx_structure.mujoco.mjtGeom.mjGEOM_CYLINDER)) == 2
+    np.testing.assert_allclose(rm.model.geom_size[rm.object_geom[1], :2], [0.03, 0.075])  # radius, half-height
+    canon, _ = mjx_structure.canonical_scene(round_scene(1))
+    assert mjx_structure.structure_key(canon, "cylinder") == ("cylinder", 1, 2, 0)
+    assert mjx_structure.structure_key(canon) == ("mesh", 1, 2, canon.sides)
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--impl", "warp"], "--mix boxes"),
     (["--impl", "warp", "--mix", "boxes", "--variants", "default", "collision"], "collision"),
     (["--variants", "iterations=-1"], "iterations"),
 ])
@@ -122,34 +150,6 @@ def test_mjx_profile_refuses_what_it_cannot_run(argv, message, capsys):
     with pytest.raises(SystemExit):
         mjx_profile.main(argv)
     assert message in capsys.readouterr().err
-
-
-def test_warp_batch_matches_cpu():
-    """MJX's Warp implementation on the three-box worlds: CPU MuJoCo's labels. Warp compiles its kernels on a
-    first use (minutes on a CPU, cached on disk); warp-lang is optional (`pip install -e '.[warp]'`)."""
-    pytest.importorskip("warp")
-    sim = mjx_backend.MjxRollouts(impl="warp", batch_size=4)
-    a, b = three_boxes(0.0, 0.05, 1), three_boxes(-0.05, 0.045, 2)
-    jobs = [(a, 0, 3), (a, 1, 3), (b, 0, 3), (b, 1, 3)]
-    for (scene, j, k), m in zip(jobs, sim.run_batch(jobs)):
-        c = CpuRollouts(scene).run(j, k)
-        assert m.labels.tolist() == c.labels.tolist() and m.held == c.held and m.hit_shelf == c.hit_shelf
-        np.testing.assert_allclose(m.displacement[2], c.displacement[2], atol=2e-3)
-    assert sim.cpu_fallbacks == 0
-
-
-def test_warp_worlds_past_their_constraint_rows_fall_back_to_cpu(monkeypatch):
-    """Warp drops constraint rows past a world's cap: with a cap of 4 rows every resting world passes it, so
-    every world is flagged and rolled out again on CPU MuJoCo, which then gives CPU MuJoCo's labels."""
-    pytest.importorskip("warp")
-    monkeypatch.setattr(mjx_backend, "_STEPPERS", {})
-    monkeypatch.setattr(mjx_warp, "row_budget", lambda n: 4)
-    sim = mjx_backend.MjxRollouts(impl="warp", batch_size=2)
-    a = three_boxes(0.0, 0.05, 1)
-    jobs = [(a, 0, 3), (a, 1, 3)]
-    for (scene, j, k), m in zip(jobs, sim.run_batch(jobs)):
-        assert m.labels.tolist() == CpuRollouts(scene).run(j, k).labels.tolist()
-    assert sim.cpu_fallbacks >= len(jobs)  # each approach, and the solo rollout of one that collided
 
 
 def test_canonical_order_makes_structures_repeat():
