@@ -19,7 +19,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-MODES = ("physical", "literal", "joint")
+from gp3jax.config import DECISION_MODES as MODES
 
 
 def decide(scores: jax.Array, present: jax.Array, j: jax.Array, mode: str = "physical",

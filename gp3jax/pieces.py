@@ -13,37 +13,11 @@ All in the top view of the world frame (`pruning.top_view`: xy below); pure JAX,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 
+from gp3jax.config import PieceConfig, from_count  # noqa: F401 (their home before config)
 from gp3jax.types import Cloud
-
-
-@dataclass(frozen=True)
-class PieceConfig:
-    """num: pieces per object (>= 2); objects: how many objects of a scene are split, the widest first;
-    min_extent: metres an object's visible length (5th to 95th percentile along its principal top-view axis)
-    must reach to be split."""
-
-    num: int = 3
-    objects: int = 1
-    min_extent: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.num, int) and self.num >= 2):
-            raise ValueError(f"an object needs at least 2 pieces, got num={self.num!r}")
-        if not (isinstance(self.objects, int) and self.objects >= 1):
-            raise ValueError(f"at least one object is split, got objects={self.objects!r}")
-        if not self.min_extent >= 0:
-            raise ValueError(f"min_extent must be >= 0 metres, got {self.min_extent!r}")
-
-
-def from_count(num: int) -> PieceConfig | None:
-    """`PieceConfig(num)`, or None for 0 (whole objects), as the command lines and `EvalConfig` give a count;
-    ValueError for a count that is neither."""
-    return None if num == 0 else PieceConfig(num)
 
 
 def _principal_projection(xy: jax.Array, member: jax.Array) -> jax.Array:
