@@ -220,7 +220,7 @@ class MjxRollouts:
                  angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
                  devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN,
                  options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None) -> None:
-        from gp3jax.planner import local_devices
+        from gp3jax.devices import local_devices
 
         _load_impl(impl)
         if not isinstance(options, StepOptions):

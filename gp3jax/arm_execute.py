@@ -1,6 +1,6 @@
 """GP3's pick-and-place moves carried out by the UR5e of the robosuite `LateralShelf` environment.
 
-`ArmExecutor.__call__` is an executor of `planner.run_episode`, like `execute.PhysicalExecutor`, and runs the same
+`ArmExecutor.__call__` is an executor of `episode.run_episode`, like `execute.PhysicalExecutor`, and runs the same
 motion: `grasp_world.plan_approach`'s straight line from the viewpoint to the object's current centre, the grasp,
 a 1 cm lift and the pull back out of the shelf front. Here the gripper is carried by the arm: every control
 step's point of the line is solved by damped least-squares inverse kinematics (warm-started from the previous
@@ -19,7 +19,7 @@ a failed grasp counts the object itself. Contacts are sampled at every simulator
 Observation: the paper's viewpoints sit 0.325 m in front of the shelf on a 0.5 m arc, a pose the eye-in-hand
 camera of a UR5e standing 0.5 m in front of the shelf cannot take without folding onto its own base. The executor
 keeps `world`, a gp3jax world whose objects mirror the robosuite objects' full poses after every move;
-`planner.run_episode` observes that one: what the fixed `view_<k>` cameras of the environment see with the arm out
+`episode.run_episode` observes that one: what the fixed `view_<k>` cameras of the environment see with the arm out
 of the way (the environment's tests check robosuite's depth and ids against `gp3jax.sensing` to millimetres).
 """
 
@@ -36,9 +36,8 @@ from gp3jax import world as world_mod
 from gp3jax.execute import MoveRecord, gripper_geometry, inside_shelf, move_collisions
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
 from gp3jax.grasp_world import GRASP_DEPTH, PALM_DEPTH, build_rollout_model, held_at_end, plan_approach
-from gp3jax.planner import MoveOutcome
 from gp3jax.robosuite_env import mat_to_quat, quat_to_mat, version_problem
-from gp3jax.types import SceneSpec
+from gp3jax.types import MoveOutcome, SceneSpec
 
 CONTROL_FREQ = 50  # Hz: a 0.02 s control period, 10 simulator steps of 2 ms
 KP = 600.0  # 1/s^2 of robosuite's computed-torque joint controller (critically damped): ~25 rad/s bandwidth
@@ -95,7 +94,7 @@ class _Frames:
 
 
 class ArmExecutor:
-    """Pick-and-place moves of one episode with the UR5e; `__call__` is an executor of `planner.run_episode`.
+    """Pick-and-place moves of one episode with the UR5e; `__call__` is an executor of `episode.run_episode`.
 
     scene: the episode's scene; gripper: "robotiq" or "box" (`GRIPPERS`); env: a `make_env(scene, gripper)`
     environment (built when omitted); radius: viewpoint distance (m); seed: robosuite's seed; render_camera / frame_every: keep an image of that camera every `frame_every` control steps

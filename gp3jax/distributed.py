@@ -5,7 +5,7 @@
   GP3_PROCESS_ID     this process's index, 0 .. GP3_NUM_PROCESSES - 1
 
 With none of them set, a run is a single process and nothing is initialised. Each process works on the devices
-of its own host (`planner.local_devices`); a generation run gives process p of n the shards whose index is p
+of its own host (`devices.local_devices`); a generation run gives process p of n the shards whose index is p
 modulo n, all written into one shared folder under one manifest (`data_gen.shards`).
 """
 

@@ -1,7 +1,7 @@
 """Physical pick-and-place execution in CPU MuJoCo with collision counting (paper VI: "more than three collisions"
 fail an episode).
 
-One move of an episode (`PhysicalExecutor.__call__`, the executor signature of `planner.run_episode`) runs exactly
+One move of an episode (`PhysicalExecutor.__call__`, the executor signature of `episode.run_episode`) runs exactly
 the motion whose outcomes label ψ, `grasp_world.plan_approach`, on the episode's persistent world, planned for the
 object's *current* pose (pushed objects stay pushed): the open gripper is put just outside the shelf on the
 straight line from the viewpoint to the object's centre, approaches, closes, lifts 1 cm and pulls back until the
@@ -11,7 +11,7 @@ the world settles before anything is measured.
 
 Collisions of a move are the objects, other than the moved one, that a gripper geom or the moved object touched,
 or that ended more than DISPLACEMENT_TOL away (top view) from where they stood (one per object per move); a failed
-grasp also counts the object itself, as `planner.kinematic_executor` does. A `PhysicalExecutor` holds one
+grasp also counts the object itself, as `episode.kinematic_executor` does. A `PhysicalExecutor` holds one
 episode's world: make one per episode.
 
 Grippers (`GRIPPERS`): "box" (default) is the box gripper of `gp3jax.grasp_world` in the very rollout world data
@@ -35,8 +35,7 @@ from gp3jax import world as world_mod
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
 from gp3jax.grasp_world import (GRASP_DEPTH, PARK, TIMESTEP, ApproachPlan, RolloutModel, build_rollout_model,
                                 held_at_end, plan_approach)
-from gp3jax.planner import MoveOutcome
-from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.types import MoveOutcome, ObjectSpec, SceneSpec, ShelfSpec
 
 ROBOTIQ_TIMESTEP = 0.002  # s: the 2F-85's linkage needs a finer step than the box gripper
 SETTLE_STEPS = 60  # steps with the gripper parked after every move (and before the first): pushes come to rest
@@ -209,7 +208,7 @@ def build_world(scene: SceneSpec, gripper: str = "box", timestep: float | None =
 
 
 class PhysicalExecutor:
-    """Pick-and-place moves of one episode in CPU MuJoCo; `__call__` is an executor of `planner.run_episode`.
+    """Pick-and-place moves of one episode in CPU MuJoCo; `__call__` is an executor of `episode.run_episode`.
 
     gripper: "box" (default) or "robotiq" (`GRIPPERS`); radius: viewpoint distance (m); timestep: seconds (the
     gripper's default). records: a MoveRecord per move; last_plan / last_mocap [T, 3] / last_ctrl [T, nu]: the

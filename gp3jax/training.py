@@ -11,7 +11,7 @@ held-out shards every `eval_every` steps, keeps the best weights (`nets.io` form
 States. A ψ sample is one approach rollout (scene cloud, object j, viewpoint k, labels[i] for every slot); each
 training state is P_{j,i}^{X_{q_k}} for one slot i drawn among those with points in the cloud (i == j included),
 labelled labels[i]. With context "pair" (the planner's default) the state keeps only j, i and the background, as
-`planner.network_evaluator` does. A φ sample is one random-policy transition; its state is Q_{t,i}^X and the
+`scoring.evaluators.network_evaluator` does. A φ sample is one random-policy transition; its state is Q_{t,i}^X and the
 next states are Q_{t,j}^{X_{i}} over the slots j present in the next cloud.
 """
 

@@ -180,3 +180,12 @@ class Observation:
     cam_quat: np.ndarray
     angles: np.ndarray
     intrinsics: Intrinsics
+
+
+@dataclass(frozen=True)
+class MoveOutcome:
+    """What executing one pick-and-place did, as every executor reports it (`gp3jax.episode.Executor`).
+    collided: objects the gripper or the carried object disturbed; grasped: the object came out of the shelf."""
+
+    collided: tuple[int, ...]
+    grasped: bool

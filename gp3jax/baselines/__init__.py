@@ -1,6 +1,6 @@
 """The TAMP baselines of Table I: Lee et al. [5] (`vfh`), ROTS [6] (`rots`), and their -ψ variants, as planners
-with the duck-typed interface of `planner.Planner` that `planner.run_episode` uses (`plan`, `angles`,
-`needs_scene`, `config.num_slots`).
+with the interface that `episode.run_episode` asks of a planner (`episode.EpisodePlanner`: `plan`, `angles`,
+`needs_scene`, `config.num_slots`, `config.cloud_samples`).
 
 They plan from the merged cloud only: every object seen is estimated as a cylinder (`estimate`). [5] and ROTS pick
 each move's approach direction from their histograms; the -ψ variants keep the object choice and take the
@@ -23,7 +23,8 @@ from gp3jax import oracle, pointcloud, sensing
 from gp3jax.baselines import rots, vfh
 from gp3jax.baselines.estimate import MIN_POINTS, estimate_cylinders
 from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS, viewpoint_xy
-from gp3jax.planner import PlanResult, network_evaluator
+from gp3jax.planner import PlanResult
+from gp3jax.scoring.evaluators import network_evaluator
 from gp3jax.types import Cloud, SceneSpec, ShelfSpec
 
 METHODS = ("lee", "rots")
@@ -57,7 +58,7 @@ class OraclePsi:
 
 class NetworkPsi:
     """Trained ψ weights (params, NetConfig) scored on the cloud, pair states ("pair" context, as
-    `planner.PlannerConfig`'s default)."""
+    `config.PlannerConfig`'s default)."""
 
     def __init__(self, psi: tuple[Any, Any], viewpoints: sensing.Viewpoints, shelf: ShelfSpec, num_slots: int
                  ) -> None:
@@ -105,10 +106,12 @@ def psi_view(scores: np.ndarray, present: np.ndarray, j: int, threshold: float =
 
 @dataclass(frozen=True)
 class BaselineConfig:
-    """num_slots: object capacity (the cloud's slots); min_points: fewer cloud points and an object is unseen."""
+    """num_slots: object capacity (the cloud's slots); min_points: fewer cloud points and an object is unseen;
+    cloud_samples: samplings of each observation the closed loop builds (the baselines read one)."""
 
     num_slots: int = 12
     min_points: int = MIN_POINTS
+    cloud_samples: int = 1
 
 
 class BaselinePlanner:
