@@ -1,11 +1,11 @@
-"""The Table I harness: scenarios x episodes x planners, run in closed loop (`planner.run_episode`), summarised as
+"""The Table I harness: scenarios x episodes x planners, run in closed loop (`episode.run_episode`), summarised as
 in the paper (success rate; pick-and-places and collisions averaged over successful episodes only).
 
-    gp3 evaluate --scenario 1 2 3 --episodes 100 --planners gp3,lee,rots,lee-psi,rots-psi --out DIR
+    gp3 evaluate --scenario 1 2 3 --episodes 100 --planners gp3,gp3-oracle,lee,rots,lee-psi,rots-psi --out DIR
 
 Planner names (`resolve_planner`): "gp3" is GP3 on trained ψ/φ weights (`--weights DIR` with prehensile.npz and
 priority.npz; refused when they are missing), "gp3-oracle" GP3's search on the geometric oracle
-(`Planner.with_oracle()`, the stand-in until weights ship); "lee", "rots" the TAMP baselines on cylinder
+(`Planner.with_oracle()`, a perfect ψ); "lee", "rots" the TAMP baselines on cylinder
 estimates; "lee-psi", "rots-psi" the same with ψ choosing the approach angle, ψ from `--psi oracle` (exact
 answers from the scene, until weights ship) or `--psi network` (the ψ weights). Episode e of a scenario is the
 scene `scenes.sample(scenario, seed + e)` (or `scenes.real_setting` with `--setting real`), the same for every
@@ -16,43 +16,81 @@ run.json (the run's settings: the same command run again resumes where it stoppe
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import math
 import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-import numpy as np
+from gp3jax.config import (AGGREGATES, PlannerConfig, SearchConfig, add_arguments, default_fallback, default_of,
+                           from_args, from_count)
+from gp3jax.eval_summary import (PAPER_TABLE1, PAPER_TABLE2, format_table, save_plot, summarise,  # noqa: F401
+                                 wilson_interval)
 
 PLANNERS = ("gp3", "gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 EXECUTORS = ("physical", "kinematic", "robosuite")
 SETTINGS = ("paper", "real")
 PSI_SOURCES = ("oracle", "network")
 DEFAULT_WEIGHTS = os.path.join(os.path.dirname(__file__), "weights")
-PAPER_TABLE1 = {  # paper Table I (20 episodes per scenario): success, pick-and-places, collisions
-    "gp3": {1: (1.00, 3.70, 0.30), 2: (0.95, 3.95, 0.53), 3: (1.00, 5.20, 0.50)},
-    "lee": {1: (1.00, 3.55, 0.35), 2: (0.70, 4.07, 0.64), 3: (0.80, 4.13, 1.06)},
-    "rots": {1: (0.95, 3.84, 0.26), 2: (0.60, 3.75, 0.83), 3: (0.65, 3.92, 1.23)},
-    "lee-psi": {1: (1.00, 3.70, 0.30), 2: (0.80, 4.88, 0.56), 3: (0.80, 5.75, 0.69)},
-    "rots-psi": {1: (1.00, 3.65, 0.40), 2: (0.80, 4.81, 0.50), 3: (0.75, 5.87, 0.60)},
+
+
+_GP3_SETTINGS = {  # EvalConfig's flat settings of GP3's planner: how each reads off its PlannerConfig
+    "simulations": lambda g: g.search.num_simulations,
+    "threshold": lambda g: g.search.threshold,
+    "fallback": lambda g: g.fallback_thresholds,
+    "decision": lambda g: g.search.decision,
+    "cloud_samples": lambda g: g.cloud_samples,
+    "psi_aggregate": lambda g: g.psi_aggregate,
+    "psi_prune": lambda g: g.psi_prune,
+    "psi_veto": lambda g: g.psi_veto,
+    "psi_pieces": lambda g: 0 if g.piece_config is None else g.piece_config.num,
 }
-PAPER_TABLE2 = {"gp3": (1.00, 3.80, 0.30), "lee-psi": (0.60, 4.33, 0.33), "rots-psi": (0.80, 4.00, 0.25)}
 
 
-@dataclass(frozen=True)
+class _GP3Setting:
+    """A flat setting of `EvalConfig.gp3` (`_GP3_SETTINGS`): `cfg.<name>` reads the config's planner,
+    `EvalConfig.<name>` the default planner's."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        return _GP3_SETTINGS[self.name](PlannerConfig() if obj is None else obj.gp3)
+
+
+def gp3_config(base: PlannerConfig, **settings: Any) -> PlannerConfig:
+    """`base` with flat settings of `_GP3_SETTINGS` applied (psi_pieces a count, 0 for whole objects, and "auto"
+    resolved; fallback None for the default ladder). A new threshold without a fallback keeps base's ladder only where it is not the
+    default one of base's threshold, which follows the threshold instead."""
+    bad = sorted(set(settings) - set(_GP3_SETTINGS))
+    if bad:
+        raise TypeError(f"EvalConfig got unexpected settings {bad}")
+    search = dataclasses.replace(base.search, **{k: settings[f] for k, f in (
+        ("num_simulations", "simulations"), ("threshold", "threshold"), ("decision", "decision")) if f in settings})
+    fallback = base.fallback_thresholds
+    if "fallback" in settings:
+        fallback = settings["fallback"]
+    elif search.threshold != base.search.threshold and fallback == default_fallback(base.search.threshold):
+        fallback = None
+    own = {k: settings[k] for k in ("cloud_samples", "psi_aggregate", "psi_prune", "psi_veto") if k in settings}
+    # "auto" resolved, so that equal settings make equal configs.
+    own["psi_pieces"] = from_count(settings["psi_pieces"]) if "psi_pieces" in settings else base.piece_config
+    return dataclasses.replace(base, search=search, fallback_thresholds=fallback, **own)
+
+
+@dataclass(frozen=True, init=False)
 class EvalConfig:
     """One evaluation. planners: resolved names (`resolve_planners`); scenarios: subset of 1, 2, 3;
-    weights: folder of ψ/φ weight files (for "gp3" and psi="network"); simulations: GP3 MCTS simulations;
-    threshold: the ψ score above which GP3 counts a pair as passing (`mcts.SearchConfig.threshold`); fallback:
-    lower thresholds GP3 tries in turn when it finds no plan (`planner.PlannerConfig.fallback_thresholds`; None
-    for `planner.default_fallback(threshold)`); decision: GP3's reading of eq. (2) (`gp3jax.decision.MODES`);
-    cloud_samples / psi_aggregate / psi_prune / psi_veto / psi_pieces: GP3's samplings of each observation, how
-    their ψ scores combine, its ψ pair pruning margin or None, the corridor margin of its ψ veto from the cloud or
-    None, and the pieces it scores the widest object as where it is in the way, or 0 for whole objects
-    (`planner.PlannerConfig`, `pieces.PieceConfig(num)`); render: a folder for one picture per move
-    (`viz.save_move`), one subfolder per episode, or None."""
+    weights: folder of ψ/φ weight files (for "gp3" and psi="network"); render: a folder for one picture per move
+    (`viz.save_move`), one subfolder per episode, or None; gp3: GP3's planner settings (`config.PlannerConfig`;
+    "gp3-oracle" reads its search only, and each scene sets the object slots).
+
+    GP3's settings are also given and read flat, as before they had a config of their own (`_GP3_SETTINGS`):
+    simulations, threshold, fallback (None: `config.default_fallback(threshold)`), decision, cloud_samples,
+    psi_aggregate, psi_prune, psi_veto and psi_pieces (a count, 0 for whole objects); `EvalConfig.<setting>` is
+    its default. `EvalConfig(**{**cfg.__dict__, "threshold": 0.5})` changes one of them."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -67,16 +105,32 @@ class EvalConfig:
     max_moves: int = 12
     max_collisions: int = 3
     num_points: int = 1024
-    simulations: int = 32
-    threshold: float = 0.7  # mcts.SearchConfig's default
-    fallback: tuple[float, ...] | None = None
-    decision: str = "physical"
-    cloud_samples: int = 4  # planner.PlannerConfig's defaults
-    psi_aggregate: str = "min-mean"
-    psi_prune: float | None = None
-    psi_veto: float | None = 0.005  # planner.PlannerConfig's default
-    psi_pieces: int = 3  # planner.DEFAULT_PIECES.num
     render: str | None = None
+    gp3: PlannerConfig = PlannerConfig()
+
+    simulations, threshold, fallback, decision = _GP3Setting(), _GP3Setting(), _GP3Setting(), _GP3Setting()
+    cloud_samples, psi_aggregate, psi_prune = _GP3Setting(), _GP3Setting(), _GP3Setting()
+    psi_veto, psi_pieces = _GP3Setting(), _GP3Setting()
+
+    def __init__(self, scenarios: Sequence[int], episodes: int, planners: Sequence[str], **kwargs: Any) -> None:
+        settings = {k: kwargs.pop(k) for k in list(kwargs) if k in _GP3_SETTINGS}
+        names = [f.name for f in dataclasses.fields(EvalConfig)]
+        bad = sorted(set(kwargs) - set(names))
+        if bad:
+            raise TypeError(f"EvalConfig got unexpected arguments {bad}")
+        values = dict(scenarios=tuple(scenarios), episodes=episodes, planners=tuple(planners))
+        for name in names[3:]:
+            object.__setattr__(self, name, kwargs.get(name, default_of(EvalConfig, name)))
+        for name, v in values.items():
+            object.__setattr__(self, name, v)
+        object.__setattr__(self, "gp3", gp3_config(self.gp3, **settings))
+
+    def settings(self) -> dict[str, Any]:
+        """Every setting flat, GP3's among them, in the order of the records (summary.json's "config")."""
+        own = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "gp3"}
+        gp3 = {k: read(self.gp3) for k, read in _GP3_SETTINGS.items()}
+        render = own.pop("render")
+        return {**own, **gp3, "render": render}
 
 
 def _shown_path(path: str) -> str:
@@ -118,18 +172,7 @@ def check_config(cfg: EvalConfig) -> None:
 
     if cfg.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {cfg.episodes}")
-    from gp3jax.planner import check_thresholds
-
-    check_thresholds(cfg.threshold, fallback_of(cfg))
-    from gp3jax.decision import MODES
-
-    if cfg.decision not in MODES:
-        raise ValueError(f"unknown decision {cfg.decision!r}: expected one of {', '.join(MODES)}")
-    from gp3jax import pieces
-    from gp3jax.planner import PlannerConfig
-
-    PlannerConfig(cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate, psi_prune=cfg.psi_prune,
-                  psi_veto=cfg.psi_veto, psi_pieces=pieces.from_count(cfg.psi_pieces))  # raises for bad values
+    # GP3's settings were checked when its PlannerConfig was made.
     if not cfg.scenarios:
         raise ValueError("no scenario given: expected some of 1, 2, 3")
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
@@ -173,29 +216,23 @@ def _load_nets(weights: str):
 
 def fallback_of(cfg: EvalConfig) -> tuple[float, ...]:
     """GP3's fallback thresholds under `cfg`, the default ladder resolved."""
-    from gp3jax.planner import default_fallback
-
-    return default_fallback(cfg.threshold) if cfg.fallback is None else tuple(cfg.fallback)
+    return cfg.gp3.fallback_thresholds
 
 
 def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
-    from gp3jax import baselines, mcts, pieces, planner, sensing
+    from gp3jax import baselines, planner, sensing
 
     angles = _angles(cfg)
     slots = max(12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, cfg.simulations, cfg.threshold, fallback_of(cfg), cfg.decision, scene.shelf,
-               cfg.cloud_samples, cfg.psi_aggregate, cfg.psi_prune, cfg.psi_veto, cfg.psi_pieces)
+        key = (name, angles, slots, scene.shelf, cfg.gp3)
         if key not in _GP3_CACHE:
-            pc = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=cfg.simulations,
-                                                                threshold=cfg.threshold, decision=cfg.decision),
-                                       num_slots=slots, fallback_thresholds=fallback_of(cfg),
-                                       cloud_samples=cfg.cloud_samples, psi_aggregate=cfg.psi_aggregate,
-                                       psi_prune=None if name == "gp3-oracle" else cfg.psi_prune,
-                                       psi_veto=None if name == "gp3-oracle" else cfg.psi_veto,
-                                       psi_pieces=None if name == "gp3-oracle" else pieces.from_count(cfg.psi_pieces))
-            if name == "gp3-oracle":
+            oracle = name == "gp3-oracle"
+            pc = dataclasses.replace(cfg.gp3, num_slots=slots, psi_prune=None if oracle else cfg.gp3.psi_prune,
+                                     psi_veto=None if oracle else cfg.gp3.psi_veto,
+                                     psi_pieces=None if oracle else cfg.gp3.piece_config)
+            if oracle:
                 _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
             else:
                 psi, phi = _load_nets(cfg.weights)
@@ -213,7 +250,8 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
 
 def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str, Any]:
     """One episode of planner `name` on scene (scenario, episode) -> its JSON record."""
-    from gp3jax import planner as planner_mod, sensing
+    from gp3jax import sensing
+    from gp3jax.episode import run_episode
     from gp3jax.execute import PhysicalExecutor
 
     scene = make_scene(cfg, scenario, episode)
@@ -232,9 +270,8 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     t0 = time.perf_counter()
     # The Table II set-up observes through a structured-light camera's depth noise, as the real robot did.
     noise = sensing.DepthNoise() if cfg.setting == "real" else None
-    result = planner_mod.run_episode(scene, p, executor=executor, max_moves=cfg.max_moves,
-                                     max_collisions=cfg.max_collisions, num_points=cfg.num_points,
-                                     seed=cfg.seed + episode, on_move=on_move, noise=noise)
+    result = run_episode(scene, p, executor=executor, max_moves=cfg.max_moves, max_collisions=cfg.max_collisions,
+                         num_points=cfg.num_points, seed=cfg.seed + episode, on_move=on_move, noise=noise)
     record = {"planner": name, "scenario": scenario, "episode": episode, "scene_seed": scene.seed,
               "num_objects": scene.num_objects, "target": scene.target,
               "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,
@@ -252,7 +289,7 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
 
 
 def _move_renderer(folder: str, title: str, angles: Sequence[float]):
-    """An `on_move` for `planner.run_episode` that draws every move to folder/move_NN.png (`viz.save_move`)."""
+    """An `on_move` for `episode.run_episode` that draws every move to folder/move_NN.png (`viz.save_move`)."""
     from gp3jax import sensing, viz, world as world_mod
 
     viewpoints = sensing.Viewpoints(tuple(angles))
@@ -271,110 +308,6 @@ def _move_renderer(folder: str, title: str, angles: Sequence[float]):
 
 def _worker(args: tuple) -> dict[str, Any]:
     return run_one(*args)
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Summary, table, plot
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % for the default z)."""
-    if n <= 0:
-        raise ValueError("the Wilson interval needs at least one trial")
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def summarise(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
-    """planner -> "scenario_N" -> episodes, successes, success_rate, success_ci95 [lo, hi], pick_and_places and
-    collisions (means over successful episodes; None when none succeeded), collisions_all (mean over all),
-    plan_seconds (mean per planning call), reasons (count per end reason)."""
-    out: dict[str, dict[str, dict[str, Any]]] = {}
-    groups: dict[tuple[str, int], list[dict]] = {}
-    for r in records:
-        groups.setdefault((r["planner"], r["scenario"]), []).append(r)
-    for (name, scenario), rs in sorted(groups.items()):
-        ok = [r for r in rs if r["success"]]
-        lo, hi = wilson_interval(len(ok), len(rs))
-        plan_times = [t for r in rs for t in r["plan_seconds"]]
-        reasons: dict[str, int] = {}
-        for r in rs:
-            reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
-        out.setdefault(name, {})[f"scenario_{scenario}"] = {
-            "episodes": len(rs), "successes": len(ok), "success_rate": round(len(ok) / len(rs), 4),
-            "success_ci95": [round(lo, 4), round(hi, 4)],
-            "pick_and_places": round(float(np.mean([r["pick_and_places"] for r in ok])), 3) if ok else None,
-            "collisions": round(float(np.mean([r["collisions"] for r in ok])), 3) if ok else None,
-            "collisions_all": round(float(np.mean([r["collisions"] for r in rs])), 3),
-            "plan_seconds": round(float(np.mean(plan_times)), 4) if plan_times else None,
-            "reasons": reasons,
-        }
-    return out
-
-
-def _paper_key(name: str) -> str:
-    return "gp3" if name.startswith("gp3") else name
-
-
-def format_table(summary: dict, setting: str = "paper") -> str:
-    """The paper's layout: per scenario, rows success / pick-and-places / collisions, a column per planner,
-    each cell `ours (paper)`."""
-    names = list(summary)
-    scenarios = sorted({int(k.split("_")[1]) for v in summary.values() for k in v})
-    rows = (("Success Rate", "success_rate", 0), ("# of Pick-and-Places", "pick_and_places", 1),
-            ("# of Collisions", "collisions", 2))
-    lines = []
-    for s in scenarios:
-        lines.append(f"Scenario {s} ({'Table II set-up' if setting == 'real' else 'Table I'}): ours (paper)")
-        lines.append(" | ".join([f"{'Algorithm':22s}"] + [f"{n:>16s}" for n in names]))
-        for label, key, col in rows:
-            cells = []
-            for n in names:
-                v = summary[n].get(f"scenario_{s}", {}).get(key)
-                ref = PAPER_TABLE2.get(_paper_key(n)) if setting == "real" else PAPER_TABLE1.get(
-                    _paper_key(n), {}).get(s)
-                ours = "  -  " if v is None else f"{v:.2f}"
-                cells.append(f"{ours + (f' ({ref[col]:.2f})' if ref else ''):>16s}")
-            lines.append(" | ".join([f"{label:22s}"] + cells))
-        eps = {summary[n].get(f"scenario_{s}", {}).get("episodes") for n in names}
-        lines.append(f"(episodes per planner: {sorted(e for e in eps if e)})")
-        lines.append("")
-    return "\n".join(lines)
-
-
-def save_plot(summary: dict, path: str) -> str:
-    """Grouped bars (success rate with its 95 % interval, pick-and-places, collisions) per scenario and planner."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = list(summary)
-    scenarios = sorted({int(k.split("_")[1]) for v in summary.values() for k in v})
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    width = 0.8 / max(len(names), 1)
-    for ax, (key, title) in zip(axes, (("success_rate", "Success rate"), ("pick_and_places", "Pick-and-places"),
-                                        ("collisions", "Collisions"))):
-        for i, n in enumerate(names):
-            cells = [summary[n].get(f"scenario_{s}", {}) for s in scenarios]
-            vals = [c.get(key) if c.get(key) is not None else 0.0 for c in cells]
-            x = np.arange(len(scenarios)) + (i - (len(names) - 1) / 2) * width
-            err = None
-            if key == "success_rate":
-                err = np.array([[v - c["success_ci95"][0], c["success_ci95"][1] - v] if c else [0, 0]
-                                for v, c in zip(vals, cells)]).T
-            ax.bar(x, vals, width, label=n, yerr=err, capsize=2)
-        ax.set_xticks(np.arange(len(scenarios)), [f"S{s}" for s in scenarios])
-        ax.set_title(title + (" (successful episodes)" if key != "success_rate" else ""), fontsize=9)
-    axes[0].set_ylim(0, 1.05)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -406,7 +339,7 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
     Two runs whose identities agree record the same episodes, whatever their episode counts or workers."""
     keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if name.startswith("gp3") else ()) + (
         _NETWORK_SEARCH_SETTINGS if name == "gp3" else ()) + (("psi",) if name.endswith("-psi") else ())
-    ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items() if k in keys}
+    ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.settings().items() if k in keys}
     if "fallback" in ident:
         ident["fallback"] = list(fallback_of(cfg))
     nets = ("prehensile", "priority") if name == "gp3" else ("prehensile",) if (
@@ -512,7 +445,7 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     summary = summarise(records)
     summary = {n: summary[n] for n in cfg.planners if n in summary}
     table = format_table(summary, cfg.setting)
-    config = dict(cfg.__dict__, weights=_shown_path(cfg.weights), fallback=list(fallback_of(cfg)))
+    config = dict(cfg.settings(), weights=_shown_path(cfg.weights), fallback=list(fallback_of(cfg)))
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump({"config": config, "summary": summary}, f, indent=1)
     with open(os.path.join(out, "table.txt"), "w") as f:
@@ -522,16 +455,17 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
             "seconds": round(time.perf_counter() - t0, 2), "resumed": total - len(tasks)}
 
 
+def gp3_from_args(args: argparse.Namespace) -> PlannerConfig:
+    """GP3's planner settings of arguments parsed with `add_config_arguments` (or `gp3 plan`'s ψ readings)."""
+    return PlannerConfig(search=SearchConfig(**from_args(args, _SEARCH_FLAGS)), **from_args(args, _PLANNER_FLAGS),
+                         psi_veto=args.psi_veto, psi_pieces=from_count(args.psi_pieces))
+
+
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
     """The EvalConfig of arguments parsed with `add_config_arguments`."""
     return EvalConfig(scenarios=tuple(args.scenario), episodes=args.episodes,
-                      planners=resolve_planners(args.planners, args.weights, args.psi), seed=args.seed,
-                      executor=args.executor, gripper=args.gripper, setting=args.setting, psi=args.psi,
-                      weights=args.weights, workers=args.workers, max_moves=args.max_moves,
-                      simulations=args.simulations, threshold=args.threshold,
-                      fallback=None if args.fallback is None else tuple(args.fallback), decision=args.decision,
-                      cloud_samples=args.cloud_samples, psi_aggregate=args.psi_aggregate, psi_prune=args.psi_prune,
-                      psi_veto=args.psi_veto, psi_pieces=args.psi_pieces, render=args.render)
+                      planners=resolve_planners(args.planners, args.weights, args.psi),
+                      **from_args(args, _RUN_FLAGS), **from_args(args, _RENDER_FLAG), gp3=gp3_from_args(args))
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -561,46 +495,56 @@ def add_psi_reading_arguments(p: argparse.ArgumentParser) -> None:
                         "default %(default)s; 0: whole objects)")
 
 
+# Flags derived from the dataclasses (`config.add_arguments`): field -> argparse keywords; defaults are the fields'.
+_RUN_FLAGS = {  # EvalConfig
+    "seed": dict(help="episode e uses scene seed SEED + e"),
+    "executor": dict(choices=EXECUTORS, help="physical: CPU MuJoCo pick-and-place with a floating gripper "
+                     "(default); robosuite: the UR5e of the LateralShelf environment with its 2F-85; kinematic: "
+                     "geometric execution"),
+    "gripper": dict(choices=("robotiq", "box"), help="physical and robosuite executors' gripper: robosuite's "
+                    "2F-85, or the box gripper of the oracle's footprint"),
+    "setting": dict(choices=SETTINGS, help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 "
+                    "views, depth noise)"),
+    "psi": dict(choices=PSI_SOURCES, help="ψ of the -psi baselines"),
+    "weights": dict(help="folder with prehensile.npz and priority.npz"),
+    "workers": dict(help="processes (default: one per core)"),
+    "max_moves": dict(),
+}
+_RENDER_FLAG = {"render": dict(metavar="DIR", help="save a picture of every move (views, shelf from above with the "
+                               "approach line, the planner's cloud) under DIR, one folder per episode")}
+_SEARCH_FLAGS = {  # SearchConfig
+    "num_simulations": dict(flag="simulations", help="GP3 MCTS simulations per plan"),
+    "threshold": dict(help="ψ score above which GP3 counts a pair as passing (default %(default)s; eq. (2) uses "
+                      "0.5)"),
+    "decision": dict(help="GP3's reading of eq. (2): physical (one viewpoint every pair passes), joint (one "
+                     "viewpoint whose product of pair scores passes), literal (as printed)"),
+}
+_PLANNER_FLAGS = {  # PlannerConfig
+    "fallback_thresholds": dict(flag="fallback", type=float, nargs="*", metavar="T",
+                                help="lower ψ thresholds GP3 tries in turn when it finds no plan (default: those of "
+                                     "config.NETWORK_FALLBACK below --threshold; the flag alone: none)"),
+    "cloud_samples": dict(help="samplings of each observation GP3 scores ψ on (PlannerConfig.cloud_samples)"),
+    "psi_aggregate": dict(choices=AGGREGATES, help="how GP3 combines the samplings' ψ scores "
+                          "(PlannerConfig.psi_aggregate)"),
+    "psi_prune": dict(type=float, metavar="METRES", help="score ψ only on pairs near an approach corridor widened "
+                      "by this margin, e.g. 0.03 (PlannerConfig.psi_prune; an approximation); default: every pair"),
+}
+DEFAULT_PLANNERS = "gp3,gp3-oracle,lee,rots,lee-psi,rots-psi"
+
+
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """The options of an evaluation (all of EvalConfig), for `gp3 evaluate` and benchmarks/table1.py."""
     p.add_argument("--scenario", "--scenarios", dest="scenario", type=int, nargs="+", default=[1, 2, 3],
                    help="scenarios (1 2 3)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per scenario and planner")
-    p.add_argument("--planners", default="gp3-oracle,lee,rots,lee-psi,rots-psi",
-                   help=f"comma-separated, from {','.join(PLANNERS)} ('gp3' needs trained weights)")
-    p.add_argument("--seed", type=int, default=0, help="episode e uses scene seed SEED + e")
-    p.add_argument("--executor", choices=EXECUTORS, default="physical",
-                   help="physical: CPU MuJoCo pick-and-place with a floating gripper (default); robosuite: the "
-                        "UR5e of the LateralShelf environment with its 2F-85; kinematic: geometric execution")
-    p.add_argument("--gripper", choices=("robotiq", "box"), default="box",
-                   help="physical and robosuite executors' gripper: robosuite's 2F-85, or the box gripper of the "
-                        "oracle's footprint")
-    p.add_argument("--setting", choices=SETTINGS, default="paper",
-                   help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 views, depth noise)")
-    p.add_argument("--psi", choices=PSI_SOURCES, default="oracle", help="ψ of the -psi baselines")
-    p.add_argument("--weights", default=DEFAULT_WEIGHTS, help="folder with prehensile.npz and priority.npz")
-    p.add_argument("--workers", type=int, default=0, help="processes (default: one per core)")
-    p.add_argument("--max-moves", type=int, default=12)
-    p.add_argument("--simulations", type=int, default=32, help="GP3 MCTS simulations per plan")
-    p.add_argument("--threshold", type=float, default=EvalConfig.threshold,
-                   help="ψ score above which GP3 counts a pair as passing (default %(default)s; eq. (2) uses 0.5)")
-    p.add_argument("--fallback", type=float, nargs="*", default=None, metavar="T",
-                   help="lower ψ thresholds GP3 tries in turn when it finds no plan (default: those of "
-                        "planner.NETWORK_FALLBACK below --threshold; the flag alone: none)")
-    p.add_argument("--decision", default="physical",
-                   help="GP3's reading of eq. (2): physical (one viewpoint every pair passes), joint (one viewpoint "
-                        "whose product of pair scores passes), literal (as printed)")
-    p.add_argument("--cloud-samples", type=int, default=EvalConfig.cloud_samples,
-                   help="samplings of each observation GP3 scores ψ on (PlannerConfig.cloud_samples)")
-    # planner.AGGREGATES, written out: importing the planner here would load JAX for every command's --help.
-    p.add_argument("--psi-aggregate", default=EvalConfig.psi_aggregate, choices=("mean", "min", "min-mean"),
-                   help="how GP3 combines the samplings' ψ scores (PlannerConfig.psi_aggregate)")
-    p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
-                   help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
-                        "(PlannerConfig.psi_prune; an approximation); default: every pair")
+    p.add_argument("--planners", default=DEFAULT_PLANNERS,
+                   help=f"comma-separated, from {','.join(PLANNERS)} ('gp3' needs trained weights; default "
+                        "%(default)s)")
+    add_arguments(p, EvalConfig, _RUN_FLAGS)
+    add_arguments(p, SearchConfig, _SEARCH_FLAGS)
+    add_arguments(p, PlannerConfig, _PLANNER_FLAGS)
     add_psi_reading_arguments(p)
-    p.add_argument("--render", metavar="DIR", help="save a picture of every move (views, shelf from above with the "
-                   "approach line, the planner's cloud) under DIR, one folder per episode")
+    add_arguments(p, EvalConfig, _RENDER_FLAG)
 
 
 def add_evaluate_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
