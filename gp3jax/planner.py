@@ -305,7 +305,7 @@ class Planner:
         """One scene's checked search input, as `plan_batch` builds it (ValueError for bad input)."""
         valid, rem = self._check(cloud, target, scene, removed)
         return SearchInput(valid=jnp.asarray(valid), target=jnp.int32(target), removed=jnp.asarray(rem),
-                                data=self._data(cloud, scene))
+                           data=self._data(cloud, scene))
 
     def psi_tables(self, inputs: Sequence[SearchInput]) -> jax.Array:
         """Root ψ scores [B, E * N, S, S, K] of a batch of scenes whose clouds hold N samplings, for each of the E
@@ -320,7 +320,7 @@ class Planner:
             tables = score(self.params, stacked.data, stacked.removed)
         if self.config.psi_veto is not None:
             blocked = veto_table(stacked.data, float(self.config.psi_veto), self.config.num_slots,
-                                  self.config.psi_veto_points)
+                                 self.config.psi_veto_points)
             tables = jnp.where(blocked[:, None], 0.0, tables)
         return tables
 

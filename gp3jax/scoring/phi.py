@@ -14,7 +14,7 @@ from gp3jax.scoring.passes import PRIORITY_SHARE, pass_units, score_live
 
 
 def network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
-                      target: jax.Array, cfg: NetConfig, chunk: int | None) -> jax.Array:
+                     target: jax.Array, cfg: NetConfig, chunk: int | None) -> jax.Array:
     """φ(Q_{t,i}^X) [S] for every slot i of a node in one batched call; the S states share their points, so FPS
     and ball query run once. Of several samplings ([N, M, ...]) φ reads the first."""
     xyz, valid, feats = states.shared_priority_states(pointcloud.first_sampling(data["cloud"]), removed, target)
@@ -22,7 +22,7 @@ def network_priority(params: Any, data: Any, removed: jax.Array, scores: jax.Arr
 
 
 def network_priority_group(params: Any, data: Any, removed: jax.Array, scores: jax.Array, present: jax.Array,
-                            target: jax.Array, live: jax.Array, cfg: NetConfig) -> jax.Array:
+                           target: jax.Array, live: jax.Array, cfg: NetConfig) -> jax.Array:
     """φ(Q_{t,i}^X) [W, S] of the live slots (live [W, S]) of W nodes (data fields [W, ...], removed [W, S],
     target [W]; scores and present unread); the other slots hold PRUNED_LOGIT. Each node's FPS and ball query run
     once; the live (node, slot) states of all W nodes form one list scored in passes of PRIORITY_SHARE of the

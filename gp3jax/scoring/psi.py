@@ -31,8 +31,8 @@ def aggregate_samples(scores: jax.Array, pessimism: jax.Array | float) -> jax.Ar
 
 
 def network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
-                        chunk: int | None, rows: jax.Array | None = None, prune: float | None = None,
-                        split: PieceConfig | None = None) -> jax.Array:
+                       chunk: int | None, rows: jax.Array | None = None, prune: float | None = None,
+                       split: PieceConfig | None = None) -> jax.Array:
     """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call; with rows ([R] int
     slots j), only those: [R, S, K].
 
@@ -47,7 +47,7 @@ def network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfi
     cloud = data["cloud"]
     if cloud.xyz.ndim == 3:
         one = lambda c: network_prehensile(params, dict(data, cloud=c), removed, cfg, context, chunk, rows, prune,
-                                            split)
+                                           split)
         return aggregate_samples(jax.vmap(one)(cloud), data.get("pessimism", 0.0))
     vq = data["vq"]
     s = removed.shape[0]
@@ -71,7 +71,7 @@ def network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfi
     if prune is not None:  # a group of one
         one = lambda x: x[None]
         return network_prehensile_group(params, jax.tree.map(one, data), removed[None], cfg, context, chunk,
-                                         prune, split)[0]
+                                        prune, split)[0]
     logits = pair_logits(params["psi"], cloud, vq, s, cfg, chunk)
     if split is not None:
         logits = split_logits(params["psi"], cloud, vq, data["front"], s, cfg, chunk, split, logits)
@@ -79,8 +79,8 @@ def network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfi
 
 
 def network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
-                              chunk: int | None, prune: float | None = None,
-                              split: PieceConfig | None = None) -> jax.Array:
+                             chunk: int | None, prune: float | None = None,
+                             split: PieceConfig | None = None) -> jax.Array:
     """`network_prehensile` of a group of G scenes (data fields [G, ...], removed [G, S]) -> [G, S, S, K]. With
     pruning, the live (pair, viewpoint) units of all G scenes are scored as one list (`pruned_pair_logits`), and
     so are their pieces' units (`pooled_split_logits`); otherwise, and for clouds with a samples axis, each scene
@@ -88,7 +88,7 @@ def network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: Ne
     cloud = data["cloud"]
     if prune is None or cloud.xyz.ndim == 4:
         return jax.vmap(lambda d, r: network_prehensile(params, d, r, cfg, context, chunk, prune=prune,
-                                                         split=split))(data, removed)
+                                                        split=split))(data, removed)
     s = removed.shape[-1]
     half_width, overshoot = pruning.corridor_reach(margin=prune)
     relevant = jax.vmap(lambda d: pruning.relevant_pairs(d["cloud"], d["front"], d["views"], s, half_width,
@@ -96,7 +96,7 @@ def network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: Ne
     logits = pruned_pair_logits(params["psi"], cloud, data["vq"], s, cfg, relevant)
     if split is not None:
         logits = pooled_split_logits(params["psi"], cloud, data["vq"], data["front"], s, cfg, split, logits,
-                                      relevant)
+                                     relevant)
     return jax.nn.sigmoid(logits)
 
 
@@ -141,7 +141,7 @@ def live_pair_states(relevant: jax.Array) -> jax.Array:
 
 
 def pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
-                        relevant: jax.Array) -> jax.Array:
+                       relevant: jax.Array) -> jax.Array:
     """`pair_logits` on the relevant ordered pair states only (see there), for a group of G scenes at once (cloud
     fields [G, M, ...], vq [G, K, 7], relevant [G, S, S, K]) -> [G, S, S, K]; the others get PRUNED_LOGIT. A
     pair's FPS and ball query run once for both orders and every viewpoint; its states are scored one by one,

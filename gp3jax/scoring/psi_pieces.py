@@ -17,7 +17,7 @@ from gp3jax.types import Cloud
 
 
 def split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
-                  chunk: int | None, split: PieceConfig, logits: jax.Array) -> jax.Array:
+                 chunk: int | None, split: PieceConfig, logits: jax.Array) -> jax.Array:
     """`logits` [S, S, K] with the column of each object that `pieces.split_slots` picks, rows j != that object,
     replaced by the smallest logit over its pieces: ψ(P_{j,i_p}) for the state that shows j, piece p of i and
     the background (one FPS and ball query per (j, piece) for all viewpoints). Pruned scenes, one or many, take
@@ -37,7 +37,7 @@ def split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int
 
 
 def piece_logits(psi: Any, cloud: Cloud, piece: jax.Array, p: jax.Array, j: jax.Array, big: jax.Array,
-                  vq: jax.Array, s: int, cfg: NetConfig) -> jax.Array:
+                 vq: jax.Array, s: int, cfg: NetConfig) -> jax.Array:
     """ψ logits [K] of P_{j,big_p}: object j, piece p of object `big` (`piece` [M], `pieces.piece_index`) and the
     background, from every viewpoint (one FPS and ball query for all of them)."""
     slots = jnp.arange(s)
@@ -47,7 +47,7 @@ def piece_logits(psi: Any, cloud: Cloud, piece: jax.Array, p: jax.Array, j: jax.
 
 
 def pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
-                         split: PieceConfig, logits: jax.Array, relevant: jax.Array) -> jax.Array:
+                        split: PieceConfig, logits: jax.Array, relevant: jax.Array) -> jax.Array:
     """`split_logits` of a pruned group of G scenes (cloud fields [G, M, ...], vq [G, K, 7], front [G, 7], logits
     and `relevant` [G, S, S, K], `pruning.relevant_pairs`) -> [G, S, S, K]. The units that pruning left unscored
     keep their logits, since no piece of i lies in a corridor that the whole of i does not reach, and only the
@@ -65,7 +65,7 @@ def pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array,
         def unit(u: jax.Array) -> jax.Array:  # [K]: ψ of row j against piece p of scene n's split object
             n = u // (num * s)
             return piece_logits(psi, jax.tree.map(lambda x: x[n], cloud), piece[n], (u // s) % num, u % s,
-                                 big[n], vq[n], s, cfg)
+                                big[n], vq[n], s, cfg)
 
         rows = jnp.repeat(use.any(-1)[:, None], num, axis=1).reshape(-1)  # unit u: scene, piece, row
         out = score_live(unit, rows, piece_pass_units(g, num * s), k).reshape(g, num, s, k).min(1)

@@ -146,7 +146,7 @@ def _make_nodes(ev, cfg, params, inp, trees, n, removed, parent, action, depth, 
     run = grow & ~hit & (jax.vmap(functools.partial(node_kind, cfg))(e, depth) == 0)
     ro = _rollouts(ev, cfg, params, inp, trees, removed, e, depth, root_scores, run)
     return jax.vmap(functools.partial(_store, cfg))(trees, grow, n, removed, parent, action, depth, e, hit, hc, hs,
-                                                     ro, inp.target)
+                                                    ro, inp.target)
 
 
 def score_roots(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput) -> jax.Array:
