@@ -62,8 +62,8 @@ class _GP3Setting:
 
 def gp3_config(base: PlannerConfig, **settings: Any) -> PlannerConfig:
     """`base` with flat settings of `_GP3_SETTINGS` applied (psi_pieces a count, 0 for whole objects, and "auto"
-    resolved; fallback None for the default ladder). A new threshold without a fallback keeps base's ladder only where it is not the
-    default one of base's threshold, which follows the threshold instead."""
+    resolved; fallback None for the default ladder). A new threshold without a fallback keeps base's ladder, unless
+    that is the default ladder of base's threshold: the default ladder follows the threshold."""
     bad = sorted(set(settings) - set(_GP3_SETTINGS))
     if bad:
         raise TypeError(f"EvalConfig got unexpected settings {bad}")
@@ -87,10 +87,10 @@ class EvalConfig:
     (`viz.save_move`), one subfolder per episode, or None; gp3: GP3's planner settings (`config.PlannerConfig`;
     "gp3-oracle" reads its search only, and each scene sets the object slots).
 
-    GP3's settings are also given and read flat, as before they had a config of their own (`_GP3_SETTINGS`):
-    simulations, threshold, fallback (None: `config.default_fallback(threshold)`), decision, cloud_samples,
-    psi_aggregate, psi_prune, psi_veto and psi_pieces (a count, 0 for whole objects); `EvalConfig.<setting>` is
-    its default. `EvalConfig(**{**cfg.__dict__, "threshold": 0.5})` changes one of them."""
+    GP3's settings may also be given and read flat, under the names of the flags and the run records
+    (`_GP3_SETTINGS`): simulations, threshold, fallback (None: `config.default_fallback(threshold)`), decision,
+    cloud_samples, psi_aggregate, psi_prune, psi_veto and psi_pieces (a count, 0 for whole objects);
+    `EvalConfig.<setting>` is its default, and `EvalConfig(**{**cfg.__dict__, "threshold": 0.5})` changes one."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -119,11 +119,10 @@ class EvalConfig:
         if bad:
             raise TypeError(f"EvalConfig got unexpected arguments {bad}")
         values = dict(scenarios=tuple(scenarios), episodes=episodes, planners=tuple(planners))
-        for name in names[3:]:
-            object.__setattr__(self, name, kwargs.get(name, default_of(EvalConfig, name)))
+        values.update({name: kwargs.get(name, default_of(EvalConfig, name)) for name in names[3:]})
+        values["gp3"] = gp3_config(values["gp3"], **settings)
         for name, v in values.items():
             object.__setattr__(self, name, v)
-        object.__setattr__(self, "gp3", gp3_config(self.gp3, **settings))
 
     def settings(self) -> dict[str, Any]:
         """Every setting flat, GP3's among them, in the order of the records (summary.json's "config")."""
