@@ -24,8 +24,8 @@ import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from gp3jax.config import (AGGREGATES, PlannerConfig, SearchConfig, add_arguments, default_fallback, default_of,
-                           from_args, from_count)
+from gp3jax.config import (AGGREGATES, DECISION_MODES, PlannerConfig, SearchConfig, add_arguments, default_fallback,
+                           default_of, from_args, from_count)
 from gp3jax.eval_summary import (PAPER_TABLE1, PAPER_TABLE2, format_table, save_plot, summarise,  # noqa: F401
                                  wilson_interval)
 
@@ -60,6 +60,11 @@ class _GP3Setting:
         return _GP3_SETTINGS[self.name](PlannerConfig() if obj is None else obj.gp3)
 
 
+def _check_decision(decision: str) -> None:
+    if decision not in DECISION_MODES:
+        raise ValueError(f"unknown decision {decision!r}: expected one of {', '.join(DECISION_MODES)}")
+
+
 def gp3_config(base: PlannerConfig, **settings: Any) -> PlannerConfig:
     """`base` with flat settings of `_GP3_SETTINGS` applied (psi_pieces a count, 0 for whole objects, and "auto"
     resolved; fallback None for the default ladder). A new threshold without a fallback keeps base's ladder, unless
@@ -67,6 +72,8 @@ def gp3_config(base: PlannerConfig, **settings: Any) -> PlannerConfig:
     bad = sorted(set(settings) - set(_GP3_SETTINGS))
     if bad:
         raise TypeError(f"EvalConfig got unexpected settings {bad}")
+    if "decision" in settings:
+        _check_decision(settings["decision"])
     search = dataclasses.replace(base.search, **{k: settings[f] for k, f in (
         ("num_simulations", "simulations"), ("threshold", "threshold"), ("decision", "decision")) if f in settings})
     fallback = base.fallback_thresholds
@@ -455,7 +462,8 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
 
 
 def gp3_from_args(args: argparse.Namespace) -> PlannerConfig:
-    """GP3's planner settings of arguments parsed with `add_config_arguments` (or `gp3 plan`'s ψ readings)."""
+    """GP3's planner settings of arguments parsed with `add_config_arguments`."""
+    _check_decision(args.decision)
     return PlannerConfig(search=SearchConfig(**from_args(args, _SEARCH_FLAGS)), **from_args(args, _PLANNER_FLAGS),
                          psi_veto=args.psi_veto, psi_pieces=from_count(args.psi_pieces))
 
