@@ -4,12 +4,12 @@
   python benchmarks/datagen_throughput.py --no-mjx --cpu-scenes 2 --out /tmp/datagen.json   # quick CPU check
 
 A CPU rollout is `CpuRollouts.run` (main rollout, plus the solo rollout when the approach collided), spread over
-processes by scene, on scenes of the MJX rows' mix. An MJX row is one `MjxRollouts.run_batch` call of B
-rollouts from B / 84 different 12-object scenes (`--mix`: of one structure, STRUCTURE_KINDS by default, or the
-three scenarios mixed, over several structures, each stepped in its own chunks), timed end to end: host preparation, stepping, the solo
-rollouts it needs, labels. A first call on other scenes compiles (its time and the compile time are printed
-and recorded); --max-seconds skips batch sizes that would not finish in time. With --neighbourhood, MJX steps
-each approach in a world of the objects it can reach (`data_gen.neighbourhood`); its rollouts spread over
+processes by scene, on scenes of the MJX rows' mix. An MJX row is one `MjxRollouts.run_batch` call of B rollouts
+from B / 84 different 12-object scenes (`--mix`: of one structure, STRUCTURE_KINDS by default, or the three
+scenarios mixed, over several structures, each stepped in its own chunks), timed end to end: host preparation,
+stepping, the solo rollouts it needs, labels. A first call on other scenes compiles (its time and the compile time
+are printed and recorded); --max-seconds skips batch sizes that would not finish in time. With --neighbourhood, MJX
+steps each approach in a world of the objects it can reach (`data_gen.neighbourhood`); its rollouts spread over
 several structures, so give it calls of several batches (--jobs-per-call):
 
   python benchmarks/datagen_throughput.py --batches 1024 --neighbourhood off bin=4 --prepare-workers 15

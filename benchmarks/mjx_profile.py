@@ -4,9 +4,9 @@
   python benchmarks/mjx_profile.py --batch 8 --steps 20 --variants default collision --out /tmp/prof.json
   python benchmarks/mjx_profile.py --impl warp --mix scenarios --variants default iterations=8
 
-One chunk of `--batch` rollouts of a datagen structure (`--mix`: `datagen_throughput.MIXES`, all 84 (j, k)
-pairs of each scene; of the three scenarios mixed, the scenes of their commonest structure), on MJX's JAX or Warp implementation (`--impl`), is stepped `--steps` steps (the
-approach, where contacts start) once per variant:
+One chunk of `--batch` rollouts of a datagen structure (`--mix`: `datagen_throughput.MIXES`, all 84 (j, k) pairs of
+each scene; of the three scenarios mixed, the scenes of their commonest structure), on MJX's JAX or Warp
+implementation (`--impl`), is stepped `--steps` steps (the approach, where contacts start) once per variant:
 
   default                        MJX as `MjxRollouts` steps it by default (CPU MuJoCo's solver settings);
   iterations=I,ls_iterations=L   solver caps; max_geom_pairs=K a broad-phase cap (any `StepOptions` fields);

@@ -91,7 +91,8 @@ def plan(node_eval: Callable, cfg: mcts.SearchConfig, params: Any, inp: mcts.Sea
                 if child is None:
                     u = 1e6 + node.priority[a]
                 else:
-                    u = node.g[int(a)] + cfg.exploration * math.sqrt(2 * math.log(max(node.visits, 1)) / max(child.visits, 1))
+                    explore = math.sqrt(2 * math.log(max(node.visits, 1)) / max(child.visits, 1))
+                    u = node.g[int(a)] + cfg.exploration * explore
                 if u > best_u:
                     best, best_u = int(a), u
             if best not in node.children:

@@ -2,8 +2,9 @@
 
   python -m data_gen.recipe --dest gp3jax/weights --psi-data DIR [DIR ...] --phi-data DIR --commands FILE
                             [--gen-seconds S] [--train-seconds S]
-  python -m data_gen.recipe --dest gp3jax/weights --fine-tuned prehensile --commands "gp3 generate ..." "gp3 train --init ..."
-                            --data DIR [DIR ...] --metrics FILE [--stage-out STAGE.json]
+  python -m data_gen.recipe --dest gp3jax/weights --fine-tuned prehensile \
+                            --commands "gp3 generate ..." "gp3 train --init ..." --data DIR [DIR ...] \
+                            --metrics FILE [--stage-out STAGE.json]
   python -m data_gen.recipe --dest gp3jax/weights --append-stage STAGE.json
 
 Collects the commands that ran (one per line of FILE), the data seeds and counts from the shard manifests, the

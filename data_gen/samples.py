@@ -156,7 +156,8 @@ def prehensile_scene(scene: SceneSpec, cfg: SceneConfig, seed: int,
     if rollouts is None:
         angles = sensing.PAPER_VIEWPOINTS.angles
         pairs = choose_pairs(scene, len(angles), cfg.pairs_per_scene, rng)
-        sim = CpuRollouts(scene, angles) if neighbourhood is None else NeighbourhoodRollouts(scene, neighbourhood, angles)
+        sim = (CpuRollouts(scene, angles) if neighbourhood is None
+               else NeighbourhoodRollouts(scene, neighbourhood, angles))
         rollouts = sim.run_all(pairs)
     return cloud, prehensile_records(scene, rollouts, cfg.num_slots)
 

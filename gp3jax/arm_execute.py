@@ -97,10 +97,11 @@ class ArmExecutor:
     """Pick-and-place moves of one episode with the UR5e; `__call__` is an executor of `episode.run_episode`.
 
     scene: the episode's scene; gripper: "robotiq" or "box" (`GRIPPERS`); env: a `make_env(scene, gripper)`
-    environment (built when omitted); radius: viewpoint distance (m); seed: robosuite's seed; render_camera / frame_every: keep an image of that camera every `frame_every` control steps
-    in `frames` (needs offscreen GL). records: a MoveRecord per move; tracking: per move, the largest distance (m)
-    of the hand from the approach line while on it (in, lift, out); reached: per move, whether IK reached
-    every waypoint (an unreachable one leaves the arm at the last reachable joints)."""
+    environment (built when omitted); radius: viewpoint distance (m); seed: robosuite's seed; render_camera /
+    frame_every: keep an image of that camera every `frame_every` control steps in `frames` (needs offscreen GL).
+    records: a MoveRecord per move; tracking: per move, the largest distance (m) of the hand from the approach line
+    while on it (in, lift, out); reached: per move, whether IK reached every waypoint (an unreachable one leaves the
+    arm at the last reachable joints)."""
 
     def __init__(self, scene: SceneSpec, gripper: str = "robotiq", env: Any = None, radius: float = VIEW_RADIUS,
                  seed: int = 0, render_camera: str | None = None, frame_every: int = 10, frame_size: int = 192

@@ -3,8 +3,9 @@ touching object i?
 
 It answers the question that the prehensile network ψ learns (paper IV-B) from the scene's true footprints: the
 gripper moves in a straight line from the viewpoint to j's centre (finger tips a little past it), its fingers
-pre-shaped a little wider than j, so the approach sweeps a corridor as wide as the open fingers. It serves as a fast labeller, a check of the simulated labels, the
-"perfect ψ" upper bound of the planners, and the test oracle of the search.
+pre-shaped a little wider than j, so the approach sweeps a corridor as wide as the open fingers. It serves as a fast
+labeller, a check of the simulated labels, the "perfect ψ" upper bound of the planners, and the test oracle of the
+search.
 
 `pair_table(scene)[j, i, k]` plays the role of ψ(P_{j,i}^{X_{q_k}}) > 0.5:
   i != j: the corridor to j from viewpoint k keeps at least `clearance` from i's footprint;

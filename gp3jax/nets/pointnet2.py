@@ -107,7 +107,8 @@ class NetConfig:
     @staticmethod
     def from_json(text: str) -> "NetConfig":
         d = json.loads(text)
-        sa = lambda s: SAConfig(int(s["npoint"]), float(s["radius"]), int(s["nsample"]), tuple(int(c) for c in s["mlp"]))
+        sa = lambda s: SAConfig(int(s["npoint"]), float(s["radius"]), int(s["nsample"]),
+                                tuple(int(c) for c in s["mlp"]))
         return NetConfig(
             name=str(d["name"]),
             sa1=sa(d["sa1"]),

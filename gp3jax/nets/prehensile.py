@@ -36,7 +36,8 @@ def apply(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig, c
     return jax.nn.sigmoid(logits(params, points, valid, cfg, chunk))
 
 
-def apply_batch(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig, chunk: int | None = None) -> jax.Array:
+def apply_batch(params: Params, points: jax.Array, valid: jax.Array, cfg: NetConfig,
+                chunk: int | None = None) -> jax.Array:
     """ψ over a batch: points [B, M, 4], valid [B, M] -> [B]."""
     check_batch(points)
     return apply(params, points, valid, cfg, chunk)

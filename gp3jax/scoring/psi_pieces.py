@@ -59,7 +59,7 @@ def pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array,
     split_at, live = jax.vmap(lambda c, p: pieces.split_slots(c, p, s, split))(cloud, xy)  # [G, Z] each
     for z in range(split_at.shape[1]):  # a few objects, each its own column
         big = split_at[:, z]
-        use = jax.vmap(lambda r, b, l: piece_units(r, b, l, s))(relevant, big, live[:, z])  # [G, S, K]
+        use = jax.vmap(lambda r, b, lv: piece_units(r, b, lv, s))(relevant, big, live[:, z])  # [G, S, K]
         piece = jax.vmap(lambda c, p, b: pieces.piece_index(c, p, b, num))(cloud, xy, big)  # [G, M]
 
         def unit(u: jax.Array) -> jax.Array:  # [K]: ψ of row j against piece p of scene n's split object
