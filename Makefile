@@ -21,10 +21,10 @@ demo: $(STAMP)
 	$(BIN)/gp3 demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(WORKERS) --dist worksteal
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -n $(WORKERS) --dist loadfile -m "$(FAST)"
+	$(BIN)/python -m pytest -n $(WORKERS) --dist worksteal -m "$(FAST)"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
