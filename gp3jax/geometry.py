@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from gp3jax.types import ObjectSpec, ShelfSpec
+from gp3jax.types import Intrinsics, ObjectSpec, ShelfSpec
 
 
 @dataclass(frozen=True)
@@ -153,3 +153,11 @@ def segment_blocked(p: np.ndarray, q: np.ndarray, polys: np.ndarray) -> np.ndarr
     """Whether the segment p -> q ([2] each) crosses each polygon of polys [N, V, 2]. Returns [N] bool."""
     seg = np.stack([p, q, q, p])
     return separation(seg[None], polys) <= 0.0
+
+
+def pixel_rays(intr: Intrinsics) -> np.ndarray:
+    """Camera-frame ray directions [H, W, 3] scaled to unit z, one per pixel centre."""
+    u = (np.arange(intr.width) + 0.5 - intr.cx) / intr.fx
+    v = (np.arange(intr.height) + 0.5 - intr.cy) / intr.fy
+    uu, vv = np.meshgrid(u, v)
+    return np.stack([uu, vv, np.ones_like(uu)], axis=-1).astype(np.float32)

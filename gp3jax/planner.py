@@ -353,7 +353,6 @@ class Planner:
 
 from gp3jax.config import (AGGREGATES, COARSE_FALLBACK, DEFAULT_PIECES, NETWORK_FALLBACK,  # noqa: E402, F401
                            PREHENSILE_CONTEXTS, check_thresholds, default_fallback)
-from gp3jax.episode import EpisodeResult, MoveView, kinematic_executor, run_episode  # noqa: E402, F401
 from gp3jax.experimental.psi_readings import view_support  # noqa: E402, F401
 from gp3jax.scoring.evaluators import (_oracle_table, _tabled_prehensile, _vetoed_prehensile,  # noqa: E402, F401
                                        oracle_priority, vetoed_pairs)
@@ -373,3 +372,15 @@ _pair_logits, _alone_logits, _pruned_pair_logits = pair_logits, alone_logits, pr
 _split_logits, _piece_logits, _pooled_split_logits = split_logits, piece_logits, pooled_split_logits
 _score_live, _veto_table, _vetoed_pairs = score_live, veto_table, vetoed_pairs
 _psi_members = psi_readings.members
+
+_EPISODE_NAMES = ("EpisodeResult", "MoveView", "kinematic_executor", "run_episode")
+
+
+def __getattr__(name: str):
+    """The closed loop's former names (`planner.run_episode` ...), read from `gp3jax.episode` on first use, so that
+    the planner itself does not import the later stage."""
+    if name in _EPISODE_NAMES:
+        from gp3jax import episode
+
+        return getattr(episode, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gp3jax.geometry import pixel_rays  # noqa: F401  (camera geometry, kept importable from here)
 from gp3jax.types import Cloud, Intrinsics, Observation, ShelfSpec
 
 DEFAULT_NUM_POINTS = 2048
@@ -112,14 +113,6 @@ def viewpoint_transforms(poses: jax.Array, front_index: int) -> jax.Array:
 
 # ---------------------------------------------------------------------------------------------------------------
 # Deprojection and merging
-
-
-def pixel_rays(intr: Intrinsics) -> np.ndarray:
-    """Camera-frame ray directions [H, W, 3] scaled to unit z, one per pixel centre."""
-    u = (np.arange(intr.width) + 0.5 - intr.cx) / intr.fx
-    v = (np.arange(intr.height) + 0.5 - intr.cy) / intr.fy
-    uu, vv = np.meshgrid(u, v)
-    return np.stack([uu, vv, np.ones_like(uu)], axis=-1).astype(np.float32)
 
 
 def deproject(depth: jax.Array, rays: jax.Array) -> tuple[jax.Array, jax.Array]:

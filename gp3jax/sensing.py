@@ -12,8 +12,7 @@ import mujoco
 import numpy as np
 
 from gp3jax import world as world_mod
-from gp3jax.pointcloud import pixel_rays
-from gp3jax.geometry import PAPER_ANGLES, REAL_ANGLES, VIEW_RADIUS, viewpoint_xy
+from gp3jax.geometry import PAPER_ANGLES, REAL_ANGLES, VIEW_RADIUS, pixel_rays, viewpoint_xy
 from gp3jax.types import Intrinsics, Observation, SceneSpec, ShelfSpec
 
 IMAGE_SIZE = 128
