@@ -161,3 +161,16 @@ def pixel_rays(intr: Intrinsics) -> np.ndarray:
     v = (np.arange(intr.height) + 0.5 - intr.cy) / intr.fy
     uu, vv = np.meshgrid(u, v)
     return np.stack([uu, vv, np.ones_like(uu)], axis=-1).astype(np.float32)
+
+
+def shelf_boards(shelf: ShelfSpec) -> dict[str, tuple[list[float], list[float]]]:
+    """Board name ("floor", "top", "left", "right", "back") -> (centre [3], half size [3]) in metres, world frame:
+    the boards of `shelf.wall` thickness around the inner box of `shelf.width` x `shelf.depth` x `shelf.height`."""
+    w, d, h, t = shelf.width / 2, shelf.depth, shelf.height, shelf.wall
+    return {
+        "floor": ([0, d / 2, -t / 2], [w + t, d / 2, t / 2]),
+        "top": ([0, d / 2, h + t / 2], [w + t, d / 2, t / 2]),
+        "left": ([-w - t / 2, d / 2, h / 2], [t / 2, d / 2, h / 2 + t]),
+        "right": ([w + t / 2, d / 2, h / 2], [t / 2, d / 2, h / 2 + t]),
+        "back": ([0, d + t / 2, h / 2], [w + t, t / 2, h / 2 + t]),
+    }

@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 import trimesh
 
+from gp3jax.geometry import shelf_boards
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
 OBJECT_GROUP, SHELF_GROUP, GRIPPER_GROUP, GRIPPER_VISUAL_GROUP = 0, 1, 3, 4
@@ -57,16 +58,8 @@ def yaw_quat(yaw: float) -> list[float]:
 
 
 def _add_shelf(spec: mujoco.MjSpec, shelf: ShelfSpec) -> None:
-    w, d, h, t = shelf.width / 2, shelf.depth, shelf.height, shelf.wall
-    boxes = {
-        "shelf_floor": ([0, d / 2, -t / 2], [w + t, d / 2, t / 2]),
-        "shelf_top": ([0, d / 2, h + t / 2], [w + t, d / 2, t / 2]),
-        "shelf_left": ([-w - t / 2, d / 2, h / 2], [t / 2, d / 2, h / 2 + t]),
-        "shelf_right": ([w + t / 2, d / 2, h / 2], [t / 2, d / 2, h / 2 + t]),
-        "shelf_back": ([0, d + t / 2, h / 2], [w + t, t / 2, h / 2 + t]),
-    }
-    for name, (pos, size) in boxes.items():
-        spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size,
+    for name, (pos, size) in shelf_boards(shelf).items():
+        spec.worldbody.add_geom(name=f"shelf_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size,
                                 group=SHELF_GROUP, rgba=[0.75, 0.65, 0.5, 1])
 
 

@@ -21,7 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from gp3jax.geometry import (ROBOTIQ_2F85, VIEW_RADIUS, approach_corridor, corridor_half_width, footprint,
-                             grip_width, viewpoint_xy)
+                             grip_width, shelf_boards, viewpoint_xy)
 from gp3jax.grasp_world import FINGER_HALF_HEIGHT, grasp_height
 from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
 
@@ -53,15 +53,7 @@ def point_colours(obj: np.ndarray, colours: np.ndarray) -> np.ndarray:
 
 def shelf_boxes(shelf: ShelfSpec) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """(name, centre [3], full size [3]) of the floor, top, side and back boards, as the simulated shelf has them."""
-    w, d, h, t = shelf.width / 2, shelf.depth, shelf.height, shelf.wall
-    half = {
-        "floor": ([0, d / 2, -t / 2], [w + t, d / 2, t / 2]),
-        "top": ([0, d / 2, h + t / 2], [w + t, d / 2, t / 2]),
-        "left": ([-w - t / 2, d / 2, h / 2], [t / 2, d / 2, h / 2 + t]),
-        "right": ([w + t / 2, d / 2, h / 2], [t / 2, d / 2, h / 2 + t]),
-        "back": ([0, d + t / 2, h / 2], [w + t, t / 2, h / 2 + t]),
-    }
-    return [(name, np.array(c, float), 2 * np.array(s, float)) for name, (c, s) in half.items()]
+    return [(name, np.array(c, float), 2 * np.array(s, float)) for name, (c, s) in shelf_boards(shelf).items()]
 
 
 @dataclass(frozen=True)
