@@ -263,7 +263,8 @@ def cmd_view(args: argparse.Namespace) -> int:
                                    log=lambda m: print("  " + m))
     else:
         vs = sources.load(args.source, scenario=args.scenario, seed=args.seed, oracle=args.oracle or None,
-                          planner=args.planner, episode=args.episode, num_points=args.num_points)
+                          planner=args.planner, episode=args.episode, num_points=args.num_points,
+                          target=args.target, segmentation=args.segmentation)
     if args.record is not None:
         from gp3jax.viewer.record import write_html
 
@@ -283,8 +284,12 @@ def _add_view_parser(sub) -> None:
     p = sub.add_parser("view", help="see a plan in 3-D: shelf, cloud, viewpoints, every move's approach and ψ, "
                        "in the browser")
     p.add_argument("source", nargs="?", default=None,
-                   help="an episode.json (gp3 demo), an episodes.jsonl or a gp3 evaluate folder; default: plan "
-                        "--scenario/--seed now")
+                   help="an episode.json (gp3 demo), an episodes.jsonl, a gp3 evaluate folder or an observation "
+                        ".npz (docs/observation_format.md); default: plan --scenario/--seed now")
+    p.add_argument("--target", default=None, help="of an observation file: pixel:VIEW,ROW,COL, point:X,Y,Z or an "
+                   "index (default: the file's own target)")
+    p.add_argument("--segmentation", choices=("auto", "masks", "depth"), default="auto",
+                   help="of an observation file: objects from its masks or from depth alone (default auto)")
     p.add_argument("--scenario", type=int, default=None, choices=(1, 2, 3), help="scenario to plan (default 2)")
     p.add_argument("--seed", type=int, default=None, help="scene seed (default 0)")
     p.add_argument("--setting", choices=("paper", "real"), default="paper")

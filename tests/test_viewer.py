@@ -168,7 +168,7 @@ def test_view_records_an_episode_file(scene, tmp_path, capsys):
     ("empty_folder", "holds no episodes"),
     ("empty_jsonl", "holds no episodes"),
     ("not_episode", "not an episode"),
-    ("observation", "not supported"),
+    ("observation", "observation field"),
 ])
 def test_bad_input_gives_one_clear_error(case, message, tmp_path, capsys):
     path = tmp_path / case
@@ -270,3 +270,36 @@ def test_view_plans_a_scenario(tmp_path, capsys):
     data = json.loads(open(out).read().split('type="application/json">')[1].split("</script>")[0])
     assert data["outcome"]["success"] and data["frames"][-1]["obj"] == data["target"]
     assert all(f["plan"] is not None and f["rows"] for f in data["frames"])
+
+
+def test_an_observation_file_is_planned_and_drawn(tmp_path):
+    """A robot's observation file (here a simulated one, written with its masks): one frame, objects as the boxes
+    over their points, the plan of `plan_observation` and the network's readout."""
+    import jax
+
+    from gp3jax import mcts, observation, observed_plan, planner, sensing
+    from gp3jax.nets import prehensile, priority
+    from tiny_nets import TINY
+
+    scene = scenes.sample(1, 7)
+    obs = sensing.observe(scene)
+    path = observation.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target)
+    nets = (prehensile.init(jax.random.key(2), TINY), TINY), (priority.init(jax.random.key(1), TINY), TINY)
+    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=4), cloud_samples=1, psi_pieces=None,
+                                psi_veto=None, fallback_thresholds=())
+    p = planner.Planner(*nets, config=cfg)
+    vs = sources.from_observation_file(path, num_points=128, planner=p)
+    labels = observed_plan.label(observation.load(path))
+    want = observed_plan.plan_observation(observation.load(path), scene.target, planner=p, labels=labels,
+                                          num_points=128)
+    assert len(vs.frames) == 1 and vs.scene.num_objects == labels.num_objects
+    assert vs.scene.target == want.target and vs.frames[0].plan["objects"] == list(want.plan.objects)
+    f = vs.frames[0]
+    assert f.readout is not None and f.readout.source == "network" and len(f.cloud_xyz) > 0
+    for k, o in enumerate(vs.scene.objects):  # each box stands near the object whose points made it
+        true = scene.objects[int(labels.slot_ids[k])]
+        assert np.hypot(o.x - true.x, o.y - true.y) < 0.05
+    with pytest.raises(ValueError, match="names no target"):
+        bare = tmp_path / "bare.npz"
+        observation.save(str(bare), obs, scene.shelf, masks=obs.ids)
+        sources.from_observation_file(str(bare), planner=p)

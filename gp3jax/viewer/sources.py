@@ -349,15 +349,55 @@ def from_evaluate_folder(folder: str, planner: str | None = None, scenario: int 
     return from_record(keep[0], oracle, cfg.get("num_points"), path)
 
 
-def from_observation_file(path: str) -> ViewerScene:
-    """An observation file (a robot's depth views, ids and camera poses as .npz). Its reader is not part of gp3jax
-    yet: once it yields an Observation, a ShelfSpec and the target, `build` draws it as one Step (the cameras from
-    `scene.cameras_of`, the readout from a network planner: there is no ground truth)."""
-    raise ValueError(f"{path}: observation files are not supported by the viewer yet")
+def estimated_scene(obs, labels, target: int) -> SceneSpec:
+    """A SceneSpec standing in for the ground truth of an observation: one upright box per slot over the top-view
+    extent of its points (shelf frame, metres; at least 1 cm a side), as tall as its highest point."""
+    from gp3jax.types import ObjectSpec
+
+    objects = []
+    for k in range(labels.num_objects):
+        pts = labels.points[(labels.slots == k) & labels.returned]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        size = np.maximum(hi[:2] - lo[:2], 0.01)
+        objects.append(ObjectSpec(kind="box", x=float((lo[0] + hi[0]) / 2), y=float((lo[1] + hi[1]) / 2), yaw=0.0,
+                                  size=(float(size[0]), float(size[1])), height=float(max(hi[2], 0.01))))
+    return SceneSpec(shelf=obs.shelf, objects=tuple(objects), target=int(target), meta={"estimated": True})
+
+
+def from_observation_file(path: str, target: str | int | None = None, segmentation: str = "auto",
+                          num_points: int | None = None, planner: Any = None) -> ViewerScene:
+    """An observation file (`gp3jax.observation`: a robot's depth views, camera poses, masks or none), planned
+    with the shipped networks (`observed_plan.plan_observation`): the cloud as the planner sees it, the plan's
+    first move and the readout. There is no ground truth, so each object is drawn as the box over its points
+    (`estimated_scene`). target: as `gp3 plan --target` takes it, default the file's own. ValueError (naming the
+    field) for a file that cannot be planned. planner: default `observed_plan.planner_for` the file."""
+    from gp3jax import observation, observed_plan
+
+    obs = observation.load(path)
+    if target is None:
+        if obs.target is None:
+            raise ValueError(f"{path} names no target: pass --target pixel:VIEW,ROW,COL, point:X,Y,Z or an index")
+        target = int(obs.target)
+    labels = observed_plan.label(obs, segmentation)
+    n = num_points or DEFAULT_NUM_POINTS
+    p = planner or observed_plan.planner_for(obs, labels.num_objects)
+    result = observed_plan.plan_observation(obs, target, planner=p, labels=labels, num_points=n)
+    scene = estimated_scene(obs, labels, result.target)
+    plan = result.plan
+    obj, view = (plan.objects[0], plan.views[0]) if plan.found and plan.objects else (
+        result.target, max(int(plan.target_view), 0))
+    step = Step(index=0, truth=scene, present=np.ones(scene.num_objects, bool), obj=int(obj), view=int(view),
+                plan=_plan_dict(plan), observation=obs.to_observation(labels.slots), threshold=plan.threshold,
+                pessimism=plan.pessimism)
+    title = (f"{os.path.basename(path)}: GP3 planner on {labels.source} "
+             f"({labels.num_objects} objects), {'plan found' if plan.found else 'no plan'}")
+    return build(scene, [step], p, [float(a) for a in obs.angles], title, {"planner": "gp3", "found": plan.found},
+                 n)
 
 
 def load(path: str, scenario: int | None = None, seed: int | None = None, oracle: bool | None = None,
-         planner: str | None = None, episode: int | None = None, num_points: int | None = None) -> ViewerScene:
+         planner: str | None = None, episode: int | None = None, num_points: int | None = None,
+         target: str | int | None = None, segmentation: str = "auto") -> ViewerScene:
     """A ViewerScene from an episode.json, an episodes.jsonl, a `gp3 evaluate` or `gp3 demo` folder, or an
     observation .npz. ValueError with one message for anything else."""
     if os.path.isdir(path):
@@ -371,7 +411,7 @@ def load(path: str, scenario: int | None = None, seed: int | None = None, oracle
         raise ValueError(f"no such file or folder: {path}")
     ext = os.path.splitext(path)[1].lower()
     if ext == ".npz":
-        return from_observation_file(path)
+        return from_observation_file(path, target, segmentation, num_points)
     if ext == ".jsonl":
         return from_evaluate_folder(os.path.dirname(os.path.abspath(path)), planner, scenario, episode, oracle,
                                     os.path.basename(path))
