@@ -180,6 +180,7 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
           flush=True)
     jobs = _jobs(timed_scenes, count)
     before = (sim.neighbourhood_rollouts, sim.escaped_rollouts, sim.bodies_stepped)
+    stepped = (sim.device_seconds, sim.world_steps, sim.trajectory_steps)
     fallbacks = sim.cpu_fallbacks
     t0 = time.perf_counter()
     results = sim.run_batch(jobs, prepared=_prepared(sim, jobs, pool))
@@ -187,6 +188,8 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
     if pool is not None:
         pool.close()
     timed_compile = sim.compile_seconds - compile_s
+    device_s, world_steps, trajectory_steps = (a - b for a, b in zip(
+        (sim.device_seconds, sim.world_steps, sim.trajectory_steps), stepped))
     solo = sum(bool((r.touched_gripper & (np.arange(len(r.labels)) != r.target)).any()) for r in results)
     local, escaped, bodies = (a - b for a, b in zip((sim.neighbourhood_rollouts, sim.escaped_rollouts,
                                                      sim.bodies_stepped), before))
@@ -200,6 +203,9 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
             "structures": structures(list({id(s): s for s, _, _ in jobs}.values()), sim.impl),
             "neighbourhood_fraction": local / count, "escaped_fraction": escaped / count,
             "bodies_per_rollout": bodies / count, "rollouts_per_hour": count / dt * 3600,
+            "device_seconds": device_s, "host_seconds": dt - device_s - timed_compile,
+            "world_steps": world_steps, "padding_efficiency": trajectory_steps / max(world_steps, 1),
+            "world_steps_per_device_second": world_steps / max(device_s, 1e-9),
             "jax_device": str(jax.devices()[0])}
 
 

@@ -154,10 +154,10 @@ def _plan_latency(doc: dict[str, Any]) -> str:
 def _datagen(doc: dict[str, Any]) -> str:
     """datagen_throughput.py: labelled approach rollouts an hour per backend and batch."""
     runs = _runs(doc)
-    parts = [(f"mjx batch {r.get('batch')}" if r.get("backend") == "mjx"
-              else f"{r.get('backend')}, {r.get('workers')} workers")
+    parts = [(f"mjx{'[' + r['impl'] + ']' if r.get('impl', 'jax') != 'jax' else ''} batch {r.get('batch')}"
+              if r.get("backend") == "mjx" else f"{r.get('backend')}, {r.get('workers')} workers")
              + f": {_num(r['rollouts_per_hour'])} labelled rollouts an hour"
-             + (f" ({r['code']})" if "code" in r else "") for r in runs]
+             + (f" ({r['code']})" if "code" in r else "") for r in runs if "rollouts_per_hour" in r]
     ratios = [f"{k.replace('_', ' ')} {_num(doc[k], 2)}" for k in ("mjx_over_cpu", "mjx_after_over_before")
               if isinstance(doc.get(k), (int, float))]
     tail = f" ({', '.join(ratios)})" if ratios else ""

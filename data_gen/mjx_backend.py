@@ -240,6 +240,9 @@ class MjxRollouts:
         self.neighbourhood_rollouts = 0  # approach rollouts stepped in a neighbourhood world
         self.escaped_rollouts = 0  # of those, the ones that reached a left-out object and ran again in full
         self.bodies_stepped = 0  # object bodies (stand-ins included) of the approach rollouts' worlds, summed
+        self.device_seconds = 0.0  # time inside the compiled rollout calls, results back on the host included
+        self.world_steps = 0  # worlds times loop steps of every call, padding included
+        self.trajectory_steps = 0  # the steps of the rollouts asked for: world_steps less the padding's
 
     def host_settings(self) -> dict[str, Any]:
         """What another process needs to make the same worlds (`scene_inputs`): everything but the devices and the
@@ -301,11 +304,26 @@ class MjxRollouts:
         of the cost of stepping them."""
         return self.prepare_subset(world, [j])
 
+    def _rungs(self) -> list[int]:
+        """The batch widths a structure is stepped at, widest first: batch_size, its half, quarter and eighth,
+        none narrower than MIN_WIDTH. At most four compilations a structure."""
+        return [self.batch_size >> i for i in range(4) if self.batch_size >> i >= MIN_WIDTH] or [self.batch_size]
+
     def _width(self, count: int) -> int:
-        """Batch width for `count` rollouts: batch_size, or a quarter of it for small remainders. Two widths
-        per structure, two compilations (a tail rarely needs a third)."""
-        quarter = self.batch_size // 4
-        return self.batch_size if count > quarter or quarter < MIN_WIDTH else quarter
+        """Batch width for a call of `count` rollouts (at most batch_size): the narrowest rung that holds them."""
+        return min(w for w in self._rungs() if w >= count)
+
+    def _chunk_sizes(self, count: int) -> list[int]:
+        """Rollouts a call for `count` rollouts of one structure: full batches, then rungs, so that padding
+        (stepped worlds that label nothing) stays under an eighth of a call wherever the rungs allow it."""
+        rungs, sizes = self._rungs(), []
+        while count > 0:
+            up = self._width(min(count, rungs[0]))
+            take = count if count <= up and (up * 7 <= count * 8 or up == rungs[-1]) \
+                else max(w for w in rungs if w <= count)
+            sizes.append(take)
+            count -= take
+        return sizes
 
     def _stepper(self, key: tuple, n: int) -> tuple[Any, Any, set]:
         """(jitted rollout, initial Data, compiled (width, max_steps) set) of a structure, made once a process."""
@@ -357,6 +375,11 @@ class MjxRollouts:
         if (width, self.max_steps) not in compiled:
             compiled.add((width, self.max_steps))
             self.compile_seconds += time.perf_counter() - t0
+        else:
+            self.device_seconds += time.perf_counter() - t0
+        loop = longest if n_steps is None else min(n_steps, longest)
+        self.world_steps += width * loop
+        self.trajectory_steps += sum(min(p.num_steps, loop) for p in plans[:len(jobs)])
         return plans, out
 
     def _simulate(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
@@ -367,8 +390,9 @@ class MjxRollouts:
         motions = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in jobs]
         order = np.argsort([p.num_steps for p in motions], kind="stable")
         out: list[dict | None] = [None] * len(jobs)
-        for start in range(0, len(jobs), self.batch_size):
-            idx = order[start:start + self.batch_size]
+        start = 0
+        for size in self._chunk_sizes(len(jobs)):
+            idx, start = order[start:start + size], start + size
             chunk = [jobs[i] for i in idx]
             plans, (by_g, by_t, xpos, xquat, hit, full) = self.step_chunk(worlds, chunk,
                                                                            plans=[motions[i] for i in idx])

@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
+import sys
 from datetime import datetime, timezone
 from typing import Any, Sequence
 
@@ -65,6 +66,12 @@ def now() -> str:
 
 
 def stamp(command: Sequence[str], packages: Sequence[str] = PACKAGES) -> dict[str, Any]:
-    """{"device", "host", "versions", "command", "date"} of a results file; command: the argv that ran."""
+    """{"device", "host", "versions", "command", "date"} of a results file; command: the argv that ran, written
+    as a user would type it (the interpreter as `python`, the script relative to the working directory)."""
+    argv = list(command)
+    if argv and argv[0] == sys.executable:
+        argv[0] = "python"
+        if len(argv) > 1 and os.path.isabs(argv[1]):
+            argv[1] = os.path.relpath(argv[1])
     return {"device": device_name(), "host": host(), "versions": package_versions(packages),
-            "command": " ".join(command), "date": now()}
+            "command": " ".join(argv), "date": now()}

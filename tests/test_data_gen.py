@@ -241,3 +241,17 @@ def test_temporaries_of_other_processes_are_left_alone(tmp_path):
         (tmp_path / name).write_bytes(b"x")
     removed = sorted(os.path.basename(p) for p in shards.remove_stale_temporaries(str(tmp_path), (0, 2)))
     assert removed == ["manifest.part-000-of-002.json.c.tmp", "shard_00002.npz.b.tmp"]
+
+
+@pytest.mark.parametrize("batch", [4, 64, 4096])
+def test_mjx_chunks_cover_every_rollout_with_little_padding(batch):
+    sim = mjx_backend.MjxRollouts(batch_size=batch)
+    rungs = sim._rungs()
+    assert rungs[0] == batch and len(rungs) <= 4 and all(w >= min(batch, mjx_backend.MIN_WIDTH) for w in rungs)
+    for count in (1, 3, 7, 84, 168, 840, 1008, 1996, 3868, 7644, 20000):
+        sizes = sim._chunk_sizes(count)
+        widths = [sim._width(s) for s in sizes]
+        assert sum(sizes) == count and all(0 < s <= w <= batch for s, w in zip(sizes, widths))
+        assert set(widths) <= set(rungs)
+        if count >= rungs[-1]:  # only a call narrower than the narrowest rung pads more than an eighth
+            assert sum(widths) - count <= sum(w for w in widths) / 8 + rungs[-1], (count, sizes, widths)
