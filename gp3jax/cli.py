@@ -12,7 +12,8 @@ import time
 import numpy as np
 
 from gp3jax import compile_cache
-from gp3jax.evaluate import EvalConfig, add_psi_reading_arguments
+from gp3jax.config import PlannerConfig, SearchConfig, add_arguments
+from gp3jax.evaluate import PLANNER_FLAGS, SEARCH_FLAGS, EvalConfig, add_psi_reading_arguments
 
 
 def _viewpoints(setting: str):
@@ -58,6 +59,13 @@ def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", no
         "seconds": {"scene": round(t1 - t0, 3), "observe": round(t2 - t1, 3), "cloud": round(t3 - t2, 3)},
         "files": sorted(os.path.join(out, f) for f in ("scene.json", "observation.npz")) + pictures,
     }
+
+
+def add_plan_arguments(p: argparse.ArgumentParser) -> None:
+    """`gp3 plan`'s planner settings, derived from SearchConfig and PlannerConfig (defaults are the fields')."""
+    add_arguments(p, SearchConfig, {"num_simulations": SEARCH_FLAGS["num_simulations"]})
+    add_arguments(p, PlannerConfig, {"psi_prune": PLANNER_FLAGS["psi_prune"]})
+    add_psi_reading_arguments(p)
 
 
 def cmd_observe(args: argparse.Namespace) -> int:
@@ -217,11 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--setting", choices=("paper", "real"), default="paper")
     p.add_argument("--oracle", action="store_true", help="search on exact geometric answers instead of ψ/φ")
-    p.add_argument("--simulations", type=int, default=32)
-    p.add_argument("--psi-prune", type=float, default=None, metavar="METRES",
-                   help="score ψ only on pairs near an approach corridor widened by this margin, e.g. 0.03 "
-                        "(PlannerConfig.psi_prune; an approximation)")
-    add_psi_reading_arguments(p)
+    add_plan_arguments(p)
     p.add_argument("--json", action="store_true", help="print the plan as one JSON object")
     p.add_argument("--observation", metavar="FILE", help="plan on an observation file (.npz, "
                    "docs/observation_format.md; `gp3 observe` writes one) instead of a sampled scene")
@@ -295,7 +299,7 @@ def _add_view_parser(sub) -> None:
     p.add_argument("--setting", choices=("paper", "real"), default="paper")
     p.add_argument("--oracle", action="store_true",
                    help="plan, and read ψ and φ, on exact geometric answers instead of the ψ/φ networks")
-    p.add_argument("--simulations", type=int, default=32)
+    add_arguments(p, SearchConfig, {"num_simulations": SEARCH_FLAGS["num_simulations"]})
     p.add_argument("--executor", choices=("kinematic", "physical"), default="kinematic",
                    help="how a planned episode's moves are carried out: by geometry, or in CPU MuJoCo")
     p.add_argument("--num-points", type=int, default=None, help="points in each move's merged cloud (default 1024)")

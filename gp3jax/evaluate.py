@@ -480,7 +480,7 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
 def gp3_from_args(args: argparse.Namespace) -> PlannerConfig:
     """GP3's planner settings of arguments parsed with `add_config_arguments`."""
     _check_decision(args.decision)
-    return PlannerConfig(search=SearchConfig(**from_args(args, _SEARCH_FLAGS)), **from_args(args, _PLANNER_FLAGS),
+    return PlannerConfig(search=SearchConfig(**from_args(args, SEARCH_FLAGS)), **from_args(args, PLANNER_FLAGS),
                          psi_veto=args.psi_veto, psi_pieces=from_count(args.psi_pieces))
 
 
@@ -538,14 +538,14 @@ _RUN_FLAGS = {  # EvalConfig
 }
 _RENDER_FLAG = {"render": dict(metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                                "approach line, the planner's cloud) under DIR, one folder per episode")}
-_SEARCH_FLAGS = {  # SearchConfig
+SEARCH_FLAGS = {  # SearchConfig
     "num_simulations": dict(flag="simulations", help="GP3 MCTS simulations per plan"),
     "threshold": dict(help="ψ score above which GP3 counts a pair as passing (default %(default)s; eq. (2) uses "
                       "0.5)"),
     "decision": dict(help="GP3's reading of eq. (2): physical (one viewpoint every pair passes), joint (one "
                      "viewpoint whose product of pair scores passes), literal (as printed)"),
 }
-_PLANNER_FLAGS = {  # PlannerConfig
+PLANNER_FLAGS = {  # PlannerConfig
     "fallback_thresholds": dict(flag="fallback", type=float, nargs="*", metavar="T",
                                 help="lower ψ thresholds GP3 tries in turn when it finds no plan (default: those of "
                                      "config.NETWORK_FALLBACK below --threshold; the flag alone: none)"),
@@ -567,8 +567,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"comma-separated, from {','.join(PLANNERS)} ('gp3' needs trained weights; default "
                         "%(default)s)")
     add_arguments(p, EvalConfig, _RUN_FLAGS)
-    add_arguments(p, SearchConfig, _SEARCH_FLAGS)
-    add_arguments(p, PlannerConfig, _PLANNER_FLAGS)
+    add_arguments(p, SearchConfig, SEARCH_FLAGS)
+    add_arguments(p, PlannerConfig, PLANNER_FLAGS)
     add_psi_reading_arguments(p)
     add_arguments(p, EvalConfig, _RENDER_FLAG)
 
