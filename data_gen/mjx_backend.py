@@ -13,11 +13,10 @@ is stepped in a world of the objects it can reach, and again in full when a clea
 Worlds can be made ahead in other processes (`prepare_scene`, `scene_inputs`), so that the host's share of a
 batch overlaps the device's stepping of the one before.
 
-Shapes are kept few so that compilations stay few: trajectories are padded to `max_steps` (stepping runs a
-loop to the longest trajectory of the batch and stops each world at its own end), batches to `batch_size` or a
-quarter of it (the padding repeats the last rollout), and a structure's rollouts are stepped in order of
-trajectory length. Compiled steps are cached per (structure, step options, batch width) for the life of the
-process.
+Shapes are kept few so that compilations stay few: trajectories are padded to `max_steps` (a call loops to its
+longest trajectory), calls to one of four widths (`MjxRollouts._chunk_sizes`; the padding repeats the last
+rollout), and a structure's rollouts are stepped in order of trajectory length. Compiled steps are cached per
+(structure, step options, batch width) for the life of the process.
 
 `impl="warp"` selects MJX's Warp implementation (`data_gen.mjx_warp`), whose worlds model round objects as
 cylinder primitives (`ROUND_GEOM`), their CPU MuJoCo twins too; it needs the `warp` package (warp-lang; MJX
@@ -240,9 +239,8 @@ class MjxRollouts:
         self.neighbourhood_rollouts = 0  # approach rollouts stepped in a neighbourhood world
         self.escaped_rollouts = 0  # of those, the ones that reached a left-out object and ran again in full
         self.bodies_stepped = 0  # object bodies (stand-ins included) of the approach rollouts' worlds, summed
-        self.device_seconds = 0.0  # time inside the compiled rollout calls, results back on the host included
-        self.world_steps = 0  # worlds times loop steps of every call, padding included
-        self.trajectory_steps = 0  # the steps of the rollouts asked for: world_steps less the padding's
+        self.device_seconds = 0.0  # in compiled rollout calls that compiled nothing, results' transfer included
+        self.world_steps = self.trajectory_steps = 0  # worlds x loop steps of the calls; of those, the rollouts'
 
     def host_settings(self) -> dict[str, Any]:
         """What another process needs to make the same worlds (`scene_inputs`): everything but the devices and the
@@ -305,8 +303,8 @@ class MjxRollouts:
         return self.prepare_subset(world, [j])
 
     def _rungs(self) -> list[int]:
-        """The batch widths a structure is stepped at, widest first: batch_size, its half, quarter and eighth,
-        none narrower than MIN_WIDTH. At most four compilations a structure."""
+        """The widths a structure is stepped at, widest first: batch_size, its half, quarter and eighth, none
+        narrower than MIN_WIDTH (at most four compilations a structure)."""
         return [self.batch_size >> i for i in range(4) if self.batch_size >> i >= MIN_WIDTH] or [self.batch_size]
 
     def _width(self, count: int) -> int:
@@ -319,10 +317,9 @@ class MjxRollouts:
         rungs, sizes = self._rungs(), []
         while count > 0:
             up = self._width(min(count, rungs[0]))
-            take = count if count <= up and (up * 7 <= count * 8 or up == rungs[-1]) \
-                else max(w for w in rungs if w <= count)
-            sizes.append(take)
-            count -= take
+            fits = count <= up and (up * 7 <= count * 8 or up == rungs[-1])
+            sizes.append(count if fits else max(w for w in rungs if w <= count))
+            count -= sizes[-1]
         return sizes
 
     def _stepper(self, key: tuple, n: int) -> tuple[Any, Any, set]:
@@ -360,6 +357,7 @@ class MjxRollouts:
             plans = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in jobs]
         plans = list(plans) + [plans[-1]] * (width - len(jobs))
         longest = max(p.num_steps for p in plans)
+        loop = longest if n_steps is None else min(n_steps, longest)  # the steps the call runs
         if longest > self.max_steps:
             self.max_steps = -(-longest // 256) * 256
         qpos, pos, quat, ctrl = self._inputs(worlds, padded, plans)
@@ -369,15 +367,13 @@ class MjxRollouts:
         res = fn(model, d0, jnp.asarray(qpos, f32), jnp.asarray(pos, f32), jnp.asarray(quat, f32),
                  jnp.asarray(ctrl, f32), jnp.asarray([p.num_steps for p in plans], jnp.int32),
                  jnp.asarray([jb.j for jb in padded], jnp.int32), jnp.asarray(first.geom_slot),
-                 jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf),
-                 jnp.int32(longest if n_steps is None else min(n_steps, longest)))
+                 jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf), jnp.int32(loop))
         out = tuple(map(np.asarray, res))
         if (width, self.max_steps) not in compiled:
             compiled.add((width, self.max_steps))
             self.compile_seconds += time.perf_counter() - t0
         else:
             self.device_seconds += time.perf_counter() - t0
-        loop = longest if n_steps is None else min(n_steps, longest)
         self.world_steps += width * loop
         self.trajectory_steps += sum(min(p.num_steps, loop) for p in plans[:len(jobs)])
         return plans, out
