@@ -258,8 +258,7 @@ class MjxRollouts:
         return wl
 
     def prepare(self, scene: SceneSpec) -> PreparedWorld:
-        """Canonical rollout world of a scene, settled, with its per-world leaves. ValueError when MJX cannot
-        take the scene's geoms."""
+        """A scene's canonical rollout world, settled, with its leaves. ValueError where MJX cannot take its geoms."""
         canon, perm = canonical_scene(scene)
         world, canon_slots = padded_scene(canon, self.structure_bin)
         rm = build_mjx_rollout_model(world, self.options, self.round_geom)
