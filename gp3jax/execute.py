@@ -18,7 +18,10 @@ Grippers (`GRIPPERS`): "box" (default) is the box gripper of `gp3jax.grasp_world
 generation uses (same model, timestep and motion), whose top view is the oracle's footprint
 (`geometry.GripperSpec`); "robotiq" is robosuite's 2F-85, which runs the same grasp-point motion but is *wider*
 than the oracle's model (outer fingers about ±0.074 m from the closing axis when open against the corridor's
-±0.0545 m), so the oracle's clear approaches may touch neighbours with it.
+±0.0545 m), so the oracle's clear approaches may touch neighbours with it. Its fingers move as the real linkage
+(`gripper_2f85.couple_linkage`) and are set directly: each move starts them at the driver angle of
+`gripper_2f85.preshape_targets` for the object's width across the approach, and closes them to SQUEEZE inside
+that width; `gripper_2f85.footprint_spec` is the top view it then sweeps.
 """
 
 from __future__ import annotations
@@ -31,8 +34,9 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
+from gp3jax import gripper_2f85
 from gp3jax import world as world_mod
-from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
+from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, footprint, grip_width
 from gp3jax.grasp_world import (GRASP_DEPTH, PARK, TIMESTEP, ApproachPlan, RolloutModel, build_rollout_model,
                                 held_at_end, plan_approach)
 from gp3jax.types import MoveOutcome, ObjectSpec, SceneSpec, ShelfSpec
@@ -42,6 +46,7 @@ SETTLE_STEPS = 60  # steps with the gripper parked after every move (and before 
 DISPLACEMENT_TOL = 0.01  # m: a non-moved object displaced farther than this counts as a collision
 CLOSED_CTRL = 0.8  # rad: robosuite's finger actuator range is [0, 0.8]
 WELD_SOLREF = [0.01, 1.0]
+SQUEEZE = 0.01  # m: the 2F-85 closes on an object to a pad opening this much narrower than the object
 GRIPPERS = ("box", "robotiq")
 """box: the box gripper of `gp3jax.grasp_world`, whose top view is exactly `geometry.GripperSpec` (the oracle's and
 ψ labels' model); robotiq: robosuite's 2F-85 meshes (outer fingers about 0.15 m apart when open, wider than the
@@ -94,7 +99,8 @@ def move_collisions(obj: int, grasped: bool, touched: np.ndarray, moved: np.ndar
 
 def _add_welded_gripper(spec: mujoco.MjSpec) -> None:
     """The robosuite 2F-85 on a free body `gripper/base` welded to the mocap body `gripper_mount`, gravity
-    compensated; collision geoms in group GRIPPER_GROUP."""
+    compensated, its fingers moving as the real linkage (`gripper_2f85.couple_linkage`); collision geoms in group
+    GRIPPER_GROUP."""
     gripper = world_mod.gripper_spec()
     for geom in gripper.geoms:
         if geom.name.endswith("inner_knuckle_collision"):
@@ -112,6 +118,7 @@ def _add_welded_gripper(spec: mujoco.MjSpec) -> None:
     base.add_geom(name="gripper/wrist", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.01], pos=[0, 0, -0.02], mass=2.0,
                   contype=0, conaffinity=0, group=world_mod.GRIPPER_VISUAL_GROUP)
     base.add_frame().attach_body(gripper.body("robotiq_85_adapter_link"), "gripper/", "")
+    gripper_2f85.couple_linkage(spec, "gripper/")
     for body in spec.bodies:
         if body.name.startswith("gripper/"):
             body.gravcomp = 1.0
@@ -140,41 +147,17 @@ class GripperGeometry:
 
 @functools.lru_cache(maxsize=2)
 def gripper_geometry(kind: str = "box") -> GripperGeometry:
-    """Measure a gripper: the box gripper from its construction; the 2F-85 alone (floating, no gravity) at a
-    sweep of finger ctrls. Cached per process."""
+    """Measure a gripper: the box gripper from its construction; the 2F-85 from its linkage's kinematics
+    (`gripper_2f85.opening_map`, fully open for the depths). Cached per process."""
     if kind == "box":
         g = ROBOTIQ_2F85
         travel = np.linspace(0.0, g.opening / 2, 9)
         return GripperGeometry(grasp_depth=GRASP_DEPTH, tip_depth=GRASP_DEPTH + g.overshoot, ctrl_grid=travel,
                                pad_gap=g.opening - 2 * travel, closed_ctrl=g.opening / 2)
-    spec = mujoco.MjSpec()
-    spec.option.gravity = [0, 0, 0]
-    spec.option.timestep = ROBOTIQ_TIMESTEP
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    _add_welded_gripper(spec)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    pads = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"gripper/{s}_fingerpad_collision")
-            for s in ("left", "right")]
-    base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "gripper/base")
-    grid = np.linspace(0.0, CLOSED_CTRL, 17)
-    gaps, depth, tips = [], 0.0, 0.0
-    for c in grid:
-        data.ctrl[:] = c
-        for _ in range(150):
-            mujoco.mj_step(model, data)
-        rot = data.xmat[base].reshape(3, 3)
-        local = (data.geom_xpos[pads] - data.xpos[base]) @ rot
-        half = model.geom_size[pads][:, 1]  # pad half-thickness across the closing axis
-        gaps.append(abs(local[0, 1] - local[1, 1]) - 2 * half.mean())
-        if c == 0.0:
-            depth = float(local[:, 2].mean())
-            tips = depth + float(model.geom_size[pads][:, 2].max())
-    gaps = np.array(gaps)
-    # Past some ctrl the fingers meet and the gap stops shrinking: keep the monotone part.
-    stop = int(np.argmax(np.diff(gaps) >= 0)) + 1 if (np.diff(gaps) >= 0).any() else len(gaps)
-    return GripperGeometry(grasp_depth=depth, tip_depth=tips, ctrl_grid=grid[:stop], pad_gap=gaps[:stop],
-                           closed_ctrl=CLOSED_CTRL)
+    om = gripper_2f85.opening_map()
+    depth = om.pad_depth(0.0)
+    return GripperGeometry(grasp_depth=depth, tip_depth=depth + gripper_2f85.footprint_at_opening(om.max_opening).reach,
+                           ctrl_grid=om.angles, pad_gap=om.openings, closed_ctrl=CLOSED_CTRL)
 
 
 def build_world(scene: SceneSpec, gripper: str = "box", timestep: float | None = None
@@ -212,8 +195,9 @@ class PhysicalExecutor:
 
     gripper: "box" (default) or "robotiq" (`GRIPPERS`); radius: viewpoint distance (m); timestep: seconds (the
     gripper's default). records: a MoveRecord per move; last_plan / last_mocap [T, 3] / last_ctrl [T, nu]: the
-    plan of the latest move and the mocap positions and finger ctrls actually applied at each of its steps. The
-    world keeps every push between moves."""
+    plan of the latest move and the mocap positions and finger ctrls actually applied at each of its steps;
+    last_grasp_depth: the grasp point's depth (m) from the gripper base in that move (the 2F-85's pads sit deeper
+    the more it is closed). The world keeps every push between moves."""
 
     def __init__(self, scene: SceneSpec, gripper: str = "box", radius: float = VIEW_RADIUS,
                  timestep: float | None = None) -> None:
@@ -231,6 +215,15 @@ class PhysicalExecutor:
         jnt = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "gripper/base")
         self._base_qpos = int(m.jnt_qposadr[jnt])
         self._finger_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in range(m.nu)], np.int32)
+        # The 2F-85's passive joints follow their driver's ctrl by the linkage (none for the box gripper).
+        drivers = [int(m.actuator_trnid[a, 0]) for a in range(m.nu)]
+        linkage = [] if gripper == "box" else [
+            (int(m.jnt_qposadr[m.joint(f"gripper/{p}").id]), drivers.index(m.joint(f"gripper/{d}").id), c)
+            for p, (d, c) in gripper_2f85.LINKAGE.items()]
+        self._passive_qpos = np.array([q for q, _, _ in linkage], np.int32)
+        self._passive_driver = np.array([a for _, a, _ in linkage], np.int32)
+        self._passive_coef = np.array([c for _, _, c in linkage], float)
+        self.last_grasp_depth = self.geometry.grasp_depth
         # Every gripper dof (base and fingers) is zeroed when the gripper is teleported.
         gripper_bodies = [b for b in range(m.nbody) if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
                           .startswith("gripper/")]
@@ -272,6 +265,7 @@ class PhysicalExecutor:
         d.qpos[self._base_qpos:self._base_qpos + 3] = pos
         d.qpos[self._base_qpos + 3:self._base_qpos + 7] = quat
         d.qpos[self._finger_qpos] = ctrl
+        d.qpos[self._passive_qpos] = self._passive_coef * np.asarray(ctrl)[self._passive_driver]
         d.ctrl[:] = ctrl
         d.qvel[self._gripper_dofs] = 0.0
         mujoco.mj_forward(self.world.model, d)
@@ -299,14 +293,28 @@ class PhysicalExecutor:
         front, where nothing holds them, or through its floor)."""
         return ~self._gone & ~inside_shelf(self.scene.shelf, self.world.object_positions())
 
-    def _gripper_ctrl(self, travel: np.ndarray) -> np.ndarray:
-        """Actuator ctrls [T, nu] for the plan's finger travel [T, 2] (m per finger): the box gripper takes it
-        as is; the 2F-85 the knuckle angle that opens its pads as far apart."""
+    def _gripper_ctrl(self, plan: ApproachPlan, obj: ObjectSpec) -> tuple[np.ndarray, float]:
+        """Actuator ctrls [T, nu] of a plan and the grasp point's depth (m) from the gripper base.
+
+        box: the plan's finger travel [T, 2] (m per finger) as is. robotiq: the driver angles (rad) of
+        `gripper_2f85.preshape_targets` for `obj`'s width across the approach (fully open for an object too wide
+        to fit, whose grasp then fails), closing to CLOSED_CTRL on the plan's schedule. The 2F-85's pads swing
+        forward as they close, so its grasp point is the pads' midpoint where they meet the object (opening =
+        width), a few millimetres deeper than at the preshape: centred there the object is squeezed, not pushed
+        out ahead of the pads."""
         if self.gripper == "box":
-            return travel
-        gap = ROBOTIQ_2F85.opening - 2 * travel[:, 0]
-        c = np.array([self.geometry.ctrl_for_gap(float(g)) for g in gap])
-        return np.repeat(c[:, None], self.world.model.nu, axis=1)
+            return plan.ctrl, self.geometry.grasp_depth
+        om = gripper_2f85.opening_map()
+        width = float(grip_width(footprint(obj, self.scene.sides), plan.direction))
+        fits = width <= om.max_opening - ROBOTIQ_2F85.grip_margin
+        start = float(gripper_2f85.preshape_targets(width)[0]) if fits else 0.0
+        travel = plan.ctrl[:, 0]
+        closed = self.rm.gripper.opening / 2
+        ramp = np.clip((travel - travel[0]) / max(closed - travel[0], 1e-12), 0.0, 1.0)
+        contact = om.joint_target(float(np.clip(width, om.min_opening, om.max_opening)))
+        squeeze = om.joint_target(float(np.clip(width - SQUEEZE, om.min_opening, om.max_opening)))
+        c = start + ramp * (squeeze - start)
+        return np.repeat(c[:, None], self.world.model.nu, axis=1), om.pad_depth(contact)
 
     # -- one move -----------------------------------------------------------------------------------------------
 
@@ -329,12 +337,13 @@ class PhysicalExecutor:
                                 steps=0)
             self.records.append(record)
             return MoveOutcome(collided=(), grasped=True)
-        plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=self.current_scene())
-        # The 2F-85's pads sit at another depth than the box gripper's: shift the mount so the grasp point moves
-        # exactly as planned.
-        offset = (GRASP_DEPTH - self.geometry.grasp_depth) * np.r_[plan.direction, 0.0]
-        mocap = plan.mocap_pos + offset
-        ctrl = self._gripper_ctrl(plan.ctrl)
+        now = self.current_scene()
+        plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=now)
+        ctrl, grasp_depth = self._gripper_ctrl(plan, now.objects[obj])
+        # The 2F-85's pads (at its preshape) sit at another depth than the box gripper's: shift the mount so the
+        # grasp point moves exactly as planned.
+        mocap = plan.mocap_pos + (GRASP_DEPTH - grasp_depth) * np.r_[plan.direction, 0.0]
+        self.last_grasp_depth = grasp_depth
         start = w.object_positions()
         on_shelf = ~self._gone.copy()
         unstable0 = self.unstable_steps

@@ -42,9 +42,15 @@ PRESHAPE_MARGIN = ROBOTIQ_2F85.preshape
 """m: the pads open this much wider than the object (the oracle's preshape)."""
 
 
+LINKAGE_SOLREF = (0.004, 1.0)
+"""Time constant (s) and damping ratio of the linkage's joint equalities: stiff enough (at a 2 ms step) that the
+pads stay parallel while they squeeze an object."""
+
+
 def couple_linkage(spec: mujoco.MjSpec, prefix: str = "") -> None:
     """Make the 2F-85 in `spec` move as its linkage: drop robosuite's coupling tendons and add a joint equality
-    per passive joint (`LINKAGE`). prefix: the name prefix the gripper was attached with (e.g. "gripper/")."""
+    per passive joint (`LINKAGE`, `LINKAGE_SOLREF`). prefix: the name prefix the gripper was attached with (e.g.
+    "gripper/")."""
     for tendon in list(spec.tendons):
         if tendon.name in (f"{prefix}finger1_12_cpl", f"{prefix}finger2_12_cpl"):
             spec.delete(tendon)
@@ -53,6 +59,7 @@ def couple_linkage(spec: mujoco.MjSpec, prefix: str = "") -> None:
                                objtype=mujoco.mjtObj.mjOBJ_JOINT, name1=f"{prefix}{passive}",
                                name2=f"{prefix}{driver}")
         eq.data = np.array([0.0, coef, 0, 0, 0, 0, 0, 0, 0, 0, 0], float)
+        eq.solref = list(LINKAGE_SOLREF)
 
 
 def linkage_posture(angle: float) -> dict[str, float]:

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from data_gen.rollout import CpuRollouts
-from gp3jax import oracle, world as world_mod
-from gp3jax.execute import PhysicalExecutor
+from gp3jax import gripper_2f85, oracle, world as world_mod
+from gp3jax.execute import SQUEEZE, PhysicalExecutor
+from gp3jax.geometry import footprint, grip_width
 from gp3jax.grasp_world import GRASP_DEPTH, build_rollout_model, plan_approach
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
@@ -100,5 +101,11 @@ def test_robotiq_option_runs_the_same_grasp_point_motion():
     out = ex(scene, np.ones(3, bool), 0, FRONT)
     assert out.grasped and out.collided == ()
     plan = plan_approach(build_rollout_model(scene, timestep=ex.world.model.opt.timestep), 0, FRONT, scene=now)
-    grasp = ex.last_mocap[:, :2] + ex.geometry.grasp_depth * plan.direction
+    grasp = ex.last_mocap[:, :2] + ex.last_grasp_depth * plan.direction
     np.testing.assert_allclose(grasp, plan.mocap_pos[:, :2] + GRASP_DEPTH * plan.direction, atol=1e-12)
+    # The fingers start at the preshape of the object's width (driver targets set directly), then close on it.
+    width = float(grip_width(footprint(now.objects[0], scene.sides), plan.direction))
+    np.testing.assert_allclose(ex.last_ctrl[0], gripper_2f85.preshape_targets(width), atol=1e-12)
+    om = gripper_2f85.opening_map()
+    np.testing.assert_allclose(ex.last_ctrl[-1], om.joint_target(width - SQUEEZE))
+    assert ex.last_grasp_depth == pytest.approx(om.pad_depth(om.joint_target(width)))
