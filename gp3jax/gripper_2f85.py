@@ -224,7 +224,9 @@ class Footprint:
     opening: pad opening; angle: driver angle; grasp_depth: depth of the pads' midpoint (the grasp point) from
     the base; half_width: largest |y| of any collision geom (the corridor's half-width about the closing axis's
     centre line); reach: how far the farthest collision geom reaches past the grasp point along the approach;
-    outside_pad: half_width - opening / 2, the gripper's extent outside a pad."""
+    outside_pad: half_width - opening / 2, the gripper's extent outside a pad. The floating executor centres the
+    object where the closing pads meet it, a few millimetres deeper than the grasp point here, so `reach` is an
+    upper bound of how far the tips pass the object's centre on the approach."""
 
     opening: float
     angle: float
@@ -287,6 +289,9 @@ def main() -> None:
     fp = footprint_at_opening(om.max_opening)
     print(f"{'fully open':>12}  {fp.opening:7.4f}  {fp.angle:10.4f}  {fp.half_width:10.4f}  {fp.outside_pad:11.4f}  "
           f"{fp.reach:.4f}")
+    spec = footprint_spec(np.linspace(0.02, 0.08, 13))
+    print(f"footprint_spec(0.02 .. 0.08 m): opening {spec.opening:.4f}, finger {spec.finger:.4f}, "
+          f"overshoot {spec.overshoot:.4f} (paper: {ROBOTIQ_2F85.finger}, {ROBOTIQ_2F85.overshoot})")
 
 
 if __name__ == "__main__":
