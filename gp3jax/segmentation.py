@@ -280,6 +280,23 @@ def segment(depth: np.ndarray, intrinsics: tuple[Intrinsics, ...] | Intrinsics, 
                         counts=counts[order].astype(np.int64))
 
 
+def largest(seg: Segmentation, n: int, keep: int = -1) -> Segmentation:
+    """The n segments of the most points (segment `keep` always among them, where >= 0), the others turned to
+    background; the kept ones numbered 0..n-1 in their order. For a planner of n slots: the fragments left out are
+    the small glimpses of objects seen only through gaps."""
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    if seg.num_segments <= n:
+        return seg
+    rank = np.argsort(-seg.counts, kind="stable")
+    if keep >= 0 and keep not in rank[:n]:
+        rank = np.concatenate([[keep], rank[rank != keep]])
+    kept = np.sort(rank[:n])
+    remap = np.full(seg.num_segments + 1, -1, np.int32)  # index -1 (background) stays -1
+    remap[kept] = np.arange(n, dtype=np.int32)
+    return Segmentation(labels=remap[seg.labels], centroids=seg.centroids[kept], counts=seg.counts[kept])
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # Scoring against ground truth
 

@@ -8,6 +8,8 @@ and translates the plan back to the simulator's object slots so that an executor
 * the target is the segment holding most of the true target's pixels (a user pointing at the target);
 * a segment stands for the object most of its pixels belong to (a segment of two touching objects is a grasp
   of the larger part);
+* where there are more segments than the planner has slots, the smallest give way (`segmentation.largest`):
+  they are the glimpses of deep objects seen through gaps, which split into several small segments;
 * a plan that names a segment of shelf pixels only, or a scene where no segment holds the target, is reported
   as no plan.
 """
@@ -68,13 +70,17 @@ class SegmentingPlanner:
         obs = self.observe(removed, seed)
         seg = seg_mod.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, self.scene.shelf,
                               self.seg_config)
-        owners = segment_owners(seg.labels, obs.ids, seg.num_segments)
         t = target_segment(seg.labels, obs.ids, target)
         s = self.inner.config.num_slots
-        self.last = {"segments": seg.num_segments, "owners": owners.tolist(), "target_segment": t}
+        found = seg.num_segments
+        if t >= 0 and found > s:  # fragments of objects seen through gaps: the smallest give way
+            seg = seg_mod.largest(seg, s, keep=t)
+            t = target_segment(seg.labels, obs.ids, target)
+        owners = segment_owners(seg.labels, obs.ids, seg.num_segments)
+        self.last = {"segments": found, "owners": owners.tolist(), "target_segment": t}
         none = PlanResult(objects=[], views=[], target_view=-1, found=False, value=0.0, stats={})
-        if t < 0 or seg.num_segments > s:
-            self.last["why"] = "target not segmented" if t < 0 else f"{seg.num_segments} segments > {s} slots"
+        if t < 0:
+            self.last["why"] = "target not segmented"
             return none
         segmented = Observation(depth=obs.depth, ids=seg.labels, cam_pos=obs.cam_pos, cam_quat=obs.cam_quat,
                                 angles=obs.angles, intrinsics=obs.intrinsics)

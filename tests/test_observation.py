@@ -153,6 +153,20 @@ def test_scores_of_a_perfect_and_a_merged_segmentation():
     assert list(merged["matched"]) == [1, 2] and merged["point_accuracy"] == pytest.approx(4 / 6)
 
 
+def test_the_largest_segments_fill_the_slots_and_the_target_always_keeps_one():
+    labels = np.array([[0, 0, 0, 1, 2, 2, -1, 3, 3, 3, 3]])
+    seg = segmentation.Segmentation(labels=labels, centroids=np.arange(12.0).reshape(4, 3),
+                                    counts=np.array([3, 1, 2, 4]))
+    two = segmentation.largest(seg, 2)
+    assert two.labels.tolist() == [[0, 0, 0, -1, -1, -1, -1, 1, 1, 1, 1]]
+    assert two.counts.tolist() == [3, 4] and two.centroids.tolist() == [[0, 1, 2], [9, 10, 11]]
+    kept = segmentation.largest(seg, 2, keep=1)  # the target's segment stays however small
+    assert kept.labels.tolist() == [[-1, -1, -1, 0, -1, -1, -1, 1, 1, 1, 1]] and kept.counts.tolist() == [1, 4]
+    assert segmentation.largest(seg, 4) is seg
+    with pytest.raises(ValueError, match="positive"):
+        segmentation.largest(seg, 0)
+
+
 @pytest.mark.slow  # compiles a search (tiny networks)
 def test_a_file_plans_as_the_observation_in_memory(tmp_path, scene_obs, tiny_planner):
     scene, obs = scene_obs
