@@ -5,7 +5,8 @@
 it (the same depth `run_episode` draws, noise included), segments it from depth alone, plans over the segments,
 and translates the plan back to the simulator's object slots so that an executor can carry it out:
 
-* the target is the segment holding most of the true target's pixels (a user pointing at the target);
+* the target is the segment holding most of the true target's pixels (a user pointing at the target); a
+  target glimpsed too little to form a cluster is a segment of its visible pixels (`pointed_segment`);
 * a segment stands for the object most of its pixels belong to (a segment of two touching objects is a grasp
   of the larger part);
 * where there are more segments than the planner has slots, the smallest give way (`segmentation.largest`):
@@ -42,6 +43,22 @@ def target_segment(labels: np.ndarray, ids: np.ndarray, target: int) -> int:
     return int(np.bincount(hit).argmax()) if hit.size else -1
 
 
+def pointed_segment(seg: seg_mod.Segmentation, obs: Observation, target: int) -> tuple[seg_mod.Segmentation, int]:
+    """(segmentation, target segment) with the target's unlabelled pixels made a segment of their own, or (seg,
+    -1) where the target shows none. A glimpse of a target too small to be a cluster is still what a user points
+    at; the simulator's ids stand in for that pointing."""
+    mask = (obs.ids == target) & (seg.labels < 0)
+    if not mask.any():
+        return seg, -1
+    pts, ok = seg_mod.shelf_points(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat)
+    inside = mask & ok
+    centroid = pts[inside].mean(axis=0) if inside.any() else np.full(3, np.nan)
+    n = seg.num_segments
+    labels = np.where(mask, n, seg.labels).astype(np.int32)
+    return seg_mod.Segmentation(labels=labels, centroids=np.vstack([seg.centroids.reshape(-1, 3), centroid]),
+                                counts=np.append(seg.counts, int(inside.sum()))), n
+
+
 class SegmentingPlanner:
     """A GP3 planner on depth segmentation for the closed loop (module docstring). inner: a network Planner;
     executor: the episode's executor (its `world` is observed where it keeps one, else a world of `scene` with
@@ -76,6 +93,8 @@ class SegmentingPlanner:
         if t >= 0 and found > s:  # fragments of objects seen through gaps: the smallest give way
             seg = seg_mod.largest(seg, s, keep=t)
             t = target_segment(seg.labels, obs.ids, target)
+        if t < 0 and seg.num_segments < s:
+            seg, t = pointed_segment(seg, obs, target)
         owners = segment_owners(seg.labels, obs.ids, seg.num_segments)
         self.last = {"segments": found, "owners": owners.tolist(), "target_segment": t}
         none = PlanResult(objects=[], views=[], target_view=-1, found=False, value=0.0, stats={})

@@ -167,6 +167,21 @@ def test_the_largest_segments_fill_the_slots_and_the_target_always_keeps_one():
         segmentation.largest(seg, 0)
 
 
+def test_a_target_too_small_to_cluster_is_the_segment_of_its_pixels(scene_obs):
+    from gp3jax.segmented_loop import pointed_segment
+
+    scene, obs = scene_obs
+    seg = segmentation.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, scene.shelf)
+    lost = seg.labels.copy()
+    lost[obs.ids == scene.target] = -1  # as if its glimpse were too small to be a cluster
+    blind = segmentation.Segmentation(labels=lost, centroids=seg.centroids, counts=seg.counts)
+    got, t = pointed_segment(blind, obs, scene.target)
+    assert t == seg.num_segments and got.num_segments == seg.num_segments + 1
+    assert np.array_equal(got.labels == t, obs.ids == scene.target) and got.counts[t] > 0
+    assert np.all(np.isfinite(got.centroids[t])) and 0 < got.centroids[t][1] < scene.shelf.depth
+    assert pointed_segment(blind, obs, scene.num_objects + 5) == (blind, -1)  # an object no pixel shows
+
+
 @pytest.mark.slow  # compiles a search (tiny networks)
 def test_a_file_plans_as_the_observation_in_memory(tmp_path, scene_obs, tiny_planner):
     scene, obs = scene_obs
