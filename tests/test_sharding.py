@@ -48,30 +48,34 @@ def test_device_selection_errors():
 
 MJX_SCRIPT = textwrap.dedent("""
     import json, os, sys
-    os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
     sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
     from data_gen import mjx_backend
     from test_data_gen_mjx import three_boxes
     a, b = three_boxes(0.0, 0.05, 1), three_boxes(-0.05, 0.045, 2)
     jobs = [(a, 0, 3), (a, 1, 3), (b, 0, 3), (b, 1, 3)]
     out = {}
-    for name, devices in (("one", None), ("four", "all")):
-        got = mjx_backend.MjxRollouts(batch_size=16, devices=devices).run_batch(jobs)
+    # One device at width 4, as tests/test_data_gen_mjx.py steps these jobs (the compile cache then holds those
+    # programs); four at width 16, the least that splits over them: 4 worlds a device.
+    for name, devices, width in (("one", None, 4), ("four", "all", 16)):
+        got = mjx_backend.MjxRollouts(batch_size=width, devices=devices).run_batch(jobs)
         out[name] = [[r.labels.tolist(), bool(r.held), [round(float(x), 4) for x in r.displacement]] for r in got]
     print(json.dumps(out))
 """)
 
 
 def test_sharded_mjx_rollouts_equal_one_device():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    # This process's XLA flags as well: the device count is left out of the compile cache's key, so the one-device
+    # programs are those this process's tests compile (and cache) with the same flags.
+    flags = os.environ.get("XLA_FLAGS", "")
+    env = dict(os.environ, XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=4".strip())
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = subprocess.run([sys.executable, "-c", MJX_SCRIPT], capture_output=True, text=True, env=env, timeout=1200,
                          cwd=root)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    # Labels and held flags are the samples and must be equal. XLA compiles 4 worlds a device differently from 16
-    # on one, so displacements agree to rounding only, and the paths of pushed or carried objects (chaotic) not
-    # even that: compare the objects that stayed put.
+    # Labels and held flags are the samples and must be equal. XLA compiles a sharded step differently from one on
+    # a single device, so displacements agree to rounding only, and the paths of pushed or carried objects
+    # (chaotic) not even that: compare the objects that stayed put.
     for j, one, four in zip((0, 1, 0, 1), res["one"], res["four"]):
         assert one[:2] == four[:2]
         still = [k for k, lab in enumerate(one[0]) if lab == 1 and k != j]
