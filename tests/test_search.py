@@ -262,7 +262,9 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
     assert plan.stats["states"] == 12 * 12 * 7 + 12 * 7 * planner.DEFAULT_PIECES.num + phi_states
     assert 0 < phi_states < 12 * plan.stats["evaluations"]
     data = gp3._data(small_cloud, None)
-    scores = gp3.evaluator.prehensile(gp3.params, data, jnp.zeros(12, bool))
+    # ψ's scores of every pair at the root, from the table program the plan ran (compiled once), before the veto.
+    table = planner.psi_table(gp3.evaluator, cfg.search.eval_states)
+    scores = table(gp3.params, jax.tree.map(lambda x: x[None], data), jnp.zeros((1, 12), bool))[0, 0]
     present = jnp.asarray(np.bincount(np.asarray(small_cloud.obj)[np.asarray(small_cloud.valid)] + 1,
                                       minlength=13)[1:] >= gp3.config.min_points).at[scene2.target].set(True)
     for a in plan.objects:
