@@ -53,7 +53,8 @@ def three_scenes():
 
 
 # Speed tiers (markers registered in pyproject.toml; `make test-fast` leaves out all four). Whole modules first,
-# then single tests that take more than about 20 s on 2 cores, from `pytest --durations=0`.
+# then single tests that take more than about 20 s on 2 cores (a few oracle searches of test_search from about
+# 10 s, to keep `make test-fast` short), from `pytest --durations=0`.
 _MODULE_MARKS = {
     "test_arm_execute": ("robosuite", "slow"),
     "test_robosuite_env": ("robosuite",),
@@ -69,6 +70,11 @@ _TEST_MARKS = {
     "test_world_sensing.py::test_mjx_accepts_the_world": ("mjx",),
     "test_data_gen_mjx.py::test_two_scenes_in_one_batch_match_cpu": ("slow",),
     "test_data_gen_mjx.py::test_generate_mjx_packs_shards_like_cpu": ("slow",),
+    "test_search.py::test_every_move_is_prehensile": ("slow",),
+    "test_search.py::test_plan_length_is_minimal_on_random_scenes": ("slow",),
+    "test_search.py::test_literal_mode_plans_are_literal_valid": ("slow",),
+    "test_search.py::test_pruning_never_empties_a_node_with_prehensile_moves": ("slow",),
+    "test_search.py::test_batched_equals_single_and_same_key_same_plan": ("slow",),
     "test_search.py::test_network_planner_moves_follow_its_own_decision": ("slow",),
     "test_search.py::test_psi_over_several_samplings": ("slow",),
     "test_search.py::test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot": ("slow",),
