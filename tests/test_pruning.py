@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from gp3jax import oracle, planner, pointcloud, pruning, scenes, sensing
-from gp3jax.nets import get_config, prehensile, priority
+from gp3jax.nets import prehensile, priority
+from tiny_nets import TINY
 
 VIEWS = sensing.PAPER_VIEWPOINTS
 
@@ -57,7 +58,7 @@ def test_corridors_keep_what_the_oracle_says_blocks_and_drop_most_pairs():
 
 @pytest.fixture(scope="module")
 def nets():
-    cfg = get_config("small")
+    cfg = TINY
     return (prehensile.init(jax.random.key(2), cfg), cfg), (priority.init(jax.random.key(1), cfg), cfg)
 
 
@@ -91,8 +92,12 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
 
 
 def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
+    from gp3jax import mcts
+
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
-    cfg = planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1)
+    # The search settings of the pooled test below: its single-scene plans reuse this test's compiled programs.
+    cfg = planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1,
+                                search=mcts.SearchConfig(num_simulations=4, eval_states=64))
     gp3 = planner.Planner(*nets, config=cfg)
     result = gp3.plan(cloud, scene2.target)
     data = gp3._data(cloud, None)
