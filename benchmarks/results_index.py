@@ -207,6 +207,15 @@ def _search_table(doc: dict[str, Any]) -> str:
     return "The search with and without its transposition table:" + _items(parts)
 
 
+def _segmentation_loop(doc: dict[str, Any]) -> str:
+    """segmentation_loop.py: GP3's success on depth segmentation against instance ids, per setting and scenario."""
+    parts = [f"{r['setting']} scenario {s['scenario']} ({s['episodes']} episodes): success depth "
+             f"{_num(s['depth']['success'], 2)}, ids {_num(s['ids']['success'], 2)}, collisions depth "
+             f"{_num(s['depth']['collisions'], 2)}, ids {_num(s['ids']['collisions'], 2)}"
+             for r in _runs(doc) for s in r["scenarios"] if s.get("episodes")]
+    return "GP3's closed loop on depth segmentation against instance ids:" + _items(parts)
+
+
 def _generic(doc: dict[str, Any]) -> str:
     runs = _runs(doc)
     fields = sorted({k for r in runs for k in r})[:8]
@@ -215,6 +224,7 @@ def _generic(doc: dict[str, Any]) -> str:
 
 KINDS: list[tuple[Callable[[dict, dict], bool], Callable[[dict], str]]] = [
     (lambda d, r: "summary" in r, _episode_table),
+    (lambda d, r: "scenarios" in r and "identity" in r, _segmentation_loop),
     (lambda d, r: "confirmed" in r, _plan_check),
     (lambda d, r: "states_per_s" in r, _leaf_eval),
     (lambda d, r: "clouds_per_s" in r, _fps),

@@ -48,8 +48,14 @@ def episodes(folder: str, planner: str = "gp3") -> dict[tuple[int, int], dict]:
 
 def identity(folder: str, planner: str = "gp3") -> dict:
     """The planner's identity from a folder's run.json, less its segmentation."""
-    with open(os.path.join(folder, "run.json")) as f:
-        ident = dict(json.load(f)["planners"][planner])
+    path = os.path.join(folder, "run.json")
+    if not os.path.exists(path):
+        raise ValueError(f"{folder} holds no run.json: is it a gp3 evaluate folder?")
+    with open(path) as f:
+        planners = json.load(f)["planners"]
+    if planner not in planners:
+        raise ValueError(f"{folder} holds no {planner} run")
+    ident = dict(planners[planner])
     ident.pop("segmentation", None)
     return ident
 
@@ -84,9 +90,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     runs = []
     for setting, d, i in args.pair:
-        if identity(d) != identity(i):
+        try:
+            same = identity(d) == identity(i)
+            rows = compare(episodes(d), episodes(i), args.episodes)
+        except ValueError as e:
+            p.error(str(e))
+        if not same:
             raise SystemExit(f"{d} and {i} differ in more than their segmentation: compare runs of one planner")
-        rows = compare(episodes(d), episodes(i), args.episodes)
         runs.append({"setting": setting, "identity": identity(d), "scenarios": rows})
         for r in rows:
             if r["episodes"]:

@@ -42,3 +42,5 @@ def test_runs_of_different_planners_are_refused(tmp_path):
         segmentation_loop.main(["--pair", "paper", str(tmp_path / "d"), str(tmp_path / "i")])
     with pytest.raises(ValueError, match="no episodes.jsonl"):
         segmentation_loop.episodes(str(tmp_path))
+    with pytest.raises(SystemExit):  # argparse's error: the message names the folder
+        segmentation_loop.main(["--pair", "paper", str(tmp_path / "none"), str(tmp_path / "i")])
