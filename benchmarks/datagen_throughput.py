@@ -179,8 +179,9 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
     print(f"mjx batch {batch}: first call {first_s:.1f} s, of which compiling and stepping {compile_s:.1f} s",
           flush=True)
     jobs = _jobs(timed_scenes, count)
-    before = (sim.neighbourhood_rollouts, sim.escaped_rollouts, sim.bodies_stepped)
-    stepped = (sim.device_seconds, sim.world_steps, sim.trajectory_steps)
+    counters = ("neighbourhood_rollouts", "escaped_rollouts", "bodies_stepped", "device_seconds", "world_steps",
+                "trajectory_steps")
+    before = [getattr(sim, c) for c in counters]
     fallbacks = sim.cpu_fallbacks
     t0 = time.perf_counter()
     results = sim.run_batch(jobs, prepared=_prepared(sim, jobs, pool))
@@ -188,11 +189,9 @@ def bench_mjx(batch: int, impl: str, warm_scenes: list, timed_scenes: list, devi
     if pool is not None:
         pool.close()
     timed_compile = sim.compile_seconds - compile_s
-    device_s, world_steps, trajectory_steps = (a - b for a, b in zip(
-        (sim.device_seconds, sim.world_steps, sim.trajectory_steps), stepped))
     solo = sum(bool((r.touched_gripper & (np.arange(len(r.labels)) != r.target)).any()) for r in results)
-    local, escaped, bodies = (a - b for a, b in zip((sim.neighbourhood_rollouts, sim.escaped_rollouts,
-                                                     sim.bodies_stepped), before))
+    local, escaped, bodies, device_s, world_steps, trajectory_steps = (
+        getattr(sim, c) - b for c, b in zip(counters, before))
     return {"backend": "mjx", "impl": impl, "options": sim.options.describe(),
             "neighbourhood": "off" if hood is None else hood.describe(), "batch": batch, "rollouts": count,
             "prepare_workers": prepare_workers,
