@@ -306,8 +306,7 @@ class PhysicalExecutor:
             return plan.ctrl, self.geometry.grasp_depth
         om = gripper_2f85.opening_map()
         width = float(grip_width(footprint(obj, self.scene.sides), plan.direction))
-        fits = width <= om.max_opening - ROBOTIQ_2F85.grip_margin
-        start = float(gripper_2f85.preshape_targets(width)[0]) if fits else 0.0
+        start = float(gripper_2f85.preshape_targets(width)[0]) if gripper_2f85.fits(width) else 0.0
         travel = plan.ctrl[:, 0]
         closed = self.rm.gripper.opening / 2
         ramp = np.clip((travel - travel[0]) / max(closed - travel[0], 1e-12), 0.0, 1.0)

@@ -191,6 +191,12 @@ def opening_map(samples: int = 161) -> OpeningMap:
     return OpeningMap(angles=angles, openings=openings, pad_depths=np.array(depths))
 
 
+def fits(width: float, grip_margin: float = ROBOTIQ_2F85.grip_margin) -> bool:
+    """Whether an object `width` metres wide across the fingers fits the 2F-85: width <= full opening -
+    grip_margin (the oracle's test, `oracle.pair_table`)."""
+    return float(width) <= opening_map().max_opening - grip_margin
+
+
 def preshape_opening(width: float, margin: float = PRESHAPE_MARGIN,
                      grip_margin: float = ROBOTIQ_2F85.grip_margin) -> float:
     """Pad opening (m) to approach an object `width` metres wide across the fingers (`geometry.grip_width` at the
@@ -204,7 +210,7 @@ def preshape_opening(width: float, margin: float = PRESHAPE_MARGIN,
     if not np.isfinite(margin) or margin < 0 or not np.isfinite(grip_margin) or grip_margin < 0:
         raise ValueError(f"margins must be non-negative metres, got margin {margin}, grip_margin {grip_margin}")
     full = opening_map().max_opening
-    if width > full - grip_margin:
+    if not fits(width, grip_margin):
         raise ValueError(f"an object {width:.4f} m wide cannot be grasped by the 2F-85: its pads open at most "
                          f"{full:.4f} m and need {grip_margin:.4f} m of clearance, so the widest graspable "
                          f"object is {full - grip_margin:.4f} m")
