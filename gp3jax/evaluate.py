@@ -214,7 +214,10 @@ def make_scene(cfg: EvalConfig, scenario: int, episode: int):
     from gp3jax import scenes
 
     seed = cfg.seed + episode
-    return scenes.real_setting(scenario, seed) if cfg.setting == "real" else scenes.sample(scenario, seed)
+    # The scene's target is retrievable by the gripper that carries the plan out (the sampler's oracle check).
+    gripper = planning_gripper(cfg)
+    return (scenes.real_setting(scenario, seed, gripper=gripper) if cfg.setting == "real"
+            else scenes.sample(scenario, seed, gripper=gripper))
 
 
 def _angles(cfg: EvalConfig) -> tuple[float, ...]:
@@ -234,22 +237,31 @@ def fallback_of(cfg: EvalConfig) -> tuple[float, ...]:
     return cfg.gp3.fallback_thresholds
 
 
+def planning_gripper(cfg: EvalConfig):
+    """The footprint the oracle plans for (`gripper_2f85.gripper_spec`): the executor's gripper, or the box
+    gripper's thin-finger one for the kinematic executor."""
+    from gp3jax import gripper_2f85
+
+    return gripper_2f85.gripper_spec("box" if cfg.executor == "kinematic" else cfg.gripper)
+
+
 def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
     from gp3jax import baselines, planner, sensing
 
     angles = _angles(cfg)
+    footprint = planning_gripper(cfg)
     # Depth segmentation can split an object in two: room for a few more segments than objects.
     slots = max(16 if cfg.segmentation == "depth" else 12, scene.num_objects)
     if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, scene.shelf, cfg.gp3)
+        key = (name, angles, slots, scene.shelf, cfg.gp3, footprint if name == "gp3-oracle" else None)
         if key not in _GP3_CACHE:
             oracle = name == "gp3-oracle"
             pc = dataclasses.replace(cfg.gp3, num_slots=slots, psi_prune=None if oracle else cfg.gp3.psi_prune,
                                      psi_veto=None if oracle else cfg.gp3.psi_veto,
                                      psi_pieces=None if oracle else cfg.gp3.piece_config)
             if oracle:
-                _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles)
+                _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles, footprint)
             else:
                 psi, phi = _load_nets(cfg.weights)
                 _GP3_CACHE[key] = planner.Planner(psi, phi, pc, sensing.Viewpoints(angles), scene.shelf)
@@ -258,7 +270,7 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     psi = None
     if name.endswith("-psi"):
         if cfg.psi == "oracle":
-            psi = baselines.OraclePsi(scene, angles, slots, current=current)
+            psi = baselines.OraclePsi(scene, angles, slots, current=current, gripper=footprint)
         else:
             psi = baselines.NetworkPsi(_load_nets(cfg.weights)[0], sensing.Viewpoints(angles), scene.shelf, slots)
     return baselines.BaselinePlanner(method, scene.shelf, angles, psi, baselines.BaselineConfig(num_slots=slots))

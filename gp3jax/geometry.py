@@ -28,6 +28,10 @@ class GripperSpec:
     overshoot:    how far the finger tips reach past the grasp point (the object's centre) along the approach.
     grip_margin:  clearance the object needs inside the opening (opening - width must exceed it).
     clearance:    distance below which a passing finger counts as touching an object.
+    half_widths:  optional measured corridor: ((object width, half-width), ...) at ascending widths, the
+                  half-width the gripper really sweeps when pre-shaped around an object of that width. When
+                  given it replaces `opening`/`preshape`/`finger` in `corridor_half_width` (a width between two
+                  samples gets the larger of their half-widths; widths outside the samples the nearest end's).
     """
 
     opening: float = 0.085
@@ -36,6 +40,7 @@ class GripperSpec:
     overshoot: float = 0.02
     grip_margin: float = 0.005
     clearance: float = 0.003
+    half_widths: tuple[tuple[float, float], ...] = ()
 
 
 ROBOTIQ_2F85 = GripperSpec()
@@ -115,7 +120,16 @@ def corridor(start: np.ndarray, end: np.ndarray, half_width: np.ndarray | float)
 
 
 def corridor_half_width(width: np.ndarray, gripper: GripperSpec = ROBOTIQ_2F85) -> np.ndarray:
-    """Half-width of the corridor swept by fingers pre-shaped around an object `width` wide (metres)."""
+    """Half-width of the corridor swept by fingers pre-shaped around an object `width` wide (metres): the
+    thin-finger formula, or the gripper's measured `half_widths` where it has them."""
+    if gripper.half_widths:
+        table = np.asarray(gripper.half_widths, np.float64)
+        w = np.asarray(width, np.float64)
+        idx = np.searchsorted(table[:, 0], w)
+        hi = np.minimum(idx, len(table) - 1)
+        lo = np.where(idx >= len(table), hi, np.maximum(idx - 1, 0))
+        exact = np.isclose(table[hi, 0], w, rtol=0.0, atol=1e-12)
+        return np.where(exact, table[hi, 1], np.maximum(table[lo, 1], table[hi, 1]))
     return np.minimum(width + gripper.preshape, gripper.opening) / 2 + gripper.finger
 
 

@@ -278,8 +278,34 @@ def footprint_spec(widths: float | np.ndarray, margin: float = PRESHAPE_MARGIN,
     full = opening_map().max_opening
     # corridor_half_width = min(w + margin, full) / 2 + finger: make it at least each measured half-width.
     finger = max(fp.half_width - min(float(w) + margin, full) / 2 for fp, w in zip(fps, widths))
+    order = np.argsort(widths)
     return GripperSpec(opening=full, preshape=margin, finger=float(finger),
-                       overshoot=float(max(fp.reach for fp in fps)), grip_margin=grip_margin, clearance=clearance)
+                       overshoot=float(max(fp.reach for fp in fps)), grip_margin=grip_margin, clearance=clearance,
+                       half_widths=tuple((float(widths[i]), float(fps[i].half_width)) for i in order))
+
+
+PLANNING_WIDTHS = np.round(np.arange(0.0025, 0.0801, 0.0025), 4)
+"""m: the object widths `planning_spec` measures the corridor at (every 2.5 mm up to the widest the 2F-85 takes)."""
+
+
+@functools.lru_cache(maxsize=None)
+def planning_spec() -> GripperSpec:
+    """The 2F-85 as the oracle, the planners and the data generator see it: `footprint_spec(PLANNING_WIDTHS)`,
+    its corridor the measured half-width at each sampled width (`GripperSpec.half_widths`). Cached."""
+    return footprint_spec(PLANNING_WIDTHS)
+
+
+GRIPPER_NAMES = ("box", "robotiq")
+"""box: the thin-finger box gripper of `geometry.ROBOTIQ_2F85`; robotiq: robosuite's 2F-85 as measured here."""
+
+
+def gripper_spec(name: str) -> GripperSpec:
+    """The top-view footprint of a gripper by name (`GRIPPER_NAMES`)."""
+    if name == "box":
+        return ROBOTIQ_2F85
+    if name == "robotiq":
+        return planning_spec()
+    raise ValueError(f"unknown gripper {name!r}: expected one of {GRIPPER_NAMES}")
 
 
 def main() -> None:

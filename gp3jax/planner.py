@@ -26,7 +26,7 @@ from gp3jax import oracle, pointcloud, pruning, sensing
 from gp3jax.config import PlannerConfig
 from gp3jax.devices import local_devices, shard_scenes
 from gp3jax.experimental import psi_readings
-from gp3jax.geometry import PAPER_ANGLES
+from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, GripperSpec
 from gp3jax.nets.pointnet2 import NetConfig
 from gp3jax.scoring.evaluators import (ORACLE_EVALUATOR, network_evaluator, psi_table, tabled_evaluator, veto_table,
                                        vetoed_evaluator)
@@ -161,8 +161,9 @@ class Planner:
         self._front, self._views = (jnp.asarray(x) for x in pruning.front_pose_and_views(viewpoints, shelf))
 
     def _setup(self, evaluator: Evaluator, params: Any, config: PlannerConfig, angles: Sequence[float],
-               needs_scene: bool) -> None:
+               needs_scene: bool, gripper: GripperSpec = ROBOTIQ_2F85) -> None:
         self.evaluator = evaluator
+        self.gripper = gripper  # the oracle's footprint (network planners learned theirs)
         self.params = params
         self.config = config
         self.angles = tuple(float(a) for a in angles)
@@ -190,13 +191,15 @@ class Planner:
         return cls(members, run(phi), config, viewpoints, shelf)
 
     @classmethod
-    def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES
-                    ) -> "Planner":
-        """The same search on exact geometric answers (a perfect ψ) and `oracle_priority` (a φ stand-in)."""
+    def with_oracle(cls, config: PlannerConfig = PlannerConfig(), angles: Sequence[float] = PAPER_ANGLES,
+                    gripper: GripperSpec = ROBOTIQ_2F85) -> "Planner":
+        """The same search on exact geometric answers (a perfect ψ) for `gripper`'s footprint (default the
+        thin-finger one; `gripper_2f85.planning_spec()` for robosuite's 2F-85) and `oracle_priority` (a φ
+        stand-in)."""
         planner = cls.__new__(cls)
         # Oracle answers are 0 or 1: a lower threshold cannot change a plan, so a fallback would only repeat it.
         config = dataclasses.replace(config, fallback_thresholds=())
-        planner._setup(ORACLE_EVALUATOR, None, config, angles, needs_scene=True)
+        planner._setup(ORACLE_EVALUATOR, None, config, angles, needs_scene=True, gripper=gripper)
         return planner
 
     # -- input checks -------------------------------------------------------------------------------------------
@@ -246,7 +249,7 @@ class Planner:
     def _data(self, cloud: Cloud | None, scene: SceneSpec | None) -> dict:
         s = self.config.num_slots
         if self.evaluator is ORACLE_EVALUATOR:
-            table = oracle.pair_table(scene, self.angles)
+            table = oracle.pair_table(scene, self.angles, self.gripper)
             full = np.ones((s, s, len(self.angles)), np.float32)
             full[: table.shape[0], : table.shape[1]] = table
             return {"table": jnp.asarray(full)}

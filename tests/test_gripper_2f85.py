@@ -129,3 +129,39 @@ def test_bad_input():
         g85.linkage_posture(1.0)
     with pytest.raises(ValueError, match="widths"):
         g85.footprint_spec(np.zeros((0,)))
+
+
+def test_planning_spec_covers_the_measured_footprint_between_its_samples():
+    spec = g85.planning_spec()
+    assert g85.gripper_spec("robotiq") is spec and g85.gripper_spec("box") == ROBOTIQ_2F85
+    rng = np.random.default_rng(0)
+    for w in rng.uniform(0.01, 0.08, 12):
+        half = float(corridor_half_width(np.array(w), spec))
+        assert half >= g85.footprint(w).half_width - 1e-9
+        assert half <= g85.footprint(w).half_width + 0.002  # the table is close, not just conservative
+    # Much wider than the thin-finger corridor at every width.
+    for w in WIDTHS:
+        assert corridor_half_width(np.array(w), spec) > corridor_half_width(np.array(w), ROBOTIQ_2F85) + 0.015
+    with pytest.raises(ValueError, match="unknown gripper"):
+        g85.gripper_spec("parallel")
+
+
+def test_the_oracle_planner_plans_for_the_gripper_it_is_given():
+    from gp3jax.config import PlannerConfig, SearchConfig
+    from gp3jax.planner import Planner
+
+    # A neighbour in front of the target, 0.08 m to its side: clear of the thin fingers from straight ahead, not
+    # of the 2F-85's.
+    objs = (ObjectSpec("cylinder", 0.0, 0.20, 0.0, (0.02, 0.02), 0.15, round=True),
+            ObjectSpec("cylinder", 0.08, 0.10, 0.0, (0.02, 0.02), 0.15, round=True))
+    scene = SceneSpec(ShelfSpec(), objs, target=0)
+    cfg = PlannerConfig(num_slots=4, search=SearchConfig(num_simulations=8))
+    free = {}
+    for name in ("box", "robotiq"):
+        spec = g85.gripper_spec(name)
+        table = oracle.pair_table(scene, gripper=spec)
+        free[name] = set(np.flatnonzero(table[0, 0] & table[0, 1]).tolist())
+        plan = Planner.with_oracle(cfg, gripper=spec).plan(None, 0, scene=scene)
+        assert plan.found and plan.objects == []
+        assert plan.target_view in free[name]
+    assert 3 in free["box"] and 3 not in free["robotiq"] and free["robotiq"]

@@ -22,7 +22,7 @@ import numpy as np
 from gp3jax import oracle, pointcloud, sensing
 from gp3jax.baselines import rots, vfh
 from gp3jax.baselines.estimate import MIN_POINTS, estimate_cylinders
-from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS, viewpoint_xy
+from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, viewpoint_xy
 from gp3jax.planner import PlanResult
 from gp3jax.scoring.evaluators import network_evaluator
 from gp3jax.types import Cloud, SceneSpec, ShelfSpec
@@ -34,20 +34,22 @@ or at least for the rows j named in `rows`."""
 
 
 class OraclePsi:
-    """A perfect ψ from a scene's ground truth (`oracle.pair_table`, padded with 1 to `num_slots`).
+    """A perfect ψ from a scene's ground truth (`oracle.pair_table` for `gripper`'s footprint, padded with 1 to
+    `num_slots`).
 
     current: optional callable returning the scene as it is now (e.g. `PhysicalExecutor.current_scene`), so that
     the answers follow objects that earlier moves pushed; without it the answers are those of `scene`."""
 
     def __init__(self, scene: SceneSpec, angles: Sequence[float] = PAPER_ANGLES, num_slots: int = 12,
-                 current: Callable[[], SceneSpec] | None = None) -> None:
+                 current: Callable[[], SceneSpec] | None = None, gripper: GripperSpec = ROBOTIQ_2F85) -> None:
         if scene.num_objects > num_slots:
             raise ValueError(f"the scene has {scene.num_objects} objects but only {num_slots} slots")
         self.angles, self.num_slots, self.current = tuple(angles), num_slots, current
+        self.gripper = gripper
         self.scores = self._table(scene)
 
     def _table(self, scene: SceneSpec) -> np.ndarray:
-        table = oracle.pair_table(scene, self.angles)
+        table = oracle.pair_table(scene, self.angles, self.gripper)
         scores = np.ones((self.num_slots, self.num_slots, len(self.angles)), np.float32)
         scores[: table.shape[0], : table.shape[1]] = table
         return scores
