@@ -3,7 +3,7 @@
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl auto|jax|warp] [--mjx-batch B]
                [--mjx-scenes S] [--mjx-options K=V,...] [--neighbourhood off|default|K=V,...]
-               [--structure-bin N] [--devices all|N]
+               [--structure-bin N] [--devices all|N] [--gripper box|robotiq]
 
 Re-running the same command resumes after the last complete shard. With the GP3_* variables of
 `gp3jax.distributed` set, each host runs the same command into one shared folder and makes its share of the shards.
@@ -25,7 +25,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
     process = distributed.initialize()
 
-    cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene)
+    cfg = SceneConfig(num_points=args.num_points, pairs_per_scene=args.pairs_per_scene, gripper=args.gripper)
     from data_gen.mjx_structure import StepOptions
     from data_gen.neighbourhood import Neighbourhood
 
@@ -71,6 +71,9 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
                    help="'off', or step each ψ approach in a world of the objects it can reach (the clean ones "
                         "that reached beyond it again in full): 'default' or fields, e.g. hops=2 "
                         "(data_gen.neighbourhood); either backend; part of the run's identity")
+    p.add_argument("--gripper", choices=("box", "robotiq"), default="box",
+                   help="the rollouts' gripper: the thin-finger box gripper, or robosuite's 2F-85 at the object's "
+                        "preshape (its scenes are sampled retrievable by it); part of the run's identity")
     p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
                    help="scenes (whole shards) whose rollouts are batched together in one MJX call")
     p.set_defaults(func=cmd_generate)

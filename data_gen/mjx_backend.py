@@ -592,7 +592,7 @@ def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: Scen
     records, at = [], 0
     for x in inputs:
         scene, n = x["scene"], len(x["pairs"])
-        arrays = samples.prehensile_records(scene, results[at:at + n], cfg.num_slots)
+        arrays = samples.prehensile_records(scene, results[at:at + n], cfg.num_slots, gripper=cfg.gripper)
         at += n
         arrays["cloud"] = np.zeros(len(arrays["target"]), np.int32)
         records.append({"index": x["index"], "scenario": scene.scenario, "scene_seed": scene.seed,

@@ -92,8 +92,8 @@ class CpuRollouts:
     (j, k) rollout restarts from the settled state."""
 
     def __init__(self, scene: SceneSpec, angles: Sequence[float] = PAPER_ANGLES, radius: float = VIEW_RADIUS,
-                 rm: RolloutModel | None = None) -> None:
-        self.rm = build_rollout_model(scene) if rm is None else rm
+                 rm: RolloutModel | None = None, hand: str = "box") -> None:
+        self.rm = build_rollout_model(scene, hand=hand) if rm is None else rm
         self.angles = tuple(angles)
         self.radius = radius
         m = self.rm.model
@@ -151,7 +151,7 @@ class CpuRollouts:
             for i in range(n):
                 if i != j:
                     d.qpos[rm.object_qpos[i]:rm.object_qpos[i] + 3] = solo_park(i)
-        d.qpos[rm.finger_qpos] = plan.ctrl[0]
+        d.qpos[rm.finger_qpos] = rm.finger_pose(plan.ctrl[0])
         d.qpos[rm.base_qpos:rm.base_qpos + 3] = plan.mocap_pos[0]
         d.qpos[rm.base_qpos + 3:rm.base_qpos + 7] = plan.mocap_quat
         d.mocap_pos[rm.mocap] = plan.mocap_pos[0]
@@ -216,8 +216,8 @@ class NeighbourhoodRollouts(CpuRollouts):
     time."""
 
     def __init__(self, scene: SceneSpec, hood: Neighbourhood = Neighbourhood(), angles: Sequence[float] = PAPER_ANGLES,
-                 radius: float = VIEW_RADIUS, rm: RolloutModel | None = None) -> None:
-        super().__init__(scene, angles, radius, rm)
+                 radius: float = VIEW_RADIUS, rm: RolloutModel | None = None, hand: str = "box") -> None:
+        super().__init__(scene, angles, radius, rm, hand)
         self.hood = hood
         self._gaps = object_gaps(self.rm.scene)  # the same for every (j, k): once a scene
         self._worlds: dict[tuple[int, ...], CpuRollouts] = {}
@@ -229,7 +229,7 @@ class NeighbourhoodRollouts(CpuRollouts):
         if members not in self._worlds:
             rm = self.rm
             sub = dataclasses.replace(rm.scene, objects=tuple(rm.scene.objects[i] for i in members), target=0)
-            cpu = CpuRollouts(sub, self.angles, self.radius)
+            cpu = CpuRollouts(sub, self.angles, self.radius, hand=rm.hand)
             cpu.start_as(self, members, range(len(members)))
             self._worlds[members] = cpu
         return self._worlds[members]

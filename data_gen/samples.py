@@ -17,6 +17,7 @@ import numpy as np
 from data_gen.neighbourhood import Neighbourhood
 from data_gen.rollout import CpuRollouts, NeighbourhoodRollouts, RolloutResult
 from gp3jax import oracle, pointcloud, scenes, sensing
+from gp3jax.grasp_world import HANDS, hand_spec
 from gp3jax.types import SceneSpec
 
 TRAIN_SCENARIOS = (1, 2)
@@ -38,15 +39,21 @@ class SceneConfig:
     min_objects: int = NUM_OBJECTS[0]
     max_objects: int = NUM_OBJECTS[1]
     penalty: float = PENALTY
+    gripper: str = "box"  # the rollouts' gripper (`grasp_world.HANDS`); scenes are sampled retrievable by it
 
     def __post_init__(self) -> None:
         if self.num_points <= 0 or self.pairs_per_scene < 0:
             raise ValueError(f"num_points must be positive and pairs_per_scene >= 0, got {self}")
         if not 2 <= self.min_objects <= self.max_objects <= self.num_slots:
             raise ValueError(f"need 2 <= min_objects <= max_objects <= num_slots, got {self}")
+        if self.gripper not in HANDS:
+            raise ValueError(f"unknown gripper {self.gripper!r}: expected one of {HANDS}")
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if d["gripper"] == "box":  # runs made before the 2F-85 option name no gripper: the box gripper
+            del d["gripper"]
+        return d
 
 
 @dataclass
@@ -67,7 +74,7 @@ def scene_for_index(seed: int, index: int, cfg: SceneConfig) -> SceneSpec:
         scenario = int(rng.choice(TRAIN_SCENARIOS))
         n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
         try:
-            return scenes.sample(scenario, int(rng.integers(2**31)), num_objects=n)
+            return scenes.sample(scenario, int(rng.integers(2**31)), num_objects=n, gripper=hand_spec(cfg.gripper))
         except ValueError:
             continue
     raise ValueError(f"could not sample scene {index} of seed {seed} in 20 tries")
@@ -109,13 +116,14 @@ def padded(values: np.ndarray, slots: np.ndarray, num_slots: int, fill: float | 
 
 
 def prehensile_records(scene: SceneSpec, results: Sequence[RolloutResult], num_slots: int,
-                       angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles) -> dict[str, np.ndarray]:
+                       angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
+                       gripper: str = "box") -> dict[str, np.ndarray]:
     """ψ sample arrays of one scene's rollouts (B = len(results)) from viewpoints at `angles`: target [B] int8,
     viewpoint [B] int8, labels [B, S] int8 (-1 absent slots), oracle [B, S] int8 (the geometric oracle's answer to
     the same approach, laid out as labels), displacement [B, S] float16 (m), tilt [B, S] float16 (rad),
-    held [B] bool, hit_shelf [B] bool."""
+    held [B] bool, hit_shelf [B] bool. gripper: the rollouts' gripper, whose footprint the oracle answers for."""
     slots = np.arange(scene.num_objects)
-    table = oracle.pair_table(scene, angles)
+    table = oracle.pair_table(scene, angles, hand_spec(gripper))
     return {
         "oracle": np.stack([padded(table[r.target, :, r.viewpoint], slots, num_slots, -1, np.int8)
                             for r in results]),
@@ -156,10 +164,10 @@ def prehensile_scene(scene: SceneSpec, cfg: SceneConfig, seed: int,
     if rollouts is None:
         angles = sensing.PAPER_VIEWPOINTS.angles
         pairs = choose_pairs(scene, len(angles), cfg.pairs_per_scene, rng)
-        sim = (CpuRollouts(scene, angles) if neighbourhood is None
-               else NeighbourhoodRollouts(scene, neighbourhood, angles))
+        sim = (CpuRollouts(scene, angles, hand=cfg.gripper) if neighbourhood is None
+               else NeighbourhoodRollouts(scene, neighbourhood, angles, hand=cfg.gripper))
         rollouts = sim.run_all(pairs)
-    return cloud, prehensile_records(scene, rollouts, cfg.num_slots)
+    return cloud, prehensile_records(scene, rollouts, cfg.num_slots, gripper=cfg.gripper)
 
 
 def clean(result: RolloutResult) -> bool:
@@ -167,23 +175,25 @@ def clean(result: RolloutResult) -> bool:
     return bool(result.labels.min() == 1)
 
 
-def attempt_order(scene: SceneSpec, present: np.ndarray, j: int, angles: Sequence[float]) -> list[int]:
-    """Viewpoints to try object j from, best first: oracle-free ones, then by the number of clear pairs."""
-    table = oracle.pair_table(scene, angles)
+def attempt_order(scene: SceneSpec, present: np.ndarray, j: int, angles: Sequence[float],
+                  gripper: str = "box") -> list[int]:
+    """Viewpoints to try object j from, best first: oracle-free ones (for `gripper`'s footprint), then by the
+    number of clear pairs."""
+    table = oracle.pair_table(scene, angles, hand_spec(gripper))
     others = present & (np.arange(scene.num_objects) != j)
     clear = table[j][others].sum(0) + 100 * table[j, j]
     return [int(k) for k in np.argsort(-clear, kind="stable")]
 
 
 def try_object(scene: SceneSpec, present: np.ndarray, j: int, angles: Sequence[float],
-               max_views: int) -> RolloutResult:
+               max_views: int, gripper: str = "box") -> RolloutResult:
     """Roll out object j of a node (the present objects) from its most promising viewpoints until one is clean;
     the result (of the last one tried) has slots of the sub-scene."""
     sub, slots = subscene(scene, present)
     local = int(np.flatnonzero(slots == j)[0])
-    sim = CpuRollouts(sub, angles)
+    sim = CpuRollouts(sub, angles, hand=gripper)
     result = None
-    for k in attempt_order(scene, present, j, angles)[:max_views]:
+    for k in attempt_order(scene, present, j, angles, gripper)[:max_views]:
         result = sim.run(local, k)
         if clean(result):
             break
@@ -214,14 +224,15 @@ def priority_episode(scene: SceneSpec, cfg: SceneConfig, seed: int) -> tuple[lis
         if len(candidates) == 0:
             break
         i = int(rng.choice(candidates))
-        res = try_object(scene, present, i, angles, max_views=1)
+        res = try_object(scene, present, i, angles, max_views=1, gripper=cfg.gripper)
         removed = ~padded(present, np.arange(n), s, False, bool)
         ok = clean(res)
         nxt_present = present.copy()
         if ok:
             nxt_present[i] = False
             clouds.append(observe_cloud(scene, nxt_present, cfg, seed + 1000 * (step + 1)))
-            target_free = clean(try_object(scene, nxt_present, t, angles, max_views=len(angles)))
+            target_free = clean(try_object(scene, nxt_present, t, angles, max_views=len(angles),
+                                           gripper=cfg.gripper))
         else:
             target_free = False
         rows.append(dict(cloud=len(clouds) - 2 if ok else len(clouds) - 1, next_cloud=len(clouds) - 1,

@@ -16,12 +16,12 @@ episode's world: make one per episode.
 
 Grippers (`GRIPPERS`): "box" (default) is the box gripper of `gp3jax.grasp_world` in the very rollout world data
 generation uses (same model, timestep and motion), whose top view is the oracle's footprint
-(`geometry.GripperSpec`); "robotiq" is robosuite's 2F-85, which runs the same grasp-point motion but is *wider*
-than the oracle's model (outer fingers about ±0.074 m from the closing axis when open against the corridor's
-±0.0545 m), so the oracle's clear approaches may touch neighbours with it. Its fingers move as the real linkage
-(`gripper_2f85.couple_linkage`) and are set directly: each move starts them at the driver angle of
-`gripper_2f85.preshape_targets` for the object's width across the approach, and closes them to SQUEEZE inside
-that width; `gripper_2f85.footprint_spec` is the top view it then sweeps.
+(`geometry.GripperSpec`); "robotiq" is robosuite's 2F-85 in the rollout world of `grasp_world.add_robotiq_gripper`
+(the one `gp3 generate --gripper robotiq` labels with). Its fingers move as the real linkage and are set directly:
+each move starts them at the preshape for the object's width across the approach and closes them to
+`grasp_world.SQUEEZE` inside that width (`grasp_world.robotiq_closing`); `gripper_2f85.planning_spec` is the top
+view it then sweeps, wider than the thin-finger footprint (outer fingers about ±0.074 m from the closing axis when
+open against its ±0.0545 m).
 """
 
 from __future__ import annotations
@@ -36,21 +36,17 @@ import numpy as np
 
 from gp3jax import gripper_2f85
 from gp3jax import world as world_mod
-from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, footprint, grip_width
-from gp3jax.grasp_world import (GRASP_DEPTH, PARK, TIMESTEP, ApproachPlan, RolloutModel, build_rollout_model,
+from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
+from gp3jax.grasp_world import (GRASP_DEPTH, HANDS, PARK, ApproachPlan, RolloutModel, build_rollout_model,
                                 held_at_end, plan_approach)
 from gp3jax.types import MoveOutcome, ObjectSpec, SceneSpec, ShelfSpec
 
-ROBOTIQ_TIMESTEP = 0.002  # s: the 2F-85's linkage needs a finer step than the box gripper
 SETTLE_STEPS = 60  # steps with the gripper parked after every move (and before the first): pushes come to rest
 DISPLACEMENT_TOL = 0.01  # m: a non-moved object displaced farther than this counts as a collision
 CLOSED_CTRL = 0.8  # rad: robosuite's finger actuator range is [0, 0.8]
-WELD_SOLREF = [0.01, 1.0]
-SQUEEZE = 0.01  # m: the 2F-85 closes on an object to a pad opening this much narrower than the object
-GRIPPERS = ("box", "robotiq")
-"""box: the box gripper of `gp3jax.grasp_world`, whose top view is exactly `geometry.GripperSpec` (the oracle's and
-ψ labels' model); robotiq: robosuite's 2F-85 meshes (outer fingers about 0.15 m apart when open, wider than the
-oracle's corridor)."""
+GRIPPERS = HANDS
+"""box: the box gripper of `gp3jax.grasp_world`, whose top view is exactly `geometry.GripperSpec` (the thin-finger
+footprint); robotiq: robosuite's 2F-85 meshes (`gripper_2f85.planning_spec` in the top view)."""
 
 
 @dataclass(frozen=True)
@@ -97,37 +93,6 @@ def move_collisions(obj: int, grasped: bool, touched: np.ndarray, moved: np.ndar
     return tuple(collided), tuple(int(i) for i in np.flatnonzero(touched))
 
 
-def _add_welded_gripper(spec: mujoco.MjSpec) -> None:
-    """The robosuite 2F-85 on a free body `gripper/base` welded to the mocap body `gripper_mount`, gravity
-    compensated, its fingers moving as the real linkage (`gripper_2f85.couple_linkage`); collision geoms in group
-    GRIPPER_GROUP."""
-    gripper = world_mod.gripper_spec()
-    for geom in gripper.geoms:
-        if geom.name.endswith("inner_knuckle_collision"):
-            # robosuite couples the inner knuckles only by a soft tendon, so at full opening they hang straight
-            # into the gap between the fingers (up to the pads' depth); on the real 2F-85 they are linkage bars
-            # inside the fingers' envelope. They are left out of collisions.
-            geom.contype = geom.conaffinity = 0
-        visual = geom.contype == 0 and geom.conaffinity == 0
-        geom.group = world_mod.GRIPPER_VISUAL_GROUP if visual else world_mod.GRIPPER_GROUP
-    park = world_mod.GRIPPER_PARK.tolist()
-    spec.worldbody.add_body(name="gripper_mount", pos=park, mocap=True)
-    base = spec.worldbody.add_body(name="gripper/base", pos=park, gravcomp=1.0)
-    base.add_freejoint(name="gripper/base")
-    # The base carries the arm's inertia, so the weld moves it like an arm would and contacts do not throw it.
-    base.add_geom(name="gripper/wrist", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.01], pos=[0, 0, -0.02], mass=2.0,
-                  contype=0, conaffinity=0, group=world_mod.GRIPPER_VISUAL_GROUP)
-    base.add_frame().attach_body(gripper.body("robotiq_85_adapter_link"), "gripper/", "")
-    gripper_2f85.couple_linkage(spec, "gripper/")
-    for body in spec.bodies:
-        if body.name.startswith("gripper/"):
-            body.gravcomp = 1.0
-    weld = spec.add_equality(name="gripper/weld", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                             name1="gripper/base", name2="gripper_mount")
-    weld.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1], float)
-    weld.solref = WELD_SOLREF
-
-
 @dataclass(frozen=True)
 class GripperGeometry:
     """Measured in the gripper base frame (z = approach, y = closing axis): the pads' midpoint depth along z,
@@ -162,24 +127,15 @@ def gripper_geometry(kind: str = "box") -> GripperGeometry:
 
 def build_world(scene: SceneSpec, gripper: str = "box", timestep: float | None = None
                 ) -> tuple[world_mod.World, RolloutModel]:
-    """The executor's world of the scene and the rollout model its motions are planned on.
-
-    box: both are `grasp_world.build_rollout_model(scene, timestep=TIMESTEP)`, the data generator's world;
-    robotiq: the scene with the welded 2F-85 (at ROBOTIQ_TIMESTEP) and, for planning only, the box rollout model
-    at the same timestep."""
+    """The executor's world of the scene and the rollout model its motions are planned on: one model,
+    `grasp_world.build_rollout_model(scene, hand=gripper)`, the data generator's world of that gripper (the box
+    gripper at TIMESTEP, the 2F-85 at ROBOTIQ_TIMESTEP unless `timestep` says otherwise)."""
     if gripper not in GRIPPERS:
         raise ValueError(f"unknown gripper {gripper!r}: expected one of {GRIPPERS}")
     if scene.num_objects == 0:
         raise ValueError("a scene needs at least one object")
-    dt = (TIMESTEP if gripper == "box" else ROBOTIQ_TIMESTEP) if timestep is None else timestep
-    rm = build_rollout_model(scene, timestep=dt)
-    if gripper == "box":
-        model = rm.model
-    else:
-        spec = world_mod.build_spec(scene, gripper=False, timestep=dt)
-        spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-        _add_welded_gripper(spec)
-        model = spec.compile()
+    rm = build_rollout_model(scene, timestep=timestep, hand=gripper)
+    model = rm.model
     data = mujoco.MjData(model)
     geom_object = np.full(model.ngeom, -1, np.int32)
     object_body = np.zeros(scene.num_objects, np.int32)
@@ -214,15 +170,6 @@ class PhysicalExecutor:
         self._mocap = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "gripper_mount")])
         jnt = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "gripper/base")
         self._base_qpos = int(m.jnt_qposadr[jnt])
-        self._finger_qpos = np.array([m.jnt_qposadr[m.actuator_trnid[a, 0]] for a in range(m.nu)], np.int32)
-        # The 2F-85's passive joints follow their driver's ctrl by the linkage (none for the box gripper).
-        drivers = [int(m.actuator_trnid[a, 0]) for a in range(m.nu)]
-        linkage = [] if gripper == "box" else [
-            (int(m.jnt_qposadr[m.joint(f"gripper/{p}").id]), drivers.index(m.joint(f"gripper/{d}").id), c)
-            for p, (d, c) in gripper_2f85.LINKAGE.items()]
-        self._passive_qpos = np.array([q for q, _, _ in linkage], np.int32)
-        self._passive_driver = np.array([a for _, a, _ in linkage], np.int32)
-        self._passive_coef = np.array([c for _, _, c in linkage], float)
         self.last_grasp_depth = self.geometry.grasp_depth
         # Every gripper dof (base and fingers) is zeroed when the gripper is teleported.
         gripper_bodies = [b for b in range(m.nbody) if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
@@ -264,8 +211,7 @@ class PhysicalExecutor:
         d.mocap_quat[self._mocap] = quat
         d.qpos[self._base_qpos:self._base_qpos + 3] = pos
         d.qpos[self._base_qpos + 3:self._base_qpos + 7] = quat
-        d.qpos[self._finger_qpos] = ctrl
-        d.qpos[self._passive_qpos] = self._passive_coef * np.asarray(ctrl)[self._passive_driver]
+        d.qpos[self.rm.finger_qpos] = self.rm.finger_pose(ctrl)
         d.ctrl[:] = ctrl
         d.qvel[self._gripper_dofs] = 0.0
         mujoco.mj_forward(self.world.model, d)
@@ -293,28 +239,6 @@ class PhysicalExecutor:
         front, where nothing holds them, or through its floor)."""
         return ~self._gone & ~inside_shelf(self.scene.shelf, self.world.object_positions())
 
-    def _gripper_ctrl(self, plan: ApproachPlan, obj: ObjectSpec) -> tuple[np.ndarray, float]:
-        """Actuator ctrls [T, nu] of a plan and the grasp point's depth (m) from the gripper base.
-
-        box: the plan's finger travel [T, 2] (m per finger) as is. robotiq: the driver angles (rad) of
-        `gripper_2f85.preshape_targets` for `obj`'s width across the approach (fully open for an object too wide
-        to fit, whose grasp then fails), closing to CLOSED_CTRL on the plan's schedule. The 2F-85's pads swing
-        forward as they close, so its grasp point is the pads' midpoint where they meet the object (opening =
-        width), a few millimetres deeper than at the preshape: centred there the object is squeezed, not pushed
-        out ahead of the pads."""
-        if self.gripper == "box":
-            return plan.ctrl, self.geometry.grasp_depth
-        om = gripper_2f85.opening_map()
-        width = float(grip_width(footprint(obj, self.scene.sides), plan.direction))
-        start = float(gripper_2f85.preshape_targets(width)[0]) if gripper_2f85.fits(width) else 0.0
-        travel = plan.ctrl[:, 0]
-        closed = self.rm.gripper.opening / 2
-        ramp = np.clip((travel - travel[0]) / max(closed - travel[0], 1e-12), 0.0, 1.0)
-        contact = om.joint_target(float(np.clip(width, om.min_opening, om.max_opening)))
-        squeeze = om.joint_target(float(np.clip(width - SQUEEZE, om.min_opening, om.max_opening)))
-        c = start + ramp * (squeeze - start)
-        return np.repeat(c[:, None], self.world.model.nu, axis=1), om.pad_depth(contact)
-
     # -- one move -----------------------------------------------------------------------------------------------
 
     def __call__(self, scene: SceneSpec, present: np.ndarray, obj: int, view: int,
@@ -338,11 +262,8 @@ class PhysicalExecutor:
             return MoveOutcome(collided=(), grasped=True)
         now = self.current_scene()
         plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=now)
-        ctrl, grasp_depth = self._gripper_ctrl(plan, now.objects[obj])
-        # The 2F-85's pads (at its preshape) sit at another depth than the box gripper's: shift the mount so the
-        # grasp point moves exactly as planned.
-        mocap = plan.mocap_pos + (GRASP_DEPTH - grasp_depth) * np.r_[plan.direction, 0.0]
-        self.last_grasp_depth = grasp_depth
+        ctrl, mocap = plan.ctrl, plan.mocap_pos
+        self.last_grasp_depth = plan.grasp_depth
         start = w.object_positions()
         on_shelf = ~self._gone.copy()
         unstable0 = self.unstable_steps

@@ -41,6 +41,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
+from gp3jax import gripper_2f85
 from gp3jax import world as world_mod
 from gp3jax.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, corridor_half_width, footprint,
                              grip_width, viewpoint_xy)
@@ -62,6 +63,11 @@ BASE_MASS = 1.0  # kg: the wrist; with the weld it pushes objects aside as an ar
 WELD_SOLREF = [0.008, 1.0]
 TIMESTEP = 0.004
 """Seconds. Stable with implicitfast for these light objects and the 400 N/m fingers (checked in tests)."""
+HANDS = ("box", "robotiq")
+"""The grippers a rollout world can hold: the box gripper above, or robosuite's 2F-85 (`add_robotiq_gripper`)."""
+ROBOTIQ_TIMESTEP = 0.002  # s: the 2F-85's linkage needs a finer step than the box gripper
+ROBOTIQ_WELD_SOLREF = [0.01, 1.0]
+SQUEEZE = 0.01  # m: the 2F-85 closes on an object to a pad opening this much narrower than the object
 
 # The approach motion (`plan_approach`), the one whose outcomes label ψ and which the physical executor runs.
 SPEED = 0.4  # m/s of the approach and the retreat
@@ -79,8 +85,11 @@ class RolloutModel:
     """A compiled rollout world and the ids the rollout needs.
 
     object_geom [N], object_body [N], object_qpos [N] (address of each free joint's 7 qpos), shelf_geoms [G_s],
-    gripper_geoms [G_g], finger_qpos [2], base_qpos (address of `gripper/base`'s 7 free-joint qpos),
-    base_qvel (address of its 6 dofs), mocap (mocap index of `gripper_mount`).
+    gripper_geoms [G_g], base_qpos (address of `gripper/base`'s 7 free-joint qpos), base_qvel (address of its 6
+    dofs), mocap (mocap index of `gripper_mount`); hand: "box" or "robotiq" (`HANDS`); finger_qpos [F]: the qpos
+    address of every finger joint, which stands at finger_coef [F] times the ctrl of actuator finger_driver [F]
+    (`finger_pose`: the box gripper's two slides are their actuators' targets; the 2F-85's two drivers and four
+    passive linkage joints follow the two driver targets).
     """
 
     scene: SceneSpec
@@ -95,10 +104,20 @@ class RolloutModel:
     base_qpos: int
     base_qvel: int
     mocap: int
+    hand: str = "box"
+    finger_coef: np.ndarray | None = None
+    finger_driver: np.ndarray | None = None
 
     @property
     def num_objects(self) -> int:
         return self.scene.num_objects
+
+    def finger_pose(self, ctrl: np.ndarray) -> np.ndarray:
+        """Finger joint positions [F] (at `finger_qpos`) of the posture the finger ctrls [nu] hold."""
+        ctrl = np.asarray(ctrl, np.float64)
+        if self.finger_coef is None:
+            return ctrl
+        return self.finger_coef * ctrl[self.finger_driver]
 
 
 def add_box_gripper(spec: mujoco.MjSpec, gripper: GripperSpec = ROBOTIQ_2F85, park: np.ndarray | None = None) -> None:
@@ -141,18 +160,72 @@ def add_box_gripper(spec: mujoco.MjSpec, gripper: GripperSpec = ROBOTIQ_2F85, pa
     weld.solref = WELD_SOLREF
 
 
-def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85, timestep: float = TIMESTEP,
-                       round_geom: str = "mesh") -> mujoco.MjSpec:
-    """MjSpec of the scene with the box gripper, implicitfast integration at `timestep` seconds; round objects
-    as `round_geom` (`world.ROUND_GEOMS`)."""
+def add_robotiq_gripper(spec: mujoco.MjSpec, park: np.ndarray | None = None) -> None:
+    """Add robosuite's 2F-85 on a free body `gripper/base` welded to the mocap body `gripper_mount`, gravity
+    compensated, its fingers moving as the real linkage (`gripper_2f85.couple_linkage`); collision geoms in group
+    GRIPPER_GROUP. Its actuators `gripper/finger_1|2` take the driver angles (rad, 0 open .. 0.8 closed)."""
+    park = (world_mod.GRIPPER_PARK if park is None else park).tolist()
+    gripper = world_mod.gripper_spec()
+    for geom in gripper.geoms:
+        if geom.name.endswith("inner_knuckle_collision"):
+            # robosuite couples the inner knuckles only by a soft tendon, so at full opening they hang straight
+            # into the gap between the fingers (up to the pads' depth); on the real 2F-85 they are linkage bars
+            # inside the fingers' envelope. They are left out of collisions.
+            geom.contype = geom.conaffinity = 0
+        visual = geom.contype == 0 and geom.conaffinity == 0
+        geom.group = world_mod.GRIPPER_VISUAL_GROUP if visual else world_mod.GRIPPER_GROUP
+    spec.worldbody.add_body(name="gripper_mount", pos=park, mocap=True)
+    base = spec.worldbody.add_body(name="gripper/base", pos=park, gravcomp=1.0)
+    base.add_freejoint(name="gripper/base")
+    # The base carries the arm's inertia, so the weld moves it like an arm would and contacts do not throw it.
+    base.add_geom(name="gripper/wrist", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.01], pos=[0, 0, -0.02], mass=2.0,
+                  contype=0, conaffinity=0, group=world_mod.GRIPPER_VISUAL_GROUP)
+    base.add_frame().attach_body(gripper.body("robotiq_85_adapter_link"), "gripper/", "")
+    gripper_2f85.couple_linkage(spec, "gripper/")
+    for body in spec.bodies:
+        if body.name.startswith("gripper/"):
+            body.gravcomp = 1.0
+    weld = spec.add_equality(name="gripper/weld", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                             name1="gripper/base", name2="gripper_mount")
+    weld.data = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1], float)
+    weld.solref = ROBOTIQ_WELD_SOLREF
+
+
+def _check_hand(hand: str) -> None:
+    if hand not in HANDS:
+        raise ValueError(f"unknown gripper {hand!r}: expected one of {HANDS}")
+
+
+def hand_spec(hand: str) -> GripperSpec:
+    """The top-view footprint a rollout with `hand` plans its approach with (`gripper_2f85.gripper_spec`)."""
+    _check_hand(hand)
+    return gripper_2f85.gripper_spec(hand)
+
+
+def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec | None = None, timestep: float | None = None,
+                       round_geom: str = "mesh", hand: str = "box") -> mujoco.MjSpec:
+    """MjSpec of the scene with the gripper `hand` (`HANDS`), implicitfast integration at `timestep` seconds
+    (default TIMESTEP for the box gripper, ROBOTIQ_TIMESTEP for the 2F-85); round objects as `round_geom`
+    (`world.ROUND_GEOMS`). gripper: the box gripper's footprint (default `hand_spec(hand)`); the 2F-85 is its
+    own model."""
+    _check_hand(hand)
+    if timestep is None:
+        timestep = TIMESTEP if hand == "box" else ROBOTIQ_TIMESTEP
     spec = world_mod.build_spec(scene, gripper=False, timestep=timestep, round_geom=round_geom)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    add_box_gripper(spec, gripper)
+    if hand == "box":
+        add_box_gripper(spec, hand_spec(hand) if gripper is None else gripper)
+    else:
+        add_robotiq_gripper(spec)
     return spec
 
 
-def compile_rollout_model(spec: mujoco.MjSpec, scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85) -> RolloutModel:
-    """Compile a rollout spec and look up the ids."""
+def compile_rollout_model(spec: mujoco.MjSpec, scene: SceneSpec, gripper: GripperSpec | None = None,
+                          hand: str = "box") -> RolloutModel:
+    """Compile a rollout spec of `hand` and look up the ids; gripper: the footprint its approaches are planned
+    with (default `hand_spec(hand)`)."""
+    _check_hand(hand)
+    gripper = hand_spec(hand) if gripper is None else gripper
     model = spec.compile()
 
     def gid(name: str) -> int:
@@ -164,7 +237,18 @@ def compile_rollout_model(spec: mujoco.MjSpec, scene: SceneSpec, gripper: Grippe
                            np.int32)
     object_qpos = np.array([model.jnt_qposadr[model.body_jntadr[b]] for b in object_body], np.int32)
     groups = model.geom_group
-    joint = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"gripper/finger_{s}") for s in "lr"]
+    coef = driver = None
+    if hand == "box":
+        joint = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"gripper/finger_{s}") for s in "lr"]
+    else:
+        drivers = [int(model.actuator_trnid[a, 0]) for a in range(model.nu)]
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in drivers]
+        if names != [f"gripper/{d}" for d in gripper_2f85.DRIVERS]:
+            raise ValueError(f"the 2F-85's actuators drive {names}, expected {list(gripper_2f85.DRIVERS)}")
+        passive = list(gripper_2f85.LINKAGE.items())
+        joint = drivers + [model.joint(f"gripper/{p}").id for p, _ in passive]
+        coef = np.array([1.0, 1.0] + [c for _, (_, c) in passive])
+        driver = np.array([0, 1] + [gripper_2f85.DRIVERS.index(d) for _, (d, _) in passive], np.int32)
     finger_qpos = model.jnt_qposadr[joint].astype(np.int32)
     mount = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "gripper_mount")
     base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "gripper/base")
@@ -173,16 +257,17 @@ def compile_rollout_model(spec: mujoco.MjSpec, scene: SceneSpec, gripper: Grippe
         object_qpos=object_qpos, shelf_geoms=np.flatnonzero(groups == world_mod.SHELF_GROUP).astype(np.int32),
         gripper_geoms=np.flatnonzero(groups == world_mod.GRIPPER_GROUP).astype(np.int32),
         finger_qpos=finger_qpos, base_qpos=int(model.jnt_qposadr[base]), base_qvel=int(model.jnt_dofadr[base]),
-        mocap=int(model.body_mocapid[mount]),
+        mocap=int(model.body_mocapid[mount]), hand=hand, finger_coef=coef, finger_driver=driver,
     )
 
 
-def build_rollout_model(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85, timestep: float = TIMESTEP,
-                        round_geom: str = "mesh") -> RolloutModel:
-    """The compiled rollout world of a scene (see the module docstring); round objects as `round_geom`."""
+def build_rollout_model(scene: SceneSpec, gripper: GripperSpec | None = None, timestep: float | None = None,
+                        round_geom: str = "mesh", hand: str = "box") -> RolloutModel:
+    """The compiled rollout world of a scene with the gripper `hand` (see the module docstring and
+    `build_rollout_spec`); round objects as `round_geom`."""
     if scene.num_objects == 0:
         raise ValueError("a scene needs at least one object")
-    return compile_rollout_model(build_rollout_spec(scene, gripper, timestep, round_geom), scene, gripper)
+    return compile_rollout_model(build_rollout_spec(scene, gripper, timestep, round_geom, hand), scene, gripper, hand)
 
 
 def approach_quat(direction: np.ndarray) -> np.ndarray:
@@ -208,7 +293,9 @@ class ApproachPlan:
     mocap_pos [T, 3]: gripper_mount position per step; mocap_quat [4] (w, x, y, z): its constant orientation;
     ctrl [T, 2]: finger targets (m of travel per finger; ctrl[0] is also the pre-shaped start); grasp_xy [2]:
     j's centre; direction [2]: unit approach direction; grasp_z: grasp height; close_step: first step of the
-    closing phase.
+    closing phase; grasp_depth: the grasp point's depth from the mount along the approach (the mount follows the
+    line that far behind it). The box gripper's ctrl is metres of travel per finger; the 2F-85's the two driver
+    angles (rad).
     """
 
     mocap_pos: np.ndarray
@@ -218,6 +305,7 @@ class ApproachPlan:
     direction: np.ndarray
     grasp_z: float
     close_step: int
+    grasp_depth: float = GRASP_DEPTH
 
     @property
     def num_steps(self) -> int:
@@ -268,16 +356,34 @@ def plan_approach(rm: RolloutModel, j: int, k: int, angles: Sequence[float] = PA
     lift_from = n_in + 1 + CLOSE_STEPS
     z[lift_from:] = z0 + LIFT
     z[lift_from:lift_from + LIFT_STEPS] = z0 + LIFT * np.arange(1, LIFT_STEPS + 1) / LIFT_STEPS
-    xy = view[None] + (s[:, None] - GRASP_DEPTH) * d[None]  # mount (palm face) sits GRASP_DEPTH behind the grasp
-    ctrl = np.zeros((len(s), 2))
     ramp = np.clip((np.arange(len(s)) - (n_in + 1)) / (CLOSE_STEPS * 0.5), 0.0, 1.0)
-    open_travel = (g.opening - preshaped) / 2
-    ctrl[:] = (open_travel + ramp * (g.opening / 2 - open_travel))[:, None]
+    if rm.hand == "box":
+        depth = GRASP_DEPTH
+        open_travel = (g.opening - preshaped) / 2
+        ctrl = np.repeat((open_travel + ramp * (g.opening / 2 - open_travel))[:, None], 2, axis=1)
+    else:
+        ctrl, depth = robotiq_closing(float(grip_width(poly, d)), ramp)
+    xy = view[None] + (s[:, None] - depth) * d[None]  # the mount sits `depth` behind the grasp point
     return ApproachPlan(mocap_pos=np.c_[xy, z], mocap_quat=approach_quat(d), ctrl=ctrl, grasp_xy=grasp,
-                        direction=d, grasp_z=z0, close_step=n_in + 1)
+                        direction=d, grasp_z=z0, close_step=n_in + 1, grasp_depth=depth)
+
+
+def robotiq_closing(width: float, ramp: np.ndarray) -> tuple[np.ndarray, float]:
+    """The 2F-85's driver targets [T, 2] (rad) and grasp depth (m) for an object `width` metres wide across the
+    fingers: the preshape (`gripper_2f85.preshape_targets`; fully open for an object too wide to fit, whose grasp
+    then fails), closing along `ramp` [T] (0 .. 1) to a pad opening SQUEEZE narrower than the object. The pads
+    swing forward as they close, so the grasp point is the pads' midpoint where they meet the object (opening =
+    width), a few millimetres deeper than at the preshape: centred there the object is squeezed, not pushed out
+    ahead of the pads."""
+    om = gripper_2f85.opening_map()
+    start = float(gripper_2f85.preshape_targets(width)[0]) if gripper_2f85.fits(width) else 0.0
+    contact = om.joint_target(float(np.clip(width, om.min_opening, om.max_opening)))
+    squeeze = om.joint_target(float(np.clip(width - SQUEEZE, om.min_opening, om.max_opening)))
+    c = start + np.asarray(ramp, np.float64) * (squeeze - start)
+    return np.repeat(c[:, None], 2, axis=1), float(om.pad_depth(contact))
 
 
 def held_at_end(obj_xyz: np.ndarray, plan: ApproachPlan, mocap_pos_end: np.ndarray, front_y: float = 0.0) -> bool:
     """j is held when its centre ends within HOLD_TOL (top view) of the grasp point and out of the shelf."""
-    grasp_end = mocap_pos_end[:2] + GRASP_DEPTH * plan.direction
+    grasp_end = mocap_pos_end[:2] + plan.grasp_depth * plan.direction
     return bool(np.linalg.norm(obj_xyz[:2] - grasp_end) < HOLD_TOL and obj_xyz[1] < front_y)

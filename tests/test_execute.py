@@ -7,9 +7,9 @@ import pytest
 
 from data_gen.rollout import CpuRollouts
 from gp3jax import gripper_2f85, oracle, world as world_mod
-from gp3jax.execute import SQUEEZE, PhysicalExecutor
+from gp3jax.execute import PhysicalExecutor
 from gp3jax.geometry import footprint, grip_width
-from gp3jax.grasp_world import GRASP_DEPTH, build_rollout_model, plan_approach
+from gp3jax.grasp_world import GRASP_DEPTH, SQUEEZE, build_rollout_model, plan_approach
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
 FRONT = 3  # index of the 0-degree viewpoint
@@ -100,9 +100,17 @@ def test_robotiq_option_runs_the_same_grasp_point_motion():
     now = ex.current_scene()
     out = ex(scene, np.ones(3, bool), 0, FRONT)
     assert out.grasped and out.collided == ()
-    plan = plan_approach(build_rollout_model(scene, timestep=ex.world.model.opt.timestep), 0, FRONT, scene=now)
+    box = plan_approach(build_rollout_model(scene, timestep=ex.world.model.opt.timestep), 0, FRONT, scene=now)
+    plan = ex.last_plan
+    np.testing.assert_allclose(plan.direction, box.direction, atol=1e-12)
+    # The grasp point runs along the box gripper's line and stops at the object's centre, as the box's does.
     grasp = ex.last_mocap[:, :2] + ex.last_grasp_depth * plan.direction
-    np.testing.assert_allclose(grasp, plan.mocap_pos[:, :2] + GRASP_DEPTH * plan.direction, atol=1e-12)
+    rel = grasp - box.grasp_xy
+    off_line = rel[:, 0] * box.direction[1] - rel[:, 1] * box.direction[0]
+    np.testing.assert_allclose(off_line, 0.0, atol=1e-9)
+    np.testing.assert_allclose(grasp[plan.close_step], box.grasp_xy, atol=1e-9)
+    np.testing.assert_allclose(box.mocap_pos[box.close_step, :2] + GRASP_DEPTH * box.direction, box.grasp_xy,
+                               atol=1e-9)
     # The fingers start at the preshape of the object's width (driver targets set directly), then close on it.
     width = float(grip_width(footprint(now.objects[0], scene.sides), plan.direction))
     np.testing.assert_allclose(ex.last_ctrl[0], gripper_2f85.preshape_targets(width), atol=1e-12)

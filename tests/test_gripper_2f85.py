@@ -165,3 +165,33 @@ def test_the_oracle_planner_plans_for_the_gripper_it_is_given():
         assert plan.found and plan.objects == []
         assert plan.target_view in free[name]
     assert 3 in free["box"] and 3 not in free["robotiq"] and free["robotiq"]
+
+
+def test_the_data_generator_labels_with_the_2f85_where_it_differs_from_the_box_gripper():
+    from data_gen.rollout import CpuRollouts
+    from data_gen.samples import SceneConfig
+    from gp3jax.grasp_world import SQUEEZE
+
+    # As in the planner test: straight ahead, the 2F-85's outer finger sweeps the front neighbour, the box's not.
+    objs = (ObjectSpec("cylinder", 0.0, 0.20, 0.0, (0.02, 0.02), 0.15, round=True),
+            ObjectSpec("cylinder", 0.08, 0.10, 0.0, (0.02, 0.02), 0.15, round=True))
+    scene = SceneSpec(ShelfSpec(), objs, target=0)
+    box, robotiq = CpuRollouts(scene, hand="box"), CpuRollouts(scene, hand="robotiq")
+    assert robotiq.rm.hand == "robotiq" and robotiq.rm.model.opt.timestep == pytest.approx(0.002)
+    a, b = box.run(0, 3), robotiq.run(0, 3)
+    assert a.held and b.held  # both take the target out
+    assert a.labels.tolist() == [1, 1] and b.labels.tolist() == [1, 0]
+    assert b.touched_gripper[1] and not a.touched_gripper[1]
+    # The labels agree with the oracle of each gripper's footprint.
+    assert oracle.pair_table(scene, gripper=g85.gripper_spec("robotiq"))[0, 1, 3] == bool(b.labels[1])
+    # The 2F-85's fingers start at the preshape of the target's width (0.04 m) and close SQUEEZE inside it.
+    from gp3jax.grasp_world import plan_approach
+
+    plan = plan_approach(robotiq.rm, 0, 3)
+    np.testing.assert_allclose(plan.ctrl[0], g85.preshape_targets(0.04), atol=1e-9)
+    np.testing.assert_allclose(plan.ctrl[-1], g85.opening_map().joint_targets(0.04 - SQUEEZE), atol=1e-9)
+    np.testing.assert_allclose(robotiq.rm.finger_pose(plan.ctrl[0])[:2], plan.ctrl[0])
+    assert len(robotiq.rm.finger_qpos) == 6
+    with pytest.raises(ValueError, match="unknown gripper"):
+        SceneConfig(gripper="parallel")
+    assert "gripper" not in SceneConfig().to_dict() and SceneConfig(gripper="robotiq").to_dict()["gripper"] == "robotiq"
