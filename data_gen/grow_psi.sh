@@ -7,7 +7,8 @@
 #   3. beside it, commands.log (what ran), <folder>.manifest.json (seeds, counts, label statistics) and
 #      stage.json, the fine-tuning as RECIPE.json records it (`python -m data_gen.recipe --append-stage`).
 #   SEED=300 GEN_S=300 TRAIN_S=200 GEN=.gen/psi DEST=out/psi bash data_gen/grow_psi.sh
-# GEN_S=0 or TRAIN_S=0 skips that part; LABELS=sim-and-oracle trains on those targets of `gp3 train --labels`.
+# GEN_S=0 or TRAIN_S=0 skips that part; LABELS=sim-and-oracle trains on those targets of `gp3 train --labels`;
+# GRIPPER=robotiq labels with robosuite's 2F-85 (`gp3 generate --gripper`), on scenes retrievable by it.
 # The rollouts run on CPU cores because MJX made 0.21× their rollouts per hour on the same host
 # (benchmarks/results/datagen.json); the GPU trains.
 set -uo pipefail
@@ -15,6 +16,7 @@ cd "$(dirname "$0")/.."
 SEED=${SEED:-300} GEN_S=${GEN_S:-300} TRAIN_S=${TRAIN_S:-200} PSI_WORKERS=${PSI_WORKERS:-$(nproc)}
 POINTS=${POINTS:-1024} SHARD_SIZE=${SHARD_SIZE:-16} BATCH=${BATCH:-256} LR=${LR:-3e-4}
 INIT=${INIT:-gp3jax/weights/prehensile.npz} GEN=${GEN:-.gen/psi} DEST=${DEST:-out/psi} LABELS=${LABELS:-sim}
+GRIPPER=${GRIPPER:-box}
 export PYTHONUNBUFFERED=1 PYTHONPATH=${PYTHONPATH:-}:$PWD
 mkdir -p "$GEN" "$DEST"
 LOG=$DEST/commands.log
@@ -25,7 +27,7 @@ gp3() {  # seconds, then gp3's arguments: logged, and run under that time limit
 }
 if [ "$GEN_S" -gt 0 ]; then
   JAX_PLATFORMS=cpu gp3 "$GEN_S" generate --kind prehensile --backend cpu --scenes 1000000 --seed "$SEED" \
-    --num-points "$POINTS" --workers "$PSI_WORKERS" --shard-size "$SHARD_SIZE" --out "$GEN/cpu_$SEED" \
+    --num-points "$POINTS" --workers "$PSI_WORKERS" --shard-size "$SHARD_SIZE" --gripper "$GRIPPER" --out "$GEN/cpu_$SEED" \
     >"$GEN/gen_cpu_$SEED.log" 2>&1
   tail -c 300 "$GEN/gen_cpu_$SEED.log"; echo
 fi

@@ -5,16 +5,18 @@ motion: `grasp_world.plan_approach`'s straight line from the viewpoint to the ob
 a 1 cm lift and the pull back out of the shelf front. Here the gripper is carried by the arm: every control
 step's point of the line is solved by damped least-squares inverse kinematics (warm-started from the previous
 step's solution, so the joint path is continuous) and tracked by robosuite's JOINT_POSITION controller with
-absolute targets; the gripper is driven through robosuite's gripper action. The arm's own links, its tracking
+absolute targets; the gripper's one action is an absolute finger target (`robosuite_env.Robotiq85Preshaped`,
+`robosuite_env.BoxGripper`), set to the plan's preshape and closing schedule. The arm's own links, its tracking
 error and the gripper's real shape all take part.
 
 Between moves the arm waits at `READY` (shelf frame), facing the shelf opening; a move goes from there to the
-start of its line, along the line, back out, and home again. Grippers (`GRIPPERS`): robosuite's 2F-85 (default),
-or `robosuite_env.BoxGripper`, the box gripper of the oracle's footprint and of the data generator, which isolates
-what the arm itself changes (its links, its tracking) from what the 2F-85's wider linkage changes. Collisions
-follow `execute.move_collisions`: an object other than the moved one that an arm or gripper geom or the carried
-object touched, or that ended more than `execute.DISPLACEMENT_TOL` from where it stood, once per object per move;
-a failed grasp counts the object itself. Contacts are sampled at every simulator step.
+start of its line, along the line, back out, and home again. Grippers (`GRIPPERS`): robosuite's 2F-85 (default)
+as the floating executor and `gp3 generate --gripper robotiq` hold it (the linkage coupled, the fingers preshaped
+to the object's width and closed SQUEEZE inside it), or `robosuite_env.BoxGripper`, the thin-finger box gripper,
+which isolates what the arm itself changes (its links, its tracking) from what the 2F-85's wider linkage changes.
+Collisions follow `execute.move_collisions`: an object other than the moved one that an arm or gripper geom or
+the carried object touched, or that ended more than `execute.DISPLACEMENT_TOL` from where it stood, once per
+object per move; a failed grasp counts the object itself. Contacts are sampled at every simulator step.
 
 Observation: the paper's viewpoints sit 0.325 m in front of the shelf on a 0.5 m arc, a pose the eye-in-hand
 camera of a UR5e standing 0.5 m in front of the shelf cannot take without folding onto its own base. The executor
@@ -32,11 +34,12 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 
+from gp3jax import grasp_world
 from gp3jax import world as world_mod
 from gp3jax.execute import MoveRecord, gripper_geometry, inside_shelf, move_collisions
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
 from gp3jax.grasp_world import GRASP_DEPTH, PALM_DEPTH, build_rollout_model, held_at_end, plan_approach
-from gp3jax.robosuite_env import mat_to_quat, quat_to_mat, version_problem
+from gp3jax.robosuite_env import Robotiq85Preshaped, mat_to_quat, quat_to_mat, version_problem
 from gp3jax.types import MoveOutcome, SceneSpec
 
 CONTROL_FREQ = 50  # Hz: a 0.02 s control period, 10 simulator steps of 2 ms
@@ -44,16 +47,17 @@ KP = 600.0  # 1/s^2 of robosuite's computed-torque joint controller (critically 
 LINE_SPEED = 0.2  # m/s of the grip point along the approach line
 FREE_SPEED = 0.4  # m/s between READY and the line's start
 SETTLE_S = 0.2  # s the arm holds still at the end of every straight segment
-CLOSE_STEPS = 15  # control steps with the close action: 10 reach full closure, the rest let the pads press
-GRIP_STEP = 0.2  # robosuite's Robotiq85 gripper moves its action this much per control step
+CLOSE_STEPS = 15  # control steps of the closing ramp and of the pads pressing on at its end
+PRESHAPE_STEPS = 10  # control steps at READY for the fingers to reach the preshape
 IK_TOL = 0.003  # m (and rad): a waypoint IK cannot reach closer than this is unreachable
 READY = np.array([0.0, -0.10, 0.17])
 """Shelf-frame grip point (m) between moves: in front of the shelf opening, at mid-height."""
 
 
-GRIPPERS = {"robotiq": "Robotiq85Gripper", "box": "BoxGripper"}
-"""robotiq: robosuite's 2F-85 (its linkage reaches 0.074 m from the closing axis when open, 0.032 m outside the
-pads, where the oracle's footprint has 0.012 m); box: `robosuite_env.BoxGripper`, the oracle's footprint."""
+GRIPPERS = {"robotiq": "Robotiq85Preshaped", "box": "BoxGripper"}
+"""robotiq: robosuite's 2F-85 with its linkage coupled and absolute finger targets
+(`robosuite_env.Robotiq85Preshaped`; it reaches 0.074 m from the closing axis when open, 0.032 m outside the pads,
+`gripper_2f85.planning_spec` in the top view); box: `robosuite_env.BoxGripper`, the thin-finger footprint."""
 _HAND_BODY = {"robotiq": "gripper0_right_robotiq_85_adapter_link", "box": "gripper0_right_box_hand"}
 
 
@@ -113,8 +117,10 @@ class ArmExecutor:
         self.gripper = gripper
         self.env = env if env is not None else make_env(scene, gripper, render_camera=render_camera, seed=seed)
         self.env.reset()
-        self.rm = build_rollout_model(scene)
-        # Hand (the gripper's root body) origin to the grasp point along the approach (m).
+        # The motions are planned on the floating gripper's rollout model of the same gripper.
+        self.rm = build_rollout_model(scene, hand=gripper)
+        # Hand (the gripper's root body) origin to the grasp point along the approach (m), fully open; for the
+        # 2F-85 a move's plan says where its pads meet the object (`ApproachPlan.grasp_depth`).
         self.grasp_depth = (gripper_geometry("robotiq").grasp_depth if gripper == "robotiq"
                             else PALM_DEPTH + GRASP_DEPTH)
         self.world = world_mod.build(scene)
@@ -311,19 +317,26 @@ class ArmExecutor:
             worst = max(worst, float(np.linalg.norm(p - np.dot(p, u) * u)))
         return worst, reached
 
-    def _preshape(self, travel: float) -> tuple[list[float], float]:
-        """Gripper actions that open the pads at least as far as a finger `travel` (m) of the box gripper does,
-        and the action that then holds them there.
+    def hand_path(self, plan: Any) -> np.ndarray:
+        """Hand positions [T, 3] (shelf frame, m) along a plan: its grasp point moves as the floating gripper's
+        does (the 2F-85's hand is the floating one's mount; the box hand sits PALM_DEPTH behind it)."""
+        depth = plan.grasp_depth if self.gripper == "robotiq" else self.grasp_depth
+        return plan.mocap_pos + (plan.grasp_depth - depth) * np.r_[plan.direction, 0.0]
 
-        box: the action is the travel itself, scaled to [-1, 1]. robotiq: fully open, then closing steps up to the
-        last quantum of GRIP_STEP that keeps the pads that far apart (robosuite's action moves in those quanta)."""
+    def _actions(self, plan: Any) -> tuple[float, np.ndarray]:
+        """Gripper actions of a plan: the preshape held on the way in, and one per closing control step
+        (CLOSE_STEPS, the last held on the way out): the plan's finger ctrl at its start and along its closing
+        ramp, as the gripper's absolute action.
+
+        box: travel per finger (m) scaled to [-1, 1] over the opening (`robosuite_env.BoxGripper`). robotiq: the
+        driver angle (rad) over [0, 0.8] (`robosuite_env.Robotiq85Preshaped.action_for`)."""
         if self.gripper == "box":
-            a = float(np.clip(4 * travel / ROBOTIQ_2F85.opening - 1, -1, 1))
-            return [a] * 5, a
-        geometry = gripper_geometry("robotiq")
-        ctrl = geometry.ctrl_for_gap(ROBOTIQ_2F85.opening - 2 * travel)
-        quantum = GRIP_STEP / 2 * geometry.closed_ctrl  # ctrl per step: the action's [-1, 1] spans [0, 0.8]
-        return [-1.0] * int(2 / GRIP_STEP) + [1.0] * int(np.floor(ctrl / quantum + 1e-9)), 0.0
+            to_action = lambda c: float(np.clip(4 * c / ROBOTIQ_2F85.opening - 1, -1, 1))  # noqa: E731
+        else:
+            to_action = Robotiq85Preshaped.action_for
+        closing = plan.ctrl[plan.close_step:plan.close_step + grasp_world.CLOSE_STEPS, 0]
+        at = np.linspace(0, len(closing) - 1, CLOSE_STEPS).round().astype(int)
+        return to_action(float(plan.ctrl[0, 0])), np.array([to_action(float(c)) for c in closing[at]])
 
     def _ready_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """READY for the hand (shelf frame): facing into the shelf, closing axis horizontal."""
@@ -352,21 +365,20 @@ class ArmExecutor:
             return MoveOutcome(collided=(), grasped=True)
         plan = plan_approach(self.rm, obj, view, angles, self.radius, scene=self.current_scene())
         rot = quat_to_mat(plan.mocap_quat)
-        # Hand positions along the plan: the grasp point moves as the floating box gripper's does.
-        path = plan.mocap_pos + (GRASP_DEPTH - self.grasp_depth) * np.r_[plan.direction, 0.0]
+        path = self.hand_path(plan)
         start, on_shelf, steps0 = self.object_positions(), ~self._gone.copy(), self._steps
         touched = np.zeros(n + 1, bool)
         close_at = path[plan.close_step]
         lift = close_at + [0.0, 0.0, path[-1][2] - close_at[2]]
-        shape, hold = self._preshape(float(plan.ctrl[0, 0]))
-        for g in shape:
-            self._step(self._q_goal, g, touched, obj)
+        hold, closing = self._actions(plan)
+        for _ in range(PRESHAPE_STEPS):
+            self._step(self._q_goal, hold, touched, obj)
         legs = [self._move_to(path[0], rot, FREE_SPEED, hold, touched, obj),
                 self._move_to(close_at, rot, LINE_SPEED, hold, touched, obj)]
-        for _ in range(CLOSE_STEPS):
-            self._step(self._q_goal, 1.0, touched, obj)
-        legs += [self._move_to(lift, rot, LINE_SPEED, 1.0, touched, obj),
-                 self._move_to(path[-1], rot, LINE_SPEED, 1.0, touched, obj)]
+        for g in closing:
+            self._step(self._q_goal, float(g), touched, obj)
+        legs += [self._move_to(lift, rot, LINE_SPEED, float(closing[-1]), touched, obj),
+                 self._move_to(path[-1], rot, LINE_SPEED, float(closing[-1]), touched, obj)]
         grasped = held_at_end(self.object_positions()[obj], plan, plan.mocap_pos[-1])
         if grasped:
             self._take_away(obj)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import os
+import xml.etree.ElementTree as ET
 from collections import OrderedDict
 from typing import Any
 
@@ -31,13 +32,13 @@ import robosuite
 from robosuite import macros
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import EmptyArena
-from robosuite.models.grippers import GripperModel, register_gripper
+from robosuite.models.grippers import GripperModel, Robotiq85Gripper, register_gripper
 from robosuite.models.objects import BoxObject, CylinderObject, MujocoObject
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import find_elements, new_geom
 from robosuite.utils.observables import Observable, sensor
 
-from gp3jax import grasp_world, scenes
+from gp3jax import grasp_world, gripper_2f85, scenes
 from gp3jax.geometry import ROBOTIQ_2F85
 from gp3jax.sensing import FOV_DEG, IMAGE_SIZE, PAPER_VIEWPOINTS, Viewpoints
 from gp3jax.types import SceneSpec
@@ -217,6 +218,47 @@ class BoxGripper(GripperModel):
     def _important_geoms(self) -> dict[str, list[str]]:
         return {"left_finger": ["left_finger_collision"], "right_finger": ["right_finger_collision"],
                 "left_fingerpad": ["left_finger_collision"], "right_fingerpad": ["right_finger_collision"]}
+
+
+@register_gripper
+class Robotiq85Preshaped(Robotiq85Gripper):
+    """robosuite's 2F-85 as the floating executor and the data generator hold it (`grasp_world.add_robotiq_gripper`):
+    `gripper_types="Robotiq85Preshaped"`. Its fingers move as the real linkage (joint equalities of
+    `gripper_2f85.LINKAGE` in place of robosuite's soft coupling tendons), its inner knuckles take no part in
+    collisions, and its one action in [-1, 1] is the absolute driver target, linear over the actuators' range
+    (-1 fully open at 0 rad, +1 closed at 0.8 rad; `action_for`), so a preshape is one action value instead of
+    robosuite's steps of 0.2."""
+
+    def __init__(self, idn: int | str = 0) -> None:
+        super().__init__(idn=idn)
+        pre = self.naming_prefix
+        for tendon in list(self.root.iter("tendon")):
+            for fixed in list(tendon):
+                tendon.remove(fixed)
+        equality = self.root.find("equality")
+        for passive, (driver, coef) in gripper_2f85.LINKAGE.items():
+            equality.append(ET.Element("joint", {
+                "name": f"{pre}{passive}_linkage", "joint1": f"{pre}{passive}", "joint2": f"{pre}{driver}",
+                "polycoef": f"0 {coef} 0 0 0", "solref": " ".join(str(v) for v in gripper_2f85.LINKAGE_SOLREF)}))
+        for geom in self.root.iter("geom"):
+            if (geom.get("name") or "").endswith("inner_knuckle_collision"):
+                geom.set("contype", "0")
+                geom.set("conaffinity", "0")
+
+    def format_action(self, action: np.ndarray) -> np.ndarray:
+        assert len(action) == 1
+        self.current_action = np.clip(np.repeat(np.asarray(action, np.float64), 2), -1.0, 1.0)
+        return self.current_action
+
+    @staticmethod
+    def action_for(angle: float) -> float:
+        """The action (in [-1, 1]) whose target is driver angle `angle` (rad, `gripper_2f85.DRIVER_RANGE`)."""
+        lo, hi = gripper_2f85.DRIVER_RANGE
+        return float(np.clip(2.0 * (angle - lo) / (hi - lo) - 1.0, -1.0, 1.0))
+
+    @property
+    def init_qpos(self) -> np.ndarray:
+        return np.zeros(6)  # fully open: every linkage joint at 0
 
 
 class LateralShelf(ManipulationEnv):

@@ -9,7 +9,7 @@ import pytest
 from gp3jax import oracle, scenes
 from gp3jax.execute import PhysicalExecutor
 from gp3jax.geometry import PAPER_ANGLES
-from gp3jax.grasp_world import GRASP_DEPTH, plan_approach
+from gp3jax.grasp_world import plan_approach
 
 robosuite_env = pytest.importorskip("gp3jax.robosuite_env")
 if robosuite_env.version_problem() is not None:
@@ -47,7 +47,7 @@ def test_arm_starts_at_ready_and_reaches_every_approach_line(arm, scene) -> None
             except ValueError:
                 continue
             line_rot = quat_to_mat(plan.mocap_quat)
-            path = plan.mocap_pos + (GRASP_DEPTH - arm.grasp_depth) * np.r_[plan.direction, 0.0]
+            path = arm.hand_path(plan)
             q = q_ready
             for a in np.linspace(0.0, 1.0, 8):  # READY to the line's start, then along the line
                 q, ep, er = arm.ik(pos + a * (path[0] - pos), (1 - a) * rot + a * line_rot if a in (0, 1) else
@@ -102,6 +102,28 @@ def test_box_gripper_on_the_arm_does_what_the_floating_one_does(scene) -> None:
         present[j] = False
     assert np.allclose(arm.object_positions()[present, :2], floating.world.object_positions()[present, :2],
                        atol=0.005)
+
+
+def test_2f85_on_the_arm_preshapes_its_fingers_and_moves_as_the_floating_one(scene) -> None:
+    from gp3jax import gripper_2f85
+
+    arm, floating = ArmExecutor(scene, gripper="robotiq"), PhysicalExecutor(scene, gripper="robotiq")
+    m, d = arm.env.sim.model._model, arm.env.sim.data._data
+    drivers = [m.jnt_qposadr[m.joint(f"gripper0_right_{n}").id] for n in gripper_2f85.DRIVERS]
+    # The preshape is one absolute action, and the fingers reach it: the driver angles of the object's preshape
+    # (a narrow object: the pads partly open), then the closing ramp closes further.
+    plans = [plan_approach(arm.rm, j, 3) for j in range(scene.num_objects)]
+    plan = next(p for p in plans if 0.05 < p.ctrl[0, 0] < 0.6)
+    hold, closing = arm._actions(plan)
+    for _ in range(20):
+        arm._step(arm._q_goal, hold, None, -1)
+    np.testing.assert_allclose(d.qpos[drivers], plan.ctrl[0], atol=0.02)
+    assert closing[0] == pytest.approx(hold) and closing[-1] > hold + 0.2
+    j, k = CLEAR_MOVE  # the one approach of this scene clear for the 2F-85 (a wide object: fully open)
+    present = np.ones(scene.num_objects, bool)
+    out, want = arm(scene, present, j, k), floating(scene, present, j, k)
+    assert (out.grasped, out.collided) == (want.grasped, want.collided) == (True, ())
+    assert arm.reached[-1] and arm.tracking[-1] < 0.005
 
 
 def test_unknown_gripper_is_a_clear_error(scene) -> None:
