@@ -30,13 +30,13 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import decision, mcts, pieces, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
+from gp3jax import decision, gripper_2f85, mcts, pieces, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
 from gp3jax.evaluate import margin_or_off  # noqa: E402
 from gp3jax.execute import PhysicalExecutor  # noqa: E402
 
 
-def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int) -> dict:
-    """Plan `scene` once and execute the plan open loop -> the scene's record."""
+def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int, gripper: str = "box") -> dict:
+    """Plan `scene` once and execute the plan open loop with `gripper` -> the scene's record."""
     obs = sensing.observe(scene)
     cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed,
                                               num_slots=gp3.config.num_slots, samples=gp3.config.cloud_samples)
@@ -49,7 +49,7 @@ def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int) -> dict
     if not plan.found:
         record["confirmed"] = False
         return record
-    executor = PhysicalExecutor(scene)
+    executor = PhysicalExecutor(scene, gripper=gripper)
     present = np.ones(scene.num_objects, bool)
     confirmed = True
     for obj, view in [*zip(plan.objects, plan.views), (scene.target, plan.target_view)]:
@@ -148,6 +148,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="metres of visible length an object needs to be split")
     ap.add_argument("--compare", nargs="+", default=None,
                     help="earlier runs' results files: count the scenes whose plan changed (same scenario and seed)")
+    ap.add_argument("--gripper", default="box", choices=("box", "robotiq"),
+                    help="the executor's gripper; robotiq: robosuite's 2F-85, its scenes sampled retrievable by it "
+                         "and the oracle planning for its footprint")
     ap.add_argument("--out", default="benchmarks/results/plan_check.json")
     args = ap.parse_args(argv)
     if args.scenes < 1:
@@ -175,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
                                 psi_pieces=split, psi_mirror=args.mirror,
                                 psi_view_support=args.view_support, psi_veto=args.veto,
                                 psi_veto_points=args.veto_points)
-    gp3 = (planner.Planner.with_oracle(cfg) if args.planner == "gp3-oracle"
+    footprint = gripper_2f85.gripper_spec(args.gripper)
+    gp3 = (planner.Planner.with_oracle(cfg, gripper=footprint) if args.planner == "gp3-oracle"
            else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype,
                                            extra_psi=args.extra_psi))
     t0 = time.perf_counter()
@@ -183,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     for scenario in args.scenario:
         records = []
         for n in range(args.scenes):
-            scene = scenes.sample(scenario, args.seed + n)
-            records.append(check_scene(gp3, scene, args.num_points, args.seed + n))
+            scene = scenes.sample(scenario, args.seed + n, gripper=footprint)
+            records.append(check_scene(gp3, scene, args.num_points, args.seed + n, args.gripper))
             r = records[-1]
             print(f"scenario {scenario} seed {scene.seed}: {'plan ' + str(r['objects']) if r['found'] else 'no plan'}"
                   f" -> {'confirmed' if r['confirmed'] else 'not confirmed'} {r['moves']}", flush=True)
@@ -205,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
     weights = None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights"
-    doc.update({"planner": args.planner, "weights": weights, "simulations": args.simulations,
+    doc.update({"planner": args.planner, "weights": weights, "gripper": args.gripper, "simulations": args.simulations,
                 "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision,
                 "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,

@@ -126,7 +126,8 @@ def run_episode(scene: SceneSpec, planner: EpisodePlanner, executor: Executor | 
                 on_move: Callable[[MoveView], None] | None = None,
                 noise: DepthNoise | None = None) -> EpisodeResult:
     """Plan, relocate the first planned object, re-observe and re-plan until the target is retrieved, more than
-    `max_collisions` collisions happened, the planner finds no plan, or `max_moves` pick-and-places were made.
+    `max_collisions` collisions happened, the planner finds no plan, the observed cloud has no point of the target
+    (reason "target not seen"), or `max_moves` pick-and-places were made.
 
     executor(scene, present [N] bool, obj, view, angles) -> MoveOutcome; default `kinematic_executor`.
     Network planners observe the shelf (relocated objects are gone from it) and plan on the merged cloud, drawn
@@ -160,6 +161,10 @@ def run_episode(scene: SceneSpec, planner: EpisodePlanner, executor: Executor | 
             cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=num_points, seed=seed + len(moves),
                                                       num_slots=planner.config.num_slots,
                                                       samples=planner.config.cloud_samples)
+            if not (np.asarray(cloud.valid) & (np.asarray(cloud.obj) == scene.target)).any():
+                # Hidden behind others from every viewpoint, or pushed out of view: nothing to plan for.
+                say("the target is not seen from any viewpoint: the episode ends unsolved")
+                return EpisodeResult(False, moves, collisions, "target not seen", plans, times)
         t0 = time.perf_counter()
         # The oracle plans on ground truth: a physical executor's pushed poses when it can tell them.
         truth = executor.current_scene() if isinstance(executor, LiveExecutor) else scene

@@ -117,3 +117,26 @@ def test_robotiq_option_runs_the_same_grasp_point_motion():
     om = gripper_2f85.opening_map()
     np.testing.assert_allclose(ex.last_ctrl[-1], om.joint_target(width - SQUEEZE))
     assert ex.last_grasp_depth == pytest.approx(om.pad_depth(om.joint_target(width)))
+
+
+def test_an_episode_whose_target_no_viewpoint_sees_ends_unsolved_without_planning():
+    import dataclasses
+    from types import SimpleNamespace
+
+    from gp3jax.episode import run_episode
+
+    scene = _scene()
+    # The target stands outside the shelf, behind the back board: no camera sees it.
+    hidden = dataclasses.replace(scene.objects[0], y=scene.shelf.depth + 0.3)
+    scene = dataclasses.replace(scene, objects=(hidden,) + scene.objects[1:], target=0)
+
+    class NeverPlans:
+        angles = (-10.0, 0.0, 10.0)
+        needs_scene = False
+        config = SimpleNamespace(num_slots=4, cloud_samples=1)
+
+        def plan(self, *args, **kwargs):
+            raise AssertionError("planned for a target nobody sees")
+
+    result = run_episode(scene, NeverPlans(), num_points=128)
+    assert not result.success and result.reason == "target not seen" and result.moves == []
