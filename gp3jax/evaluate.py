@@ -35,6 +35,14 @@ SETTINGS = ("paper", "real")
 SEGMENTATIONS = ("ids", "depth")
 PSI_SOURCES = ("oracle", "network")
 DEFAULT_WEIGHTS = os.path.join(os.path.dirname(__file__), "weights")
+ROBOTIQ_WEIGHTS = os.path.join(DEFAULT_WEIGHTS, "robotiq")
+"""ψ learned with robosuite's 2F-85 (`gp3 generate --gripper robotiq`; its RECIPE.json), φ the shipped one."""
+
+
+def default_weights(executor: str, gripper: str) -> str:
+    """The shipped weights of the gripper that carries the plans out: the 2F-85's for the physical and robosuite
+    executors holding it, the box gripper's otherwise."""
+    return ROBOTIQ_WEIGHTS if gripper == "robotiq" and executor != "kinematic" else DEFAULT_WEIGHTS
 
 
 _GP3_SETTINGS = {  # EvalConfig's flat settings of GP3's planner: how each reads off its PlannerConfig
@@ -111,7 +119,7 @@ class EvalConfig:
     gripper: str = "box"
     setting: str = "paper"
     psi: str = "oracle"
-    weights: str = DEFAULT_WEIGHTS
+    weights: str | None = None
     workers: int = 0
     max_moves: int = 12
     max_collisions: int = 3
@@ -133,6 +141,8 @@ class EvalConfig:
         values = dict(scenarios=tuple(scenarios), episodes=episodes, planners=tuple(planners))
         values.update({name: kwargs.get(name, default_of(EvalConfig, name)) for name in names[3:]})
         values["gp3"] = gp3_config(values["gp3"], **settings)
+        if values["weights"] is None:
+            values["weights"] = default_weights(values["executor"], values["gripper"])
         for name, v in values.items():
             object.__setattr__(self, name, v)
 
@@ -145,8 +155,12 @@ class EvalConfig:
 
 
 def _shown_path(path: str) -> str:
-    """The shipped weights as "gp3jax/weights", so that result files do not carry this checkout's location."""
-    return "gp3jax/weights" if os.path.abspath(path) == os.path.abspath(DEFAULT_WEIGHTS) else path
+    """The shipped weights as "gp3jax/weights[/robotiq]", so that result files do not carry this checkout's
+    location."""
+    for shipped, shown in ((DEFAULT_WEIGHTS, "gp3jax/weights"), (ROBOTIQ_WEIGHTS, "gp3jax/weights/robotiq")):
+        if os.path.abspath(path) == os.path.abspath(shipped):
+            return shown
+    return path
 
 
 def weights_available(weights: str) -> bool:
@@ -499,7 +513,8 @@ def gp3_from_args(args: argparse.Namespace) -> PlannerConfig:
 def config_from_args(args: argparse.Namespace) -> EvalConfig:
     """The EvalConfig of arguments parsed with `add_config_arguments`."""
     return EvalConfig(scenarios=tuple(args.scenario), episodes=args.episodes,
-                      planners=resolve_planners(args.planners, args.weights, args.psi),
+                      planners=resolve_planners(args.planners, args.weights or default_weights(args.executor,
+                                                                                              args.gripper), args.psi),
                       **from_args(args, _RUN_FLAGS), **from_args(args, _RENDER_FLAG), gp3=gp3_from_args(args))
 
 
@@ -541,7 +556,8 @@ _RUN_FLAGS = {  # EvalConfig
     "setting": dict(choices=SETTINGS, help="paper: Table I; real: Table II set-up (40 x 28 cm, 8 objects, 5 "
                     "views, depth noise)"),
     "psi": dict(choices=PSI_SOURCES, help="ψ of the -psi baselines"),
-    "weights": dict(help="folder with prehensile.npz and priority.npz"),
+    "weights": dict(help="folder with prehensile.npz and priority.npz (default: the shipped ones of the gripper, "
+                    "gp3jax/weights or gp3jax/weights/robotiq)"),
     "workers": dict(help="processes (default: one per core)"),
     "max_moves": dict(),
     "segmentation": dict(choices=SEGMENTATIONS, help="how GP3 ('gp3' only) tells objects apart: ids: the "

@@ -52,3 +52,28 @@ def test_pretrained_planner_takes_a_compute_dtype():
     assert planner.evaluator.priority.keywords["cfg"].compute_dtype == "bfloat16"
     with pytest.raises(ValueError, match="compute_dtype"):
         Planner.pretrained(compute_dtype="float16")
+
+
+def test_the_2f85_weights_load_say_how_they_were_made_and_are_the_robotiq_default():
+    from gp3jax import evaluate
+
+    folder = os.path.join(WEIGHTS_DIR, "robotiq")
+    for net in ("prehensile", "priority"):
+        params, cfg = nets_io.load_params(os.path.join(folder, f"{net}.npz"), net)
+        assert cfg == SMALL
+    with open(os.path.join(folder, "RECIPE.json")) as f:
+        recipe = json.load(f)
+    stage = recipe["stage"]
+    assert any("--gripper robotiq" in c for c in stage["commands"]) and recipe["init"].endswith("prehensile.npz")
+    assert stage["data"][0]["config"]["gripper"] == "robotiq" and stage["data"][0]["counts"]["samples"] > 0
+    assert stage["metrics"]["best"]["eval_accuracy"] > 0.9
+    # The 2F-85 gets its own ψ by default; the box gripper and the kinematic executor the shipped one.
+    cfg = evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq")
+    assert cfg.weights == evaluate.ROBOTIQ_WEIGHTS
+    assert evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",)).weights == evaluate.DEFAULT_WEIGHTS
+    assert evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq",
+                               executor="kinematic").weights == evaluate.DEFAULT_WEIGHTS
+    # ψ differs from the shipped one, φ is the shipped one.
+    a = nets_io.load_params(os.path.join(folder, "prehensile.npz"), "prehensile")[0]
+    b = nets_io.load_params(os.path.join(WEIGHTS_DIR, "prehensile.npz"), "prehensile")[0]
+    assert any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
