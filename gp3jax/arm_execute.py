@@ -36,7 +36,7 @@ import numpy as np
 
 from gp3jax import grasp_world
 from gp3jax import world as world_mod
-from gp3jax.execute import MoveRecord, gripper_geometry, inside_shelf, move_collisions
+from gp3jax.execute import MoveRecord, collision_causes, gripper_geometry, inside_shelf, move_collisions
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
 from gp3jax.grasp_world import GRASP_DEPTH, PALM_DEPTH, build_rollout_model, held_at_end, plan_approach
 from gp3jax.robosuite_env import Robotiq85Preshaped, mat_to_quat, quat_to_mat, version_problem
@@ -140,7 +140,8 @@ class ArmExecutor:
         self._qlim = m.jnt_range[joints].copy()
         self._ik_data = mujoco.MjData(m)
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "" for b in m.geom_bodyid]
-        self._is_robot = np.array([n.startswith(("robot0_", "gripper0_")) for n in names])
+        self._is_arm = np.array([n.startswith("robot0_") for n in names])
+        self._is_gripper = np.array([n.startswith("gripper0_") for n in names])
         body_slot = {int(b): k for k, b in enumerate(self.env.object_body_ids)}
         self._geom_slot = np.array([body_slot.get(int(b), -1) for b in m.geom_bodyid], np.int32)
         self._q_goal = self._place_at_ready()
@@ -281,16 +282,19 @@ class ArmExecutor:
                                                             height=self.frames.size))[::-1].copy())
 
     def _look(self, touched: np.ndarray, obj: int) -> None:
+        """Mark in touched [3, N + 1] (rows: by an arm link, by a gripper geom, by the carried object `obj`;
+        column N collects "not an object") the objects in contact now."""
         d = self.env.sim.data._data
         if not d.ncon:
             return
         n = self.scene.num_objects
         g = d.contact.geom[: d.ncon]
         sa, sb = self._geom_slot[g[:, 0]], self._geom_slot[g[:, 1]]
-        by_a = self._is_robot[g[:, 0]] | (sa == obj)
-        by_b = self._is_robot[g[:, 1]] | (sb == obj)
-        touched[np.where(by_a & (sb >= 0), sb, n)] = True
-        touched[np.where(by_b & (sa >= 0), sa, n)] = True
+        for row, (a, b) in enumerate(((self._is_arm[g[:, 0]], self._is_arm[g[:, 1]]),
+                                      (self._is_gripper[g[:, 0]], self._is_gripper[g[:, 1]]),
+                                      (sa == obj, sb == obj))):
+            touched[row, np.where(a & (sb >= 0), sb, n)] = True
+            touched[row, np.where(b & (sa >= 0), sa, n)] = True
 
     def _move_to(self, pos: np.ndarray, rot: np.ndarray, speed: float, grip: float,
                  touched: np.ndarray | None = None, obj: int = -1) -> tuple[float, bool]:
@@ -367,7 +371,7 @@ class ArmExecutor:
         rot = quat_to_mat(plan.mocap_quat)
         path = self.hand_path(plan)
         start, on_shelf, steps0 = self.object_positions(), ~self._gone.copy(), self._steps
-        touched = np.zeros(n + 1, bool)
+        touched = np.zeros((3, n + 1), bool)  # by an arm link, a gripper geom, the carried object
         close_at = path[plan.close_step]
         lift = close_at + [0.0, 0.0, path[-1][2] - close_at[2]]
         hold, closing = self._actions(plan)
@@ -391,12 +395,13 @@ class ArmExecutor:
         # Objects pushed out of the shelf fall off its open front: they count (moved) and are taken away.
         for k in np.flatnonzero(~self._gone & ~inside_shelf(scene.shelf, end)):
             self._take_away(int(k))
-        collided, touched_objs = move_collisions(obj, grasped, touched[:n], moved, on_shelf)
+        collided, touched_objs = move_collisions(obj, grasped, touched[:, :n].any(0), moved, on_shelf)
         self.tracking.append(max(t for t, _ in legs[1:4]))
         self.reached.append(all(r for _, r in legs))
         record = MoveRecord(obj=obj, view=view, grasped=grasped, collided=collided,
                             displacement=tuple(float(x) for x in moved), touched=touched_objs,
-                            steps=self._steps - steps0)
+                            steps=self._steps - steps0, causes=collision_causes(obj, grasped, collided,
+                                                                                *touched[:, :n]))
         self.records.append(record)
         self._sync_world()
         return MoveOutcome(collided=collided, grasped=grasped)

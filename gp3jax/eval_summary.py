@@ -35,7 +35,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
 def summarise(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
     """planner -> "scenario_N" -> episodes, successes, success_rate, success_ci95 [lo, hi], pick_and_places and
     collisions (means over successful episodes; None when none succeeded), collisions_all (mean over all),
-    plan_seconds (mean per planning call), reasons (count per end reason)."""
+    plan_seconds (mean per planning call), reasons (count per end reason), and collision_causes (cause -> mean
+    count over successful episodes, `execute.CAUSES`, where the records say what each collision was)."""
     out: dict[str, dict[str, dict[str, Any]]] = {}
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in records:
@@ -56,6 +57,10 @@ def summarise(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str
             "plan_seconds": round(float(np.mean(plan_times)), 4) if plan_times else None,
             "reasons": reasons,
         }
+        if ok and all("collision_causes" in r for r in rs):
+            causes = sorted({c for r in rs for c in r["collision_causes"]})
+            out[name][f"scenario_{scenario}"]["collision_causes"] = {
+                c: round(float(np.mean([r["collision_causes"].get(c, 0) for r in ok])), 3) for c in causes}
     return out
 
 

@@ -294,7 +294,7 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     """One episode of planner `name` on scene (scenario, episode) -> its JSON record."""
     from gp3jax import sensing
     from gp3jax.episode import run_episode
-    from gp3jax.execute import PhysicalExecutor
+    from gp3jax.execute import CAUSES, PhysicalExecutor
 
     scene = make_scene(cfg, scenario, episode)
     executor: Any = None
@@ -329,6 +329,8 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
               "episode_seconds": round(time.perf_counter() - t0, 3)}
     if executor is not None:
         record["move_records"] = [r.to_dict() for r in executor.records]
+        causes = [c for r in executor.records for c in r.causes]
+        record["collision_causes"] = {c: causes.count(c) for c in CAUSES if c in causes}
     if cfg.executor == "robosuite":
         record["arm_tracking_mm"] = [round(1000 * t, 2) for t in executor.tracking]
         record["arm_reached"] = list(executor.reached)

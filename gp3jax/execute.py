@@ -53,7 +53,8 @@ footprint); robotiq: robosuite's 2F-85 meshes (`gripper_2f85.planning_spec` in t
 class MoveRecord:
     """What one move did (world frame, metres): the moved object and viewpoint, whether it came out, the objects
     it disturbed (`collided`) and touched, the top-view displacement of every object during the move ([N],
-    objects already taken away 0), the steps simulated and whether MuJoCo reported an unstable step."""
+    objects already taken away 0), the steps simulated, whether MuJoCo reported an unstable step, and what caused
+    each collision (`causes`, one of CAUSES per entry of `collided`; `collision_causes`)."""
 
     obj: int
     view: int
@@ -63,9 +64,11 @@ class MoveRecord:
     touched: tuple[int, ...]
     steps: int
     unstable: bool = False
+    causes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         return {"obj": self.obj, "view": self.view, "grasped": self.grasped, "collided": list(self.collided),
+                "causes": list(self.causes),
                 "touched": list(self.touched), "max_displacement": round(max(
                     [d for i, d in enumerate(self.displacement) if i != self.obj], default=0.0), 4),
                 "displacement": [round(d, 4) for d in self.displacement], "steps": self.steps,
@@ -91,6 +94,32 @@ def move_collisions(obj: int, grasped: bool, touched: np.ndarray, moved: np.ndar
     if not grasped:
         collided.append(int(obj))
     return tuple(collided), tuple(int(i) for i in np.flatnonzero(touched))
+
+
+CAUSES = ("arm", "finger", "carried", "pushed", "grasp")
+"""What a collision was, in this order of precedence: an arm link touched the object (robosuite only); a gripper
+geom (finger, pad or palm) touched it; the carried object touched it; it moved more than DISPLACEMENT_TOL with no
+direct touch (pushed on by another object); the moved object itself did not come out (a failed grasp)."""
+
+
+def collision_causes(obj: int, grasped: bool, collided: Sequence[int], by_arm: np.ndarray | None,
+                     by_finger: np.ndarray, by_carried: np.ndarray) -> tuple[str, ...]:
+    """The cause (`CAUSES`) of each collision of `move_collisions`. by_arm / by_finger / by_carried [N] bool:
+    objects an arm link / a gripper geom / the moved object `obj` touched during the move (by_arm None without an
+    arm)."""
+    causes = []
+    for i in collided:
+        if i == obj and not grasped:
+            causes.append("grasp")
+        elif by_arm is not None and by_arm[i]:
+            causes.append("arm")
+        elif by_finger[i]:
+            causes.append("finger")
+        elif by_carried[i]:
+            causes.append("carried")
+        else:
+            causes.append("pushed")
+    return tuple(causes)
 
 
 @dataclass(frozen=True)
@@ -267,7 +296,8 @@ class PhysicalExecutor:
         start = w.object_positions()
         on_shelf = ~self._gone.copy()
         unstable0 = self.unstable_steps
-        touched = np.zeros(n + 1, bool)  # index n collects "not an object"
+        by_finger = np.zeros(n + 1, bool)  # index n collects "not an object"
+        by_carried = np.zeros(n + 1, bool)
         slot = np.where(w.geom_object >= 0, w.geom_object, n)
         self._set_gripper(mocap[0], plan.mocap_quat, ctrl[0])
         for t in range(plan.num_steps):
@@ -277,10 +307,11 @@ class PhysicalExecutor:
             if d.ncon:
                 g = d.contact.geom[: d.ncon]
                 sa, sb = slot[g[:, 0]], slot[g[:, 1]]
-                by_a = self._is_gripper[g[:, 0]] | (sa == obj)
-                by_b = self._is_gripper[g[:, 1]] | (sb == obj)
-                touched[np.where(by_a, sb, n)] = True
-                touched[np.where(by_b, sa, n)] = True
+                ga, gb = self._is_gripper[g[:, 0]], self._is_gripper[g[:, 1]]
+                by_finger[np.where(ga, sb, n)] = True
+                by_finger[np.where(gb, sa, n)] = True
+                by_carried[np.where(sa == obj, sb, n)] = True
+                by_carried[np.where(sb == obj, sa, n)] = True
         self.last_plan, self.last_mocap, self.last_ctrl = plan, mocap.copy(), ctrl.copy()
         grasped = held_at_end(w.object_positions()[obj], plan, plan.mocap_pos[-1])
         if grasped:
@@ -295,9 +326,11 @@ class PhysicalExecutor:
         # Objects pushed out of the shelf fall off its open front: they count (moved) and are taken away.
         for k in np.flatnonzero(self._left_shelf()):
             self._take_away(int(k))
-        collided, touched_objs = move_collisions(obj, grasped, touched[:n], moved, on_shelf)
+        touched = by_finger[:n] | by_carried[:n]
+        collided, touched_objs = move_collisions(obj, grasped, touched, moved, on_shelf)
         record = MoveRecord(obj=obj, view=view, grasped=grasped, collided=collided,
                             displacement=tuple(float(x) for x in moved), touched=touched_objs,
-                            steps=plan.num_steps + SETTLE_STEPS, unstable=self.unstable_steps > unstable0)
+                            steps=plan.num_steps + SETTLE_STEPS, unstable=self.unstable_steps > unstable0,
+                            causes=collision_causes(obj, grasped, collided, None, by_finger[:n], by_carried[:n]))
         self.records.append(record)
         return MoveOutcome(collided=record.collided, grasped=grasped)

@@ -70,6 +70,9 @@ def test_summary_only_averages_successes():
     cell = summarise(recs)["lee"]["scenario_1"]
     assert cell["success_rate"] == 0.5 and cell["pick_and_places"] == 3 and cell["collisions"] == 1
     assert cell["collisions_all"] == 2.5 and cell["plan_seconds"] == pytest.approx(0.2)
+    assert "collision_causes" not in cell  # the kinematic executor's records say nothing of causes
+    recs[0]["collision_causes"], recs[1]["collision_causes"] = {"finger": 1}, {"arm": 3, "grasp": 1}
+    assert summarise(recs)["lee"]["scenario_1"]["collision_causes"] == {"arm": 0.0, "finger": 1.0, "grasp": 0.0}
 
 
 def test_wilson():

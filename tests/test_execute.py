@@ -65,6 +65,23 @@ def test_blocked_approach_counts_the_blocker():
     blocked = ex(scene, np.ones(3, bool), 2, FRONT)
     assert 0 in blocked.collided and 1 not in blocked.collided
     assert 0 in ex.records[0].touched and ex.records[0].displacement[0] > 0.01
+    # The gripper ran into the blocker head on: a finger collision (and a failed grasp, if the target stayed).
+    rec = ex.records[0]
+    causes = dict(zip(rec.collided, rec.causes))
+    assert causes[0] == "finger" and len(rec.causes) == len(rec.collided)
+    assert causes.get(2, "grasp") == "grasp" and rec.to_dict()["causes"] == list(rec.causes)
+
+
+def test_collision_causes_follow_their_precedence():
+    from gp3jax.execute import collision_causes
+
+    hit = np.array([True, False, False, False, False])
+    none = np.zeros(5, bool)
+    by_carried = np.array([False, True, False, False, False])
+    # Object 0 touched by the arm and a finger: the arm; 1 by the carried object; 3 moved untouched: pushed; the
+    # moved object 4 stayed: a failed grasp.
+    assert collision_causes(4, False, (0, 1, 3, 4), hit, hit, by_carried) == ("arm", "carried", "pushed", "grasp")
+    assert collision_causes(4, True, (0,), None, hit, none) == ("finger",)
 
 
 def test_pushes_persist_and_moves_follow_them():
