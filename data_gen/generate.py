@@ -193,6 +193,8 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
         mjx_options = {**(mjx_options or {}), "impl": resolve_impl((mjx_options or {}).get("impl", "jax"))}
     if neighbourhood is not None and backend == "mjx":
         mjx_options = {**(mjx_options or {}), "neighbourhood": neighbourhood}
+    if backend == "mjx":  # MJX steps the run's gripper
+        mjx_options = {**(mjx_options or {}), "hand": cfg.gripper}
     rank, ranks = process
     if not 0 <= rank < ranks:
         raise ValueError(f"process must be (p, n) with 0 <= p < n, got {process}")

@@ -107,7 +107,8 @@ class _WorldSet:
         # A world made elsewhere may be of a structure new here: register it from its scene compiled here (an
         # unpickled MjModel gives MJX other static fields than a freshly compiled one).
         if (world.key, self.sim.impl, self.sim.options) not in _STRUCTURES:
-            fresh = build_mjx_rollout_model(world.cpu.rm.scene, self.sim.options, self.sim.round_geom).model
+            fresh = build_mjx_rollout_model(world.cpu.rm.scene, self.sim.options, self.sim.round_geom,
+                                            self.sim.hand).model
             self.sim.structure(world.key, self.sim.options.solver_model(fresh))
         self._index[key] = len(self.worlds)
         self.worlds.append(world)
@@ -212,10 +213,15 @@ class MjxRollouts:
     def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
                  angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
                  devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN,
-                 options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None) -> None:
+                 options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None,
+                 hand: str = "box") -> None:
         from gp3jax.devices import local_devices
+        from gp3jax.grasp_world import HANDS
 
         impl = resolve_impl(impl)
+        if hand not in HANDS:
+            raise ValueError(f"unknown gripper {hand!r}: expected one of {HANDS}")
+        self.hand = hand
         if not isinstance(options, StepOptions):
             raise TypeError(f"options must be a data_gen.mjx_structure.StepOptions, got {type(options).__name__}")
         if neighbourhood is not None and not isinstance(neighbourhood, Neighbourhood):
@@ -245,7 +251,7 @@ class MjxRollouts:
     def host_settings(self) -> dict[str, Any]:
         """What another process needs to make the same worlds (`scene_inputs`): everything but the devices and the
         batch size, which only stepping reads."""
-        return {"impl": self.impl, "max_steps": self.max_steps, "angles": self.angles,
+        return {"impl": self.impl, "max_steps": self.max_steps, "angles": self.angles, "hand": self.hand,
                 "structure_bin": self.structure_bin, "options": self.options, "neighbourhood": self.neighbourhood}
 
     def structure(self, key: tuple, model: Any = None) -> WorldLeaves:
@@ -261,9 +267,9 @@ class MjxRollouts:
         """A scene's canonical rollout world, settled, with its leaves. ValueError where MJX cannot take its geoms."""
         canon, perm = canonical_scene(scene)
         world, canon_slots = padded_scene(canon, self.structure_bin)
-        rm = build_mjx_rollout_model(world, self.options, self.round_geom)
+        rm = build_mjx_rollout_model(world, self.options, self.round_geom, self.hand)
         cpu = CpuRollouts(world, self.angles, rm=rm)  # settles the objects exactly as the CPU backend does
-        key = structure_key(world, self.round_geom)
+        key = structure_key(world, self.round_geom, self.hand)
         if self.impl == "warp":
             mjx_warp.check_structure(key)
         model = self.options.solver_model(rm.model)
@@ -286,10 +292,10 @@ class MjxRollouts:
         full = world.cpu.rm
         sub = dataclasses.replace(full.scene, objects=tuple(full.scene.objects[i] for i in members), target=0)
         padded, slots = padded_scene(sub, bin_size)
-        rm = build_mjx_rollout_model(padded, self.options, self.round_geom)
+        rm = build_mjx_rollout_model(padded, self.options, self.round_geom, self.hand)
         cpu = CpuRollouts(padded, self.angles, rm=rm)  # settles its stand-ins; the members' poses come from world
         cpu.start_as(world.cpu, members, slots)
-        key = structure_key(padded, self.round_geom)
+        key = structure_key(padded, self.round_geom, self.hand)
         model = self.options.solver_model(rm.model)
         leaves = self.structure(key, model).check(
             model, f"objects {members.tolist()} of scene seed {world.scene.seed}", self.impl)
@@ -416,7 +422,7 @@ class MjxRollouts:
         ctrl = np.zeros((b, t_max, 2))
         for r, (jb, p) in enumerate(zip(jobs, plans)):
             rm = worlds[jb.world].cpu.rm
-            qpos[r, rm.finger_qpos] = p.ctrl[0]
+            qpos[r, rm.finger_qpos] = rm.finger_pose(p.ctrl[0])
             qpos[r, rm.base_qpos:rm.base_qpos + 3] = p.mocap_pos[0]
             qpos[r, rm.base_qpos + 3:rm.base_qpos + 7] = p.mocap_quat
             pos[r, :p.num_steps], pos[r, p.num_steps:] = p.mocap_pos, p.mocap_pos[-1]
@@ -587,6 +593,8 @@ def scene_records(sim: MjxRollouts, seed: int, indices: Sequence[int], cfg: Scen
         raise ValueError("scene inputs do not match the scene indices of the batch")
     if tuple(sim.angles) != tuple(sensing.PAPER_VIEWPOINTS.angles):
         raise ValueError("generated ψ data uses the paper's viewpoints: make the MjxRollouts with the default angles")
+    if sim.hand != cfg.gripper:
+        raise ValueError(f"the run labels with the {cfg.gripper!r} gripper but the MjxRollouts holds {sim.hand!r}")
     prepared = {id(x["scene"]): x["worlds"] for x in inputs if "worlds" in x}
     results = sim.run_batch([(x["scene"], j, k) for x in inputs for j, k in x["pairs"]], prepared=prepared)
     records, at = [], 0

@@ -76,14 +76,17 @@ def canonical_scene(scene: SceneSpec) -> tuple[SceneSpec, np.ndarray]:
                                target=int(inv[scene.target])), perm
 
 
-def structure_key(scene: SceneSpec, round_geom: str = "mesh") -> tuple:
+def structure_key(scene: SceneSpec, round_geom: str = "mesh", hand: str = "box") -> tuple:
     """What must agree for two scenes to share a compiled model: geom types in canonical order and, when there
     are round objects, how they are modelled (`world.ROUND_GEOMS`: 'mesh' prisms, with their number of sides,
-    or 'cylinder' primitives). Shapes of everything else follow from these."""
+    or 'cylinder' primitives), and the gripper (`grasp_world.HANDS`; the 2F-85's worlds end in "robotiq").
+    Shapes of everything else follow from these."""
     rounds = tuple(bool(scene.objects[i].round) for i in canonical_order(scene))
     if not any(rounds):
-        return ("box", len(rounds), 0, 0)
-    return (round_geom, rounds.count(False), rounds.count(True), scene.sides if round_geom == "mesh" else 0)
+        key: tuple = ("box", len(rounds), 0, 0)
+    else:
+        key = (round_geom, rounds.count(False), rounds.count(True), scene.sides if round_geom == "mesh" else 0)
+    return key if hand == "box" else key + (hand,)
 
 
 STRUCTURE_BIN = 4
@@ -187,12 +190,12 @@ class StepOptions:
 
 
 def build_mjx_rollout_model(scene: SceneSpec, options: StepOptions = StepOptions(),
-                            round_geom: str = "mesh") -> RolloutModel:
+                            round_geom: str = "mesh", hand: str = "box") -> RolloutModel:
     """The rollout world of a scene (in its own object order) with explicit contact pairs only, the contact
     budget (module docstring) and the broad-phase cap of `options`; round objects as `round_geom`
     (`world.ROUND_GEOMS`). Prism worlds are checked for the geom types of MJX's JAX implementation (ValueError);
     cylinder worlds are for CPU MuJoCo and MJX's Warp implementation."""
-    spec = build_rollout_spec(scene, round_geom=round_geom)
+    spec = build_rollout_spec(scene, round_geom=round_geom, hand=hand)
     spec.modelname = MODEL_NAME
     geoms = {g.name: g for g in spec.geoms}
     objects = [geoms[f"object_{k}"] for k in range(scene.num_objects)]
@@ -215,7 +218,7 @@ def build_mjx_rollout_model(scene: SceneSpec, options: StepOptions = StepOptions
     spec.add_numeric(name="max_contact_points", data=[float(budget)])
     if options.max_geom_pairs is not None:
         spec.add_numeric(name="max_geom_pairs", data=[float(options.max_geom_pairs)])
-    rm = compile_rollout_model(spec, scene)
+    rm = compile_rollout_model(spec, scene, hand=hand)
     if round_geom == "mesh":
         check_mjx_geoms(rm.model)
     return rm
