@@ -195,3 +195,32 @@ def test_the_data_generator_labels_with_the_2f85_where_it_differs_from_the_box_g
     with pytest.raises(ValueError, match="unknown gripper"):
         SceneConfig(gripper="parallel")
     assert "gripper" not in SceneConfig().to_dict() and SceneConfig(gripper="robotiq").to_dict()["gripper"] == "robotiq"
+
+
+def test_mjx_rollouts_of_the_2f85_build_its_worlds_and_start_at_its_preshape():
+    """The MJX path's worlds and inputs (no stepping here: on these CPUs one 2F-85 structure compiles for minutes;
+    docs/robot_arm.md gives the measured CPU-vs-MJX comparison)."""
+    from data_gen import mjx_backend, mjx_structure
+    from data_gen.mjx_backend import RolloutJob
+    from data_gen.samples import SceneConfig
+    from gp3jax.grasp_world import plan_approach
+
+    objs = (ObjectSpec("square", 0.0, 0.25, 0.0, (0.05, 0.05), 0.16),
+            ObjectSpec("square", 0.08, 0.13, 0.0, (0.04, 0.04), 0.15))
+    scene = SceneSpec(ShelfSpec(), objs, target=0, scenario=1, seed=1)
+    sim = mjx_backend.MjxRollouts(batch_size=4, hand="robotiq", structure_bin=1)
+    world = sim.prepare(scene)
+    assert world.key[-1] == "robotiq" and world.key[:-1] == mjx_structure.structure_key(world.cpu.rm.scene)
+    rm = world.cpu.rm
+    assert rm.hand == "robotiq" and len(rm.finger_qpos) == 6 and rm.model.opt.timestep == pytest.approx(0.002)
+    j = int(world.slots[0])
+    plan = plan_approach(rm, j, 3)
+    qpos, pos, quat, ctrl = sim._inputs([world], [RolloutJob(0, j, 3)], [plan])
+    np.testing.assert_allclose(qpos[0, rm.finger_qpos], rm.finger_pose(plan.ctrl[0]))
+    np.testing.assert_allclose(ctrl[0, :plan.num_steps], plan.ctrl)
+    assert sim.host_settings()["hand"] == "robotiq"
+    with pytest.raises(ValueError, match="labels with the 'box' gripper"):
+        mjx_backend.scene_records(sim, 0, [0], SceneConfig(num_points=64, pairs_per_scene=1, min_objects=2,
+                                                               max_objects=2))
+    with pytest.raises(ValueError, match="unknown gripper"):
+        mjx_backend.MjxRollouts(hand="suction")
