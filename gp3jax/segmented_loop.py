@@ -59,6 +59,21 @@ def pointed_segment(seg: seg_mod.Segmentation, obs: Observation, target: int) ->
                                 counts=np.append(seg.counts, int(inside.sum()))), n
 
 
+def fit_segments(seg: seg_mod.Segmentation, obs: Observation, target: int, slots: int
+                 ) -> tuple[seg_mod.Segmentation, int]:
+    """(segmentation, target segment) for a planner of `slots` object slots: the target's segment (its pixels
+    made one where it formed no cluster, `pointed_segment`), then, where there are more segments than slots, the
+    smallest give way (fragments of objects seen through gaps; `segmentation.largest`, the target's kept).
+    Target segment -1 where no pixel shows the target."""
+    t = target_segment(seg.labels, obs.ids, target)
+    if t < 0:
+        seg, t = pointed_segment(seg, obs, target)
+    if t >= 0 and seg.num_segments > slots:
+        seg = seg_mod.largest(seg, slots, keep=t)
+        t = target_segment(seg.labels, obs.ids, target)
+    return seg, t
+
+
 class SegmentingPlanner:
     """A GP3 planner on depth segmentation for the closed loop (module docstring). inner: a network Planner;
     executor: the episode's executor (its `world` is observed where it keeps one, else a world of `scene` with
@@ -87,14 +102,9 @@ class SegmentingPlanner:
         obs = self.observe(removed, seed)
         seg = seg_mod.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, self.scene.shelf,
                               self.seg_config)
-        t = target_segment(seg.labels, obs.ids, target)
         s = self.inner.config.num_slots
         found = seg.num_segments
-        if t >= 0 and found > s:  # fragments of objects seen through gaps: the smallest give way
-            seg = seg_mod.largest(seg, s, keep=t)
-            t = target_segment(seg.labels, obs.ids, target)
-        if t < 0 and seg.num_segments < s:
-            seg, t = pointed_segment(seg, obs, target)
+        seg, t = fit_segments(seg, obs, target, s)
         owners = segment_owners(seg.labels, obs.ids, seg.num_segments)
         self.last = {"segments": found, "owners": owners.tolist(), "target_segment": t}
         none = PlanResult(objects=[], views=[], target_view=-1, found=False, value=0.0, stats={})

@@ -180,6 +180,15 @@ def test_a_target_too_small_to_cluster_is_the_segment_of_its_pixels(scene_obs):
     assert np.array_equal(got.labels == t, obs.ids == scene.target) and got.counts[t] > 0
     assert np.all(np.isfinite(got.centroids[t])) and 0 < got.centroids[t][1] < scene.shelf.depth
     assert pointed_segment(blind, obs, scene.num_objects + 5) == (blind, -1)  # an object no pixel shows
+    # More segments than slots and the target in none: it gets its pixels' segment first, and keeps it.
+    from gp3jax.segmented_loop import fit_segments, target_segment
+
+    slots = seg.num_segments - 2
+    fit, t = fit_segments(blind, obs, scene.target, slots)
+    assert fit.num_segments == slots and 0 <= t < slots
+    assert t == target_segment(fit.labels, obs.ids, scene.target)
+    assert np.array_equal(fit.labels == t, obs.ids == scene.target)
+    assert fit_segments(seg, obs, scene.target, seg.num_segments + 3)[0] is seg  # room: nothing changes
 
 
 @pytest.mark.slow  # compiles a search (tiny networks)
