@@ -1,12 +1,13 @@
-"""The grasp world: a scene from `gp3jax.world.build_spec` plus a simple parallel-jaw gripper built from boxes.
+"""The grasp world: a scene from `gp3jax.world.build_spec` plus a gripper, `HANDS`: a simple parallel-jaw gripper
+built from boxes ("box", the default), or robosuite's Robotiq 2F-85 ("robotiq", `add_robotiq_gripper`).
 
 Shared by the data generator (approach rollouts that label ψ) and the physical executor, so that plans are
 executed by the same gripper whose outcomes the networks learned.
 
-Why not robosuite's Robotiq 2F-85 (`world.build(scene, gripper=True)`): its collision meshes are slow, MJX-hostile
-in numbers, and wider than the oracle's footprint model in places; and robosuite's XML gives its finger joint ranges
-in radians without saying so (`world.gripper_spec` compiles them as such). This gripper reproduces the oracle's top-view
-footprint (`geometry.GripperSpec`) instead:
+The box gripper reproduces the thin-finger top-view footprint (`geometry.GripperSpec`) with few, cheap geoms. The
+2F-85 is robosuite's model: its collision meshes cost about twice the box gripper's stepping on CPU MuJoCo (it
+needs 2 ms steps), and its linkage reaches 0.074 m from the closing axis when open, wider than the thin-finger
+footprint (`gripper_2f85.planning_spec` is its measured corridor). Both share the motion below; the box gripper:
 
 * the gripper is a free body `gripper/base` welded to the mocap body `gripper_mount`, so it has a velocity and its
   contacts carry objects by friction (a gripper fixed under a mocap body teleports each step: it can push but
@@ -28,7 +29,9 @@ The motion of one approach (`plan_approach`): the open gripper starts just outsi
 from the viewpoint (`geometry.viewpoint_xy`) to j's centre, at `grasp_height` of j, approaches horizontally with the
 fingers closing horizontally and pre-shaped a little wider than j (as the oracle's corridor assumes), stops with
 j's centre between the finger pads, closes, lifts LIFT and pulls back along the same line until j is out past the
-shelf front; `held_at_end` says whether j came out held.
+shelf front; `held_at_end` says whether j came out held. The 2F-85's fingers follow `robotiq_closing` instead
+(driver angles from the preshape to SQUEEZE inside the object), its mount `ApproachPlan.grasp_depth` behind the
+grasp point.
 
 Geom groups follow `gp3jax.world`: objects 0, shelf 1, gripper collision 3.
 """
