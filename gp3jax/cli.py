@@ -23,14 +23,17 @@ def _viewpoints(setting: str):
 
 
 def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", noise: bool = False,
-                  num_points: int = 2048) -> dict:
-    """Sample a scene, observe it from every viewpoint, merge the cloud and write pictures, scene.json and the
-    observation file observation.npz (`gp3jax.observation`'s format) to `out`."""
-    from gp3jax import observation, pointcloud, scenes, sensing, viz
+                  num_points: int = 2048, gripper: str = "box") -> dict:
+    """Sample a scene (its target retrievable by `gripper`, `gripper_2f85.gripper_spec`), observe it from every
+    viewpoint, merge the cloud and write pictures, scene.json and the observation file observation.npz
+    (`gp3jax.observation`'s format) to `out`."""
+    from gp3jax import gripper_2f85, observation, pointcloud, scenes, sensing, viz
 
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
-    scene = scenes.real_setting(scenario, seed) if setting == "real" else scenes.sample(scenario, seed)
+    spec = gripper_2f85.gripper_spec(gripper)
+    scene = (scenes.real_setting(scenario, seed, gripper=spec) if setting == "real"
+             else scenes.sample(scenario, seed, gripper=spec))
     t1 = time.perf_counter()
     obs = sensing.observe(scene, _viewpoints(setting), noise=sensing.DepthNoise() if noise else None, seed=seed)
     t2 = time.perf_counter()
@@ -75,17 +78,18 @@ def cmd_observe(args: argparse.Namespace) -> int:
 
 
 def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = EvalConfig.psi_pieces,
-             psi_veto: float | None = EvalConfig.psi_veto):
-    from gp3jax import mcts, pieces, planner
+             psi_veto: float | None = EvalConfig.psi_veto, gripper: str = "box"):
+    """GP3 on the shipped weights of `gripper`, or on the oracle of its footprint."""
+    from gp3jax import evaluate, gripper_2f85, mcts, pieces, planner
 
     split = None if oracle else pieces.from_count(psi_pieces)  # raises for bad counts
     cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims),
                                 psi_prune=None if oracle else psi_prune, psi_pieces=split,
                                 psi_veto=None if oracle else psi_veto)
     if oracle:
-        return planner.Planner.with_oracle(cfg)
+        return planner.Planner.with_oracle(cfg, gripper=gripper_2f85.gripper_spec(gripper))
     try:
-        return planner.Planner.pretrained(cfg)
+        return planner.Planner.pretrained(cfg, weights=evaluate.default_weights("robosuite", gripper))
     except FileNotFoundError as e:
         raise ValueError(f"{e}; or pass --oracle") from e
 
@@ -158,9 +162,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from gp3jax import planner, scenes
+    from gp3jax import gripper_2f85, planner, scenes
 
-    summary = observe_scene(2, 0, args.out)
+    hand = args.arm or "box"
+    summary = observe_scene(2, 0, args.out, gripper=hand)
     print(f"gp3 demo: scenario 2, seed 0 ({len(summary['objects'])} objects, target = object {summary['target']})")
     print(f"  observed from 7 viewpoints, target pixels per view: {summary['target_pixels_per_view']}")
     print(f"  merged cloud: {summary['cloud_points']} points, {summary['points_per_object']} per object, "
@@ -168,7 +173,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print("  wrote: " + ", ".join(summary["files"]))
     from gp3jax.execute import PhysicalExecutor
 
-    scene = scenes.sample(2, 0)
+    scene = scenes.sample(2, 0, gripper=gripper_2f85.gripper_spec(hand))
     what = "the geometric oracle" if args.oracle else "the shipped ψ/φ networks"
     if args.arm:
         from gp3jax.arm_execute import ArmExecutor
@@ -186,7 +191,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         executor, how = PhysicalExecutor(scene), "pick-and-place simulated in MuJoCo"
     print(f"  planned episode (GP3 search on {what}, {how}):")
-    result = planner.run_episode(scene, _planner(args.oracle, 32), executor=executor, log=lambda m: print("    " + m))
+    result = planner.run_episode(scene, _planner(args.oracle, 32, gripper=hand), executor=executor,
+                                 log=lambda m: print("    " + m))
     print(f"  {'success' if result.success else 'failure'} ({result.reason}): {result.pick_and_places} "
           f"pick-and-places, {result.collisions} collisions, plan times (s) "
           f"{[round(t, 3) for t in result.plan_seconds]}")
