@@ -39,6 +39,10 @@ ROBOTIQ_WEIGHTS = os.path.join(DEFAULT_WEIGHTS, "robotiq")
 """ψ learned with robosuite's 2F-85 (`gp3 generate --gripper robotiq`; its RECIPE.json), φ the shipped one."""
 
 
+ARM_EPISODES_PER_WORKER = 40
+"""Episodes a worker process runs with the robosuite executor before a fresh one takes its place."""
+
+
 def default_weights(executor: str, gripper: str) -> str:
     """The shipped weights of the gripper that carries the plans out: the 2F-85's for the physical and robosuite
     executors holding it, the box gripper's otherwise."""
@@ -478,7 +482,10 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
             pool = None
         else:
             # spawn: JAX's threads do not survive fork. One episode per task, so each is written when it ends.
-            pool = mp.get_context("spawn").Pool(workers)
+            # robosuite leaves about 30 MB behind per environment: its workers are replaced every
+            # ARM_EPISODES_PER_WORKER episodes (after 150 episodes a worker held 5 GB and stalled).
+            pool = mp.get_context("spawn").Pool(
+                workers, maxtasksperchild=ARM_EPISODES_PER_WORKER if cfg.executor == "robosuite" else None)
             results = pool.imap_unordered(_worker, tasks)
         try:
             for r in results:
