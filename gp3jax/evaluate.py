@@ -400,6 +400,10 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
         name.endswith("-psi") and cfg.psi == "network") else ()
     if nets:
         ident["weights_sha256"] = {n: _digest(os.path.join(cfg.weights, f"{n}.npz")) for n in nets}
+    if planning_gripper(cfg).half_widths:
+        # The 2F-85's scenes and oracle footprint are its measured corridor's (`make_scene`, `make_planner`): a
+        # folder of earlier 2F-85 episodes, sampled and planned for the thin footprint, is not resumed.
+        ident["footprint"] = "gripper_2f85.planning_spec"
     return ident
 
 

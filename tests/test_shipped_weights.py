@@ -73,6 +73,10 @@ def test_the_2f85_weights_load_say_how_they_were_made_and_are_the_robotiq_defaul
     assert evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",)).weights == evaluate.DEFAULT_WEIGHTS
     assert evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq",
                                executor="kinematic").weights == evaluate.DEFAULT_WEIGHTS
+    # A 2F-85 run's identity names its footprint, so that folders of the thin-footprint scenes are not resumed.
+    assert evaluate.planner_identity(cfg, "gp3-oracle")["footprint"] == "gripper_2f85.planning_spec"
+    box = evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",))
+    assert "footprint" not in evaluate.planner_identity(box, "gp3-oracle")
     # ψ differs from the shipped one, φ is the shipped one.
     a = nets_io.load_params(os.path.join(folder, "prehensile.npz"), "prehensile")[0]
     b = nets_io.load_params(os.path.join(WEIGHTS_DIR, "prehensile.npz"), "prehensile")[0]
