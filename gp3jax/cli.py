@@ -89,7 +89,9 @@ def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces
     if oracle:
         return planner.Planner.with_oracle(cfg, gripper=gripper_2f85.gripper_spec(gripper))
     try:
-        return planner.Planner.pretrained(cfg, weights=evaluate.default_weights("robosuite", gripper))
+        # The box gripper's are the package's weights (`planner.WEIGHTS_DIR`), the 2F-85's its own.
+        weights = None if gripper == "box" else evaluate.default_weights("robosuite", gripper)
+        return planner.Planner.pretrained(cfg, weights=weights)
     except FileNotFoundError as e:
         raise ValueError(f"{e}; or pass --oracle") from e
 
