@@ -216,11 +216,10 @@ class MjxRollouts:
                  options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None,
                  hand: str = "box") -> None:
         from gp3jax.devices import local_devices
-        from gp3jax.grasp_world import HANDS
+        from gp3jax.grasp_world import check_hand
 
         impl = resolve_impl(impl)
-        if hand not in HANDS:
-            raise ValueError(f"unknown gripper {hand!r}: expected one of {HANDS}")
+        check_hand(hand)
         self.hand = hand
         if not isinstance(options, StepOptions):
             raise TypeError(f"options must be a data_gen.mjx_structure.StepOptions, got {type(options).__name__}")

@@ -16,8 +16,8 @@ import numpy as np
 
 from data_gen.neighbourhood import Neighbourhood
 from data_gen.rollout import CpuRollouts, NeighbourhoodRollouts, RolloutResult
-from gp3jax import oracle, pointcloud, scenes, sensing
-from gp3jax.grasp_world import HANDS, hand_spec
+from gp3jax import gripper_2f85, oracle, pointcloud, scenes, sensing
+from gp3jax.grasp_world import check_hand
 from gp3jax.types import SceneSpec
 
 TRAIN_SCENARIOS = (1, 2)
@@ -46,8 +46,7 @@ class SceneConfig:
             raise ValueError(f"num_points must be positive and pairs_per_scene >= 0, got {self}")
         if not 2 <= self.min_objects <= self.max_objects <= self.num_slots:
             raise ValueError(f"need 2 <= min_objects <= max_objects <= num_slots, got {self}")
-        if self.gripper not in HANDS:
-            raise ValueError(f"unknown gripper {self.gripper!r}: expected one of {HANDS}")
+        check_hand(self.gripper)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -74,7 +73,8 @@ def scene_for_index(seed: int, index: int, cfg: SceneConfig) -> SceneSpec:
         scenario = int(rng.choice(TRAIN_SCENARIOS))
         n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
         try:
-            return scenes.sample(scenario, int(rng.integers(2**31)), num_objects=n, gripper=hand_spec(cfg.gripper))
+            return scenes.sample(scenario, int(rng.integers(2**31)), num_objects=n,
+                                 gripper=gripper_2f85.gripper_spec(cfg.gripper))
         except ValueError:
             continue
     raise ValueError(f"could not sample scene {index} of seed {seed} in 20 tries")
@@ -123,7 +123,7 @@ def prehensile_records(scene: SceneSpec, results: Sequence[RolloutResult], num_s
     the same approach, laid out as labels), displacement [B, S] float16 (m), tilt [B, S] float16 (rad),
     held [B] bool, hit_shelf [B] bool. gripper: the rollouts' gripper, whose footprint the oracle answers for."""
     slots = np.arange(scene.num_objects)
-    table = oracle.pair_table(scene, angles, hand_spec(gripper))
+    table = oracle.pair_table(scene, angles, gripper_2f85.gripper_spec(gripper))
     return {
         "oracle": np.stack([padded(table[r.target, :, r.viewpoint], slots, num_slots, -1, np.int8)
                             for r in results]),
@@ -179,7 +179,7 @@ def attempt_order(scene: SceneSpec, present: np.ndarray, j: int, angles: Sequenc
                   gripper: str = "box") -> list[int]:
     """Viewpoints to try object j from, best first: oracle-free ones (for `gripper`'s footprint), then by the
     number of clear pairs."""
-    table = oracle.pair_table(scene, angles, hand_spec(gripper))
+    table = oracle.pair_table(scene, angles, gripper_2f85.gripper_spec(gripper))
     others = present & (np.arange(scene.num_objects) != j)
     clear = table[j][others].sum(0) + 100 * table[j, j]
     return [int(k) for k in np.argsort(-clear, kind="stable")]

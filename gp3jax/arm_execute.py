@@ -36,9 +36,9 @@ import numpy as np
 
 from gp3jax import grasp_world
 from gp3jax import world as world_mod
-from gp3jax.execute import MoveRecord, collision_causes, gripper_geometry, inside_shelf, move_collisions
+from gp3jax.execute import MoveRecord, collision_causes, inside_shelf, move_collisions
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
-from gp3jax.grasp_world import GRASP_DEPTH, PALM_DEPTH, build_rollout_model, held_at_end, plan_approach
+from gp3jax.grasp_world import PALM_DEPTH, build_rollout_model, held_at_end, open_grasp_depth, plan_approach
 from gp3jax.robosuite_env import Robotiq85Preshaped, mat_to_quat, quat_to_mat, version_problem
 from gp3jax.types import MoveOutcome, SceneSpec
 
@@ -121,8 +121,8 @@ class ArmExecutor:
         self.rm = build_rollout_model(scene, hand=gripper)
         # Hand (the gripper's root body) origin to the grasp point along the approach (m), fully open; for the
         # 2F-85 a move's plan says where its pads meet the object (`ApproachPlan.grasp_depth`).
-        self.grasp_depth = (gripper_geometry("robotiq").grasp_depth if gripper == "robotiq"
-                            else PALM_DEPTH + GRASP_DEPTH)
+        # The box hand (robosuite_env.BoxGripper's root) sits PALM_DEPTH behind the floating box gripper's mount.
+        self.grasp_depth = open_grasp_depth(gripper) + (PALM_DEPTH if gripper == "box" else 0.0)
         self.world = world_mod.build(scene)
         self.records: list[MoveRecord] = []
         self.tracking: list[float] = []

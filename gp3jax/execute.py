@@ -27,23 +27,20 @@ open against its ±0.0545 m).
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass
 from typing import Sequence
 
 import mujoco
 import numpy as np
 
-from gp3jax import gripper_2f85
 from gp3jax import world as world_mod
-from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS
-from gp3jax.grasp_world import (GRASP_DEPTH, HANDS, PARK, ApproachPlan, RolloutModel, build_rollout_model,
-                                held_at_end, plan_approach)
+from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS
+from gp3jax.grasp_world import (HANDS, PARK, ApproachPlan, RolloutModel, build_rollout_model, held_at_end,
+                                open_grasp_depth, plan_approach)
 from gp3jax.types import MoveOutcome, ObjectSpec, SceneSpec, ShelfSpec
 
 SETTLE_STEPS = 60  # steps with the gripper parked after every move (and before the first): pushes come to rest
 DISPLACEMENT_TOL = 0.01  # m: a non-moved object displaced farther than this counts as a collision
-CLOSED_CTRL = 0.8  # rad: robosuite's finger actuator range is [0, 0.8]
 GRIPPERS = HANDS
 """box: the box gripper of `gp3jax.grasp_world`, whose top view is exactly `geometry.GripperSpec` (the thin-finger
 footprint); robotiq: robosuite's 2F-85 meshes (`gripper_2f85.planning_spec` in the top view)."""
@@ -122,38 +119,6 @@ def collision_causes(obj: int, grasped: bool, collided: Sequence[int], by_arm: n
     return tuple(causes)
 
 
-@dataclass(frozen=True)
-class GripperGeometry:
-    """Measured in the gripper base frame (z = approach, y = closing axis): the pads' midpoint depth along z,
-    the finger tips' reach along z, the pad gap (m) for each finger ctrl of `ctrl_grid`, and the ctrl that closes
-    the fingers fully (2F-85: rad of the knuckle; box gripper: m of travel per finger)."""
-
-    grasp_depth: float
-    tip_depth: float
-    ctrl_grid: np.ndarray
-    pad_gap: np.ndarray
-    closed_ctrl: float
-
-    def ctrl_for_gap(self, gap: float) -> float:
-        """Finger ctrl (2F-85: rad; box: m) that opens the pads `gap` metres apart (fully open if wider)."""
-        return float(np.interp(gap, self.pad_gap[::-1], self.ctrl_grid[::-1]))
-
-
-@functools.lru_cache(maxsize=2)
-def gripper_geometry(kind: str = "box") -> GripperGeometry:
-    """Measure a gripper: the box gripper from its construction; the 2F-85 from its linkage's kinematics
-    (`gripper_2f85.opening_map`, fully open for the depths). Cached per process."""
-    if kind == "box":
-        g = ROBOTIQ_2F85
-        travel = np.linspace(0.0, g.opening / 2, 9)
-        return GripperGeometry(grasp_depth=GRASP_DEPTH, tip_depth=GRASP_DEPTH + g.overshoot, ctrl_grid=travel,
-                               pad_gap=g.opening - 2 * travel, closed_ctrl=g.opening / 2)
-    om = gripper_2f85.opening_map()
-    depth = om.pad_depth(0.0)
-    return GripperGeometry(grasp_depth=depth, tip_depth=depth + gripper_2f85.footprint_at_opening(om.max_opening).reach,
-                           ctrl_grid=om.angles, pad_gap=om.openings, closed_ctrl=CLOSED_CTRL)
-
-
 def build_world(scene: SceneSpec, gripper: str = "box", timestep: float | None = None
                 ) -> tuple[world_mod.World, RolloutModel]:
     """The executor's world of the scene and the rollout model its motions are planned on: one model,
@@ -190,7 +155,6 @@ class PhysicalExecutor:
         self.radius = radius
         self.gripper = gripper
         self.world, self.rm = build_world(scene, gripper, timestep)
-        self.geometry = gripper_geometry(gripper)
         self.records: list[MoveRecord] = []
         self.last_plan: ApproachPlan | None = None
         self.last_mocap = np.zeros((0, 3))
@@ -199,7 +163,7 @@ class PhysicalExecutor:
         self._mocap = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "gripper_mount")])
         jnt = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "gripper/base")
         self._base_qpos = int(m.jnt_qposadr[jnt])
-        self.last_grasp_depth = self.geometry.grasp_depth
+        self.last_grasp_depth = open_grasp_depth(gripper)
         # Every gripper dof (base and fingers) is zeroed when the gripper is teleported.
         gripper_bodies = [b for b in range(m.nbody) if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
                           .startswith("gripper/")]

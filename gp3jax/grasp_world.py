@@ -66,8 +66,9 @@ BASE_MASS = 1.0  # kg: the wrist; with the weld it pushes objects aside as an ar
 WELD_SOLREF = [0.008, 1.0]
 TIMESTEP = 0.004
 """Seconds. Stable with implicitfast for these light objects and the 400 N/m fingers (checked in tests)."""
-HANDS = ("box", "robotiq")
-"""The grippers a rollout world can hold: the box gripper above, or robosuite's 2F-85 (`add_robotiq_gripper`)."""
+HANDS = gripper_2f85.GRIPPER_NAMES
+"""The grippers a rollout world can hold: "box", the box gripper above, or "robotiq", robosuite's 2F-85
+(`add_robotiq_gripper`)."""
 ROBOTIQ_TIMESTEP = 0.002  # s: the 2F-85's linkage needs a finer step than the box gripper
 ROBOTIQ_WELD_SOLREF = [0.01, 1.0]
 SQUEEZE = 0.01  # m: the 2F-85 closes on an object to a pad opening this much narrower than the object
@@ -194,30 +195,25 @@ def add_robotiq_gripper(spec: mujoco.MjSpec, park: np.ndarray | None = None) -> 
     weld.solref = ROBOTIQ_WELD_SOLREF
 
 
-def _check_hand(hand: str) -> None:
+def check_hand(hand: str) -> None:
+    """ValueError unless `hand` names a gripper of HANDS."""
     if hand not in HANDS:
         raise ValueError(f"unknown gripper {hand!r}: expected one of {HANDS}")
-
-
-def hand_spec(hand: str) -> GripperSpec:
-    """The top-view footprint a rollout with `hand` plans its approach with (`gripper_2f85.gripper_spec`)."""
-    _check_hand(hand)
-    return gripper_2f85.gripper_spec(hand)
 
 
 def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec | None = None, timestep: float | None = None,
                        round_geom: str = "mesh", hand: str = "box") -> mujoco.MjSpec:
     """MjSpec of the scene with the gripper `hand` (`HANDS`), implicitfast integration at `timestep` seconds
     (default TIMESTEP for the box gripper, ROBOTIQ_TIMESTEP for the 2F-85); round objects as `round_geom`
-    (`world.ROUND_GEOMS`). gripper: the box gripper's footprint (default `hand_spec(hand)`); the 2F-85 is its
-    own model."""
-    _check_hand(hand)
+    (`world.ROUND_GEOMS`). gripper: the box gripper's footprint (default `gripper_2f85.gripper_spec(hand)`); the
+    2F-85 is its own model."""
+    check_hand(hand)
     if timestep is None:
         timestep = TIMESTEP if hand == "box" else ROBOTIQ_TIMESTEP
     spec = world_mod.build_spec(scene, gripper=False, timestep=timestep, round_geom=round_geom)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     if hand == "box":
-        add_box_gripper(spec, hand_spec(hand) if gripper is None else gripper)
+        add_box_gripper(spec, gripper_2f85.gripper_spec(hand) if gripper is None else gripper)
     else:
         add_robotiq_gripper(spec)
     return spec
@@ -226,9 +222,9 @@ def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec | None = None, tim
 def compile_rollout_model(spec: mujoco.MjSpec, scene: SceneSpec, gripper: GripperSpec | None = None,
                           hand: str = "box") -> RolloutModel:
     """Compile a rollout spec of `hand` and look up the ids; gripper: the footprint its approaches are planned
-    with (default `hand_spec(hand)`)."""
-    _check_hand(hand)
-    gripper = hand_spec(hand) if gripper is None else gripper
+    with (default `gripper_2f85.gripper_spec(hand)`)."""
+    check_hand(hand)
+    gripper = gripper_2f85.gripper_spec(hand) if gripper is None else gripper
     model = spec.compile()
 
     def gid(name: str) -> int:
@@ -384,6 +380,13 @@ def robotiq_closing(width: float, ramp: np.ndarray) -> tuple[np.ndarray, float]:
     squeeze = om.joint_target(float(np.clip(width - SQUEEZE, om.min_opening, om.max_opening)))
     c = start + np.asarray(ramp, np.float64) * (squeeze - start)
     return np.repeat(c[:, None], 2, axis=1), float(om.pad_depth(contact))
+
+
+def open_grasp_depth(hand: str) -> float:
+    """The grasp point's depth (m) from the mount along the approach with the fingers fully open: GRASP_DEPTH
+    for the box gripper, the 2F-85's pads' midpoint at driver angle 0 (`gripper_2f85.opening_map`)."""
+    check_hand(hand)
+    return GRASP_DEPTH if hand == "box" else float(gripper_2f85.opening_map().pad_depth(0.0))
 
 
 def held_at_end(obj_xyz: np.ndarray, plan: ApproachPlan, mocap_pos_end: np.ndarray, front_y: float = 0.0) -> bool:

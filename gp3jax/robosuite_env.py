@@ -192,14 +192,9 @@ def _box_gripper_file() -> str:
     return path
 
 
-@register_gripper
-class BoxGripper(GripperModel):
-    """The box gripper of `gp3jax.grasp_world` (the top view the oracle and the ψ labels assume) as a robosuite
-    gripper: `gripper_types="BoxGripper"`. One action in [-1, 1]: -1 fully open, +1 fully closed, linear in the
-    finger travel in between (so a preshape is a single action value)."""
-
-    def __init__(self, idn: int | str = 0) -> None:
-        super().__init__(_box_gripper_file(), idn=idn)
+class AbsoluteFingerTarget:
+    """A robosuite gripper whose one action in [-1, 1] is the absolute target of both its finger actuators,
+    linear over their range (robosuite's own grippers step a target up and down per action instead)."""
 
     def format_action(self, action: np.ndarray) -> np.ndarray:
         assert len(action) == 1
@@ -209,6 +204,16 @@ class BoxGripper(GripperModel):
     @property
     def dof(self) -> int:
         return 1
+
+
+@register_gripper
+class BoxGripper(AbsoluteFingerTarget, GripperModel):
+    """The box gripper of `gp3jax.grasp_world` (the top view the oracle and the ψ labels assume) as a robosuite
+    gripper: `gripper_types="BoxGripper"`. One action in [-1, 1]: -1 fully open, +1 fully closed, linear in the
+    finger travel in between (so a preshape is a single action value)."""
+
+    def __init__(self, idn: int | str = 0) -> None:
+        super().__init__(_box_gripper_file(), idn=idn)
 
     @property
     def init_qpos(self) -> np.ndarray:
@@ -221,7 +226,7 @@ class BoxGripper(GripperModel):
 
 
 @register_gripper
-class Robotiq85Preshaped(Robotiq85Gripper):
+class Robotiq85Preshaped(AbsoluteFingerTarget, Robotiq85Gripper):
     """robosuite's 2F-85 as the floating executor and the data generator hold it (`grasp_world.add_robotiq_gripper`):
     `gripper_types="Robotiq85Preshaped"`. Its fingers move as the real linkage (joint equalities of
     `gripper_2f85.LINKAGE` in place of robosuite's soft coupling tendons), its inner knuckles take no part in
@@ -244,11 +249,6 @@ class Robotiq85Preshaped(Robotiq85Gripper):
             if (geom.get("name") or "").endswith("inner_knuckle_collision"):
                 geom.set("contype", "0")
                 geom.set("conaffinity", "0")
-
-    def format_action(self, action: np.ndarray) -> np.ndarray:
-        assert len(action) == 1
-        self.current_action = np.clip(np.repeat(np.asarray(action, np.float64), 2), -1.0, 1.0)
-        return self.current_action
 
     @staticmethod
     def action_for(angle: float) -> float:
