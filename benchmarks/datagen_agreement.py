@@ -72,7 +72,7 @@ def compare_shards(folder: str, max_shards: int, workers: int) -> dict:
     m = shards.read_manifest(folder)
     if m is None or m["kind"] != "prehensile":
         raise ValueError(f"{folder} holds no ψ (prehensile) run with a manifest")
-    cfg = SceneConfig(**m["config"])
+    cfg = SceneConfig.from_dict(m["config"])
     entries = m["shards"][:max_shards]
     jobs = [("prehensile", m["seed"], e["index"], list(range(e["first_scene"], e["first_scene"] + e["scenes"])), cfg)
             for e in entries]

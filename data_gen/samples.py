@@ -17,7 +17,7 @@ import numpy as np
 from data_gen.neighbourhood import Neighbourhood
 from data_gen.rollout import CpuRollouts, NeighbourhoodRollouts, RolloutResult
 from gp3jax import gripper_2f85, oracle, pointcloud, scenes, sensing
-from gp3jax.grasp_world import check_hand
+from gp3jax.grasp_world import ROBOTIQ_GRASP, check_hand
 from gp3jax.types import SceneSpec
 
 TRAIN_SCENARIOS = (1, 2)
@@ -52,7 +52,21 @@ class SceneConfig:
         d = dataclasses.asdict(self)
         if d["gripper"] == "box":  # runs made before the 2F-85 option name no gripper: the box gripper
             del d["gripper"]
+        else:
+            d["grasp"] = ROBOTIQ_GRASP
         return d
+
+    @staticmethod
+    def from_dict(d: dict) -> "SceneConfig":
+        """The config of a manifest's "config" (`to_dict`). ValueError for 2F-85 data labelled under another
+        grasp rule than this version's (`grasp_world.ROBOTIQ_GRASP`)."""
+        d = dict(d)
+        grasp = d.pop("grasp", None)
+        cfg = SceneConfig(**d)
+        if cfg.gripper == "robotiq" and grasp != ROBOTIQ_GRASP:
+            raise ValueError(f"these 2F-85 labels were made under grasp rule {grasp!r}, not {ROBOTIQ_GRASP!r}: "
+                             "regenerate them")
+        return cfg
 
 
 @dataclass

@@ -404,6 +404,10 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
         # The 2F-85's scenes and oracle footprint are its measured corridor's (`make_scene`, `make_planner`): a
         # folder of earlier 2F-85 episodes, sampled and planned for the thin footprint, is not resumed.
         ident["footprint"] = "gripper_2f85.planning_spec"
+    if cfg.gripper == "robotiq" and cfg.executor != "kinematic":
+        from gp3jax.grasp_world import ROBOTIQ_GRASP
+
+        ident["grasp"] = ROBOTIQ_GRASP
     return ident
 
 

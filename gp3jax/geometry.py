@@ -152,6 +152,15 @@ def grip_width(poly: np.ndarray, direction: np.ndarray) -> np.ndarray:
     return proj.max(-1) - proj.min(-1)
 
 
+def narrowest_width(poly: np.ndarray) -> np.ndarray:
+    """Smallest width [...] of convex polygons [..., V, 2] over all directions (taken across an edge's normal):
+    what fingers that turn the object until a face lies flat on a pad end up holding."""
+    normal, valid = _edge_normals(poly)
+    proj = np.einsum("...vd,...ed->...ev", poly, normal)
+    width = proj.max(-1) - proj.min(-1)
+    return np.where(valid, width, np.inf).min(-1)
+
+
 def wall_polygons(shelf: ShelfSpec) -> np.ndarray:
     """The left, right and back walls as rectangles [3, 4, 2] (they extend well past the walls' thickness, so a
     corridor cannot slip through a thin wall)."""

@@ -30,7 +30,7 @@ from the viewpoint (`geometry.viewpoint_xy`) to j's centre, at `grasp_height` of
 fingers closing horizontally and pre-shaped a little wider than j (as the oracle's corridor assumes), stops with
 j's centre between the finger pads, closes, lifts LIFT and pulls back along the same line until j is out past the
 shelf front; `held_at_end` says whether j came out held. The 2F-85's fingers follow `robotiq_closing` instead
-(driver angles from the preshape to SQUEEZE inside the object), its mount `ApproachPlan.grasp_depth` behind the
+(driver angles from the preshape to SQUEEZE inside the object's narrowest width), its mount `ApproachPlan.grasp_depth` behind the
 grasp point.
 
 Geom groups follow `gp3jax.world`: objects 0, shelf 1, gripper collision 3.
@@ -47,7 +47,7 @@ import numpy as np
 from gp3jax import gripper_2f85
 from gp3jax import world as world_mod
 from gp3jax.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, corridor_half_width, footprint,
-                             grip_width, viewpoint_xy)
+                             grip_width, narrowest_width, viewpoint_xy)
 from gp3jax.types import SceneSpec
 
 GRASP_DEPTH = 0.07
@@ -71,7 +71,10 @@ HANDS = gripper_2f85.GRIPPER_NAMES
 (`add_robotiq_gripper`)."""
 ROBOTIQ_TIMESTEP = 0.002  # s: the 2F-85's linkage needs a finer step than the box gripper
 ROBOTIQ_WELD_SOLREF = [0.01, 1.0]
-SQUEEZE = 0.01  # m: the 2F-85 closes on an object to a pad opening this much narrower than the object
+SQUEEZE = 0.01  # m: the 2F-85 closes on an object to a pad opening this much narrower than the object's narrowest width
+ROBOTIQ_GRASP = "squeeze-narrowest"
+"""The 2F-85's grasp rule (`robotiq_closing`), named in data manifests and evaluation identities: 2F-85 labels and
+episodes made when it squeezed inside the width across the approach only are not resumed with newer ones."""
 
 # The approach motion (`plan_approach`), the one whose outcomes label ψ and which the physical executor runs.
 SPEED = 0.4  # m/s of the approach and the retreat
@@ -361,23 +364,26 @@ def plan_approach(rm: RolloutModel, j: int, k: int, angles: Sequence[float] = PA
         open_travel = (g.opening - preshaped) / 2
         ctrl = np.repeat((open_travel + ramp * (g.opening / 2 - open_travel))[:, None], 2, axis=1)
     else:
-        ctrl, depth = robotiq_closing(float(grip_width(poly, d)), ramp)
+        ctrl, depth = robotiq_closing(float(grip_width(poly, d)), ramp, float(narrowest_width(poly)))
     xy = view[None] + (s[:, None] - depth) * d[None]  # the mount sits `depth` behind the grasp point
     return ApproachPlan(mocap_pos=np.c_[xy, z], mocap_quat=approach_quat(d), ctrl=ctrl, grasp_xy=grasp,
                         direction=d, grasp_z=z0, close_step=n_in + 1, grasp_depth=depth)
 
 
-def robotiq_closing(width: float, ramp: np.ndarray) -> tuple[np.ndarray, float]:
+def robotiq_closing(width: float, ramp: np.ndarray, narrowest: float | None = None) -> tuple[np.ndarray, float]:
     """The 2F-85's driver targets [T, 2] (rad) and grasp depth (m) for an object `width` metres wide across the
-    fingers: the preshape (`gripper_2f85.preshape_targets`; fully open for an object too wide to fit, whose grasp
-    then fails), closing along `ramp` [T] (0 .. 1) to a pad opening SQUEEZE narrower than the object. The pads
-    swing forward as they close, so the grasp point is the pads' midpoint where they meet the object (opening =
-    width), a few millimetres deeper than at the preshape: centred there the object is squeezed, not pushed out
-    ahead of the pads."""
+    fingers and `narrowest` metres at its narrowest (default `width`): the preshape (`gripper_2f85.preshape_targets`;
+    fully open for an object too wide to fit, whose grasp then fails), closing along `ramp` [T] (0 .. 1) to a pad
+    opening SQUEEZE narrower than the narrowest width. A box met corner-first turns between the closing pads until a
+    face lies flat on them; squeezing only inside the width across would then leave it loose. The pads swing forward
+    as they close, so the grasp point is the pads' midpoint where they meet the object (opening = width), a few
+    millimetres deeper than at the preshape: centred there the object is squeezed, not pushed out ahead of the
+    pads."""
     om = gripper_2f85.opening_map()
+    held = width if narrowest is None else min(width, narrowest)
     start = float(gripper_2f85.preshape_targets(width)[0]) if gripper_2f85.fits(width) else 0.0
     contact = om.joint_target(float(np.clip(width, om.min_opening, om.max_opening)))
-    squeeze = om.joint_target(float(np.clip(width - SQUEEZE, om.min_opening, om.max_opening)))
+    squeeze = om.joint_target(float(np.clip(held - SQUEEZE, om.min_opening, om.max_opening)))
     c = start + np.asarray(ramp, np.float64) * (squeeze - start)
     return np.repeat(c[:, None], 2, axis=1), float(om.pad_depth(contact))
 

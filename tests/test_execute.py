@@ -8,7 +8,7 @@ import pytest
 from data_gen.rollout import CpuRollouts
 from gp3jax import gripper_2f85, oracle, world as world_mod
 from gp3jax.execute import PhysicalExecutor
-from gp3jax.geometry import footprint, grip_width
+from gp3jax.geometry import footprint, grip_width, narrowest_width
 from gp3jax.grasp_world import GRASP_DEPTH, SQUEEZE, build_rollout_model, plan_approach
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
@@ -132,8 +132,24 @@ def test_robotiq_option_runs_the_same_grasp_point_motion():
     width = float(grip_width(footprint(now.objects[0], scene.sides), plan.direction))
     np.testing.assert_allclose(ex.last_ctrl[0], gripper_2f85.preshape_targets(width), atol=1e-12)
     om = gripper_2f85.opening_map()
-    np.testing.assert_allclose(ex.last_ctrl[-1], om.joint_target(width - SQUEEZE))
+    narrowest = float(narrowest_width(footprint(now.objects[0], scene.sides)))
+    assert narrowest < width  # the 20-gon is met vertex to vertex
+    np.testing.assert_allclose(ex.last_ctrl[-1], om.joint_target(narrowest - SQUEEZE))
     assert ex.last_grasp_depth == pytest.approx(om.pad_depth(om.joint_target(width)))
+
+
+def test_the_2f85_holds_a_box_met_corner_first():
+    # A square 25 degrees off the approach is 0.064 m across the fingers but 0.05 m at its narrowest: the closing
+    # pads turn it until a face lies on them, and it comes out held only because they squeeze inside 0.05 m.
+    objs = (ObjectSpec("square", 0.0, 0.15, np.radians(25), (0.05, 0.05), 0.15),)
+    scene = SceneSpec(ShelfSpec(), objs, target=0)
+    ex = PhysicalExecutor(scene, gripper="robotiq")
+    out = ex(scene, np.ones(1, bool), 0, FRONT)
+    poly = footprint(objs[0], scene.sides)
+    assert float(grip_width(poly, ex.last_plan.direction)) > 0.06
+    om = gripper_2f85.opening_map()
+    np.testing.assert_allclose(ex.last_ctrl[-1], om.joint_target(0.05 - SQUEEZE), atol=1e-9)
+    assert out.grasped and out.collided == ()
 
 
 def test_an_episode_whose_target_no_viewpoint_sees_ends_unsolved_without_planning():

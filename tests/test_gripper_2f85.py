@@ -184,17 +184,25 @@ def test_the_data_generator_labels_with_the_2f85_where_it_differs_from_the_box_g
     assert b.touched_gripper[1] and not a.touched_gripper[1]
     # The labels agree with the oracle of each gripper's footprint.
     assert oracle.pair_table(scene, gripper=g85.gripper_spec("robotiq"))[0, 1, 3] == bool(b.labels[1])
-    # The 2F-85's fingers start at the preshape of the target's width (0.04 m) and close SQUEEZE inside it.
+    # The 2F-85's fingers start at the preshape of the target's width (0.04 m across its 20-gon's vertices) and
+    # close SQUEEZE inside its narrowest width (across two edges).
     from gp3jax.grasp_world import plan_approach
 
     plan = plan_approach(robotiq.rm, 0, 3)
     np.testing.assert_allclose(plan.ctrl[0], g85.preshape_targets(0.04), atol=1e-9)
-    np.testing.assert_allclose(plan.ctrl[-1], g85.opening_map().joint_targets(0.04 - SQUEEZE), atol=1e-9)
+    narrowest = 0.04 * np.cos(np.pi / scene.sides)
+    np.testing.assert_allclose(plan.ctrl[-1], g85.opening_map().joint_targets(narrowest - SQUEEZE), atol=1e-9)
     np.testing.assert_allclose(robotiq.rm.finger_pose(plan.ctrl[0])[:2], plan.ctrl[0])
     assert len(robotiq.rm.finger_qpos) == 6
     with pytest.raises(ValueError, match="unknown gripper"):
         SceneConfig(gripper="parallel")
     assert "gripper" not in SceneConfig().to_dict() and SceneConfig(gripper="robotiq").to_dict()["gripper"] == "robotiq"
+    # 2F-85 manifests name the grasp rule; labels of an older rule are not read as this one's.
+    assert SceneConfig.from_dict(SceneConfig(gripper="robotiq").to_dict()) == SceneConfig(gripper="robotiq")
+    assert SceneConfig.from_dict(SceneConfig().to_dict()) == SceneConfig()
+    old = {k: v for k, v in SceneConfig(gripper="robotiq").to_dict().items() if k != "grasp"}
+    with pytest.raises(ValueError, match="grasp rule"):
+        SceneConfig.from_dict(old)
 
 
 def test_mjx_rollouts_of_the_2f85_build_its_worlds_and_start_at_its_preshape():

@@ -105,3 +105,18 @@ def test_bad_input(scenario, overrides, match):
 def test_a_bad_seed_is_named(seed):
     with pytest.raises(ValueError, match=f"non-negative integer, got {seed}"):
         scenes.sample(2, seed)
+
+
+def test_narrowest_width_is_the_least_width_over_all_directions():
+    from gp3jax.geometry import footprint, grip_width, narrowest_width
+    from gp3jax.types import ObjectSpec
+
+    objs = [ObjectSpec("rect", 0.1, 0.2, 0.7, (0.05, 0.09), 0.1),
+            ObjectSpec("cylinder", 0.0, 0.2, 0.3, (0.03, 0.03), 0.1, round=True)]
+    polys = np.stack([footprint(o, 20, pad_to=20) for o in objs])
+    ang = np.linspace(0, np.pi, 3601)
+    dirs = np.stack([np.cos(ang), np.sin(ang)], -1)
+    brute = np.array([grip_width(np.broadcast_to(p, (len(ang),) + p.shape), dirs).min() for p in polys])
+    got = narrowest_width(polys)
+    np.testing.assert_allclose(got, [0.05, 0.06 * np.cos(np.pi / 20)], atol=1e-9)
+    assert np.all(got <= brute + 1e-12) and np.all(brute - got < 2e-5)  # sampled every 0.05 degrees
