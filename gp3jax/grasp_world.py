@@ -30,8 +30,8 @@ from the viewpoint (`geometry.viewpoint_xy`) to j's centre, at `grasp_height` of
 fingers closing horizontally and pre-shaped a little wider than j (as the oracle's corridor assumes), stops with
 j's centre between the finger pads, closes, lifts LIFT and pulls back along the same line until j is out past the
 shelf front; `held_at_end` says whether j came out held. The 2F-85's fingers follow `robotiq_closing` instead
-(driver angles from the preshape to SQUEEZE inside the object's narrowest width), its mount `ApproachPlan.grasp_depth` behind the
-grasp point.
+(driver angles from the preshape to SQUEEZE inside the object's narrowest width), its mount
+`ApproachPlan.grasp_depth` behind the grasp point.
 
 Geom groups follow `gp3jax.world`: objects 0, shelf 1, gripper collision 3.
 """
