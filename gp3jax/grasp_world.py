@@ -174,10 +174,7 @@ def add_robotiq_gripper(spec: mujoco.MjSpec, park: np.ndarray | None = None) -> 
     park = (world_mod.GRIPPER_PARK if park is None else park).tolist()
     gripper = world_mod.gripper_spec()
     for geom in gripper.geoms:
-        if geom.name.endswith("inner_knuckle_collision"):
-            # robosuite couples the inner knuckles only by a soft tendon, so at full opening they hang straight
-            # into the gap between the fingers (up to the pads' depth); on the real 2F-85 they are linkage bars
-            # inside the fingers' envelope. They are left out of collisions.
+        if gripper_2f85.out_of_collisions(geom.name):
             geom.contype = geom.conaffinity = 0
         visual = geom.contype == 0 and geom.conaffinity == 0
         geom.group = world_mod.GRIPPER_VISUAL_GROUP if visual else world_mod.GRIPPER_GROUP

@@ -47,6 +47,13 @@ LINKAGE_SOLREF = (0.004, 1.0)
 pads stay parallel while they squeeze an object."""
 
 
+def out_of_collisions(geom_name: str) -> bool:
+    """Whether a 2F-85 collision geom is left out of collisions: the inner knuckles. robosuite couples them by a
+    soft tendon only, so at full opening they hang straight into the gap between the fingers (up to the pads'
+    depth); on the real 2F-85 they are linkage bars inside the fingers' envelope."""
+    return geom_name.endswith("inner_knuckle_collision")
+
+
 def couple_linkage(spec: mujoco.MjSpec, prefix: str = "") -> None:
     """Make the 2F-85 in `spec` move as its linkage: drop robosuite's coupling tendons and add a joint equality
     per passive joint (`LINKAGE`, `LINKAGE_SOLREF`). prefix: the name prefix the gripper was attached with (e.g.

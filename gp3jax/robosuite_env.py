@@ -246,7 +246,7 @@ class Robotiq85Preshaped(AbsoluteFingerTarget, Robotiq85Gripper):
                 "name": f"{pre}{passive}_linkage", "joint1": f"{pre}{passive}", "joint2": f"{pre}{driver}",
                 "polycoef": f"0 {coef} 0 0 0", "solref": " ".join(str(v) for v in gripper_2f85.LINKAGE_SOLREF)}))
         for geom in self.root.iter("geom"):
-            if (geom.get("name") or "").endswith("inner_knuckle_collision"):
+            if gripper_2f85.out_of_collisions(geom.get("name") or ""):
                 geom.set("contype", "0")
                 geom.set("conaffinity", "0")
 
