@@ -29,7 +29,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import provenance  # noqa: E402
-from gp3jax.evaluate import EvalConfig, run_one  # noqa: E402
+from gp3jax.eval_episode import run_one  # noqa: E402
+from gp3jax.evaluate import EvalConfig  # noqa: E402
 
 EXECUTORS = {"arm-box": ("robosuite", "box"), "floating-box": ("physical", "box"),
              "arm-robotiq": ("robosuite", "robotiq"), "floating-robotiq": ("physical", "robotiq")}

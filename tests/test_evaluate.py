@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from gp3jax import cli
+from gp3jax import cli, eval_episode
 from gp3jax.evaluate import (PLANNERS, EvalConfig, add_evaluate_parser, evaluate, resolve_planners, summarise,
                              wilson_interval)
 
@@ -13,10 +13,9 @@ ALL = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
 def test_two_episodes_per_planner(tmp_path, monkeypatch):
-    import gp3jax.evaluate as ev
     from gp3jax import scenes
 
-    monkeypatch.setattr(ev, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
     cfg = EvalConfig(scenarios=(2,), episodes=2, planners=ALL, executor="kinematic", workers=1, simulations=16)
     out = evaluate(cfg, str(tmp_path), log=None)
     lines = [json.loads(x) for x in open(tmp_path / "episodes.jsonl")]
@@ -48,10 +47,9 @@ def test_two_episodes_per_planner(tmp_path, monkeypatch):
 def test_render_draws_every_move(tmp_path, monkeypatch):
     import matplotlib.image
 
-    import gp3jax.evaluate as ev
     from gp3jax import scenes
 
-    monkeypatch.setattr(ev, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
     cfg = EvalConfig(scenarios=(2,), episodes=1, planners=("lee",), executor="kinematic", workers=1,
                      render=str(tmp_path / "moves"))
     rec = evaluate(cfg, str(tmp_path), log=None)["records"][0]
@@ -118,13 +116,12 @@ def test_cli_errors(tmp_path, capsys):
 
 
 def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
-    import gp3jax.evaluate as ev
     from gp3jax import scenes
 
-    monkeypatch.setattr(ev, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
     calls = []
-    run_one = ev.run_one
-    monkeypatch.setattr(ev, "run_one", lambda *a: calls.append(a[1:]) or run_one(*a))
+    run_one = eval_episode.run_one
+    monkeypatch.setattr(eval_episode, "run_one", lambda *a: calls.append(a[1:]) or run_one(*a))
     cfg = EvalConfig(scenarios=(1,), episodes=3, planners=("lee",), executor="kinematic", workers=1)
     full = evaluate(cfg, str(tmp_path / "full"), log=None)
 
@@ -284,9 +281,9 @@ def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
         with pytest.raises(ValueError, match="at least 2 pieces"):
             ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_pieces": bad}))
     scene = sample(1, 0)
-    assert ev.make_planner(split, "gp3", scene).config.psi_pieces.num == 3  # the planner the episodes run
-    assert ev.make_planner(cfg, "gp3", scene).config.psi_pieces is None
-    assert ev.make_planner(split, "gp3-oracle", scene).config.psi_pieces is None
+    assert eval_episode.make_planner(split, "gp3", scene).config.psi_pieces.num == 3  # the planner the episodes run
+    assert eval_episode.make_planner(cfg, "gp3", scene).config.psi_pieces is None
+    assert eval_episode.make_planner(split, "gp3-oracle", scene).config.psi_pieces is None
 
 
 def test_the_psi_aggregate_choices_are_the_planners():
