@@ -43,7 +43,8 @@ def run_key(config: dict) -> str:
     another ψ threshold than the default ("-decision-D" another decision reading, "-samples-N" another number of
     cloud samplings, "-prune-M" ψ pair pruning at margin M, "-veto-M" / "-veto-off" another ψ veto margin than the
     default, "-fallback-T,..." another fallback ladder, "-pieces-N" / "-pieces-off" ψ on another number of pieces
-    of the widest object than the default, or on whole objects): runs of
+    of the widest object than the default, or on whole objects; "-squeeze-across" for 2F-85 runs made before its
+    grasp squeezed inside the object's narrowest width): runs of
     different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run from before the default
     became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
@@ -70,6 +71,9 @@ def run_key(config: dict) -> str:
     num_pieces = config.get("psi_pieces") or 0
     if "gp3" in config["planners"] and num_pieces != EvalConfig.psi_pieces:
         key += f"-pieces-{num_pieces or 'off'}"
+    # 2F-85 runs from before the narrowest-width squeeze (`grasp_world.ROBOTIQ_GRASP`) name no grasp rule.
+    if config.get("gripper") == "robotiq" and config["executor"] != "kinematic" and config.get("grasp") is None:
+        key += "-squeeze-across"
     return key
 
 

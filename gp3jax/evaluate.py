@@ -376,6 +376,9 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     summary = {n: summary[n] for n in cfg.planners if n in summary}
     table = format_table(summary, cfg.setting)
     config = dict(cfg.settings(), weights=_shown_path(cfg.weights), fallback=list(fallback_of(cfg)))
+    grasp = planner_identity(cfg, cfg.planners[0]).get("grasp")
+    if grasp is not None:  # the 2F-85's grasp rule (`grasp_world.ROBOTIQ_GRASP`)
+        config["grasp"] = grasp
     with open(os.path.join(out, "summary.json"), "w") as f:
         json.dump({"config": config, "summary": summary}, f, indent=1)
     with open(os.path.join(out, "table.txt"), "w") as f:

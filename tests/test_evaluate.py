@@ -182,6 +182,20 @@ def test_run_records_older_than_a_setting_or_with_unread_ones_resume(tmp_path):
         ev._finished_episodes(str(tmp_path), {"gp3-oracle": ev.planner_identity(joint, "gp3-oracle")})
 
 
+def test_2f85_episodes_of_an_older_grasp_rule_are_not_resumed(tmp_path):
+    import gp3jax.evaluate as ev
+
+    cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",), executor="robosuite", gripper="robotiq")
+    now = ev.planner_identity(cfg, "gp3-oracle")
+    assert now["grasp"] == "squeeze-narrowest"
+    assert "grasp" not in ev.planner_identity(EvalConfig(**{**cfg.__dict__, "gripper": "box"}), "gp3-oracle")
+    old = {k: v for k, v in now.items() if k != "grasp"}
+    (tmp_path / "run.json").write_text(json.dumps({"planners": {"gp3-oracle": old}}))
+    (tmp_path / "episodes.jsonl").write_text(json.dumps({"planner": "gp3-oracle", "scenario": 1, "episode": 0}) + "\n")
+    with pytest.raises(ValueError, match="grasp: None there, 'squeeze-narrowest' now"):
+        ev._finished_episodes(str(tmp_path), {"gp3-oracle": now})
+
+
 def test_real_setting_observes_with_depth_noise(tmp_path, monkeypatch):
     from gp3jax import sensing
 
@@ -223,6 +237,11 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     assert run_key({**base, "fallback": [0.65, 0.5]}) == "physical-box-psi-network-fallback-0.65,0.5"
     assert run_key({**base, "fallback": []}) == "physical-box-psi-network-fallback-none"
     assert run_key({**base, "planners": ["lee"], "fallback": []}) == "physical-box-psi-network"
+    # 2F-85 runs name their grasp rule; those from before the narrowest-width squeeze keep a key of their own.
+    arm = {**base, "executor": "robosuite", "gripper": "robotiq", "psi": "oracle", "grasp": "squeeze-narrowest"}
+    assert run_key(arm) == "robosuite-robotiq"
+    assert run_key({k: v for k, v in arm.items() if k != "grasp"}) == "robosuite-robotiq-squeeze-across"
+    assert run_key({k: v for k, v in arm.items() if k != "grasp"} | {"executor": "kinematic"}) == "kinematic"
 
 
 def test_table1_keeps_a_run_whose_key_a_changed_default_now_gives_to_other_settings():
