@@ -89,9 +89,7 @@ def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces
     if oracle:
         return planner.Planner.with_oracle(cfg, gripper=gripper_2f85.gripper_spec(gripper))
     try:
-        # The box gripper's are the package's weights (`planner.WEIGHTS_DIR`), the 2F-85's its own.
-        weights = None if gripper == "box" else evaluate.default_weights("robosuite", gripper)
-        return planner.Planner.pretrained(cfg, weights=weights)
+        return planner.Planner.pretrained(cfg, weights=evaluate.default_weights("robosuite", gripper))
     except FileNotFoundError as e:
         raise ValueError(f"{e}; or pass --oracle") from e
 
@@ -338,7 +336,7 @@ def cmd_eval_nets(args: argparse.Namespace) -> int:
 
     from gp3jax import eval_nets, provenance
     from gp3jax.nets import io as nets_io
-    from gp3jax.planner import WEIGHTS_DIR
+    from gp3jax.config import WEIGHTS_DIR
 
     path = args.weights or os.path.join(WEIGHTS_DIR, "prehensile.npz")
     cfg = eval_nets.EvalConfig(scenes=args.scenes, scenarios=tuple(args.scenarios),

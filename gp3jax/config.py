@@ -9,8 +9,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
+
+WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
+"""The shipped ψ and φ (prehensile.npz, priority.npz), learned with the box gripper; RECIPE.json says how."""
+ROBOTIQ_WEIGHTS_DIR = os.path.join(WEIGHTS_DIR, "robotiq")
+"""ψ learned with robosuite's 2F-85 (`gp3 generate --gripper robotiq`; its RECIPE.json), φ the shipped one."""
 
 DECISION_MODES = ("physical", "literal", "joint")
 """Readings of eq. (2) (`gp3jax.decision`): ∃k ∀i, ∀i ∃k, ∃k Π_i."""

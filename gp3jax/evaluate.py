@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from gp3jax import eval_episode
-from gp3jax.config import (AGGREGATES, DECISION_MODES, PlannerConfig, SearchConfig, add_arguments, default_fallback,
-                           default_of, from_args, from_count)
+from gp3jax.config import (AGGREGATES, DECISION_MODES, ROBOTIQ_WEIGHTS_DIR, WEIGHTS_DIR, PlannerConfig, SearchConfig,
+                           add_arguments, default_fallback, default_of, from_args, from_count)
 from gp3jax.eval_summary import (PAPER_TABLE1, PAPER_TABLE2, format_table, save_plot, summarise,  # noqa: F401
                                  wilson_interval)
 
@@ -35,9 +35,8 @@ EXECUTORS = ("physical", "kinematic", "robosuite")
 SETTINGS = ("paper", "real")
 SEGMENTATIONS = ("ids", "depth")
 PSI_SOURCES = ("oracle", "network")
-DEFAULT_WEIGHTS = os.path.join(os.path.dirname(__file__), "weights")
-ROBOTIQ_WEIGHTS = os.path.join(DEFAULT_WEIGHTS, "robotiq")
-"""ψ learned with robosuite's 2F-85 (`gp3 generate --gripper robotiq`; its RECIPE.json), φ the shipped one."""
+DEFAULT_WEIGHTS = WEIGHTS_DIR
+ROBOTIQ_WEIGHTS = ROBOTIQ_WEIGHTS_DIR
 
 
 ARM_EPISODES_PER_WORKER = 40

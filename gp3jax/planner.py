@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gp3jax import oracle, pointcloud, pruning, sensing
-from gp3jax.config import PlannerConfig
+from gp3jax.config import WEIGHTS_DIR, PlannerConfig
 from gp3jax.devices import local_devices, shard_scenes
 from gp3jax.experimental import psi_readings
 from gp3jax.geometry import PAPER_ANGLES, ROBOTIQ_2F85, GripperSpec
@@ -112,9 +112,6 @@ def _compiled_search(evaluator: Evaluator, cfg: SearchConfig) -> tuple[Callable,
 
 Network = tuple[Any, NetConfig]
 """Trained network weights: (params pytree, NetConfig), as `nets.io.load_params` returns them."""
-
-
-WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
 
 
 def load_weights(folder: str | None = None) -> tuple[Network, Network]:

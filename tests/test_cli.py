@@ -79,9 +79,9 @@ def test_plan_with_one_piece_is_a_clear_error(capsys):
 
 
 def test_plan_without_weights_is_a_clear_error(capsys, monkeypatch, tmp_path):
-    from gp3jax import planner
+    from gp3jax import evaluate
 
-    monkeypatch.setattr(planner, "WEIGHTS_DIR", str(tmp_path))
+    monkeypatch.setattr(evaluate, "DEFAULT_WEIGHTS", str(tmp_path))
     assert cli.main(["plan", "--scenario", "1"]) == 2
     err = capsys.readouterr().err
     assert "no trained weights" in err and "prehensile.npz" in err and "--oracle" in err
