@@ -59,6 +59,15 @@ GRIPPERS = {"robotiq": "Robotiq85Preshaped", "box": "BoxGripper"}
 (`robosuite_env.Robotiq85Preshaped`; it reaches 0.074 m from the closing axis when open, 0.032 m outside the pads,
 `gripper_2f85.planning_spec` in the top view); box: `robosuite_env.BoxGripper`, the thin-finger footprint."""
 _HAND_BODY = {"robotiq": "gripper0_right_robotiq_85_adapter_link", "box": "gripper0_right_box_hand"}
+_READY_POSTURES: dict[tuple, np.ndarray] = {}
+"""Arm joints at the ready pose, per (gripper, ready pose, home posture, mount): `ArmExecutor._place_at_ready`."""
+
+
+def _rotation_error(cur: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Rotation error [3] (rad, small angles) from rotation `cur` [3, 3] to `goal` [3, 3]: half the sum of the
+    columns' cross products, cur_i x goal_i, read off the skew-symmetric goal cur^T - cur goal^T."""
+    s = goal @ cur.T - cur @ goal.T
+    return 0.5 * np.array([s[2, 1], s[0, 2], s[1, 0]])
 
 
 def make_env(scene: SceneSpec, gripper: str = "robotiq", render_camera: str | None = None, **kwargs: Any) -> Any:
@@ -135,6 +144,7 @@ class ArmExecutor:
         robot = self.env.robots[0]
         self._hand = sim.model.body_name2id(_HAND_BODY[gripper])
         joints = [m.joint(name).id for name in robot.robot_joints]
+        self._qadr_joints = joints
         self._qadr = np.array([m.jnt_qposadr[j] for j in joints])
         self._dadr = np.array([m.jnt_dofadr[j] for j in joints])
         self._qlim = m.jnt_range[joints].copy()
@@ -213,7 +223,7 @@ class ArmExecutor:
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
             cur = d.xmat[self._hand].reshape(3, 3)
-            e = np.r_[pos_w - d.xpos[self._hand], 0.5 * sum(np.cross(cur[:, i], rot_w[:, i]) for i in range(3))]
+            e = np.r_[pos_w - d.xpos[self._hand], _rotation_error(cur, rot_w)]
             if np.abs(e).max() < 1e-5:
                 break
             mujoco.mj_jacBody(m, d, jp, jr, self._hand)
@@ -222,7 +232,7 @@ class ArmExecutor:
             d.qpos[self._qadr] = np.clip(d.qpos[self._qadr] + dq, self._qlim[:, 0], self._qlim[:, 1])
         mujoco.mj_kinematics(m, d)
         cur = d.xmat[self._hand].reshape(3, 3)
-        err_rot = float(np.linalg.norm(0.5 * sum(np.cross(cur[:, i], rot_w[:, i]) for i in range(3))))
+        err_rot = float(np.linalg.norm(_rotation_error(cur, rot_w)))
         return d.qpos[self._qadr].copy(), float(np.linalg.norm(pos_w - d.xpos[self._hand])), err_rot
 
     def _place_at_ready(self) -> np.ndarray:
@@ -231,8 +241,27 @@ class ArmExecutor:
         The choice does not depend on the episode: every later move continues the branch it starts on, and the
         others (shoulder turned the other way, elbow down) put the forearm into the shelf's boards."""
         pos, rot = self._ready_pose()
-        rng = np.random.default_rng(0)
         q_home = np.asarray(self.env.robots[0].init_qpos, np.float64)
+        sim = self.env.sim
+        # The posture depends on the ready pose and the arm's mount only: solved once per process for each.
+        base = sim.model._model.body_parentid[sim.model._model.jnt_bodyid[self._qadr_joints[0]]]
+        key = (self.gripper, pos.tobytes(), rot.tobytes(), q_home.tobytes(), self.env.shelf_to_world.tobytes(),
+               sim.data._data.xpos[base].tobytes(), sim.data._data.xquat[base].tobytes())
+        if key not in _READY_POSTURES:
+            _READY_POSTURES[key] = self._solve_ready(pos, rot, q_home)
+        q = _READY_POSTURES[key].copy()
+        sim.data.qpos[self._qadr] = q
+        sim.data.qvel[self._dadr] = 0.0
+        sim.forward()
+        self.env.robots[0].part_controllers["right"].reset_goal()
+        for _ in range(int(SETTLE_S * CONTROL_FREQ)):
+            self._step(q, -1.0, None, -1)
+        return q
+
+    def _solve_ready(self, pos: np.ndarray, rot: np.ndarray, q_home: np.ndarray) -> np.ndarray:
+        """Arm joints [6] at the ready pose (`pos`, `rot`, shelf frame) on the branch of the home posture `q_home`,
+        by IK from it and from 40 random starts."""
+        rng = np.random.default_rng(0)
         found = []
         for s in [q_home] + [q_home + rng.uniform(-3.0, 3.0, 6) for _ in range(40)]:
             q, ep, er = self.ik(pos, rot, s, 300)
@@ -244,15 +273,7 @@ class ArmExecutor:
         # home side); the wrist joints follow from the hand's pose.
         # Each joint's angle is taken within pi of home, away from the +-2 pi limits that would stop later moves.
         found = [q_home + (q - q_home + np.pi) % (2 * np.pi) - np.pi for q in found]
-        q = found[int(np.argmin([np.abs(q[:3] - q_home[:3]).sum() for q in found]))]
-        sim = self.env.sim
-        sim.data.qpos[self._qadr] = q
-        sim.data.qvel[self._dadr] = 0.0
-        sim.forward()
-        self.env.robots[0].part_controllers["right"].reset_goal()
-        for _ in range(int(SETTLE_S * CONTROL_FREQ)):
-            self._step(q, -1.0, None, -1)
-        return q
+        return found[int(np.argmin([np.abs(q[:3] - q_home[:3]).sum() for q in found]))]
 
     def _step(self, q: np.ndarray, grip: float, touched: np.ndarray | None, obj: int) -> None:
         """One control step toward arm joints `q` [6] with gripper action `grip` (-1 opens, +1 closes, 0 holds,

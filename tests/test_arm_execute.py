@@ -57,6 +57,25 @@ def test_arm_starts_at_ready_and_reaches_every_approach_line(arm, scene) -> None
                 assert ep < IK_TOL and er < IK_TOL, f"object {j}, view {k}: IK misses {p} by {ep:.4f} m"
 
 
+def test_the_ready_posture_is_solved_once_and_the_rotation_error_is_the_columns_cross_products(arm) -> None:
+    from gp3jax import arm_execute
+
+    # A second executor of another scene takes the posture solved for the first: same mount, same ready pose.
+    solved = len(arm_execute._READY_POSTURES)
+    again = ArmExecutor(scenes.sample(1, 3))
+    assert len(arm_execute._READY_POSTURES) == solved
+    np.testing.assert_array_equal(again._q_goal, arm._q_goal)
+    pos, rot = arm._ready_pose()
+    q = arm._solve_ready(pos, rot, np.asarray(arm.env.robots[0].init_qpos, np.float64))
+    np.testing.assert_allclose(q, arm._q_goal, atol=1e-9)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        a, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        b, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        ref = 0.5 * sum(np.cross(a[:, i], b[:, i]) for i in range(3))
+        np.testing.assert_allclose(arm_execute._rotation_error(a, b), ref, atol=1e-12)
+
+
 def test_arm_relocates_a_clear_object(arm, scene) -> None:
     j, k = CLEAR_MOVE
     present = np.ones(scene.num_objects, bool)
