@@ -3,12 +3,13 @@ the Table II set-up in simulation -> benchmarks/results/table2_sim.json.
 
     .venv/bin/python benchmarks/table1.py [--episodes 100] [--executor physical|kinematic] [--gripper robotiq|box]
         [--planners gp3,gp3-oracle,lee,rots,lee-psi,rots-psi] [--psi oracle|network] [--simulations 16]
-        [--fallback 0.4 0.3 ...] [--setting paper|real] [--scenarios 1 2 3] [--out DIR] [--result FILE]
+        [--fallback 0.4 0.3 ...] [--setting paper|real] [--scenarios 1 2 3] [--out DIR] [--no-run] [--result FILE]
 
 It takes every option of `gp3 evaluate` (the same parser), with all planners but GP3 by default and --out optional.
 
 --out names the `gp3 evaluate` folder the episodes go to: a folder holding some of them already (a GP3 run made
-by `gp3 evaluate` with the same settings) is resumed, so only the missing episodes run.
+by `gp3 evaluate` with the same settings) is resumed, so only the missing episodes run. --no-run runs none: the
+run is written from the episodes the folder holds, with "missing_episodes" counting those it lacks.
 
 The file is {"device", "versions", "command", "date", "runs": [...]}: one run per (executor, gripper) key, the
 latest replacing an earlier one of the same key and the others kept, each with its own device, versions, command,
@@ -114,12 +115,14 @@ def main() -> int:
     ap.set_defaults(planners=",".join(PLANNERS))
     ap.add_argument("--out", default=None, help="the gp3 evaluate folder (default: out/table1_<executor>)")
     ap.add_argument("--result", default=None, help="default: results/table1.json, or table2_sim.json for real")
+    ap.add_argument("--no-run", action="store_true",
+                    help="run no episode: summarise those --out holds (a run spread over machines, part done)")
     args = ap.parse_args()
     real = args.setting == "real"
     result_path = args.result or os.path.join(os.path.dirname(__file__), "results",
                                               "table2_sim.json" if real else "table1.json")
     cfg = config_from_args(args)
-    result = evaluate(cfg, args.out or f"out/table{2 if real else 1}_{args.executor}")
+    result = evaluate(cfg, args.out or f"out/table{2 if real else 1}_{args.executor}", run=not args.no_run)
     print(result["table"])
     info = provenance.stamp(["python"] + sys.argv)
     device, versions, command, date = (info[k] for k in ("device", "versions", "command", "date"))
@@ -127,6 +130,7 @@ def main() -> int:
     key = run_key(result["config"])
     run = {"key": key, "device": device, "versions": versions, "command": command, "date": date,
            "config": result["config"], "seconds": result["seconds"], "resumed_episodes": result["resumed"],
+           **({"missing_episodes": result["missing"]} if result["missing"] else {}),
            "table": result["table"],
            "summary": result["summary"],
            "paper": paper_numbers(real)}

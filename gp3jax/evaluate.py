@@ -316,10 +316,11 @@ def _finished_episodes(out: str, identities: dict[str, dict]) -> tuple[list[dict
     return records, recorded
 
 
-def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
+def evaluate(cfg: EvalConfig, out: str, log=print, run: bool = True) -> dict[str, Any]:
     """Run every (planner, scenario, episode), write DIR/episodes.jsonl, summary.json, table.txt, table1.png and
-    return {"config", "summary", "table", "records", "seconds", "resumed"} (resumed: episodes an earlier run had
-    left in DIR; seconds covers this run's alone).
+    return {"config", "summary", "table", "records", "seconds", "resumed", "missing"} (resumed: episodes an earlier
+    run had left in DIR; seconds covers this run's alone). run=False runs nothing: it summarises the episodes DIR
+    holds, and "missing" counts those of `cfg` it lacks.
 
     Episodes are appended to episodes.jsonl as they finish, and DIR/run.json records each planner's identity
     (`planner_identity`): the same command run again after an interruption keeps the finished episodes and runs
@@ -334,7 +335,12 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
     records = [r for r in kept if (r["planner"], r["scenario"], r["episode"]) in wanted]
     done = {(r["planner"], r["scenario"], r["episode"]) for r in records}
     tasks = [t for t in tasks if (t[1], t[2], t[3]) not in done]
-    if records and log:
+    missing = 0 if run else len(tasks)
+    if not run:
+        tasks = []
+        if log:
+            log(f"  summarising the {len(records)} episodes in {out}; {missing} not run")
+    elif records and log:
         log(f"  {len(records)} of these episodes are already in {out}: running the other {len(tasks)}")
     path = os.path.join(out, "episodes.jsonl")
     # Rewrite what is kept first (dropping a cut-off line), atomically, then append.
@@ -384,7 +390,7 @@ def evaluate(cfg: EvalConfig, out: str, log=print) -> dict[str, Any]:
         f.write(table)
     save_plot(summary, os.path.join(out, "table1.png"))
     return {"config": config, "summary": summary, "table": table, "records": records,
-            "seconds": round(time.perf_counter() - t0, 2), "resumed": total - len(tasks)}
+            "seconds": round(time.perf_counter() - t0, 2), "resumed": total - len(tasks), "missing": missing}
 
 
 def gp3_from_args(args: argparse.Namespace) -> PlannerConfig:

@@ -182,6 +182,20 @@ def test_run_records_older_than_a_setting_or_with_unread_ones_resume(tmp_path):
         ev._finished_episodes(str(tmp_path), {"gp3-oracle": ev.planner_identity(joint, "gp3-oracle")})
 
 
+def test_a_run_without_running_summarises_what_the_folder_holds(tmp_path, monkeypatch):
+    from gp3jax import scenes
+
+    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    one = EvalConfig(scenarios=(1,), episodes=1, planners=("lee",), executor="kinematic", workers=1)
+    evaluate(one, str(tmp_path), log=None)
+    two = EvalConfig(**{**one.__dict__, "episodes": 2, "planners": ("lee", "rots")})
+    out = evaluate(two, str(tmp_path), log=None, run=False)
+    assert len(out["records"]) == 1 and out["missing"] == 3
+    assert out["summary"]["lee"]["scenario_1"]["episodes"] == 1 and "rots" not in out["summary"]
+    assert len(open(tmp_path / "episodes.jsonl").readlines()) == 1
+    assert evaluate(one, str(tmp_path), log=None)["missing"] == 0
+
+
 def test_2f85_episodes_of_an_older_grasp_rule_are_not_resumed(tmp_path):
     import gp3jax.evaluate as ev
 
