@@ -144,7 +144,7 @@ class ArmExecutor:
         robot = self.env.robots[0]
         self._hand = sim.model.body_name2id(_HAND_BODY[gripper])
         joints = [m.joint(name).id for name in robot.robot_joints]
-        self._qadr_joints = joints
+        self._mount = int(m.body_parentid[m.jnt_bodyid[joints[0]]])  # the body the arm stands on
         self._qadr = np.array([m.jnt_qposadr[j] for j in joints])
         self._dadr = np.array([m.jnt_dofadr[j] for j in joints])
         self._qlim = m.jnt_range[joints].copy()
@@ -244,9 +244,8 @@ class ArmExecutor:
         q_home = np.asarray(self.env.robots[0].init_qpos, np.float64)
         sim = self.env.sim
         # The posture depends on the ready pose and the arm's mount only: solved once per process for each.
-        base = sim.model._model.body_parentid[sim.model._model.jnt_bodyid[self._qadr_joints[0]]]
         key = (self.gripper, pos.tobytes(), rot.tobytes(), q_home.tobytes(), self.env.shelf_to_world.tobytes(),
-               sim.data._data.xpos[base].tobytes(), sim.data._data.xquat[base].tobytes())
+               sim.data._data.xpos[self._mount].tobytes(), sim.data._data.xquat[self._mount].tobytes())
         if key not in _READY_POSTURES:
             _READY_POSTURES[key] = self._solve_ready(pos, rot, q_home)
         q = _READY_POSTURES[key].copy()

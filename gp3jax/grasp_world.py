@@ -367,20 +367,19 @@ def plan_approach(rm: RolloutModel, j: int, k: int, angles: Sequence[float] = PA
                         direction=d, grasp_z=z0, close_step=n_in + 1, grasp_depth=depth)
 
 
-def robotiq_closing(width: float, ramp: np.ndarray, narrowest: float | None = None) -> tuple[np.ndarray, float]:
+def robotiq_closing(width: float, ramp: np.ndarray, narrowest: float) -> tuple[np.ndarray, float]:
     """The 2F-85's driver targets [T, 2] (rad) and grasp depth (m) for an object `width` metres wide across the
-    fingers and `narrowest` metres at its narrowest (default `width`): the preshape (`gripper_2f85.preshape_targets`;
-    fully open for an object too wide to fit, whose grasp then fails), closing along `ramp` [T] (0 .. 1) to a pad
-    opening SQUEEZE narrower than the narrowest width. A box met corner-first turns between the closing pads until a
-    face lies flat on them; squeezing only inside the width across would then leave it loose. The pads swing forward
-    as they close, so the grasp point is the pads' midpoint where they meet the object (opening = width), a few
-    millimetres deeper than at the preshape: centred there the object is squeezed, not pushed out ahead of the
-    pads."""
+    fingers and `narrowest` metres at its narrowest (`geometry.narrowest_width`): the preshape
+    (`gripper_2f85.preshape_targets`; fully open for an object too wide to fit, whose grasp then fails), closing
+    along `ramp` [T] (0 .. 1) to a pad opening SQUEEZE narrower than the narrowest width. A box met corner-first
+    turns between the closing pads until a face lies flat on them; squeezing only inside the width across would
+    then leave it loose. The pads swing forward as they close, so the grasp point is the pads' midpoint where they
+    meet the object (opening = width), a few millimetres deeper than at the preshape: centred there the object is
+    squeezed, not pushed out ahead of the pads."""
     om = gripper_2f85.opening_map()
-    held = width if narrowest is None else min(width, narrowest)
     start = float(gripper_2f85.preshape_targets(width)[0]) if gripper_2f85.fits(width) else 0.0
     contact = om.joint_target(float(np.clip(width, om.min_opening, om.max_opening)))
-    squeeze = om.joint_target(float(np.clip(held - SQUEEZE, om.min_opening, om.max_opening)))
+    squeeze = om.joint_target(float(np.clip(min(width, narrowest) - SQUEEZE, om.min_opening, om.max_opening)))
     c = start + np.asarray(ramp, np.float64) * (squeeze - start)
     return np.repeat(c[:, None], 2, axis=1), float(om.pad_depth(contact))
 
