@@ -31,7 +31,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from gp3jax import decision, gripper_2f85, mcts, pieces, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
-from gp3jax.evaluate import margin_or_off  # noqa: E402
+from gp3jax.evaluate import default_weights, margin_or_off, shown_path as shown_weights  # noqa: E402
 from gp3jax.execute import PhysicalExecutor  # noqa: E402
 
 
@@ -120,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="samplings of each observation that ψ is scored on (PlannerConfig.cloud_samples)")
     ap.add_argument("--aggregate", default=planner.PlannerConfig.psi_aggregate, choices=planner.AGGREGATES,
                     help="how the samplings' ψ scores combine (PlannerConfig.psi_aggregate)")
-    ap.add_argument("--weights", default=None, help="weights folder (default: the shipped gp3jax/weights)")
+    ap.add_argument("--weights", default=None, help="weights folder (default: the shipped ones of --gripper, "
+                    "gp3jax/weights or gp3jax/weights/robotiq)")
     ap.add_argument("--extra-psi", nargs="*", default=[], metavar="FILE",
                     help="more ψ weight files: ψ is then an ensemble, its members' scores combined as the "
                          "samplings' are")
@@ -179,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                                 psi_view_support=args.view_support, psi_veto=args.veto,
                                 psi_veto_points=args.veto_points)
     footprint = gripper_2f85.gripper_spec(args.gripper)
+    args.weights = args.weights or shown_weights(default_weights("physical", args.gripper))
     gp3 = (planner.Planner.with_oracle(cfg, gripper=footprint) if args.planner == "gp3-oracle"
            else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype,
                                            extra_psi=args.extra_psi))
@@ -208,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
             runs[-1].update(plan_changes(records, earlier.get(scenario, {})))
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
-    weights = None if args.planner == "gp3-oracle" else args.weights or "gp3jax/weights"
+    weights = None if args.planner == "gp3-oracle" else args.weights
     doc.update({"planner": args.planner, "weights": weights, "gripper": args.gripper, "simulations": args.simulations,
                 "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision,
                 "fallback": list(cfg.fallback_thresholds),

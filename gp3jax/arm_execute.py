@@ -52,6 +52,7 @@ PRESHAPE_STEPS = 10  # control steps at READY for the fingers to reach the presh
 IK_TOL = 0.003  # m (and rad): a waypoint IK cannot reach closer than this is unreachable
 READY = np.array([0.0, -0.10, 0.17])
 """Shelf-frame grip point (m) between moves: in front of the shelf opening, at mid-height."""
+REACH_STEP = 0.02  # m between the waypoints of a move that `ArmExecutor.allowed_moves` solves and checks
 
 
 GRIPPERS = {"robotiq": "Robotiq85Preshaped", "box": "BoxGripper"}
@@ -152,9 +153,11 @@ class ArmExecutor:
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "" for b in m.geom_bodyid]
         self._is_arm = np.array([n.startswith("robot0_") for n in names])
         self._is_gripper = np.array([n.startswith("gripper0_") for n in names])
+        geoms = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
+        self._is_board = np.array([n.startswith("shelf_") for n in geoms])  # robosuite_env.LateralShelf's boards
         body_slot = {int(b): k for k, b in enumerate(self.env.object_body_ids)}
         self._geom_slot = np.array([body_slot.get(int(b), -1) for b in m.geom_bodyid], np.int32)
-        self._q_goal = self._place_at_ready()
+        self._q_ready = self._q_goal = self._place_at_ready()
         self._sync_world()
 
     # -- state --------------------------------------------------------------------------------------------------
@@ -200,6 +203,65 @@ class ArmExecutor:
         sim.data.set_joint_qvel(joint, np.zeros(6))
         self._gone[k] = True
         sim.forward()
+
+    # -- what the arm can reach ----------------------------------------------------------------------------------
+
+    def allowed_moves(self, present: np.ndarray, angles: Sequence[float] = PAPER_ANGLES) -> np.ndarray:
+        """What the arm allows of each move as the scene stands now, [N, N, K] bool in the layout of
+        `oracle.pair_table`: [j, i, k] (i != j) whether the arm's links keep off object i on the move (object j,
+        viewpoint k), and [j, j, k] whether the arm can make that move at all. Rows of objects not in `present` [N]
+        are True.
+
+        The hand's way is followed by inverse kinematics from the ready posture every REACH_STEP metres (READY to
+        the line's start, along the line to the grasp, the lift; the way out retraces it). A move is made when
+        every waypoint is reached with no arm link overlapping a shelf board. The gripper's own way is ψ's
+        business; this is what the arm adds: on a deep reach from a side viewpoint the forearm can meet the
+        shelf's side board, or the wrist an object the fingers pass, while the gripper's corridor is free.
+        Kinematic only: the executor may still track an allowed line less well."""
+        scene = self.current_scene()
+        n = scene.num_objects
+        present = np.asarray(present, bool)[:n]
+        out = np.ones((n, n, len(angles)), bool)
+        for j in np.flatnonzero(present & ~self._gone):
+            for k in range(len(angles)):
+                try:
+                    plan = plan_approach(self.rm, int(j), k, angles, self.radius, scene=scene)
+                except ValueError:  # the viewpoint does not look into the shelf toward j
+                    out[j, j, k] = False
+                    continue
+                out[j, j, k], touched = self._arm_way(plan)
+                touched[j] = False
+                out[j, touched, k] = False
+        return out
+
+    def _arm_way(self, plan: Any) -> tuple[bool, np.ndarray]:
+        """(whether IK follows `plan`'s hand way with no arm link in a shelf board, objects [N] bool an arm link
+        overlaps on the way), as `allowed_moves` follows it."""
+        m, d = self.env.sim.model._model, self._ik_data
+        n = self.scene.num_objects
+        touched = np.zeros(n + 1, bool)  # the last: not an object
+        path = self.hand_path(plan)
+        rot = quat_to_mat(plan.mocap_quat)
+        close_at = path[plan.close_step]
+        corners = [self._ready_pose()[0], path[0], close_at, close_at + [0.0, 0.0, path[-1][2] - close_at[2]]]
+        q = self._q_ready
+        for a, b in zip(corners[:-1], corners[1:]):
+            steps = max(int(np.ceil(np.linalg.norm(b - a) / REACH_STEP)), 1)
+            for t in range(1, steps + 1):
+                q, ep, er = self.ik(a + (b - a) * t / steps, rot, q)
+                if ep > IK_TOL or er > IK_TOL:
+                    return False, touched[:n]
+                d.qpos[self._qadr] = q
+                mujoco.mj_kinematics(m, d)
+                mujoco.mj_collision(m, d)
+                g = d.contact.geom[: d.ncon][d.contact.dist[: d.ncon] < 0]
+                for arm, other in ((g[:, 0], g[:, 1]), (g[:, 1], g[:, 0])):
+                    hit = other[self._is_arm[arm]]
+                    if self._is_board[hit].any():
+                        return False, touched[:n]
+                    slots = self._geom_slot[hit]
+                    touched[np.where(slots >= 0, slots, n)] = True
+        return True, touched[:n]
 
     # -- arm motion ---------------------------------------------------------------------------------------------
 

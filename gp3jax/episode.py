@@ -42,6 +42,14 @@ class LiveExecutor(Protocol):
     def current_scene(self) -> SceneSpec: ...
 
 
+@runtime_checkable
+class LimitedExecutor(Protocol):
+    """An executor whose robot forbids some moves the gripper alone could make: `allowed_moves(present, angles)`
+    is [N, N, K] bool in the layout of `oracle.pair_table` (`ArmExecutor.allowed_moves`, the UR5e's links)."""
+
+    def allowed_moves(self, present: np.ndarray, angles: Sequence[float] = ...) -> np.ndarray: ...
+
+
 class EpisodeSettings(Protocol):
     """What the episode reads of a planner's config: its object slots and its samplings per observation."""
 
@@ -124,7 +132,7 @@ def run_episode(scene: SceneSpec, planner: EpisodePlanner, executor: Executor | 
                 max_moves: int = 12, max_collisions: int = 3, num_points: int = 1024, seed: int = 0,
                 log: Callable[[str], None] | None = None,
                 on_move: Callable[[MoveView], None] | None = None,
-                noise: DepthNoise | None = None) -> EpisodeResult:
+                noise: DepthNoise | None = None, robot_limits: bool = True) -> EpisodeResult:
     """Plan, relocate the first planned object, re-observe and re-plan until the target is retrieved, more than
     `max_collisions` collisions happened, the planner finds no plan, the observed cloud has no point of the target
     (reason "target not seen"), or `max_moves` pick-and-places were made.
@@ -134,7 +142,9 @@ def run_episode(scene: SceneSpec, planner: EpisodePlanner, executor: Executor | 
     `planner.config.cloud_samples` times. A `LiveExecutor`'s world is the one observed, and its current poses
     are the ground truth a planner on ground truth sees.
     on_move(MoveView) is called before every move is executed (e.g. to draw it). noise: depth noise of every
-    observation (`sensing.DepthNoise`, drawn afresh per observation from seed + move number), None for exact depth."""
+    observation (`sensing.DepthNoise`, drawn afresh per observation from seed + move number), None for exact depth.
+    robot_limits: give a planner that `takes_allowed` (GP3's) a `LimitedExecutor`'s `allowed_moves`, taken
+    afresh before every plan; the planner's time includes it."""
     import time
 
     from gp3jax import pointcloud, sensing, world as world_mod
@@ -168,8 +178,11 @@ def run_episode(scene: SceneSpec, planner: EpisodePlanner, executor: Executor | 
         t0 = time.perf_counter()
         # The oracle plans on ground truth: a physical executor's pushed poses when it can tell them.
         truth = executor.current_scene() if isinstance(executor, LiveExecutor) else scene
+        limits = {}
+        if robot_limits and isinstance(executor, LimitedExecutor) and getattr(planner, "takes_allowed", False):
+            limits["allowed"] = executor.allowed_moves(present, planner.angles)
         plan = planner.plan(cloud, scene.target, scene=truth if planner.needs_scene else None, removed=~present,
-                            seed=seed + len(moves))
+                            seed=seed + len(moves), **limits)
         times.append(time.perf_counter() - t0)
         plans.append(plan)
         if not plan.found:

@@ -104,7 +104,8 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
 
         p = SegmentingPlanner(p, scene, executor=executor, noise=noise, num_points=cfg.num_points)
     result = run_episode(scene, p, executor=executor, max_moves=cfg.max_moves, max_collisions=cfg.max_collisions,
-                         num_points=cfg.num_points, seed=cfg.seed + episode, on_move=on_move, noise=noise)
+                         num_points=cfg.num_points, seed=cfg.seed + episode, on_move=on_move, noise=noise,
+                         robot_limits=cfg.robot_limits)
     record = {"planner": name, "scenario": scenario, "episode": episode, "scene_seed": scene.seed,
               "num_objects": scene.num_objects, "target": scene.target,
               "min_relocations": scene.meta.get("min_relocations"), "executor": cfg.executor,

@@ -113,7 +113,10 @@ class EvalConfig:
     `EvalConfig.<setting>` is its default, and `EvalConfig(**{**cfg.__dict__, "threshold": 0.5})` changes one.
 
     segmentation: "ids" (GP3 sees objects by the simulator's instance ids) or "depth" (by depth segmentation,
-    `segmented_loop.SegmentingPlanner`; "gp3" only)."""
+    `segmented_loop.SegmentingPlanner`; "gp3" only).
+
+    robot_limits: GP3 ("gp3", "gp3-oracle") plans within the moves the robosuite UR5e's links allow
+    (`ArmExecutor.allowed_moves`, `episode.run_episode`); the other executors have no such limits."""
 
     scenarios: tuple[int, ...]
     episodes: int
@@ -130,6 +133,7 @@ class EvalConfig:
     num_points: int = 1024
     render: str | None = None
     segmentation: str = "ids"
+    robot_limits: bool = True
     gp3: PlannerConfig = PlannerConfig()
 
     simulations, threshold, fallback, decision = _GP3Setting(), _GP3Setting(), _GP3Setting(), _GP3Setting()
@@ -158,7 +162,7 @@ class EvalConfig:
         return {**own, **gp3, "render": render}
 
 
-def _shown_path(path: str) -> str:
+def shown_path(path: str) -> str:
     """The shipped weights as "gp3jax/weights[/robotiq]", so that result files do not carry this checkout's
     location."""
     for shipped, shown in ((DEFAULT_WEIGHTS, "gp3jax/weights"), (ROBOTIQ_WEIGHTS, "gp3jax/weights/robotiq")):
@@ -241,7 +245,7 @@ _NETWORK_SEARCH_SETTINGS = ("threshold", "fallback", "cloud_samples", "psi_aggre
 # Settings added after run records existed: a record without one ran with this value.
 _LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": "min-mean", "psi_prune": None,
                    "psi_veto": None, "psi_pieces": 0,
-                   "segmentation": "ids"}
+                   "segmentation": "ids", "robot_limits": False}
 
 
 def _digest(path: str) -> str:
@@ -256,7 +260,8 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
     reads, and a digest of the weight files it loads (so that retrained weights never mix with old episodes).
     Two runs whose identities agree record the same episodes, whatever their episode counts or workers."""
     keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if name.startswith("gp3") else ()) + (
-        _NETWORK_SEARCH_SETTINGS if name == "gp3" else ()) + (("psi",) if name.endswith("-psi") else ())
+        _NETWORK_SEARCH_SETTINGS if name == "gp3" else ()) + (("psi",) if name.endswith("-psi") else ()) + (
+        ("robot_limits",) if name.startswith("gp3") and cfg.executor == "robosuite" else ())
     ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.settings().items() if k in keys}
     if "fallback" in ident:
         ident["fallback"] = list(fallback_of(cfg))
@@ -380,7 +385,7 @@ def evaluate(cfg: EvalConfig, out: str, log=print, run: bool = True) -> dict[str
     summary = summarise(records)
     summary = {n: summary[n] for n in cfg.planners if n in summary}
     table = format_table(summary, cfg.setting)
-    config = dict(cfg.settings(), weights=_shown_path(cfg.weights), fallback=list(fallback_of(cfg)))
+    config = dict(cfg.settings(), weights=shown_path(cfg.weights), fallback=list(fallback_of(cfg)))
     grasp = planner_identity(cfg, cfg.planners[0]).get("grasp")
     if grasp is not None:  # the 2F-85's grasp rule (`grasp_world.ROBOTIQ_GRASP`)
         config["grasp"] = grasp
@@ -453,6 +458,9 @@ _RUN_FLAGS = {  # EvalConfig
     "segmentation": dict(choices=SEGMENTATIONS, help="how GP3 ('gp3' only) tells objects apart: ids: the "
                          "simulator's instance ids (default); depth: segmented from depth alone "
                          "(gp3jax.segmentation)"),
+    "robot_limits": dict(action=argparse.BooleanOptionalAction, help="robosuite executor: GP3 plans only moves "
+                         "the UR5e's links allow, off its shelf boards and objects (ArmExecutor.allowed_moves; "
+                         "default on)"),
 }
 _RENDER_FLAG = {"render": dict(metavar="DIR", help="save a picture of every move (views, shelf from above with the "
                                "approach line, the planner's cloud) under DIR, one folder per episode")}

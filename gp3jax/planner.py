@@ -258,33 +258,53 @@ class Planner:
 
     # -- planning -----------------------------------------------------------------------------------------------
 
+    takes_allowed = True
+    """`plan` takes `allowed`, a robot's own limits on the moves (`episode.run_episode` passes an executor's)."""
+
     def plan(self, cloud: Cloud | None, target: int, scene: SceneSpec | None = None,
-             removed: np.ndarray | None = None, seed: int = 0) -> PlanResult:
+             removed: np.ndarray | None = None, seed: int = 0, allowed: np.ndarray | None = None) -> PlanResult:
         """Plan one scene. cloud: merged Cloud (may be None for the oracle); target: slot; removed: [N] bool
-        slots already relocated."""
+        slots already relocated; allowed: [N, N, K] bool, what the robot allows beside ψ (`plan_batch`)."""
         return self.plan_batch([cloud], [target], None if scene is None else [scene],
-                               None if removed is None else [removed], seed=seed)[0]
+                               None if removed is None else [removed], seed=seed,
+                               allowed=None if allowed is None else [allowed])[0]
 
     def plan_batch(self, clouds: Sequence[Cloud | None], targets: Sequence[int],
                    scenes: Sequence[SceneSpec] | None = None, removed: Sequence[np.ndarray] | None = None,
-                   seed: int = 0, devices: str | int | Sequence[Any] | None = None) -> list[PlanResult]:
+                   seed: int = 0, devices: str | int | Sequence[Any] | None = None,
+                   allowed: Sequence[np.ndarray | None] | None = None) -> list[PlanResult]:
         """Plan many scenes in one jit-compiled, vmapped search. Same inputs and seed -> same plans.
 
         devices: "all", a count or a list of local devices to shard the scene batch over (`local_devices`);
-        the plans are the same as on one device."""
+        the plans are the same as on one device.
+        allowed: per scene None or [N, N, K] bool in the layout of ψ's pair table (`oracle.pair_table`): False at
+        [j, i, k] forbids moving object j from viewpoint k while object i is on the shelf, and at [j, j, k] the
+        move altogether, e.g. where the robot's arm would touch i or a shelf board (`ArmExecutor.allowed_moves`). Those
+        pair scores are 0 at every node of the search."""
         b = len(targets)
         if b == 0:
             raise ValueError("plan_batch needs at least one scene")
         if len(clouds) != b or (scenes is not None and len(scenes) != b):
             raise ValueError("clouds, targets and scenes must have the same length")
+        if allowed is not None and len(allowed) != b:
+            raise ValueError("allowed must hold one table (or None) per scene")
         inputs = [self.search_input(clouds[k], targets[k], None if scenes is None else scenes[k],
                                     None if removed is None else removed[k]) for k in range(b)]
+        masks = None if allowed is None or all(a is None for a in allowed) else jnp.asarray(
+            np.stack([self._allowed_table(a) for a in allowed]))
+        if masks is not None and "table" in inputs[0].data:  # the oracle: its pair table at every node
+            inputs = [dataclasses.replace(x, data=dict(x.data, table=x.data["table"] * masks[k]))
+                      for k, x in enumerate(inputs)]
         samples = {int(x.data["cloud"].obj.shape[0]) for x in inputs if "cloud" in x.data}
         if len(samples) > 1:
             raise ValueError(f"the clouds of one batch must hold the same number of samplings, got {sorted(samples)}")
         readings = samples.pop() if samples else 1
+        if masks is not None and "cloud" in inputs[0].data and not self._tabled:
+            raise ValueError("allowed needs ψ scored once at the root (PlannerConfig.reuse_prehensile=True)")
         if self._tabled:
             tables = self.psi_tables(inputs)
+            if masks is not None:
+                tables = jnp.where(masks[:, None], tables, 0.0)
             readings = tables.shape[1]  # samplings x ψ members x (plain, mirrored)
             inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
@@ -299,6 +319,21 @@ class Planner:
                                                     keys[np.array(again)], shard_over)):
                 results[k] = r
         return results
+
+    def _allowed_table(self, allowed: np.ndarray | None) -> np.ndarray:
+        """[S, S, K] float32 of an `allowed` table [N, N, K] (None: all allowed), padded with 1."""
+        s, k = self.config.num_slots, len(self.angles)
+        full = np.ones((s, s, k), np.float32)
+        if allowed is None:
+            return full
+        a = np.asarray(allowed)
+        if a.ndim != 3 or a.shape[0] != a.shape[1] or a.shape[2] != k or a.shape[0] > s:
+            raise ValueError(f"allowed must be [N, N, {k}] with N at most the planner's {s} slots, got shape "
+                             f"{a.shape}")
+        if a.dtype != bool:
+            raise ValueError(f"allowed must be a bool table, got {a.dtype}")
+        full[: a.shape[0], : a.shape[1]] = a
+        return full
 
     def search_input(self, cloud: Cloud | None, target: int, scene: SceneSpec | None = None,
                      removed: np.ndarray | None = None) -> SearchInput:
