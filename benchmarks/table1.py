@@ -45,7 +45,8 @@ def run_key(config: dict) -> str:
     cloud samplings, "-prune-M" ψ pair pruning at margin M, "-veto-M" / "-veto-off" another ψ veto margin than the
     default, "-fallback-T,..." another fallback ladder, "-pieces-N" / "-pieces-off" ψ on another number of pieces
     of the widest object than the default, or on whole objects; "-squeeze-across" for 2F-85 runs made before its
-    grasp squeezed inside the object's narrowest width): runs of
+    grasp squeezed inside the object's narrowest width; "-no-limits" for UR5e runs of GP3 that planned without the
+    arm's reach, `--no-robot-limits` or from before it): runs of
     different executors, ψ sources, set-ups and GP3 settings are kept side by side (a run from before the default
     became 0.7 ran at 0.5)."""
     key = "kinematic" if config["executor"] == "kinematic" else f"{config['executor']}-{config['gripper']}"
@@ -75,6 +76,10 @@ def run_key(config: dict) -> str:
     # 2F-85 runs from before the narrowest-width squeeze (`grasp_world.ROBOTIQ_GRASP`) name no grasp rule.
     if config.get("gripper") == "robotiq" and config["executor"] != "kinematic" and config.get("grasp") is None:
         key += "-squeeze-across"
+    # UR5e runs of GP3 from before it planned within the arm's reach carry no robot_limits.
+    if config["executor"] == "robosuite" and any(p.startswith("gp3") for p in config["planners"]) and \
+            not config.get("robot_limits", False):
+        key += "-no-limits"
     return key
 
 

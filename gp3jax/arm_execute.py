@@ -18,6 +18,9 @@ Collisions follow `execute.move_collisions`: an object other than the moved one 
 the carried object touched, or that ended more than `execute.DISPLACEMENT_TOL` from where it stood, once per
 object per move; a failed grasp counts the object itself. Contacts are sampled at every simulator step.
 
+`ArmExecutor.allowed_moves` tells the planner, before each plan, which moves the arm's links allow (IK along each
+move's hand way, its links against the shelf boards and the objects): `episode.run_episode` hands it to GP3.
+
 Observation: the paper's viewpoints sit 0.325 m in front of the shelf on a 0.5 m arc, a pose the eye-in-hand
 camera of a UR5e standing 0.5 m in front of the shelf cannot take without folding onto its own base. The executor
 keeps `world`, a gp3jax world whose objects mirror the robosuite objects' full poses after every move;

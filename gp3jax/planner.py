@@ -279,8 +279,8 @@ class Planner:
         the plans are the same as on one device.
         allowed: per scene None or [N, N, K] bool in the layout of ψ's pair table (`oracle.pair_table`): False at
         [j, i, k] forbids moving object j from viewpoint k while object i is on the shelf, and at [j, j, k] the
-        move altogether, e.g. where the robot's arm would touch i or a shelf board (`ArmExecutor.allowed_moves`). Those
-        pair scores are 0 at every node of the search."""
+        move altogether, e.g. where the robot's arm would touch i or a shelf board (`ArmExecutor.allowed_moves`).
+        Those pair scores are 0 at every node of the search."""
         b = len(targets)
         if b == 0:
             raise ValueError("plan_batch needs at least one scene")
@@ -304,7 +304,7 @@ class Planner:
         if self._tabled:
             tables = self.psi_tables(inputs)
             if masks is not None:
-                tables = jnp.where(masks[:, None], tables, 0.0)
+                tables = jnp.where(masks[:, None] > 0, tables, 0.0)
             readings = tables.shape[1]  # samplings x ψ members x (plain, mirrored)
             inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)

@@ -164,3 +164,24 @@ def test_frames_of_a_move(scene, tmp_path) -> None:
 
     strip = matplotlib.image.imread(arm.save_frames(str(tmp_path / "strip.png"), columns=4))
     assert strip.shape[0] % 64 == 0 and strip.shape[1] == 4 * 64
+
+
+def test_allowed_moves_keep_the_forearm_off_the_shelf_and_the_wrist_off_objects() -> None:
+    from gp3jax import eval_episode
+    from gp3jax.evaluate import EvalConfig
+
+    # Scenario 1, episode 43 of the UR5e's Table I: taking the target (6) from +30 deg pressed the forearm on the
+    # shelf's side board (the hand left its line by 0.14 m, the grasp failed); from +20 deg it came out.
+    cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), executor="robosuite", gripper="robotiq")
+    scene = eval_episode.make_scene(cfg, 1, 43)
+    arm = ArmExecutor(scene, seed=43)
+    n, k = scene.num_objects, len(PAPER_ANGLES)
+    present = np.ones(n, bool)
+    table = arm.allowed_moves(present, PAPER_ANGLES)
+    assert table.shape == (n, n, k) and table.dtype == bool
+    assert not table[6, 6, 6] and table[6, 6, 5]
+    # Pairs: the arm's links pass objects the gripper's corridor misses, on some moves, never on all.
+    pairs = ~table & ~np.eye(n, dtype=bool)[:, :, None]
+    assert 0 < pairs.sum() < n * (n - 1) * k / 2
+    present[6] = False
+    assert arm.allowed_moves(present, PAPER_ANGLES)[6].all()  # no limits on an object that is gone

@@ -361,3 +361,47 @@ def test_psi_veto_is_part_of_gp3s_identity_only_and_parsed():
         ev.margin_or_off("near")
     with pytest.raises(ValueError, match="psi_veto"):
         ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_veto": -0.1}))
+
+
+def test_robot_limits_are_part_of_gp3s_identity_on_the_arm_only():
+    import argparse
+
+    import gp3jax.evaluate as ev
+    from benchmarks.table1 import run_key
+
+    arm = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle", "lee"), executor="robosuite",
+                     gripper="robotiq")
+    assert arm.robot_limits and ev.planner_identity(arm, "gp3")["robot_limits"] is True
+    assert ev.planner_identity(arm, "gp3-oracle")["robot_limits"] is True
+    assert "robot_limits" not in ev.planner_identity(arm, "lee")
+    floating = EvalConfig(**{**arm.__dict__, "executor": "physical"})
+    assert "robot_limits" not in ev.planner_identity(floating, "gp3")
+    # A folder of UR5e episodes from before the option planned without the arm's reach: resumed only with it off.
+    now = ev.planner_identity(arm, "gp3-oracle")
+    old = {k: v for k, v in now.items() if k != "robot_limits"}
+    off = ev.planner_identity(EvalConfig(**{**arm.__dict__, "robot_limits": False}), "gp3-oracle")
+    assert old == {k: v for k, v in off.items() if k != "robot_limits"}
+    with pytest.raises(ValueError, match="robot_limits: False there, True now"):
+        _resume(ev, old, now)
+    base = dict(executor="robosuite", gripper="robotiq", psi="oracle", planners=["gp3"], threshold=0.7,
+                decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto, psi_pieces=EvalConfig.psi_pieces,
+                grasp="squeeze-narrowest", robot_limits=True)
+    assert run_key(base) == "robosuite-robotiq"
+    assert run_key({k: v for k, v in base.items() if k != "robot_limits"}) == "robosuite-robotiq-no-limits"
+    assert run_key({**base, "planners": ["lee"], "robot_limits": False}) == "robosuite-robotiq"
+    parser = argparse.ArgumentParser()
+    ev.add_config_arguments(parser)
+    assert ev.config_from_args(parser.parse_args(["--executor", "robosuite"])).robot_limits
+    assert not ev.config_from_args(parser.parse_args(["--executor", "robosuite", "--no-robot-limits"])).robot_limits
+
+
+def _resume(ev, old, now):
+    """Resume a folder of one gp3-oracle episode recorded under identity `old` with identity `now`."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        with open(os.path.join(d, "run.json"), "w") as f:
+            json.dump({"planners": {"gp3-oracle": old}}, f)
+        with open(os.path.join(d, "episodes.jsonl"), "w") as f:
+            f.write(json.dumps({"planner": "gp3-oracle", "scenario": 1, "episode": 0}) + "\n")
+        ev._finished_episodes(d, {"gp3-oracle": now})

@@ -752,3 +752,57 @@ def test_packing_widths_and_their_plans(random_scenes):
     for bad in (1, -2):
         with pytest.raises(ValueError, match="packing_step"):
             mcts.SearchConfig(packing_step=bad)
+
+
+def test_allowed_moves_are_the_only_moves_planned(random_scenes):
+    spec = random_scenes[9]
+    n, k = spec.num_objects, len(PLANNER.angles)
+    free = PLANNER.plan(None, spec.target, scene=spec)
+    assert free.found
+    everything = np.ones((n, n, k), bool)
+    same = PLANNER.plan(None, spec.target, scene=spec, allowed=everything)
+    assert (same.objects, same.views, same.target_view) == (free.objects, free.views, free.target_view)
+    # Forbid the target from the viewpoint it was planned from: another viewpoint (or more relocations) instead.
+    allowed = everything.copy()
+    allowed[spec.target, spec.target, free.target_view] = False
+    other = PLANNER.plan(None, spec.target, scene=spec, allowed=allowed)
+    assert other.found and other.target_view != free.target_view
+    # A pair: the target may not pass its first blocker (nor anything, from every viewpoint): no plan.
+    allowed = everything.copy()
+    allowed[spec.target, :, :] = False
+    assert not PLANNER.plan(None, spec.target, scene=spec, allowed=allowed).found
+    if free.objects:  # the first relocated object may not be moved from its planned viewpoint
+        allowed = everything.copy()
+        allowed[free.objects[0], :, free.views[0]] = False
+        again = PLANNER.plan(None, spec.target, scene=spec, allowed=allowed)
+        assert (free.objects[0], free.views[0]) not in list(zip(again.objects, again.views))
+    with pytest.raises(ValueError, match=r"allowed must be \[N, N, 7\]"):
+        PLANNER.plan(None, spec.target, scene=spec, allowed=np.ones((n, k), bool))
+    with pytest.raises(ValueError, match="bool table"):
+        PLANNER.plan(None, spec.target, scene=spec, allowed=np.ones((n, n, k)))
+    with pytest.raises(ValueError, match="one table"):
+        PLANNER.plan_batch([None], [spec.target], scenes=[spec], allowed=[])
+
+
+def test_the_episode_gives_a_limited_executors_moves_to_gp3(random_scenes):
+    spec = random_scenes[9]
+    free = PLANNER.plan(None, spec.target, scene=spec)
+    calls = []
+
+    class OneViewShut:
+        """The kinematic executor on a robot that cannot take the target from its first planned viewpoint."""
+
+        def __call__(self, scene, present, obj, view, angles):
+            return planner.kinematic_executor(scene, present, obj, view, angles)
+
+        def allowed_moves(self, present, angles):
+            calls.append(present.copy())
+            a = np.ones((spec.num_objects, spec.num_objects, len(angles)), bool)
+            a[spec.target, spec.target, free.target_view] = False
+            return a
+
+    result = planner.run_episode(spec, PLANNER, executor=OneViewShut())
+    assert result.success and len(calls) == result.pick_and_places
+    assert (spec.target, free.target_view) not in result.moves
+    off = planner.run_episode(spec, PLANNER, executor=OneViewShut(), robot_limits=False)
+    assert off.success and off.moves[-1] == (spec.target, free.target_view)

@@ -66,6 +66,10 @@ def test_the_2f85_weights_load_say_how_they_were_made_and_are_the_robotiq_defaul
     stage = recipe["stage"]
     assert any("--gripper robotiq" in c for c in stage["commands"]) and recipe["init"].endswith("prehensile.npz")
     assert stage["data"][0]["config"]["gripper"] == "robotiq" and stage["data"][0]["counts"]["samples"] > 0
+    # Labelled under the grasp rule the executors use now.
+    from gp3jax.grasp_world import ROBOTIQ_GRASP
+
+    assert stage["data"][0]["config"]["grasp"] == ROBOTIQ_GRASP and recipe["grasp"].startswith(ROBOTIQ_GRASP)
     assert stage["metrics"]["best"]["eval_accuracy"] > 0.9
     # The 2F-85 gets its own ψ by default; the box gripper and the kinematic executor the shipped one.
     cfg = evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq")
