@@ -252,7 +252,8 @@ def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     assert run_key({**base, "fallback": []}) == "physical-box-psi-network-fallback-none"
     assert run_key({**base, "planners": ["lee"], "fallback": []}) == "physical-box-psi-network"
     # 2F-85 runs name their grasp rule; those from before the narrowest-width squeeze keep a key of their own.
-    arm = {**base, "executor": "robosuite", "gripper": "robotiq", "psi": "oracle", "grasp": "squeeze-narrowest"}
+    arm = {**base, "executor": "robosuite", "gripper": "robotiq", "psi": "oracle", "grasp": "squeeze-narrowest",
+           "robot_limits": True}
     assert run_key(arm) == "robosuite-robotiq"
     assert run_key({k: v for k, v in arm.items() if k != "grasp"}) == "robosuite-robotiq-squeeze-across"
     assert run_key({k: v for k, v in arm.items() if k != "grasp"} | {"executor": "kinematic"}) == "kinematic"
