@@ -180,9 +180,9 @@ def main(argv: list[str] | None = None) -> int:
                                 psi_view_support=args.view_support, psi_veto=args.veto,
                                 psi_veto_points=args.veto_points)
     footprint = gripper_2f85.gripper_spec(args.gripper)
-    args.weights = args.weights or shown_weights(default_weights("physical", args.gripper))
+    weights = args.weights or default_weights("physical", args.gripper)
     gp3 = (planner.Planner.with_oracle(cfg, gripper=footprint) if args.planner == "gp3-oracle"
-           else planner.Planner.pretrained(cfg, weights=args.weights, compute_dtype=args.compute_dtype,
+           else planner.Planner.pretrained(cfg, weights=weights, compute_dtype=args.compute_dtype,
                                            extra_psi=args.extra_psi))
     t0 = time.perf_counter()
     runs = []
@@ -210,8 +210,8 @@ def main(argv: list[str] | None = None) -> int:
             runs[-1].update(plan_changes(records, earlier.get(scenario, {})))
         print({k: v for k, v in runs[-1].items() if k != "records"}, flush=True)
     doc = provenance.stamp(["python", *sys.argv])
-    weights = None if args.planner == "gp3-oracle" else args.weights
-    doc.update({"planner": args.planner, "weights": weights, "gripper": args.gripper, "simulations": args.simulations,
+    shown = None if args.planner == "gp3-oracle" else shown_weights(weights)
+    doc.update({"planner": args.planner, "weights": shown, "gripper": args.gripper, "simulations": args.simulations,
                 "compute_dtype": args.compute_dtype, "threshold": args.threshold, "decision": args.decision,
                 "fallback": list(cfg.fallback_thresholds),
                 "num_points": args.num_points, "samples": args.samples, "aggregate": args.aggregate,

@@ -114,6 +114,14 @@ Network = tuple[Any, NetConfig]
 """Trained network weights: (params pytree, NetConfig), as `nets.io.load_params` returns them."""
 
 
+def _pad_pairs(table: np.ndarray, slots: int, dtype: Any) -> np.ndarray:
+    """A pair table [N, N, K] (`oracle.pair_table`'s layout) as [slots, slots, K] of `dtype`, the slots past N
+    filled with 1 (free, allowed)."""
+    full = np.ones((slots, slots, table.shape[2]), dtype)
+    full[: table.shape[0], : table.shape[1]] = table
+    return full
+
+
 def load_weights(folder: str | None = None) -> tuple[Network, Network]:
     """ψ and φ from `folder`/prehensile.npz and `folder`/priority.npz (default WEIGHTS_DIR).
 
@@ -246,10 +254,8 @@ class Planner:
     def _data(self, cloud: Cloud | None, scene: SceneSpec | None) -> dict:
         s = self.config.num_slots
         if self.evaluator is ORACLE_EVALUATOR:
-            table = oracle.pair_table(scene, self.angles, self.gripper)
-            full = np.ones((s, s, len(self.angles)), np.float32)
-            full[: table.shape[0], : table.shape[1]] = table
-            return {"table": jnp.asarray(full)}
+            return {"table": jnp.asarray(_pad_pairs(oracle.pair_table(scene, self.angles, self.gripper), s,
+                                                    np.float32))}
         # Always [samples, M, ...], so that a batch of clouds stacks and one compiled search serves any scene.
         lead = (lambda x: x) if np.ndim(cloud.obj) == 2 else (lambda x: x[None])
         return {"cloud": Cloud(xyz=lead(jnp.asarray(cloud.xyz, jnp.float32)),
@@ -293,7 +299,7 @@ class Planner:
         masks = None if allowed is None or all(a is None for a in allowed) else jnp.asarray(
             np.stack([self._allowed_table(a) for a in allowed]))
         if masks is not None and "table" in inputs[0].data:  # the oracle: its pair table at every node
-            inputs = [dataclasses.replace(x, data=dict(x.data, table=x.data["table"] * masks[k]))
+            inputs = [dataclasses.replace(x, data=dict(x.data, table=jnp.where(masks[k], x.data["table"], 0.0)))
                       for k, x in enumerate(inputs)]
         samples = {int(x.data["cloud"].obj.shape[0]) for x in inputs if "cloud" in x.data}
         if len(samples) > 1:
@@ -304,7 +310,7 @@ class Planner:
         if self._tabled:
             tables = self.psi_tables(inputs)
             if masks is not None:
-                tables = jnp.where(masks[:, None] > 0, tables, 0.0)
+                tables = jnp.where(masks[:, None], tables, 0.0)
             readings = tables.shape[1]  # samplings x ψ members x (plain, mirrored)
             inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
@@ -321,19 +327,17 @@ class Planner:
         return results
 
     def _allowed_table(self, allowed: np.ndarray | None) -> np.ndarray:
-        """[S, S, K] float32 of an `allowed` table [N, N, K] (None: all allowed), padded with 1."""
+        """[S, S, K] bool of an `allowed` table [N, N, K] (None: all allowed), padded with True."""
         s, k = self.config.num_slots, len(self.angles)
-        full = np.ones((s, s, k), np.float32)
         if allowed is None:
-            return full
+            return np.ones((s, s, k), bool)
         a = np.asarray(allowed)
         if a.ndim != 3 or a.shape[0] != a.shape[1] or a.shape[2] != k or a.shape[0] > s:
             raise ValueError(f"allowed must be [N, N, {k}] with N at most the planner's {s} slots, got shape "
                              f"{a.shape}")
         if a.dtype != bool:
             raise ValueError(f"allowed must be a bool table, got {a.dtype}")
-        full[: a.shape[0], : a.shape[1]] = a
-        return full
+        return _pad_pairs(a, s, bool)
 
     def search_input(self, cloud: Cloud | None, target: int, scene: SceneSpec | None = None,
                      removed: np.ndarray | None = None) -> SearchInput:
