@@ -2,7 +2,7 @@
 
   gp3 generate --kind prehensile|priority --scenes N --out DIR [--backend cpu|mjx] [--seed S] [--shard-size N]
                [--workers N] [--pairs-per-scene N] [--num-points M] [--mjx-impl auto|jax|warp] [--mjx-batch B]
-               [--mjx-scenes S] [--mjx-options K=V,...] [--neighbourhood off|default|K=V,...]
+               [--mjx-scenes S] [--[no-]mjx-compact] [--mjx-options K=V,...] [--neighbourhood off|default|K=V,...]
                [--structure-bin N] [--devices all|N] [--gripper box|robotiq]
 
 Re-running the same command resumes after the last complete shard. With the GP3_* variables of
@@ -31,7 +31,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
     hood = None if args.neighbourhood == "off" else Neighbourhood.parse(args.neighbourhood)
     mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices,
-                    "structure_bin": args.structure_bin, "options": StepOptions.parse(args.mjx_options)}
+                    "structure_bin": args.structure_bin, "options": StepOptions.parse(args.mjx_options),
+                    "compact": args.mjx_compact}
                    if args.backend == "mjx" else None)
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
                         shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
@@ -74,6 +75,9 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--gripper", choices=("box", "robotiq"), default="box",
                    help="the rollouts' gripper: the thin-finger box gripper, or robosuite's 2F-85 at the object's "
                         "preshape (its scenes are sampled retrievable by it); part of the run's identity")
+    p.add_argument("--mjx-compact", action=argparse.BooleanOptionalAction, default=True,
+                   help="Warp: carry only a call's live worlds into narrower segments as its shortest rollouts end "
+                        "(the same labels, fewer world-steps)")
     p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
                    help="scenes (whole shards) whose rollouts are batched together in one MJX call")
     p.set_defaults(func=cmd_generate)

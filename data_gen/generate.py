@@ -10,6 +10,7 @@ uninterrupted one, sample for sample.
 from __future__ import annotations
 
 import collections
+import json
 import multiprocessing
 import os
 import time
@@ -125,6 +126,73 @@ def _ahead(pool: Any, fn: Callable, arg_batches: Iterable[list], depth: int = 2)
         yield queue.popleft().get()
 
 
+class RunStats:
+    """Where an MJX run's time went, written beside its manifest as `generate_stats.json` (one file a process:
+    `generate_stats.part-P-of-N.json` when several share the folder). Not part of the data: a resumed run
+    writes its own. Seconds from the start of `generate`: `first_batch_seconds` (the first MJX call's records
+    ready, compiling included), `seconds` (the last shard written); the MjxRollouts' counters (compiling,
+    device-busy seconds, world-steps stepped and those the rollouts asked for, CPU fallbacks) and per call:
+    scenes, rollouts, its seconds, when it ended and the counters then."""
+
+    def __init__(self, sim: Any) -> None:
+        self.sim, self.t0, self.calls = sim, time.perf_counter(), []
+
+    def call(self, scenes: int, rollouts: int, seconds: float) -> None:
+        sim = self.sim
+        self.calls.append({"scenes": scenes, "rollouts": rollouts, "seconds": seconds,
+                           "end": time.perf_counter() - self.t0, "device_seconds": sim.device_seconds,
+                           "compile_seconds": sim.compile_seconds, "world_steps": sim.world_steps,
+                           "trajectory_steps": sim.trajectory_steps})
+
+    def summary(self, shards_written: int) -> dict[str, Any]:
+        sim = self.sim
+        return {"seconds": time.perf_counter() - self.t0, "shards_written": shards_written,
+                "first_batch_seconds": self.calls[0]["end"] if self.calls else None,
+                "rollouts": sum(c["rollouts"] for c in self.calls), "scenes": sum(c["scenes"] for c in self.calls),
+                "compile_seconds": sim.compile_seconds, "device_seconds": sim.device_seconds,
+                "world_steps": sim.world_steps, "trajectory_steps": sim.trajectory_steps,
+                "useful_world_step_fraction": sim.trajectory_steps / max(sim.world_steps, 1),
+                "cpu_fallbacks": sim.cpu_fallbacks, "batch_size": sim.batch_size, "impl": sim.impl,
+                "compact": sim.compact, "calls": self.calls}
+
+    def write(self, out: str, process: tuple[int, int], shards_written: int) -> None:
+        name = "generate_stats.json" if process[1] == 1 else f"generate_stats.part-{process[0]}-of-{process[1]}.json"
+        shards.atomic_write_bytes(os.path.join(out, name),
+                                  lambda f: f.write(json.dumps(self.summary(shards_written), indent=1).encode()))
+
+
+def _mjx_pipeline(batches: Iterable[list[int]], inputs: Iterator[list], sim: Any, seed: int, cfg: SceneConfig,
+                  shard_size: int, num_scenes: int, stats: RunStats) -> Iterator[tuple[list[int], dict]]:
+    """(shards, records by scene index) of each batch of shards, in order: each batch's rollouts one MJX call
+    (`mjx_backend.scene_records`) in a background thread that starts the next call as soon as one ends, while
+    the caller writes the last call's shards."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from data_gen import mjx_backend
+
+    def run(batch: list[int]) -> dict:
+        indices = [i for s in batch for i in _shard_indices(s, shard_size, num_scenes)]
+        ready = next(inputs)
+        t = time.perf_counter()
+        records = {r["index"]: r for r in mjx_backend.scene_records(sim, seed, indices, cfg, inputs=ready)}
+        rollouts = sum(len(r["arrays"]["target"]) for r in records.values())
+        stats.call(len(indices), rollouts, time.perf_counter() - t)
+        tqdm.write(f"mjx call: {len(indices)} scenes, {rollouts} rollouts in {time.perf_counter() - t:.1f} s; "
+                   f"compiling so far {sim.compile_seconds:.1f} s, cpu fallbacks {sim.cpu_fallbacks}")
+        return records
+
+    with ThreadPoolExecutor(1) as thread:
+        queue: collections.deque = collections.deque()
+        for batch in batches:
+            queue.append((batch, thread.submit(run, batch)))
+            if len(queue) > 1:
+                done, future = queue.popleft()
+                yield done, future.result()
+        while queue:
+            done, future = queue.popleft()
+            yield done, future.result()
+
+
 def _run_config(kind: str, num_scenes: int, seed: int, shard_size: int, backend: str,
                 cfg: SceneConfig) -> dict[str, Any]:
     return {"version": GENERATOR_VERSION, "kind": kind, "scenes": num_scenes, "seed": seed,
@@ -221,34 +289,27 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
     bar = tqdm(total=share, initial=scenes_done, unit="world", disable=not progress,
                desc=f"generate {kind}")
     pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_host_worker) if workers > 1 else None
-    mjx_sim, mjx_inputs, cpu_records = None, None, None
+    mjx_sim, mjx_inputs, cpu_records, stats = None, None, None, None
     t0, made_samples, written = time.perf_counter(), 0, 0
     try:
-        for batch in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards):
-            if backend == "mjx":
-                from data_gen import mjx_backend
+        batches = _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards)
+        if backend == "mjx":
+            from data_gen import mjx_backend
 
-                mjx_sim = mjx_sim or mjx_backend.MjxRollouts(**(mjx_options or {}))
-                if mjx_inputs is None:
-                    # Scene sampling and clouds, the host's share, run a batch or two ahead in the workers while
-                    # the device steps the batch before.
-                    # With workers they also make every world the rollouts need (`MjxRollouts.prepare_scene`).
-                    host = mjx_sim.host_settings() if pool is not None else None
-                    mjx_inputs = _ahead(pool, _scene_inputs_star, (
-                        [(seed, i, cfg, host) for s in b for i in _shard_indices(s, shard_size, num_scenes)]
-                        for b in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards)))
-                # One MJX call for the scenes of several shards: bigger batches; shards are still written whole
-                # and in order, and each one's content depends on its scenes alone.
-                all_indices = [i for s in batch for i in _shard_indices(s, shard_size, num_scenes)]
-                inputs = next(mjx_inputs)
-                t_call = time.perf_counter()
-                by_index = {r["index"]: r for r in mjx_backend.scene_records(mjx_sim, seed, all_indices, cfg,
-                                                                              inputs=inputs)}
-                rollouts = sum(len(r["arrays"]["target"]) for r in by_index.values())
-                tqdm.write(f"mjx call: {len(all_indices)} scenes, {rollouts} rollouts in "
-                           f"{time.perf_counter() - t_call:.1f} s; compiling so far {mjx_sim.compile_seconds:.1f} s, "
-                           f"cpu fallbacks {mjx_sim.cpu_fallbacks}")
-                bar.update(len(all_indices))
+            mjx_sim = mjx_backend.MjxRollouts(**(mjx_options or {}))
+            # Scene sampling, clouds and every world the rollouts need (`MjxRollouts.prepare_scene`) are made a
+            # batch or two ahead in the workers; the MJX calls run in one background thread, so that the device
+            # steps batch n + 1 while this thread writes the shards of batch n.
+            host = mjx_sim.host_settings() if pool is not None else None
+            mjx_inputs = _ahead(pool, _scene_inputs_star, (
+                [(seed, i, cfg, host) for s in b for i in _shard_indices(s, shard_size, num_scenes)]
+                for b in _shard_batches(todo, shard_size, num_scenes, backend, mjx_scenes, max_shards)))
+            stats = RunStats(mjx_sim)
+            batches = _mjx_pipeline(batches, mjx_inputs, mjx_sim, seed, cfg, shard_size, num_scenes, stats)
+        for batch in batches:
+            if backend == "mjx":
+                batch, by_index = batch
+                bar.update(sum(len(_shard_indices(s, shard_size, num_scenes)) for s in batch))
             for s in batch:
                 indices = _shard_indices(s, shard_size, num_scenes)
                 if backend == "mjx":
@@ -281,6 +342,8 @@ def generate(kind: str, num_scenes: int, out: str, backend: str = "cpu", seed: i
         bar.close()
         if pool is not None:
             pool.terminate()
+        if stats is not None:
+            stats.write(out, process, written)
     if ranks == 1:
         return shards.summarize(manifest)
     shards.write_manifest(out, shards.summarize(manifest), process)

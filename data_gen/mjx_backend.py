@@ -26,6 +26,7 @@ installed and a GPU is present, JAX otherwise (`resolve_impl`).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import warnings
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from data_gen import mjx_warp, samples
+from data_gen import mjx_jax, mjx_warp, samples
 from data_gen.mjx_warp import IMPL_CHOICES, IMPLS, resolve_impl
 from data_gen.neighbourhood import Neighbourhood, object_gaps, simulated_objects
 from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
@@ -53,6 +54,8 @@ Model leaf (a prism's vertices are not). A world's CPU MuJoCo twin (settling, fa
 MAX_STEPS = 1024
 """Trajectory capacity (steps); the longest 12-object rollout plans take about 700. Longer plans grow it."""
 MIN_WIDTH = 8
+IN_FLIGHT = 2
+"""Rollout calls launched and not yet collected at most (each holds its worlds' state on the device)."""
 
 
 @dataclass
@@ -70,6 +73,15 @@ class PreparedWorld:
     leaves: list[np.ndarray]
     members: np.ndarray | None = None
     gaps: np.ndarray | None = None  # `neighbourhood.object_gaps` of the world, once a neighbourhood needs them
+    plans: dict[tuple[int, int], ApproachPlan] = dataclasses.field(default_factory=dict)
+    """`plan_approach` motions by (slot, viewpoint), made once (in the worker that prepared the world)."""
+
+    def plan(self, j: int, k: int, angles: Sequence[float]) -> ApproachPlan:
+        """The approach to slot j from viewpoint k (`grasp_world.plan_approach`), from the cache when made."""
+        key = (int(j), int(k))
+        if key not in self.plans:
+            self.plans[key] = plan_approach(self.cpu.rm, key[0], key[1], angles)
+        return self.plans[key]
 
 
 @dataclass(frozen=True)
@@ -91,6 +103,17 @@ class SceneWorlds:
     full: PreparedWorld
     subsets: dict[tuple[int, ...], PreparedWorld]
     solos: dict[int, PreparedWorld]
+
+
+@dataclass
+class _Call:
+    """A dispatched rollout call (`MjxRollouts._dispatch`): the padded jobs' plans, the device arrays it will
+    return, when it was launched, and whether it compiled."""
+
+    plans: list[ApproachPlan]
+    result: Any
+    launched: float
+    fresh: bool
 
 
 class _WorldSet:
@@ -144,63 +167,6 @@ _STEPPERS: dict[tuple, Any] = {}
 steps."""
 
 
-def _make_stepper(wl: WorldLeaves, n: int, devices: tuple = ()) -> Any:
-    """The jitted, vmapped rollout of a structure: B worlds, each with its own Model leaves.
-
-    Arguments: model (batched leaves [B, ...]), d0, qpos [B, nq], mocap_pos [B, T, 3], mocap_quat [B, 4],
-    ctrl [B, T, 2], steps [B], target [B] (canonical slots), geom_slot / is_gripper / is_shelf [ngeom + 1],
-    n_steps (loop length, the batch's longest trajectory). Returns touched_gripper [B, N], touched_target [B, N],
-    xpos [B, nbody, 3], xquat [B, nbody, 4], hit_shelf [B], overflow [B] (contact budget full at some step)."""
-    import jax
-    import jax.numpy as jnp
-    from mujoco import mjx
-
-    def one(m, d0, qpos, mocap_pos, mocap_quat, ctrl, steps, target, geom_slot, is_gripper, is_shelf, n_steps):
-        d = d0.replace(qpos=qpos, mocap_pos=mocap_pos[:1], mocap_quat=mocap_quat[None], ctrl=ctrl[0])
-        d = mjx.forward(m, d)
-
-        def body(t, carry):
-            d, by_g, by_t, hit, full = carry
-            nd = mjx.step(m, d.replace(mocap_pos=mocap_pos[t][None], ctrl=ctrl[t]))
-            live = t < steps
-            nd = jax.tree.map(lambda a, b: jnp.where(live, a, b), nd, d)
-            c = nd._impl.contact
-            on = (c.dist <= 0) & live
-            a, b = c.geom[:, 0], c.geom[:, 1]
-            sa, sb = geom_slot[a], geom_slot[b]
-            ga, gb = is_gripper[a], is_gripper[b]
-            by_g = by_g.at[jnp.where(ga & on, sb, jnp.where(gb & on, sa, n))].set(True)
-            by_t = by_t.at[jnp.where((sa == target) & on, sb, jnp.where((sb == target) & on, sa, n))].set(True)
-            hit = hit | jnp.any(on & ((ga & is_shelf[b]) | (gb & is_shelf[a])))
-            full = full | (live & jnp.all(c.dist <= 0))
-            return nd, by_g, by_t, hit, full
-
-        z = jnp.zeros(n + 1, bool)
-        d, by_g, by_t, hit, full = jax.lax.fori_loop(0, n_steps, body, (d, z, z, jnp.array(False), jnp.array(False)))
-        return by_g[:n], by_t[:n], d.xpos, d.xquat, hit, full
-
-    axes = (wl.in_axes(), None, 0, 0, 0, 0, 0, 0, None, None, None, None)
-    batched = jax.vmap(one, in_axes=axes)
-    if not devices:
-        return jax.jit(batched)
-    # Several devices: each steps its own slice of the worlds (worlds never interact), shared leaves replicated.
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    w, r = PartitionSpec("worlds"), PartitionSpec()
-    model_spec = jax.tree_util.tree_unflatten(wl.treedef, [w if b else r for b in wl.batched])
-    specs = (model_spec, r, w, w, w, w, w, w, r, r, r, r)
-    mesh = Mesh(np.array(devices), ("worlds",))
-    sharded = jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=specs, out_specs=w, check_vma=False))
-    placement = jax.tree.map(lambda spec: NamedSharding(mesh, spec), specs,
-                             is_leaf=lambda x: isinstance(x, PartitionSpec))
-
-    def run(*args):
-        # The shared leaves live on one device (they were built there): lay every argument out on the mesh.
-        return sharded(*jax.device_put(args, placement))
-
-    return run
-
-
 class MjxRollouts:
     """Batched approach rollouts with MJX over many scenes (module docstring).
 
@@ -208,13 +174,16 @@ class MjxRollouts:
     counts are padded to multiples of it (1: every count mix is a structure of its own); options: solver and
     broad-phase settings of MJX's step (`StepOptions`; the default steps as CPU MuJoCo does); neighbourhood:
     step each rollout in a world of the objects it can reach (`data_gen.neighbourhood`), a rollout that
-    reached beyond them again in the full world; None steps every rollout in its full world."""
+    reached beyond them again in the full world; None steps every rollout in its full world. compact (Warp):
+    carry only a call's live worlds into narrower segments as its shortest rollouts end
+    (`mjx_warp.segment_schedule`), none narrower than segment_width; the labels are the same either way."""
 
     def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
                  angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
                  devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN,
                  options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None,
-                 hand: str = "box") -> None:
+                 hand: str = "box", compact: bool = True,
+                 segment_width: int = mjx_warp.MIN_SEGMENT_WIDTH) -> None:
         from gp3jax.devices import local_devices
         from gp3jax.grasp_world import check_hand
 
@@ -237,6 +206,7 @@ class MjxRollouts:
             raise ValueError(f"batch_size {batch_size} must be a multiple of 4 x {len(self.devices)} devices "
                              "(full and quarter batches are split evenly over the devices)")
         self.impl, self.batch_size, self.max_steps, self.structure_bin = impl, batch_size, max_steps, structure_bin
+        self.compact, self.segment_width = bool(compact), int(segment_width)
         self.round_geom = ROUND_GEOM[impl]
         self.angles = tuple(angles)
         self.cpu_fallbacks = 0  # rollouts re-run on CPU MuJoCo because their contact budget filled up
@@ -246,6 +216,7 @@ class MjxRollouts:
         self.bodies_stepped = 0  # object bodies (stand-ins included) of the approach rollouts' worlds, summed
         self.device_seconds = 0.0  # in compiled rollout calls that compiled nothing, results' transfer included
         self.world_steps = self.trajectory_steps = 0  # worlds x loop steps of the calls; of those, the rollouts'
+        self._device_free = 0.0  # when the last collected call ended (`_collect`)
 
     def host_settings(self) -> dict[str, Any]:
         """What another process needs to make the same worlds (`scene_inputs`): everything but the devices and the
@@ -330,14 +301,16 @@ class MjxRollouts:
         """(jitted rollout, initial Data, compiled (width, max_steps) set) of a structure, made once a process."""
         from mujoco import mjx
 
-        cache = (key, self.impl, self.options, self.devices)
+        cache = (key, self.impl, self.options, self.devices) + ((self.compact, self.segment_width)
+                                                                 if self.impl == "warp" else ())
         if cache not in _STEPPERS:
             wl = self.structure(key)
             if self.impl == "warp":  # its Data depends on the batch width: made per width by the stepper
-                _STEPPERS[cache] = (mjx_warp.make_warp_stepper(wl, n), None, set())
-            else:
-                _STEPPERS[cache] = (_make_stepper(wl, n, self.devices), mjx.make_data(wl.template, impl="jax"),
+                _STEPPERS[cache] = (mjx_warp.make_warp_stepper(wl, n, self.compact, self.segment_width), None,
                                     set())
+            else:
+                _STEPPERS[cache] = (mjx_jax.make_jax_stepper(wl, n, self.devices),
+                                    mjx.make_data(wl.template, impl="jax"), set())
         return _STEPPERS[cache]
 
     def step_chunk(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], n_steps: int | None = None,
@@ -347,7 +320,14 @@ class MjxRollouts:
         `plan_approach` motions when already made.
 
         Returns the padded jobs' plans and the stepper's outputs as host arrays, [width, ...] each:
-        touched_gripper, touched_target, xpos, xquat, hit_shelf, overflow (`_make_stepper`)."""
+        touched_gripper, touched_target, xpos, xquat, hit_shelf, overflow (`mjx_jax.make_jax_stepper`)."""
+        call = self._dispatch(worlds, jobs, n_steps, plans)
+        return call.plans, self._collect(call)
+
+    def _dispatch(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], n_steps: int | None = None,
+                  plans: list[ApproachPlan] | None = None) -> "_Call":
+        """`step_chunk` up to the device: its inputs built and the call launched (JAX dispatches it
+        asynchronously), not waited for. The host builds the next chunk's inputs while the device steps this one."""
         import time
 
         import jax.numpy as jnp
@@ -358,7 +338,7 @@ class MjxRollouts:
         width = self._width(len(jobs))
         padded = jobs + [jobs[-1]] * (width - len(jobs))
         if plans is None:
-            plans = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in jobs]
+            plans = [worlds[jb.world].plan(jb.j, jb.k, self.angles) for jb in jobs]
         plans = list(plans) + [plans[-1]] * (width - len(jobs))
         longest = max(p.num_steps for p in plans)
         loop = longest if n_steps is None else min(n_steps, longest)  # the steps the call runs
@@ -367,49 +347,68 @@ class MjxRollouts:
         qpos, pos, quat, ctrl = self._inputs(worlds, padded, plans)
         model = self.structure(key).batched_model([worlds[jb.world].leaves for jb in padded])
         f32 = jnp.float32
+        programs = fn.cache_size()
         t0 = time.perf_counter()
         res = fn(model, d0, jnp.asarray(qpos, f32), jnp.asarray(pos, f32), jnp.asarray(quat, f32),
                  jnp.asarray(ctrl, f32), jnp.asarray([p.num_steps for p in plans], jnp.int32),
                  jnp.asarray([jb.j for jb in padded], jnp.int32), jnp.asarray(first.geom_slot),
                  jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf), jnp.int32(loop))
-        out = tuple(map(np.asarray, res))
-        if (width, self.max_steps) not in compiled:
+        fresh = fn.cache_size() > programs
+        if fresh:  # jit compiles inside the dispatch: its time is compiling, whatever the device did
             compiled.add((width, self.max_steps))
             self.compile_seconds += time.perf_counter() - t0
-        else:
-            self.device_seconds += time.perf_counter() - t0
-        self.world_steps += width * loop
+        self.world_steps += fn.world_steps(np.array([p.num_steps for p in plans]), width, loop)
         self.trajectory_steps += sum(min(p.num_steps, loop) for p in plans[:len(jobs)])
-        return plans, out
+        return _Call(plans=plans, result=res, launched=time.perf_counter(), fresh=fresh)
+
+    def _collect(self, call: "_Call") -> tuple[np.ndarray, ...]:
+        """The host arrays of a dispatched call, once the device has them. Device time is counted from the later
+        of its launch and the previous call's end (the device steps calls one after another) to its end."""
+        import time
+
+        out = tuple(map(np.asarray, call.result))
+        done = time.perf_counter()
+        if not call.fresh:
+            self.device_seconds += done - max(call.launched, self._device_free)
+        self._device_free = done
+        return out
 
     def _simulate(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
-        """Outcomes (canonical slots, as `CpuRollouts.simulate` returns them) of jobs of one structure.
+        """Outcomes (canonical slots, as `CpuRollouts.simulate` returns them) of jobs of one structure."""
+        return self._simulate_grouped(worlds, jobs)
 
-        Jobs are stepped in order of trajectory length, so that a chunk's loop (to its longest trajectory) wastes
-        few steps on worlds that have ended; every world's outcome is its own, whatever shares its chunk."""
-        motions = [plan_approach(worlds[jb.world].cpu.rm, jb.j, jb.k, self.angles) for jb in jobs]
+    def _chunks(self, worlds: list[PreparedWorld], jobs: list[RolloutJob],
+                idx: Sequence[int]) -> list[tuple[list[int], list[ApproachPlan]]]:
+        """The calls that step jobs[idx] (all of one structure): (job indices, their plans) per call.
+
+        Jobs are stepped in order of trajectory length, so that a call's loop (to its longest trajectory) wastes
+        few steps on worlds that have ended; every world's outcome is its own, whatever shares its call."""
+        motions = [worlds[jobs[i].world].plan(jobs[i].j, jobs[i].k, self.angles) for i in idx]
         order = np.argsort([p.num_steps for p in motions], kind="stable")
-        out: list[dict | None] = [None] * len(jobs)
-        start = 0
-        for size in self._chunk_sizes(len(jobs)):
-            idx, start = order[start:start + size], start + size
-            chunk = [jobs[i] for i in idx]
-            plans, (by_g, by_t, xpos, xquat, hit, full) = self.step_chunk(worlds, chunk,
-                                                                           plans=[motions[i] for i in idx])
-            for r, (i, jb, p) in enumerate(zip(idx, chunk, plans)):
-                cpu = worlds[jb.world].cpu
-                if full[r]:  # the contact budget may have dropped a touching contact: CPU MuJoCo decides
-                    self.cpu_fallbacks += 1
-                    out[i] = cpu.simulate(jb.j, jb.k)
-                    continue
-                body = cpu.rm.object_body
-                tt = by_t[r].copy()
-                tt[jb.j] = False
-                out[i] = dict(touched_gripper=by_g[r], touched_target=tt,
-                              displacement=np.linalg.norm(xpos[r, body, :2] - cpu.xpos0[:, :2], axis=-1),
-                              tilt=tilt_of(xquat[r, body]), held=held_at_end(xpos[r, body[jb.j]], p, p.mocap_pos[-1]),
-                              hit_shelf=bool(hit[r]), end_xy=xpos[r, body, :2], end_xquat=xquat[r, body])
-        return out  # type: ignore[return-value]
+        calls, start = [], 0
+        for size in self._chunk_sizes(len(idx)):
+            sel, start = order[start:start + size], start + size
+            calls.append(([int(idx[i]) for i in sel], [motions[i] for i in sel]))
+        return calls
+
+    def _finish(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], ids: list[int], call: "_Call",
+                out: list) -> None:
+        """The outcomes of a dispatched call's jobs (job indices `ids`) into out."""
+        by_g, by_t, xpos, xquat, hit, full = self._collect(call)
+        for r, (i, p) in enumerate(zip(ids, call.plans)):
+            jb = jobs[i]
+            cpu = worlds[jb.world].cpu
+            if full[r]:  # the contact budget may have dropped a touching contact: CPU MuJoCo decides
+                self.cpu_fallbacks += 1
+                out[i] = cpu.simulate(jb.j, jb.k)
+                continue
+            body = cpu.rm.object_body
+            tt = by_t[r].copy()
+            tt[jb.j] = False
+            out[i] = dict(touched_gripper=by_g[r], touched_target=tt,
+                          displacement=np.linalg.norm(xpos[r, body, :2] - cpu.xpos0[:, :2], axis=-1),
+                          tilt=tilt_of(xquat[r, body]), held=held_at_end(xpos[r, body[jb.j]], p, p.mocap_pos[-1]),
+                          hit_shelf=bool(hit[r]), end_xy=xpos[r, body, :2], end_xquat=xquat[r, body])
 
     def _inputs(self, worlds: list[PreparedWorld], jobs: list[RolloutJob],
                 plans: list[ApproachPlan]) -> tuple[np.ndarray, ...]:
@@ -429,14 +428,21 @@ class MjxRollouts:
         return qpos, pos, np.stack([p.mocap_quat for p in plans]), ctrl
 
     def _simulate_grouped(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
-        """Outcomes of jobs of any structures, in job order: one batched run per structure."""
+        """Outcomes of jobs of any structures, in job order: the calls of one structure after another, each
+        launched before the one before it is collected (IN_FLIGHT calls at most), so that the device steps one
+        call while the host builds the next one's inputs and reads the last one's outputs."""
         groups: dict[tuple, list[int]] = {}
         for i, jb in enumerate(jobs):
             groups.setdefault(worlds[jb.world].key, []).append(i)
         out: list[dict | None] = [None] * len(jobs)
+        pending: collections.deque = collections.deque()
         for idx in groups.values():
-            for i, o in zip(idx, self._simulate(worlds, [jobs[i] for i in idx])):
-                out[i] = o
+            for ids, plans in self._chunks(worlds, jobs, idx):
+                pending.append((ids, self._dispatch(worlds, [jobs[i] for i in ids], plans=plans)))
+                if len(pending) >= IN_FLIGHT:
+                    self._finish(worlds, jobs, *pending.popleft(), out)
+        while pending:
+            self._finish(worlds, jobs, *pending.popleft(), out)
         return out  # type: ignore[return-value]
 
     def _check_pair(self, scene: SceneSpec, j: int, k: int) -> None:
@@ -471,6 +477,8 @@ class MjxRollouts:
                 subsets[members] = self.prepare_subset(full, members, self.neighbourhood.bin)
             if jf not in solos:
                 solos[jf] = self.prepare_solo(full, jf)
+            # The motions too: a solo world's object 0 is j itself, at the pose j's motion is planned from.
+            solos[jf].plans[(0, int(k))] = full.plan(jf, k, self.angles)
         return SceneWorlds(full=full, subsets=subsets, solos=solos)
 
     def _approach(self, ws: "_WorldSet", jobs: list[RolloutJob]) -> list[dict]:

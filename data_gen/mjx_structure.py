@@ -52,6 +52,26 @@ RAYCAST_ONLY_STATICS = ("mesh_vert", "mesh_normal", "mesh_face", "mesh_graph", "
 differ from its template there, and the template's values are used for the treedef."""
 
 
+FAST_CHECK_IGNORED = ("dof_length",) + RAYCAST_ONLY_STATICS
+"""MjModel arrays that differ between worlds of one structure and that stepping never reads (neither MJX
+implementation reads dof_length), which `WorldLeaves.fast_check` therefore does not compare."""
+_OPTION_FIELDS = ("timestep", "iterations", "ls_iterations", "tolerance", "ls_tolerance", "jacobian", "cone",
+                  "solver", "integrator", "impratio", "noslip_iterations")
+
+
+def _shared_fields() -> tuple[str, ...]:
+    """The MjModel array fields that `WorldLeaves.fast_check` compares (once a process)."""
+    global _SHARED_FIELDS
+    if _SHARED_FIELDS is None:
+        m = mujoco.MjModel.from_xml_string("<mujoco/>")
+        _SHARED_FIELDS = tuple(n for n in dir(m) if not n.startswith("_") and isinstance(getattr(m, n), np.ndarray)
+                               and not is_batched(n) and n not in FAST_CHECK_IGNORED)
+    return _SHARED_FIELDS
+
+
+_SHARED_FIELDS: tuple[str, ...] | None = None
+
+
 def check_mjx_geoms(model: mujoco.MjModel) -> None:
     """Raise ValueError naming the first collidable geom whose type MJX cannot take."""
     paired = set(model.pair_geom1.tolist()) | set(model.pair_geom2.tolist())
@@ -249,6 +269,7 @@ class WorldLeaves:
     names: list[str]
     host_leaves: list[np.ndarray]
     mj_model: Any = None  # the MjModel the template was made from (Warp makes its Data from it)
+    fast: bool | None = None  # whether `fast_check` gives `put_check`'s leaves (None: not known yet)
 
     @staticmethod
     def from_model(key: tuple, model: mujoco.MjModel, impl: str = "jax") -> "WorldLeaves":
@@ -269,7 +290,51 @@ class WorldLeaves:
 
     def check(self, model: mujoco.MjModel, what: str, impl: str = "jax") -> list[np.ndarray]:
         """The per-world leaves of `model` (host arrays, one per batched leaf), after checking that it has this
-        structure. Raises ValueError naming the first static field, shape or shared leaf that differs."""
+        structure. Raises ValueError naming the first static field, shape or shared leaf that differs.
+
+        On Warp the leaves are read from the MjModel's own arrays (`fast_check`, about 1 ms) once the first
+        world of the structure has shown that they equal what `mjx.put_model` gives (about 130 ms a world on the
+        host, most of a scene's preparation before)."""
+        if impl == "warp" and self.mj_model is not None:
+            if self.fast is None:
+                slow = self.put_check(model, what, impl)
+                fast = self.fast_check(model, what)
+                self.fast = fast is not None and len(fast) == len(slow) and all(
+                    a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b) for a, b in zip(fast, slow))
+                return slow
+            if self.fast:
+                return self.fast_check(model, what)
+        return self.put_check(model, what, impl)
+
+    def fast_check(self, model: mujoco.MjModel, what: str) -> list[np.ndarray] | None:
+        """`check` from the MjModel alone: every array field of `model` outside BATCHED_FIELDS and
+        FAST_CHECK_IGNORED must equal the template's MjModel (ValueError naming the first that differs), and the
+        batched leaves are its fields cast to the template leaves' dtypes and shapes. None where a batched leaf
+        has no MjModel field of its name (the JAX implementation's `_impl.mesh_convex`)."""
+        ref = self.mj_model
+        for name in _shared_fields():
+            a, b = getattr(model, name), getattr(ref, name)
+            if a.shape != b.shape:
+                raise ValueError(f"{what} does not have the structure {self.key} of this MJX batch: "
+                                 f"MjModel.{name} has shape {a.shape}, not {b.shape}")
+            if not np.array_equal(a, b):
+                raise ValueError(f"{what} differs from the structure {self.key} of this MJX batch in "
+                                 f"MjModel.{name}, which the batch shares across worlds")
+        for name in _OPTION_FIELDS:
+            if getattr(model.opt, name) != getattr(ref.opt, name):
+                raise ValueError(f"{what} differs from the structure {self.key} of this MJX batch in opt.{name}")
+        out = []
+        for name, batched, leaf in zip(self.names, self.batched, self.host_leaves):
+            if not batched:
+                continue
+            src = getattr(model.stat, name[5:], None) if name.startswith("stat.") else getattr(model, name, None)
+            if src is None:
+                return None
+            out.append(np.asarray(src, leaf.dtype).reshape(leaf.shape))
+        return out
+
+    def put_check(self, model: mujoco.MjModel, what: str, impl: str = "jax") -> list[np.ndarray]:
+        """`check` through `mjx.put_model`: the leaves as MJX makes them."""
         import jax
         from mujoco import mjx
 

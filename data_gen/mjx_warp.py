@@ -1,6 +1,6 @@
 """The batched rollout of a structure on MJX's Warp implementation (`MjxRollouts(impl="warp")`).
 
-It returns what the JAX implementation's stepper returns (`mjx_backend._make_stepper`), from the same
+It returns what the JAX implementation's stepper returns (`mjx_jax.make_jax_stepper`), from the same
 inputs, but Warp keeps its state differently, so the loop is built differently:
 
 - Warp's contacts are one pool shared by every world of a call (`contact__*` fields, `contact__worldid` saying
@@ -78,11 +78,52 @@ def check_structure(key: tuple) -> None:
                          "call. Model round objects as cylinder primitives (MjxRollouts(impl='warp') does)")
 
 
-def make_warp_stepper(wl: Any, n: int) -> Any:
-    """The jitted rollout of a structure on Warp, with `mjx_backend._make_stepper`'s arguments (d0 unused:
-    Warp's Data depends on the batch width and is made per width here) and outputs."""
+SEGMENT_LEVELS = 4
+"""Widths a Warp call narrows through as its worlds end (`make_warp_stepper`): its own, half, quarter, eighth."""
+MIN_SEGMENT_WIDTH = 64
+"""No segment narrower than this: below it a step costs about the same at any width."""
+
+
+def segment_schedule(steps: Any, width: int, levels: int = SEGMENT_LEVELS,
+                     min_width: int = MIN_SEGMENT_WIDTH) -> list[tuple[int, int, int]]:
+    """How a call of `width` worlds with trajectory lengths `steps` [width] (ascending: the backend sorts a call's
+    rollouts by length) narrows as its worlds end: (live width, first step, end step) per segment. Segment i
+    steps the last w_i worlds, w_i = width >> i, from the step at which every world before them has ended; a
+    segment that would be empty is left out. One segment of the whole width when levels is 1."""
+    import numpy as np
+
+    steps = np.asarray(steps)
+    end = int(steps.max()) if len(steps) else 0
+    widths = [width >> i for i in range(max(levels, 1)) if (width >> i) >= min_width or i == 0]
+    out, t = [], 0
+    for i, w in enumerate(widths):
+        nxt = widths[i + 1] if i + 1 < len(widths) else None
+        # This segment lasts until every world the next one leaves out has ended (to the end, for the last).
+        stop = end if nxt is None else min(end, max(t, int(steps[:width - nxt].max())))
+        if stop > t or (not out and nxt is None):
+            out.append((w, t, stop))
+        t = stop
+        if t >= end:
+            break
+    if out and out[-1][2] < end:  # the narrowest segment runs to the end
+        w, a, _ = out[-1]
+        out[-1] = (w, a, end)
+    return out
+
+
+def make_warp_stepper(wl: Any, n: int, compact: bool = True, min_width: int = MIN_SEGMENT_WIDTH) -> Any:
+    """The rollout of a structure on Warp, with `mjx_jax.make_jax_stepper`'s arguments (d0 unused: Warp's Data
+    depends on the batch width and is made per width here) and outputs.
+
+    compact: as the worlds of a call end (shortest first: the backend sorts them by trajectory length), carry
+    only the live ones into narrower segments (`segment_schedule`), so that ended worlds stop costing steps.
+    Each segment is a jitted loop of one width, compiled once per width and shared by every call that passes
+    through that width; a world's outcome is the same as in one loop of the whole width (worlds never interact:
+    a segment's state is the live worlds' slice of the last one's, its contact pool made anew). min_width: the
+    narrowest segment."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
     from mujoco import mjx
     from mujoco.mjx.warp import types as warp_types
 
@@ -118,13 +159,26 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
 
         return call
 
-    def _loop(model, d, qpos, mocap_pos, mocap_quat, ctrl, steps, target, geom_slot, is_gripper, is_shelf,
-              n_steps):
+    def _start(m_leaves, d_leaves, qpos, mocap_pos, mocap_quat, ctrl):
+        """The worlds' Data at step 0 (qpos, first controls, forward) and empty outputs."""
         width = qpos.shape[0]
-        d_axes = datas[width][1]
-        forward, step = leafwise(mjx.forward, d_axes), leafwise(mjx.step, d_axes)
+        d_def, d_axes = jax.tree_util.tree_structure(datas[width][0]), datas[width][1]
+        model = jax.tree_util.tree_unflatten(wl.treedef, m_leaves)
+        d = jax.tree_util.tree_unflatten(d_def, d_leaves)
         d = d.replace(qpos=qpos, mocap_pos=mocap_pos[:, :1], mocap_quat=mocap_quat[:, None], ctrl=ctrl[:, 0])
-        d = forward(model, d)
+        d = leafwise(mjx.forward, d_axes)(model, d)
+        z = jnp.zeros((width, n + 1), bool)
+        outs = (z, z, jnp.zeros(width, bool), jnp.array(False), jnp.zeros(width, bool), d.xpos, d.xquat)
+        return jax.tree_util.tree_leaves(d), outs
+
+    def _segment(m_leaves, d_leaves, outs, mocap_pos, mocap_quat, ctrl, steps, target, geom_slot, is_gripper,
+                 is_shelf, t0, t1):
+        """Steps [t0, t1) of `width` worlds (the call's live ones), their outputs carried on."""
+        del mocap_quat
+        width = steps.shape[0]
+        d_def, d_axes = jax.tree_util.tree_structure(datas[width][0]), datas[width][1]
+        model = jax.tree_util.tree_unflatten(wl.treedef, m_leaves)
+        step = leafwise(mjx.step, d_axes)
 
         def body(t, carry):
             d, by_g, by_t, hit, full, rows_full, xpos, xquat = carry
@@ -150,23 +204,62 @@ def make_warp_stepper(wl: Any, n: int) -> Any:
             return (d, by_g, by_t, hit, full, rows_full, jnp.where(end, d.xpos, xpos),
                     jnp.where(end, d.xquat, xquat))
 
-        z = jnp.zeros((width, n + 1), bool)
-        init = (d, z, z, jnp.zeros(width, bool), jnp.array(False), jnp.zeros(width, bool), d.xpos, d.xquat)
-        _, by_g, by_t, hit, full, rows_full, xpos, xquat = jax.lax.fori_loop(0, n_steps, body, init)
-        return by_g[:, :n], by_t[:, :n], xpos, xquat, hit, full | rows_full
-
-    def flat_loop(m_leaves, d_leaves, qpos, *args):
-        d_def = jax.tree_util.tree_structure(datas[qpos.shape[0]][0])
-        model = jax.tree_util.tree_unflatten(wl.treedef, m_leaves)
-        return _loop(model, jax.tree_util.tree_unflatten(d_def, d_leaves), qpos, *args)
+        d = jax.tree_util.tree_unflatten(d_def, d_leaves)
+        carry = jax.lax.fori_loop(t0, t1, body, (d,) + tuple(outs))
+        return jax.tree_util.tree_leaves(carry[0]), carry[1:]
 
     # Leaves in, not pytrees: Warp's Model keeps arrays as static metadata, which jit's cache cannot compare.
-    run = jax.jit(flat_loop)
+    start, segment = jax.jit(_start), jax.jit(_segment)
 
-    def stepper(model, d0, qpos, *args):
+    def narrow(m_leaves, d_leaves, outs, per_world_args, keep):
+        """The last `keep` worlds: their slices of the per-world Model and Data leaves, outputs and inputs; the
+        shared Data pools of a `keep`-wide Data."""
+        pools = jax.tree_util.tree_leaves(data_for(keep)[0])
+        cut = lambda x: x[x.shape[0] - keep:]
+        m = [cut(x) if b else x for x, b in zip(m_leaves, wl.batched)]
+        d = [cut(x) if ax == 0 else p for x, p, ax in zip(d_leaves, pools, datas[keep][1])]
+        outs = tuple(o if o.ndim == 0 else cut(o) for o in outs)
+        return m, d, outs, [cut(x) for x in per_world_args]
+
+    def stepper(model, d0, qpos, mocap_pos, mocap_quat, ctrl, steps, target, geom_slot, is_gripper, is_shelf,
+                n_steps):
         del d0
-        d, _ = data_for(int(qpos.shape[0]))
-        return run(jax.tree_util.tree_leaves(model), jax.tree_util.tree_leaves(d), qpos, *args)
+        width = int(qpos.shape[0])
+        host_steps = np.minimum(np.asarray(steps), int(n_steps))
+        schedule = segment_schedule(host_steps, width, SEGMENT_LEVELS if compact else 1, min_width)
+        d, _ = data_for(width)
+        m_leaves = jax.tree_util.tree_leaves(model)
+        d_leaves, outs = start(m_leaves, jax.tree_util.tree_leaves(d), qpos, mocap_pos, mocap_quat, ctrl)
+        args = [mocap_pos, mocap_quat, ctrl, steps, target]
+        done: list[tuple] = []  # outputs of the worlds each narrowing left behind, in world order
+        live = width
+        for w, t0, t1 in schedule:
+            if w < live:
+                data_for(w)
+                done.append(tuple(o if o.ndim == 0 else o[:live - w] for o in outs))
+                m_leaves, d_leaves, outs, args = narrow(m_leaves, d_leaves, outs, args, w)
+                live = w
+            d_leaves, outs = segment(m_leaves, d_leaves, outs, *args, geom_slot, is_gripper, is_shelf,
+                                     jnp.int32(t0), jnp.int32(t1))
+        by_g, by_t, hit, full, rows_full, xpos, xquat = join(done, outs)
+        return by_g[:, :n], by_t[:, :n], xpos, xquat, hit, full | rows_full
 
+    stepper.cache_size = lambda: start._cache_size() + segment._cache_size()  # compiled programs, so far
+    stepper.world_steps = lambda steps, width, n_steps: sum(  # what a call steps: worlds x steps, per segment
+        w * (t1 - t0) for w, t0, t1 in segment_schedule(np.minimum(steps, n_steps), width,
+                                                         SEGMENT_LEVELS if compact else 1, min_width))
     return stepper
 
+
+def join(done: list[tuple], outs: tuple) -> tuple:
+    """A compacted call's outputs over all its worlds (`make_warp_stepper`): the parts each narrowing left
+    behind, then the last segment's; a full contact pool in any segment flags every world (a contact of any of
+    them may have been dropped)."""
+    import jax.numpy as jnp
+
+    full = outs[3]
+    for p in done:
+        full = full | p[3]
+    cat = lambda i: jnp.concatenate([p[i] for p in done] + [outs[i]]) if done else outs[i]
+    by_g, by_t, hit, rows_full, xpos, xquat = (cat(i) for i in (0, 1, 2, 4, 5, 6))
+    return by_g, by_t, hit, full, rows_full, xpos, xquat

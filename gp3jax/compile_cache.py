@@ -10,6 +10,9 @@ reads the setting when it first compiles.
     GP3_COMPILE_CACHE=DIR    cache in DIR (default: $XDG_CACHE_HOME/gp3jax/xla, else ~/.cache/gp3jax/xla)
     GP3_COMPILE_CACHE=off    no cache (also "0", "none" or empty)
 
+MuJoCo Warp's kernel cache goes beside it (`~/.cache/gp3jax/warp` by default, through WARP_CACHE_PATH), so that
+a second MJX Warp run on the machine skips the minutes of kernel builds of its first.
+
 A cache folder that JAX_COMPILATION_CACHE_DIR or jax.config already names is kept as it is.
 """
 
@@ -19,6 +22,8 @@ import os
 import warnings
 
 ENV = "GP3_COMPILE_CACHE"
+WARP_ENV = "WARP_CACHE_PATH"
+"""Warp's own setting of its kernel cache folder: `enable` puts it beside the XLA cache (`<dir>/../warp`)."""
 OFF = ("", "0", "off", "none", "false")
 
 
@@ -66,4 +71,7 @@ def enable(path: str | os.PathLike | None = None) -> str | None:
     for name, value in settings.items():
         jax.config.update(name, value)
         os.environ[name.upper()] = str(value)
+    # MuJoCo Warp's kernels (built by NVRTC on a machine's first MJX Warp run, minutes) beside XLA's programs,
+    # so that one folder holds everything a second run reads instead of compiling; a set WARP_CACHE_PATH wins.
+    os.environ.setdefault(WARP_ENV, os.path.join(os.path.dirname(folder), "warp"))
     return folder

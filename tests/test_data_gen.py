@@ -255,3 +255,34 @@ def test_mjx_chunks_cover_every_rollout_with_little_padding(batch):
         assert set(widths) <= set(rungs)
         if count >= rungs[-1]:  # only a call narrower than the narrowest rung pads more than an eighth
             assert sum(widths) - count <= sum(w for w in widths) / 8 + rungs[-1], (count, sizes, widths)
+
+
+def test_segment_schedule_narrows_as_the_shortest_worlds_end():
+    """A Warp call of worlds sorted by trajectory length steps its last w_i worlds from the step at which every
+    world before them has ended; empty segments are left out."""
+    from data_gen import mjx_warp
+
+    steps = np.array([10, 20, 30, 40, 50, 60, 70, 80])
+    assert mjx_warp.segment_schedule(steps, 8, levels=3, min_width=2) == [(8, 0, 40), (4, 40, 60), (2, 60, 80)]
+    assert mjx_warp.segment_schedule(steps, 8, levels=1) == [(8, 0, 80)]
+    assert mjx_warp.segment_schedule(np.full(8, 5), 8, levels=3, min_width=2) == [(8, 0, 5)]
+    assert mjx_warp.segment_schedule(steps, 8, levels=4, min_width=4) == [(8, 0, 40), (4, 40, 80)]
+
+
+def test_generate_throughput_reads_the_steady_state_from_the_run_stats():
+    """The command's benchmark takes start-up, steady-state rate and device-busy fraction from the calls that
+    `gp3 generate` records in generate_stats.json."""
+    from benchmarks.generate_throughput import steady_state
+
+    calls = [{"scenes": 10, "rollouts": 600, "seconds": 30.0, "end": 40.0, "device_seconds": 5.0, "world_steps": 100,
+              "compile_seconds": 20.0, "trajectory_steps": 90},
+             {"scenes": 10, "rollouts": 700, "seconds": 8.0, "end": 50.0, "device_seconds": 13.0, "world_steps": 300,
+              "compile_seconds": 20.0, "trajectory_steps": 270}]
+    stats = {"seconds": 55.0, "first_batch_seconds": 40.0, "compile_seconds": 20.0, "device_seconds": 13.0,
+             "world_steps": 300, "useful_world_step_fraction": 0.9, "cpu_fallbacks": 0, "batch_size": 64,
+             "impl": "warp", "compact": True, "calls": calls, "rollouts": 1300}
+    row = steady_state(stats, wall=60.0)
+    assert row["start_up_seconds"] == 45.0  # 5 s of interpreter start before generate's clock, then the first call
+    assert row["steady_rollouts_per_hour"] == 700 / 10.0 * 3600
+    assert row["steady_device_busy_fraction"] == 0.8 and abs(row["steady_host_fraction"] - 0.2) < 1e-12
+    assert row["steady_world_steps_per_device_second"] == 200 / 8.0

@@ -136,3 +136,21 @@ def test_generate_killed_mid_shard_resumes_to_the_uninterrupted_samples(tmp_path
         assert x.keys() == y.keys()
         for k in x:
             np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+
+
+def test_compacted_calls_step_only_live_worlds_and_give_the_same_outcomes():
+    """A call that narrows to its live worlds as its shortest rollouts end (`mjx_warp.segment_schedule`) gives
+    every world the outcome of one loop over the whole width, in fewer world-steps."""
+    scenes = [scenario_scene(s) for s in (1, 2, 3)]
+    jobs = [(sc, j, k) for sc in scenes for j, k in JOBS + [(0, 0), (2, 6)]]
+    out = {}
+    for compact in (False, True):
+        sim = mjx_backend.MjxRollouts(impl="warp", batch_size=16, structure_bin=1, compact=compact,
+                                      segment_width=2)
+        out[compact] = (sim.run_batch(jobs), sim.world_steps)
+    (plain, plain_steps), (compacted, compacted_steps) = out[False], out[True]
+    for a, b in zip(plain, compacted):
+        assert np.array_equal(a.labels, b.labels)
+        assert np.array_equal(a.touched, b.touched) and a.held == b.held and a.hit_shelf == b.hit_shelf
+        np.testing.assert_allclose(a.displacement, b.displacement, atol=1e-5)
+    assert compacted_steps < plain_steps  # world-steps stepped: the ended worlds were left behind
