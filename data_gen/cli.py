@@ -17,6 +17,9 @@ import json
 from data_gen.generate import BACKENDS, DEFAULT_MJX_SCENES, DEFAULT_SHARD_SIZE
 from data_gen.shards import KINDS
 
+GPU_BATCH, CPU_BATCH = 16384, 1024
+"""Default worlds a MJX call (`--mjx-batch`), where JAX's backend is a GPU and elsewhere."""
+
 
 def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.generate import generate
@@ -30,13 +33,21 @@ def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.neighbourhood import Neighbourhood
 
     hood = None if args.neighbourhood == "off" else Neighbourhood.parse(args.neighbourhood)
-    mjx_options = ({"impl": args.mjx_impl, "batch_size": args.mjx_batch, "devices": args.devices,
+    batch, mjx_scenes = args.mjx_batch, args.mjx_scenes
+    if args.backend == "mjx" and batch is None:
+        import jax
+
+        # Wide calls where a GPU steps them: a step's fixed cost is shared by more worlds.
+        batch = GPU_BATCH if jax.default_backend() == "gpu" else CPU_BATCH
+    if mjx_scenes is None:  # enough scenes a call to fill its structures' calls (about 60 rollouts a scene)
+        mjx_scenes = max(DEFAULT_MJX_SCENES, 3 * (batch or CPU_BATCH) // 64)
+    mjx_options = ({"impl": args.mjx_impl, "batch_size": batch, "devices": args.devices,
                     "structure_bin": args.structure_bin, "options": StepOptions.parse(args.mjx_options),
                     "compact": args.mjx_compact}
                    if args.backend == "mjx" else None)
     manifest = generate(args.kind, args.scenes, args.out, backend=args.backend, seed=args.seed,
                         shard_size=args.shard_size, workers=args.workers, cfg=cfg, mjx_options=mjx_options,
-                        mjx_scenes=args.mjx_scenes, process=process, neighbourhood=hood)
+                        mjx_scenes=mjx_scenes, process=process, neighbourhood=hood)
     print(json.dumps({"out": args.out, "process": list(process), "counts": manifest["counts"],
                       "label_stats": manifest["label_stats"]}, indent=1))
     return 0
@@ -60,7 +71,8 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
                    help="MJX implementation: warp (MuJoCo Warp; needs the [warp] extra), jax, or auto: warp where "
                         "warp-lang is installed and a GPU is present, jax otherwise; warp is part of the run's "
                         "identity")
-    p.add_argument("--mjx-batch", type=int, default=1024, help="worlds per MJX batch")
+    p.add_argument("--mjx-batch", type=int, default=None,
+                   help=f"worlds per MJX call (default {GPU_BATCH} on a GPU, {CPU_BATCH} elsewhere)")
     p.add_argument("--devices", default=None, type=lambda v: v if v == "all" else int(v),
                    help="'all' or a count: shard each MJX batch's worlds over local devices (same samples)")
     p.add_argument("--structure-bin", type=int, default=4,
@@ -78,7 +90,8 @@ def add_generate_parser(subparsers: argparse._SubParsersAction) -> argparse.Argu
     p.add_argument("--mjx-compact", action=argparse.BooleanOptionalAction, default=True,
                    help="Warp: carry only a call's live worlds into narrower segments as its shortest rollouts end "
                         "(the same labels, fewer world-steps)")
-    p.add_argument("--mjx-scenes", type=int, default=DEFAULT_MJX_SCENES,
-                   help="scenes (whole shards) whose rollouts are batched together in one MJX call")
+    p.add_argument("--mjx-scenes", type=int, default=None,
+                   help="scenes (whole shards) whose rollouts are batched together in one MJX call (default: "
+                        f"3 x batch / 64, at least {DEFAULT_MJX_SCENES}, so that each structure's calls fill)")
     p.set_defaults(func=cmd_generate)
     return p
