@@ -122,6 +122,34 @@ def _pad_pairs(table: np.ndarray, slots: int, dtype: Any) -> np.ndarray:
     return full
 
 
+LARGEST_BUCKET = 1024
+"""Batch buckets (`batch_bucket`) are powers of two up to this many scenes a device, multiples of it beyond."""
+
+
+def batch_bucket(size: int, devices: int = 1) -> int:
+    """The batch a `plan_batch` of `size` scenes runs as, over `devices` devices: each device's share rounded up to
+    a power of two (1, 2, 4, ..., `LARGEST_BUCKET`), beyond that to a multiple of `LARGEST_BUCKET`, times `devices`.
+
+    A compiled search serves one batch shape, so every size of a bucket reuses one program: a caller with 17 or 30
+    scenes runs the program of 32, and the fallback ladder's shrinking subsets land on a few programs too. Powers of
+    two leave the sizes people choose (16, 64, 256, 1024) unpadded, make one program per doubling (11 up to 1024)
+    and keep a padded call's work under twice its scenes' (28 % of a bucket is padding on average over sizes spread
+    evenly on a log scale). Coarser buckets (1, 8, 64, 512, ...) would compile fewer programs, once per process (the
+    compile cache keeps them for the next), but could cost up to 8 times the work on every call."""
+    if size < 1 or devices < 1:
+        raise ValueError(f"a batch needs at least one scene and one device, got {size} and {devices}")
+    share = -(-size // devices)
+    if share > LARGEST_BUCKET:
+        return devices * LARGEST_BUCKET * -(-share // LARGEST_BUCKET)
+    return devices * (1 << (share - 1).bit_length())
+
+
+def _padded(inputs: list[SearchInput], size: int) -> list[SearchInput]:
+    """`inputs` with copies of its last scene appended up to `size`: a copy of a real scene plans as that scene
+    does, so a padded batch runs no longer than the real one, and the copies' plans are dropped."""
+    return inputs + [inputs[-1]] * (size - len(inputs))
+
+
 def load_weights(folder: str | None = None) -> tuple[Network, Network]:
     """ψ and φ from `folder`/prehensile.npz and `folder`/priority.npz (default WEIGHTS_DIR).
 
@@ -281,6 +309,10 @@ class Planner:
                    allowed: Sequence[np.ndarray | None] | None = None) -> list[PlanResult]:
         """Plan many scenes in one jit-compiled, vmapped search. Same inputs and seed -> same plans.
 
+        The batch runs padded to its bucket (`batch_bucket`) with copies of its last scene, and each fallback search
+        its scenes' bucket, so that every batch size of a bucket, and every scene's plan, is that of one compiled
+        program: a scene plans as it does alone.
+
         devices: "all", a count or a list of local devices to shard the scene batch over (`local_devices`);
         the plans are the same as on one device.
         allowed: per scene None or [N, N, K] bool in the layout of ψ's pair table (`oracle.pair_table`): False at
@@ -297,7 +329,7 @@ class Planner:
         inputs = [self.search_input(clouds[k], targets[k], None if scenes is None else scenes[k],
                                     None if removed is None else removed[k]) for k in range(b)]
         masks = None if allowed is None or all(a is None for a in allowed) else jnp.asarray(
-            np.stack([self._allowed_table(a) for a in allowed]))
+            np.stack([self._allowed_table(a) for a in _padded(list(allowed), batch_bucket(b))]))  # as psi_tables
         if masks is not None and "table" in inputs[0].data:  # the oracle: its pair table at every node
             inputs = [dataclasses.replace(x, data=dict(x.data, table=jnp.where(masks[k], x.data["table"], 0.0)))
                       for k, x in enumerate(inputs)]
@@ -308,7 +340,7 @@ class Planner:
         if masks is not None and "cloud" in inputs[0].data and not self._tabled:
             raise ValueError("allowed needs ψ scored once at the root (PlannerConfig.reuse_prehensile=True)")
         if self._tabled:
-            tables = self.psi_tables(inputs)
+            tables = self.psi_tables(_padded(inputs, batch_bucket(b)))  # the scenes past b are dropped below
             if masks is not None:
                 tables = jnp.where(masks[:, None], tables, 0.0)
             readings = tables.shape[1]  # samplings x ψ members x (plain, mirrored)
@@ -369,22 +401,30 @@ class Planner:
         inputs = [dataclasses.replace(x, threshold=jnp.float32(threshold),
                                       data=dict(x.data, pessimism=jnp.float32(pessimism)) if "cloud" in x.data
                                       else x.data) for x in inputs]
-        if shard_over:
-            # Pad with copies of the last scene so the batch divides evenly, then drop their plans.
-            n = len(shard_over)
-            pad = (-b) % n
-            stacked = jax.tree.map(lambda *x: jnp.stack(x), *(inputs + [inputs[-1]] * pad))
-            all_keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)]) if pad else keys
-            plan = _sharded_search(self._search_evaluator, _traced_threshold(self.config.search), shard_over)(
-                self.params, stacked, all_keys)
-            plan = jax.tree.map(lambda x: x[:b], plan)
-        else:
-            batched, single = self._search
-            if b == 1:
-                plan = single(self.params, inputs[0], keys[0])
-            else:
-                plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
+        batched, single = self._search
+        if b == 1 and not shard_over:
+            return _to_results(single(self.params, inputs[0], keys[0]), self.evaluator, threshold, pessimism)
+        # Padded to its bucket (a multiple of the device count) with copies of the last scene, whose plans are
+        # dropped: every batch size of a bucket runs one compiled search.
+        size = batch_bucket(b, len(shard_over) or 1)
+        stacked = jax.tree.map(lambda *x: jnp.stack(x), *_padded(inputs, size))
+        all_keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], size - b, axis=0)]) if size > b else keys
+        search = (_sharded_search(self._search_evaluator, _traced_threshold(self.config.search), shard_over)
+                  if shard_over else batched)
+        plan = jax.tree.map(lambda x: np.asarray(x)[:b], search(self.params, stacked, all_keys))
         return _to_results(plan, self.evaluator, threshold, pessimism)
+
+    def compiled_programs(self, devices: str | int | Sequence[Any] | None = None) -> int:
+        """How many programs this planner's compiled searches over `devices` (as `plan_batch` takes them) and its
+        root ψ scoring hold, shared with every planner of the same evaluator and search settings: a batch whose
+        bucket (`batch_bucket`) ran before adds none."""
+        batched, single = self._search
+        shard_over = local_devices(devices)
+        jitted = [_sharded_search(self._search_evaluator, _traced_threshold(self.config.search), shard_over)
+                  if shard_over else batched, single, veto_table]
+        if self._tabled:
+            jitted.append(psi_table(self.evaluator, self.config.search.eval_states))
+        return sum(f._cache_size() for f in jitted)
 
 
 # ---------------------------------------------------------------------------------------------------------------
