@@ -151,6 +151,21 @@ def _plan_latency(doc: dict[str, Any]) -> str:
     return f"{len(runs)} plan latency runs; per device the fastest plan and batch:" + _items(parts)
 
 
+def _planner_throughput(doc: dict[str, Any]) -> str:
+    """planner_throughput.py: per device and gripper the pretrained planner's one-plan latency and its throughput."""
+    runs = _runs(doc)
+    parts = []
+    group = lambda r: (r.get("device"), r.get("gripper"), r.get("compute_dtype"))
+    for dev, grip, dtype in sorted({group(r) for r in runs}, key=str):
+        rs = sorted((r for r in runs if group(r) == (dev, grip, dtype)), key=lambda r: r.get("batch") or 0)
+        ones = [f"one plan {_num(r['latency_ms_p50'], 1)} ms p50, {_num(r.get('latency_ms_p99'), 1)} ms p99"
+                for r in rs if r.get("batch") == 1 and r.get("latency_ms_p50") is not None]
+        many = [f"{_num(r['plans_per_s'], 2)} plans/s at batch {r.get('batch')}" for r in rs
+                if (r.get("batch") or 0) > 1 and r.get("plans_per_s") is not None]
+        parts.append(f"{dev}, {grip} weights ({dtype}): {', '.join(ones + many)}")
+    return f"{len(runs)} runs of the pretrained planner on observed scenes:" + _items(parts)
+
+
 def _datagen(doc: dict[str, Any]) -> str:
     """datagen_throughput.py: labelled approach rollouts an hour per backend and batch."""
     runs = _runs(doc)
@@ -229,6 +244,7 @@ KINDS: list[tuple[Callable[[dict, dict], bool], Callable[[dict], str]]] = [
     (lambda d, r: "states_per_s" in r, _leaf_eval),
     (lambda d, r: "clouds_per_s" in r, _fps),
     (lambda d, r: "latency_ms" in r, _plan_latency),
+    (lambda d, r: "plans_per_s" in r and "gripper" in r, _planner_throughput),
     (lambda d, r: "rollouts_per_hour" in r, _datagen),
     (lambda d, r: "identical_labels" in r, _agreement),
     (lambda d, r: "success_agreement" in r, _arm),
