@@ -2,7 +2,7 @@
 # GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (the `install` step), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
-#   bash benchmarks/run_gpu.sh [install|warp-part|warp-install|generate-cpu|generate-warp-first|generate-warp|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-goal|plan-packing|plan-roots|plan-phi|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
+#   bash benchmarks/run_gpu.sh [install|warp-part|warp-install|generate-cpu|generate-warp-first|generate-warp|planner|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-goal|plan-packing|plan-roots|plan-phi|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
 # BUDGET_S=N skips every step whose time limit no longer fits in N seconds from the start, so that a job with a
 # hard wall-clock limit finishes the steps it starts instead of losing the last one half-way.
 set -uo pipefail
@@ -22,7 +22,7 @@ declare -A limit=([leaf]=180 [leaf-key]=90 [leaf-node]=120 [kernels]=420 [plan-k
                   [agreement]=330 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 ))
                   [psi-grow]=$(( ${GEN_S:-300} + ${TRAIN_S:-200} + 150 )) [install]=0 [warp-part]=0
                   [warp-install]=0 [generate-cpu]=${GEN_CPU_S:-240} [generate-warp-first]=${GEN_FIRST_S:-480}
-                  [generate-warp]=${GEN_WARP_S:-480})
+                  [generate-warp]=${GEN_WARP_S:-480} [planner]=${PLANNER_S:-300})
 for step in "${steps[@]}"; do
   t=${limit[$step]:-0}
   if [ -n "${BUDGET_S:-}" ] && [ $(( BUDGET_S - SECONDS )) -lt "$t" ]; then
@@ -117,6 +117,10 @@ for step in "${steps[@]}"; do
       timeout $t python3 benchmarks/generate_throughput.py --runs mjx --mjx-scenes-total ${MJX_TOTAL:-1800} \
         --mjx-batch ${MJX_BATCH:-16384} --mjx-scenes ${MJX_SCENES:-600} --mjx-extra "${MJX_EXTRA:-}" \
         --out "$RESULTS/generate_throughput.json" ;;
+    planner)  # the pretrained planner as users call it (plan, plan_batch) on observed scenes, both grippers' weights
+      timeout $t python3 benchmarks/planner_throughput.py --batches ${PLANNER_BATCHES:-1 16 64 256 1024} \
+        --grippers ${PLANNER_GRIPPERS:-box robotiq} --latency-scenes ${LATENCY_SCENES:-32} --repeats 2 \
+        --max-seconds $(( t - 60 )) ${PLANNER_EXTRA:-} --out "$RESULTS/planner_throughput.json" ;;
     install) ;;  # the wheels alone, above
     *) echo "unknown step $step" ;;
   esac

@@ -133,14 +133,14 @@ def make_warp_stepper(wl: Any, n: int, compact: bool = True, min_width: int = MI
     datas: dict[int, tuple[Any, list]] = {}
 
     def data_for(width: int) -> tuple[Any, list]:
+        """A `width`-world Data: its shared pools sized for the width, its per-world fields those of one world
+        (broadcast over the worlds inside `_start`, so that no width keeps a batch of them), and the vmap axes."""
         if width not in datas:
             budget = contact_budget(n)  # per world, as the JAX path keeps; the pool holds the batch's
             d = mjx.make_data(wl.mj_model, impl="warp", naconmax=width * budget, njmax=rows)
             flat, _ = jax.tree_util.tree_flatten_with_path(d)
             per_world = [bool(batched_data.get(_field(p).rsplit(".", 1)[-1])) for p, _ in flat]  # e.g. contact__dist
-            d = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(d), [
-                jnp.broadcast_to(x, (width,) + x.shape) if b else jnp.asarray(x)
-                for (_, x), b in zip(flat, per_world)])
+            d = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(d), [jnp.asarray(x) for _, x in flat])
             datas[width] = d, [0 if b else None for b in per_world]
         return datas[width]
 
@@ -164,6 +164,7 @@ def make_warp_stepper(wl: Any, n: int, compact: bool = True, min_width: int = MI
         width = qpos.shape[0]
         d_def, d_axes = jax.tree_util.tree_structure(datas[width][0]), datas[width][1]
         model = jax.tree_util.tree_unflatten(wl.treedef, m_leaves)
+        d_leaves = [jnp.broadcast_to(x, (width,) + x.shape) if ax == 0 else x for x, ax in zip(d_leaves, d_axes)]
         d = jax.tree_util.tree_unflatten(d_def, d_leaves)
         d = d.replace(qpos=qpos, mocap_pos=mocap_pos[:, :1], mocap_quat=mocap_quat[:, None], ctrl=ctrl[:, 0])
         d = leafwise(mjx.forward, d_axes)(model, d)
