@@ -47,10 +47,18 @@ def run_generate(out: str, scenes: int, backend: str, args: argparse.Namespace, 
            "--pairs-per-scene", str(args.pairs_per_scene)] + extra
     print("$", " ".join(cmd[1:]), flush=True)
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if args.logs:  # the command's own output as it goes, so that a run cut short still says how far it got
+        os.makedirs(args.logs, exist_ok=True)
+        log = os.path.join(args.logs, os.path.basename(out) + ".log")
+        with open(log, "w") as f:
+            proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, text=True)
+        tail = open(log).read()[-4000:]
+    else:
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        tail = proc.stderr[-4000:]
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        raise RuntimeError(f"gp3 generate failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
+        raise RuntimeError(f"gp3 generate failed ({proc.returncode}):\n{tail}")
     manifest = json.load(open(os.path.join(out, "manifest.json")))
     samples = int(manifest["counts"]["samples"])
     row = {"backend": backend, "scenes": scenes, "samples": samples, "wall_seconds": wall,
@@ -99,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pairs-per-scene", type=int, default=0)
     p.add_argument("--num-points", type=int, default=2048)
     p.add_argument("--gripper", default="box", choices=("box", "robotiq"))
+    p.add_argument("--logs", default=None, help="write each run's output to a file in this folder as it goes")
     p.add_argument("--keep", default=None, help="keep the runs' folders under this folder")
     p.add_argument("--runs", nargs="+", default=["mjx-first", "mjx", "cpu"], choices=("mjx-first", "mjx", "cpu"),
                    help="which runs to make; rows of the others already in --out are kept (the same host's runs "

@@ -108,15 +108,15 @@ for step in "${steps[@]}"; do
       python3 -c "import warp; print('warp', warp.__version__)" ;;
     generate-cpu)  # `gp3 generate` on CPU MuJoCo, every core (the baseline of generate-warp, same host)
       timeout $t python3 benchmarks/generate_throughput.py --runs cpu --cpu-scenes ${CPU_SCENES:-400} \
-        --out "$RESULTS/generate_throughput.json" ;;
+        --logs "$RESULTS/generate_logs" --out "$RESULTS/generate_throughput.json" ;;
     generate-warp-first)  # a first MJX Warp run on this machine: start-up with empty caches
       timeout $t python3 benchmarks/generate_throughput.py --runs mjx-first --warm-scenes ${WARM_SCENES:-300} \
         --mjx-batch ${MJX_BATCH:-16384} --mjx-scenes ${MJX_SCENES:-600} --mjx-extra "${MJX_EXTRA:-}" \
-        --out "$RESULTS/generate_throughput.json" ;;
+        --logs "$RESULTS/generate_logs" --out "$RESULTS/generate_throughput.json" ;;
     generate-warp)  # the timed MJX Warp run, caches warm
       timeout $t python3 benchmarks/generate_throughput.py --runs mjx --mjx-scenes-total ${MJX_TOTAL:-1800} \
         --mjx-batch ${MJX_BATCH:-16384} --mjx-scenes ${MJX_SCENES:-600} --mjx-extra "${MJX_EXTRA:-}" \
-        --out "$RESULTS/generate_throughput.json" ;;
+        --logs "$RESULTS/generate_logs" --out "$RESULTS/generate_throughput.json" ;;
     planner)  # the pretrained planner as users call it (plan, plan_batch) on observed scenes, both grippers' weights
       timeout $t python3 benchmarks/planner_throughput.py --batches ${PLANNER_BATCHES:-1 16 64 256 1024} \
         --grippers ${PLANNER_GRIPPERS:-box robotiq} --latency-scenes ${LATENCY_SCENES:-32} --repeats 2 \
