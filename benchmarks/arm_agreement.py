@@ -6,9 +6,9 @@ success, and where they differ.
   python benchmarks/arm_agreement.py --from-runs out/table1_robosuite_robotiq out/table1_physical_robotiq \
       --out benchmarks/results/arm_agreement_2f85.json             # two gp3 evaluate folders' common episodes
 
-Every episode runs the same planner with `gp3jax.arm_execute.ArmExecutor` (the UR5e) and with
-`gp3jax.execute.PhysicalExecutor` (a floating gripper), each with the box gripper of the oracle's footprint and
-with robosuite's 2F-85: arm against floating with the same gripper isolates the arm. Writes
+Every episode runs the same planner with `gp3jax.execution.arm.ArmExecutor` (the UR5e) and with
+`gp3jax.execution.physical.PhysicalExecutor` (a floating gripper), each with the box gripper of the oracle's
+footprint and with robosuite's 2F-85: arm against floating with the same gripper isolates the arm. Writes
 benchmarks/results/arm_agreement.json (format: docs/results_format.md), with every episode's moves and outcomes.
 
 With --from-runs, nothing is run: the episodes two `gp3 evaluate` folders share (same planner, scenario and
@@ -28,9 +28,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import provenance  # noqa: E402
-from gp3jax.eval_episode import run_one  # noqa: E402
-from gp3jax.evaluate import EvalConfig  # noqa: E402
+from gp3jax.evaluation.harness import EvalConfig  # noqa: E402
+from gp3jax.evaluation.worker import run_one  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
 
 EXECUTORS = {"arm-box": ("robosuite", "box"), "floating-box": ("physical", "box"),
              "arm-robotiq": ("robosuite", "robotiq"), "floating-robotiq": ("physical", "robotiq")}

@@ -1,5 +1,5 @@
 """CPU MuJoCo against MJX on the same scenes: fraction of identical ψ labels, and each backend's agreement with
-the geometric oracle (`gp3jax.oracle.pair_table`).
+the geometric oracle (`gp3jax.world.oracle.pair_table`).
 
   python benchmarks/datagen_agreement.py                         # 200 scenes, all (j, k) pairs, MJX batch 4096
   python benchmarks/datagen_agreement.py --scenes 4 --pairs-per-scene 3 --batch 16 --out /tmp/agree.json
@@ -38,8 +38,9 @@ from benchmarks.datagen_throughput import MIXES, _structured_scene  # noqa: E402
 from data_gen.mjx_structure import StepOptions  # noqa: E402
 from data_gen.neighbourhood import Neighbourhood  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
-from gp3jax import oracle, provenance  # noqa: E402
-from gp3jax.grasp_world import build_rollout_model  # noqa: E402
+from gp3jax.execution.grasp_world import build_rollout_model  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
+from gp3jax.world import oracle  # noqa: E402
 
 
 def _pairs(scene, count: int, seed: int) -> list[tuple[int, int]]:

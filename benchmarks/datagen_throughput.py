@@ -41,10 +41,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from data_gen.rollout import CpuRollouts  # noqa: E402
 from data_gen.mjx_structure import StepOptions  # noqa: E402
 from data_gen.neighbourhood import Neighbourhood  # noqa: E402
-from gp3jax import provenance, scenes  # noqa: E402
+from data_gen.rollout import CpuRollouts  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
+from gp3jax.world import scenes  # noqa: E402
 
 
 def _cpu_scene(seed: int, mix: str | None = None) -> tuple[int, int]:

@@ -28,8 +28,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from leaf_eval import median_seconds, merge_runs, random_states  # noqa: E402
 from results_io import write_json  # noqa: E402
 
-from gp3jax import provenance  # noqa: E402
 from gp3jax.nets import fps_kernel, pointnet2  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "fps.json")
 LEVELS = (512, 128)

@@ -13,7 +13,7 @@ replaced.
 layers, and the compute dtype (docs/performance.md, "GPU kernels and compute dtype"); each run records its choices.
 
 `--node pair scene` times what the planner does with a node instead: one 12-slot scene's root, ψ over every
-(j, i, k) state in that context (`planner._network_prehensile`: "pair" samples each unordered pair's points once
+(j, i, k) state in that context (`psi.network_prehensile`: "pair" samples each unordered pair's points once
 for all viewpoints, "scene" each viewpoint's once) and φ over its slots, on the scenes of
 benchmarks/plan_latency.py.
 """
@@ -38,8 +38,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import provenance  # noqa: E402
 from gp3jax.nets import NETS, NetConfig, get_config, pointnet2  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "leaf_eval.json")
 
@@ -125,13 +125,13 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
     S slots (random weights: the time does not depend on them)."""
     from plan_latency import K, S, make_inputs
 
-    from gp3jax import planner
     from gp3jax.nets import prehensile, priority
+    from gp3jax.planning.scoring import phi as phi_mod, psi as psi_mod
 
     params = {"psi": prehensile.init(jax.random.key(0), cfg), "phi": priority.init(jax.random.key(1), cfg)}
     node = make_inputs(1, num_points)[0]
-    psi = jax.jit(lambda p, d, r: planner._network_prehensile(p, d, r, cfg, context, chunk))
-    phi = jax.jit(lambda p, d, r, t: planner._network_priority(p, d, r, None, None, t, cfg, chunk))
+    psi = jax.jit(lambda p, d, r: psi_mod.network_prehensile(p, d, r, cfg, context, chunk))
+    phi = jax.jit(lambda p, d, r, t: phi_mod.network_priority(p, d, r, None, None, t, cfg, chunk))
     psi_sec = median_seconds(lambda: psi(params, node.data, node.removed), repeats)
     phi_sec = median_seconds(lambda: phi(params, node.data, node.removed, node.target), repeats)
     return {"device": provenance.device_name(), "config": cfg.name, "net": "node", "context": context,

@@ -35,8 +35,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from results_io import write_json  # noqa: E402
 
 from benchmarks.datagen_throughput import MIXES, _jobs, sample_scenes  # noqa: E402
-from gp3jax import provenance  # noqa: E402
-from gp3jax.grasp_world import plan_approach  # noqa: E402
+from gp3jax.execution.grasp_world import plan_approach  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
 
 DEFAULT_VARIANTS = ["default", "collision", "iterations=8", "tolerance=1e-6", "max_geom_pairs=16",
                     "max_contact_points=64"]

@@ -31,7 +31,8 @@ from results_io import write_json  # noqa: E402
 
 from data_gen.neighbourhood import Neighbourhood, simulated_objects  # noqa: E402
 from data_gen.rollout import MOVE_TOL, labels_from_outcome  # noqa: E402
-from gp3jax import provenance, scenes  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
+from gp3jax.world import scenes  # noqa: E402
 
 
 def _labels(j: int, o: dict, solo: dict | None) -> np.ndarray:

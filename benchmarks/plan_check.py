@@ -30,9 +30,15 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import decision, gripper_2f85, mcts, pieces, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
-from gp3jax.evaluate import default_weights, margin_or_off, shown_path as shown_weights  # noqa: E402
-from gp3jax.execute import PhysicalExecutor  # noqa: E402
+from gp3jax.evaluation.harness import default_weights, margin_or_off, shown_path as shown_weights  # noqa: E402
+from gp3jax.execution import gripper_2f85  # noqa: E402
+from gp3jax.execution.physical import PhysicalExecutor  # noqa: E402
+from gp3jax.perception import pointcloud, sensing  # noqa: E402
+from gp3jax.planning import planner  # noqa: E402
+from gp3jax.planning.config import (AGGREGATES, DECISION_MODES, DEFAULT_PIECES, PieceConfig,  # noqa: E402
+                                    PlannerConfig, SearchConfig)
+from gp3jax.runtime import provenance  # noqa: E402
+from gp3jax.world import scenes  # noqa: E402
 
 
 def check_scene(gp3: planner.Planner, scene, num_points: int, seed: int, gripper: str = "box") -> dict:
@@ -111,14 +117,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", type=int, default=50, help="scenes per scenario")
     ap.add_argument("--seed", type=int, default=5000, help="first scene seed")
     ap.add_argument("--simulations", type=int, default=16)
-    ap.add_argument("--threshold", type=float, default=mcts.SearchConfig.threshold)
+    ap.add_argument("--threshold", type=float, default=SearchConfig.threshold)
     ap.add_argument("--fallback", type=float, nargs="*", default=None,
-                    help="GP3's fallback thresholds (default: planner.NETWORK_FALLBACK below --threshold)")
-    ap.add_argument("--decision", default="physical", choices=decision.MODES, help="GP3's reading of eq. (2)")
+                    help="GP3's fallback thresholds (default: config.NETWORK_FALLBACK below --threshold)")
+    ap.add_argument("--decision", default="physical", choices=DECISION_MODES, help="GP3's reading of eq. (2)")
     ap.add_argument("--num-points", type=int, default=1024)
-    ap.add_argument("--samples", type=int, default=planner.PlannerConfig.cloud_samples,
+    ap.add_argument("--samples", type=int, default=PlannerConfig.cloud_samples,
                     help="samplings of each observation that ψ is scored on (PlannerConfig.cloud_samples)")
-    ap.add_argument("--aggregate", default=planner.PlannerConfig.psi_aggregate, choices=planner.AGGREGATES,
+    ap.add_argument("--aggregate", default=PlannerConfig.psi_aggregate, choices=AGGREGATES,
                     help="how the samplings' ψ scores combine (PlannerConfig.psi_aggregate)")
     ap.add_argument("--weights", default=None, help="weights folder (default: the shipped ones of --gripper, "
                     "gp3jax/weights or gp3jax/weights/robotiq)")
@@ -130,10 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--view-support", action="store_true",
                     help="a pair passes from a viewpoint only where it passes from one beside it too "
                          "(PlannerConfig.psi_view_support)")
-    ap.add_argument("--veto", type=margin_or_off, default=planner.PlannerConfig.psi_veto, metavar="MARGIN|off",
+    ap.add_argument("--veto", type=margin_or_off, default=PlannerConfig.psi_veto, metavar="MARGIN|off",
                     help="score 0 every pair whose other object shows points inside the approach corridor narrowed "
                          "by MARGIN metres (PlannerConfig.psi_veto, default %(default)s); off: trust ψ")
-    ap.add_argument("--veto-points", type=int, default=planner.PlannerConfig.psi_veto_points,
+    ap.add_argument("--veto-points", type=int, default=PlannerConfig.psi_veto_points,
                     help="points of the other object inside the corridor that veto a pair")
     ap.add_argument("--planner", default="gp3", choices=("gp3", "gp3-oracle"),
                     help="gp3-oracle: the same search on exact geometric answers, the ceiling of a perfect ψ")
@@ -141,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="dtype of the networks' grouped layers (NetConfig.compute_dtype)")
     ap.add_argument("--prune", type=float, default=None,
                     help="ψ pair pruning with this corridor margin in metres (PlannerConfig.psi_prune)")
-    ap.add_argument("--pieces", type=int, default=planner.DEFAULT_PIECES.num,
+    ap.add_argument("--pieces", type=int, default=DEFAULT_PIECES.num,
                     help="score the widest object of each scene as this many pieces where it is in the way "
                          "(PlannerConfig.psi_pieces, default %(default)s; 0: whole objects)")
     ap.add_argument("--pieces-objects", type=int, default=1, help="how many of the widest objects are split")
@@ -165,20 +171,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.veto_points < 1:
         ap.error("--veto-points must be at least 1")
     try:
-        split = (pieces.PieceConfig(args.pieces, args.pieces_objects, args.pieces_extent) if args.pieces
+        split = (PieceConfig(args.pieces, args.pieces_objects, args.pieces_extent) if args.pieces
                  else None)
     except ValueError as e:
         ap.error(str(e))
     earlier = load_plans(args.compare) if args.compare else None
     if bad := [s for s in args.scenario if s not in (1, 2, 3)]:
         ap.error(f"unknown scenario {bad}: expected 1, 2 or 3")
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations, threshold=args.threshold,
-                                                         decision=args.decision),
-                                fallback_thresholds=None if args.fallback is None else tuple(args.fallback),
-                                cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune,
-                                psi_pieces=split, psi_mirror=args.mirror,
-                                psi_view_support=args.view_support, psi_veto=args.veto,
-                                psi_veto_points=args.veto_points)
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=args.simulations, threshold=args.threshold,
+                                            decision=args.decision),
+                        fallback_thresholds=None if args.fallback is None else tuple(args.fallback),
+                        cloud_samples=args.samples, psi_aggregate=args.aggregate, psi_prune=args.prune,
+                        psi_pieces=split, psi_mirror=args.mirror,
+                        psi_view_support=args.view_support, psi_veto=args.veto,
+                        psi_veto_points=args.veto_points)
     footprint = gripper_2f85.gripper_spec(args.gripper)
     weights = args.weights or default_weights("physical", args.gripper)
     gp3 = (planner.Planner.with_oracle(cfg, gripper=footprint) if args.planner == "gp3-oracle"

@@ -46,9 +46,16 @@ from results_io import write_json  # noqa: E402
 import reference_mcts  # noqa: E402
 from leaf_eval import add_kernel_args, flops_per_state, merge_runs, sa_tiling_label, use_kernel_args  # noqa: E402
 
-from gp3jax import mcts, oracle, pieces, planner, pointcloud, pruning, scenes, sensing  # noqa: E402
 from gp3jax.nets import get_config, pointnet2, prehensile, priority  # noqa: E402
-from gp3jax.provenance import device_name  # noqa: E402
+from gp3jax.perception import pointcloud, sensing  # noqa: E402
+from gp3jax.planning import config, pieces, pruning  # noqa: E402
+from gp3jax.planning.config import DEFAULT_PIECES, PieceConfig, SearchConfig  # noqa: E402
+from gp3jax.planning.scoring import evaluators, passes, phi as phi_mod, psi as psi_mod, psi_pieces  # noqa: E402
+from gp3jax.planning.scoring.passes import PIECE_CAPACITY, PRUNE_CAPACITY  # noqa: E402
+from gp3jax.planning.search import batching, search  # noqa: E402
+from gp3jax.planning.search.base import Evaluator, SearchInput  # noqa: E402
+from gp3jax.runtime.provenance import device_name  # noqa: E402
+from gp3jax.world import oracle, scenes  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "plan_latency.json")
 S, K = 12, 7
@@ -61,63 +68,63 @@ def _bench_scores(data, psi):
 
 
 def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None, split=None):
-    return _bench_scores(data, planner._network_prehensile(params, data, removed, cfg, context, chunk, prune=prune,
-                                                           split=split))
+    return _bench_scores(data, psi_mod.network_prehensile(params, data, removed, cfg, context, chunk, prune=prune,
+                                                          split=split))
 
 
 def _bench_prehensile_group(params, data, removed, cfg, context, chunk, prune=None, split=None):
-    return _bench_scores(data, planner._network_prehensile_group(params, data, removed, cfg, context, chunk,
-                                                                 prune=prune, split=split))
+    return _bench_scores(data, psi_mod.network_prehensile_group(params, data, removed, cfg, context, chunk,
+                                                                prune=prune, split=split))
 
 
 def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
-    phi = planner._network_priority(params, data, removed, scores, present, target, cfg, chunk)
-    return planner.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
+    phi = phi_mod.network_priority(params, data, removed, scores, present, target, cfg, chunk)
+    return evaluators.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
 
 
 def _bench_priority_group(params, data, removed, scores, present, target, live, cfg):
-    phi = planner._network_priority_group(params, data, removed, scores, present, target, live, cfg)
-    oracle = jax.vmap(lambda *a: planner.oracle_priority(params, *a))(data, removed, scores, present, target)
+    phi = phi_mod.network_priority_group(params, data, removed, scores, present, target, live, cfg)
+    oracle = jax.vmap(lambda *a: evaluators.oracle_priority(params, *a))(data, removed, scores, present, target)
     return oracle + 1e-3 * jnp.tanh(phi)
 
 
 @functools.lru_cache(maxsize=32)
 def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: str = "float32",
                     num_pieces: int = 0, root_grouping: str = "pooled", priority_scoring: str = "live"
-                    ) -> mcts.Evaluator:
+                    ) -> Evaluator:
     """chunk: ψ states of one scene evaluated at once, which bounds memory: the paper network holds about 16 MB
     of activations per state. Across the batch, the search scores its roots `SearchConfig.eval_states` states at
-    a time (`mcts.score_roots`) and packs its node evaluations into calls of as many. dtype: the networks'
+    a time (`search.score_roots`) and packs its node evaluations into calls of as many. dtype: the networks'
     compute dtype (NetConfig.compute_dtype). num_pieces: the widest object's pieces in the pair context
     (`pieces.from_count`: 0 for whole objects); the per-node mode scores whole objects, as the planner does.
     root_grouping: "pooled" (as the planner's evaluator does): score as many roots together as fit the largest call
-    of one root's ψ scoring (`mcts.Evaluator.root_states`), their live units in one list
-    (`mcts.Evaluator.prehensile_group`); "call": as many, each in its own passes; "total": as fit all of one
+    of one root's ψ scoring (`base.Evaluator.root_states`), their live units in one list
+    (`base.Evaluator.prehensile_group`); "call": as many, each in its own passes; "total": as fit all of one
     root's states. priority_scoring: "live" (as the planner's evaluator does): φ only on the slots the search
-    reads, pooled over a call's nodes (`mcts.Evaluator.priority_group`); "all": every slot of every node."""
+    reads, pooled over a call's nodes (`base.Evaluator.priority_group`); "all": every slot of every node."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
     prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
     by_call = root_grouping in ("pooled", "call")
     pooled = prune is not None and root_grouping == "pooled"
-    split = pieces.from_count(num_pieces) if reuse else None
-    return mcts.Evaluator(
+    split = config.from_count(num_pieces) if reuse else None
+    return Evaluator(
         prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
                                      prune=prune, split=split),
         priority=functools.partial(_bench_priority, cfg=cfg, chunk=None),
         priority_group=(functools.partial(_bench_priority_group, cfg=cfg) if priority_scoring == "live" else None),
         reuse_prehensile=reuse, prehensile_states=S * S * K,
-        priority_states=planner.priority_share(S) if priority_scoring == "live" else S,
-        root_states=(planner.pair_call_states(S, K, chunk, prune is not None, split, pooled=pooled)
+        priority_states=passes.priority_share(S) if priority_scoring == "live" else S,
+        root_states=(passes.pair_call_states(S, K, chunk, prune is not None, split, pooled=pooled)
                      if reuse and by_call else 0),
-        root_cost=(functools.partial(planner.pruned_root_cost, num_slots=S, margin=prune)
+        root_cost=(functools.partial(psi_mod.pruned_root_cost, num_slots=S, margin=prune)
                    if prune is not None and by_call else None),
         prehensile_group=(functools.partial(_bench_prehensile_group, cfg=cfg, context="pair", chunk=chunk, prune=prune,
                                             split=split) if pooled else None),
     )
 
 
-def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
+def make_inputs(num_scenes: int, num_points: int) -> list[SearchInput]:
     out = []
     for seed in range(num_scenes):
         spec = scenes.sample(2, seed)
@@ -129,36 +136,36 @@ def make_inputs(num_scenes: int, num_points: int) -> list[mcts.SearchInput]:
         t = oracle.pair_table(spec)
         table[: t.shape[0], : t.shape[1]] = t
         front, views = (jnp.asarray(x) for x in pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, spec.shelf))
-        out.append(mcts.SearchInput(valid=jnp.arange(S) < spec.num_objects, target=jnp.int32(spec.target),
-                                    removed=jnp.zeros(S, bool),
-                                    data={"cloud": cloud, "vq": vq, "table": jnp.asarray(table), "front": front,
-                                          "views": views}))
+        out.append(SearchInput(valid=jnp.arange(S) < spec.num_objects, target=jnp.int32(spec.target),
+                               removed=jnp.zeros(S, bool),
+                               data={"cloud": cloud, "vq": vq, "table": jnp.asarray(table), "front": front,
+                                     "views": views}))
     return out
 
 
-def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group: int = 1,
+def pruned_psi_states(batch: list[SearchInput], num_pieces: int = 0, group: int = 1,
                       by_cost: bool = False, pooled: bool = False) -> np.ndarray:
     """ψ states [B] that the "pruned" mode scores for each scene of a batch whose roots are scored `group` scenes
-    at a time (`mcts.map_roots`; by_cost: grouped in order of `planner.pruned_root_cost`).
+    at a time (`batching.map_roots`; by_cost: grouped in order of `psi.pruned_root_cost`).
 
     Each scene's relevant ordered pair states run in passes of PRUNE_CAPACITY of its (pair, viewpoint) units (two
-    states each), as many as the busiest scene of its group needs, or, pooled (`mcts.Evaluator.prehensile_group`),
-    in as many passes of `planner.pair_pass_units` as the group's live states fill (each scene its share). Then the
+    states each), as many as the busiest scene of its group needs, or, pooled (`base.Evaluator.prehensile_group`),
+    in as many passes of `passes.pair_pass_units` as the group's live states fill (each scene its share). Then the
     S x K states of each object alone, and the (piece, row) units (K states each) of the relevant rows of its
     widest object: in passes of PIECE_CAPACITY, as many as the busiest scene of its group needs, or, pooled, in as
-    many passes of `planner.piece_pass_units` as the group's units fill."""
+    many passes of `passes.piece_pass_units` as the group's units fill."""
     a, b = np.triu_indices(S, 1)
     per_scene = len(a) * K
-    piece_cap = planner.pass_units(planner.PIECE_CAPACITY, num_pieces * S)
+    piece_cap = passes.pass_units(PIECE_CAPACITY, num_pieces * S)
     piece_units, pair_live = (np.zeros(len(batch), int) for _ in range(2))
     for n, inp in enumerate(batch):
         d = inp.data
         rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
-        pair_live[n] = int(planner.live_pair_states(rel).sum())  # planner.pruned_root_cost: what map_roots sorts by
+        pair_live[n] = int(psi_mod.live_pair_states(rel).sum())  # psi.pruned_root_cost: what map_roots sorts by
         if num_pieces:
             split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
-                                                pieces.PieceConfig(num_pieces))
-            rows = np.asarray(planner.piece_units(rel, split_at[0], live[0], S)).any(1)
+                                                PieceConfig(num_pieces))
+            rows = np.asarray(psi_pieces.piece_units(rel, split_at[0], live[0], S)).any(1)
             piece_units[n] = int(rows.sum()) * num_pieces
     # lax.map(batch_size=group) scores consecutive groups (of the scenes in order of cost, when sorted); a
     # remainder is a group of its own.
@@ -166,13 +173,13 @@ def pruned_psi_states(batch: list[mcts.SearchInput], num_pieces: int = 0, group:
     pair, piece = np.zeros(len(batch)), np.zeros(len(batch))
     for g in np.split(order, range(group, len(batch), group)):
         if pooled:
-            cap = 2 * planner.pair_pass_units(len(g), per_scene)
+            cap = 2 * passes.pair_pass_units(len(g), per_scene)
             pair[g] = cap * -(-pair_live[g].sum() // cap) / len(g)
             if num_pieces:
-                cap = planner.piece_pass_units(len(g), num_pieces * S)
+                cap = passes.piece_pass_units(len(g), num_pieces * S)
                 piece[g] = K * cap * -(-piece_units[g].sum() // cap) / len(g)
         else:
-            cap = 2 * planner.pass_units(planner.PRUNE_CAPACITY, per_scene)
+            cap = 2 * passes.pass_units(PRUNE_CAPACITY, per_scene)
             pair[g] = cap * -(-pair_live[g].max() // cap)
             piece[g] = piece_cap * K * -(-piece_units[g].max() // piece_cap)
     return pair + S * K + piece
@@ -238,9 +245,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--max-seconds", type=float, default=1e9, help="skip the remaining configurations after this")
     ap.add_argument("--no-transpositions", action="store_true",
                     help="search without its transposition table (SearchConfig.transpositions), for comparison")
-    ap.add_argument("--pieces", type=int, default=planner.DEFAULT_PIECES.num,
+    ap.add_argument("--pieces", type=int, default=DEFAULT_PIECES.num,
                     help="pieces of the widest object in the reuse and pruned modes (0: whole objects)")
-    ap.add_argument("--packing-step", type=int, default=mcts.SearchConfig.packing_step,
+    ap.add_argument("--packing-step", type=int, default=SearchConfig.packing_step,
                     help="SearchConfig.packing_step: ratio of the node-evaluation call widths (0: one width, padded)")
     ap.add_argument("--priority-scoring", choices=("live", "all"), default="live",
                     help="φ only on the slots that the search reads, pooled over each call's nodes ('live', as the "
@@ -251,16 +258,16 @@ def main(argv: list[str] | None = None) -> None:
                          "as the planner does) or each scene's in its own passes ('call'), or as many as fit all of a "
                          "root's ψ states ('total')")
     ap.add_argument("--time-roots", action="store_true",
-                    help="also time the roots' ψ tables alone (mcts.score_roots) in the modes that score them once, "
+                    help="also time the roots' ψ tables alone (search.score_roots) in the modes that score them once, "
                          "recorded as root_seconds")
     ap.add_argument("--out", default=DEFAULT_OUT)
     add_kernel_args(ap)
     args = ap.parse_args(argv)
     try:
-        pieces.from_count(args.pieces)
-        cfg = mcts.SearchConfig(num_simulations=args.simulations, transpositions=not args.no_transpositions,
-                                eval_states=args.max_states or mcts.SearchConfig.eval_states,
-                                packing_step=args.packing_step)
+        config.from_count(args.pieces)
+        cfg = SearchConfig(num_simulations=args.simulations, transpositions=not args.no_transpositions,
+                           eval_states=args.max_states or SearchConfig.eval_states,
+                           packing_step=args.packing_step)
     except ValueError as e:
         ap.error(str(e))
     use_kernel_args(args)
@@ -291,13 +298,13 @@ def main(argv: list[str] | None = None) -> None:
                 if time.perf_counter() - start > args.max_seconds:
                     print("time budget spent: skipping the rest", flush=True)
                     break
-                chunk = ref_chunk  # the search scores roots in groups of eval_states states (mcts.score_roots)
+                chunk = ref_chunk  # the search scores roots in groups of eval_states states (search.score_roots)
                 num_pieces = args.pieces if mode != "per-node" else 0
                 ev = bench_evaluator(cfg_name, mode, chunk, dtype, num_pieces, args.root_grouping,
                                      args.priority_scoring)
-                root_group = mcts.root_group(ev, cfg.eval_states, b)
-                batched = jax.jit(functools.partial(mcts.search_batch, ev, cfg))
-                single = jax.jit(lambda p, i, k, ev=ev: mcts.search(ev, cfg, p, i, k)[0])
+                root_group = batching.root_group(ev, cfg.eval_states, b)
+                batched = jax.jit(functools.partial(search.search_batch, ev, cfg))
+                single = jax.jit(lambda p, i, k, ev=ev: search.search(ev, cfg, p, i, k)[0])
                 keys = jax.random.split(jax.random.key(0), b)
                 if b == 1:
                     fn = lambda: single(params, inputs[0], keys[0])
@@ -311,7 +318,7 @@ def main(argv: list[str] | None = None) -> None:
                     continue
                 root_sec = None
                 if args.time_roots and ev.reuse_prehensile:  # the roots' ψ tables alone, as the search scores them
-                    roots = jax.jit(lambda p, i, ev=ev: mcts.score_roots(ev, cfg, p, i))
+                    roots = jax.jit(lambda p, i, ev=ev: search.score_roots(ev, cfg, p, i))
                     stacked = batch if b > 1 else jax.tree.map(lambda x: x[None], inputs[0])
                     root_sec = timed(lambda: roots(params, stacked), args.repeats)
                 plan = jax.device_get(fn())

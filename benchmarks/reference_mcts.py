@@ -1,8 +1,8 @@
 """A sequential reference GP3 search: plain-Python MCTS that calls one jit-compiled node evaluation per expanded
 (or rolled-out) node and plans scenes one after another, as a straightforward implementation would.
 
-It follows the same rules as `gp3jax.mcts` (eq. (5) selection over prehensile, unpruned actions with unvisited
-children first in φ order, greedy φ rollouts, eq. (4) max backups), so the two can be timed on equal terms.
+It follows the same rules as `gp3jax.planning.search` (eq. (5) selection over prehensile, unpruned actions with
+unvisited children first in φ order, greedy φ rollouts, eq. (4) max backups), so the two can be timed on equal terms.
 """
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from gp3jax import mcts
+from gp3jax.planning.config import SearchConfig
+from gp3jax.planning.search import batching
+from gp3jax.planning.search.base import Evaluator, NodeEval, SearchInput
 
 
 @dataclass
@@ -37,17 +39,17 @@ class Node:
     action: int = -1
 
 
-def make_node_eval(ev: mcts.Evaluator, cfg: mcts.SearchConfig) -> Callable:
+def make_node_eval(ev: Evaluator, cfg: SearchConfig) -> Callable:
     """jit(params, inp, removed) -> NodeEval, scoring pairs at this node (no reuse: one network call per node)."""
 
-    def one(params: Any, inp: mcts.SearchInput, removed: jax.Array) -> mcts.NodeEval:
+    def one(params: Any, inp: SearchInput, removed: jax.Array) -> NodeEval:
         scores = ev.prehensile(params, inp.data, removed)
-        return mcts.evaluate(ev, cfg, params, inp, removed, scores, is_root=True)
+        return batching.evaluate(ev, cfg, params, inp, removed, scores, is_root=True)
 
     return jax.jit(one)
 
 
-def plan(node_eval: Callable, cfg: mcts.SearchConfig, params: Any, inp: mcts.SearchInput) -> tuple[list[int], int]:
+def plan(node_eval: Callable, cfg: SearchConfig, params: Any, inp: SearchInput) -> tuple[list[int], int]:
     """Plan one scene; returns (relocations, node evaluations)."""
     evals = 0
 

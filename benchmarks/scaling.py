@@ -31,9 +31,11 @@ from results_io import write_json  # noqa: E402
 
 import plan_latency  # noqa: E402
 
-from gp3jax import mcts, planner  # noqa: E402
 from gp3jax.nets import get_config, prehensile, priority  # noqa: E402
-from gp3jax.provenance import device_name  # noqa: E402
+from gp3jax.planning import planner  # noqa: E402
+from gp3jax.planning.config import SearchConfig  # noqa: E402
+from gp3jax.planning.search import search  # noqa: E402
+from gp3jax.runtime.provenance import device_name  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "scaling.json")
 
@@ -89,7 +91,7 @@ def scale_generation(args: argparse.Namespace, counts: list[int]) -> list[dict]:
 
 def scale_planning(args: argparse.Namespace, local: list, counts: list[int]) -> list[dict]:
     """Scenes per second of batched planning on n devices, `--per-device` scenes each."""
-    cfg = mcts.SearchConfig(num_simulations=args.simulations)
+    cfg = SearchConfig(num_simulations=args.simulations)
     net_cfg = get_config(args.config)
     params = {"psi": prehensile.init(jax.random.key(0), net_cfg), "phi": priority.init(jax.random.key(1), net_cfg)}
     inputs = plan_latency.make_inputs(8, args.points)
@@ -102,7 +104,7 @@ def scale_planning(args: argparse.Namespace, local: list, counts: list[int]) -> 
         keys = jax.random.split(jax.random.key(0), b)
         devices = tuple(local[:n])
         fn = (planner._sharded_search(ev, cfg, devices) if n > 1
-              else jax.jit(functools.partial(mcts.search_batch, ev, cfg)))
+              else jax.jit(functools.partial(search.search_batch, ev, cfg)))
         sec = plan_latency.timed(lambda: fn(params, batch, keys), args.repeats)
         throughput = b / sec
         base = base or throughput

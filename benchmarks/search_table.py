@@ -26,7 +26,11 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import mcts, planner, pointcloud, provenance, scenes, sensing  # noqa: E402
+from gp3jax.perception import pointcloud, sensing  # noqa: E402
+from gp3jax.planning import planner  # noqa: E402
+from gp3jax.planning.config import PlannerConfig, SearchConfig  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
+from gp3jax.world import scenes  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -42,7 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.scenes < 1 or args.repeats < 1:
         ap.error("--scenes and --repeats must be at least 1")
     specs = [scenes.sample(args.scenario, 3000 + s) for s in range(args.scenes)]
-    base = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=args.simulations))
+    base = PlannerConfig(search=SearchConfig(num_simulations=args.simulations))
     planners = {table: planner.Planner.pretrained(dataclasses.replace(
         base, search=dataclasses.replace(base.search, transpositions=table))) for table in (True, False)}
     clouds = [pointcloud.cloud_from_observation(sensing.observe(s), s.shelf, num_points=args.num_points, seed=s.seed,

@@ -25,8 +25,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import provenance, scenes, segmentation as seg, sensing  # noqa: E402
-from gp3jax.geometry import footprints, separation  # noqa: E402
+from gp3jax.perception import segmentation as seg, sensing  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
+from gp3jax.world import scenes  # noqa: E402
+from gp3jax.world.geometry import footprints, separation  # noqa: E402
 
 
 def rotation(axis: np.ndarray, deg: float) -> np.ndarray:

@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import provenance  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
 
 GOAL = 0.05
 """Largest success gap (ids minus depth) the issue allows."""

@@ -30,10 +30,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
 
-from gp3jax import provenance  # noqa: E402
-from gp3jax.planner import default_fallback  # noqa: E402
-from gp3jax.evaluate import (PAPER_TABLE1, PAPER_TABLE2, EvalConfig, add_config_arguments,  # noqa: E402
-                             config_from_args, evaluate)
+from gp3jax.evaluation.harness import EvalConfig, add_config_arguments, config_from_args, evaluate  # noqa: E402
+from gp3jax.evaluation.summary import PAPER_TABLE1, PAPER_TABLE2  # noqa: E402
+from gp3jax.planning.config import default_fallback  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
 
 PLANNERS = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 

@@ -21,7 +21,7 @@ from data_gen.shards import KINDS
 def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.generate import generate
     from data_gen.samples import SceneConfig
-    from gp3jax import distributed
+    from gp3jax.runtime import distributed
 
     process = distributed.initialize()
 

@@ -40,8 +40,8 @@ from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, Wor
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
 from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, tilt_of
 from data_gen.samples import SceneConfig
-from gp3jax import sensing
-from gp3jax.grasp_world import ApproachPlan, held_at_end, plan_approach
+from gp3jax.perception import sensing
+from gp3jax.execution.grasp_world import ApproachPlan, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
 
 __all__ = ["MjxRollouts", "StepOptions", "scene_records", "build_mjx_rollout_model", "check_mjx_geoms",
@@ -215,8 +215,8 @@ class MjxRollouts:
                  devices: str | int | Sequence[Any] | None = None, structure_bin: int = STRUCTURE_BIN,
                  options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None,
                  hand: str = "box") -> None:
-        from gp3jax.devices import local_devices
-        from gp3jax.grasp_world import check_hand
+        from gp3jax.runtime.devices import local_devices
+        from gp3jax.execution.grasp_world import check_hand
 
         impl = resolve_impl(impl)
         check_hand(hand)

@@ -30,8 +30,8 @@ import mujoco
 import numpy as np
 
 from data_gen.fields import parse_fields
-from gp3jax.grasp_world import RolloutModel, build_rollout_spec, compile_rollout_model
-from gp3jax import world as world_mod
+from gp3jax.execution.grasp_world import RolloutModel, build_rollout_spec, compile_rollout_model
+from gp3jax.world import model as world_mod
 from gp3jax.types import ObjectSpec, SceneSpec
 
 UNSUPPORTED = {mujoco.mjtGeom.mjGEOM_CYLINDER: "cylinder", mujoco.mjtGeom.mjGEOM_ELLIPSOID: "ellipsoid"}

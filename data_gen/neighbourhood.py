@@ -36,8 +36,8 @@ from typing import Sequence
 import numpy as np
 
 from data_gen.fields import parse_fields
-from gp3jax.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, approach_corridor,
-                             corridor_half_width, footprint, footprints, grip_width, separation, viewpoint_xy)
+from gp3jax.world.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, approach_corridor,
+                                   corridor_half_width, footprint, footprints, grip_width, separation, viewpoint_xy)
 from gp3jax.types import SceneSpec
 
 OUTCOME_PER_OBJECT = ("touched_gripper", "touched_target", "displacement")

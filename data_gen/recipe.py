@@ -22,7 +22,7 @@ import os
 import sys
 from typing import Any
 
-from gp3jax import provenance
+from gp3jax.runtime import provenance
 
 RECIPE = "RECIPE.json"
 

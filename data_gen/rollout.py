@@ -31,8 +31,8 @@ import mujoco
 import numpy as np
 
 from data_gen.neighbourhood import Neighbourhood, object_gaps, simulated_objects, widen
-from gp3jax.geometry import PAPER_ANGLES, VIEW_RADIUS
-from gp3jax.grasp_world import PARK, RolloutModel, build_rollout_model, held_at_end, plan_approach
+from gp3jax.world.geometry import PAPER_ANGLES, VIEW_RADIUS
+from gp3jax.execution.grasp_world import PARK, RolloutModel, build_rollout_model, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
 
 MOVE_TOL = 0.01  # m: top-view displacement above which an object counts as disturbed

@@ -16,8 +16,10 @@ import numpy as np
 
 from data_gen.neighbourhood import Neighbourhood
 from data_gen.rollout import CpuRollouts, NeighbourhoodRollouts, RolloutResult
-from gp3jax import gripper_2f85, oracle, pointcloud, scenes, sensing
-from gp3jax.grasp_world import ROBOTIQ_GRASP, check_hand
+from gp3jax.execution import gripper_2f85
+from gp3jax.world import oracle, scenes
+from gp3jax.perception import pointcloud, sensing
+from gp3jax.execution.grasp_world import ROBOTIQ_GRASP, check_hand
 from gp3jax.types import SceneSpec
 
 TRAIN_SCENARIOS = (1, 2)

@@ -11,13 +11,13 @@ import time
 
 import numpy as np
 
-from gp3jax import compile_cache
-from gp3jax.config import PlannerConfig, SearchConfig, add_arguments
-from gp3jax.evaluate import PLANNER_FLAGS, SEARCH_FLAGS, EvalConfig, add_psi_reading_arguments
+from gp3jax.evaluation.harness import PLANNER_FLAGS, SEARCH_FLAGS, EvalConfig, add_psi_reading_arguments
+from gp3jax.planning.config import PlannerConfig, SearchConfig, add_arguments
+from gp3jax.runtime import compile_cache
 
 
 def _viewpoints(setting: str):
-    from gp3jax import sensing
+    from gp3jax.perception import sensing
 
     return sensing.REAL_VIEWPOINTS if setting == "real" else sensing.PAPER_VIEWPOINTS
 
@@ -26,8 +26,10 @@ def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", no
                   num_points: int = 2048, gripper: str = "box") -> dict:
     """Sample a scene (its target retrievable by `gripper`, `gripper_2f85.gripper_spec`), observe it from every
     viewpoint, merge the cloud and write pictures, scene.json and the observation file observation.npz
-    (`gp3jax.observation`'s format) to `out`."""
-    from gp3jax import gripper_2f85, observation, pointcloud, scenes, sensing, viz
+    (`gp3jax.perception.observation_file`'s format) to `out`."""
+    from gp3jax.execution import gripper_2f85
+    from gp3jax.perception import observation_file, pictures, pointcloud, sensing
+    from gp3jax.world import scenes
 
     os.makedirs(out, exist_ok=True)
     t0 = time.perf_counter()
@@ -43,11 +45,12 @@ def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", no
     t3 = time.perf_counter()
     with open(os.path.join(out, "scene.json"), "w") as f:
         f.write(scene.to_json())
-    # The observation file format (`gp3jax.observation`), with the simulator's ids as masks and the merged cloud.
-    observation.save(os.path.join(out, "observation.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target,
-                     cloud_xyz=np.asarray(cloud.xyz), cloud_obj=np.asarray(cloud.obj),
-                     cloud_valid=np.asarray(cloud.valid))
-    pictures = viz.save_views(obs, out) + [viz.save_cloud(cloud, scene, out)]
+    # The observation file format (`gp3jax.perception.observation_file`), with the simulator's ids as masks and the
+    # merged cloud.
+    observation_file.save(os.path.join(out, "observation.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target,
+                          cloud_xyz=np.asarray(cloud.xyz), cloud_obj=np.asarray(cloud.obj),
+                          cloud_valid=np.asarray(cloud.valid))
+    drawn = pictures.save_views(obs, out) + [pictures.save_cloud(cloud, scene, out)]
     obj = np.asarray(cloud.obj)[np.asarray(cloud.valid)]
     return {
         "scenario": scenario,
@@ -60,7 +63,7 @@ def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", no
         "points_per_object": [int((obj == k).sum()) for k in range(scene.num_objects)],
         "background_points": int((obj < 0).sum()),
         "seconds": {"scene": round(t1 - t0, 3), "observe": round(t2 - t1, 3), "cloud": round(t3 - t2, 3)},
-        "files": sorted(os.path.join(out, f) for f in ("scene.json", "observation.npz")) + pictures,
+        "files": sorted(os.path.join(out, f) for f in ("scene.json", "observation.npz")) + drawn,
     }
 
 
@@ -80,32 +83,37 @@ def cmd_observe(args: argparse.Namespace) -> int:
 def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = EvalConfig.psi_pieces,
              psi_veto: float | None = EvalConfig.psi_veto, gripper: str = "box"):
     """GP3 on the shipped weights of `gripper`, or on the oracle of its footprint."""
-    from gp3jax import evaluate, gripper_2f85, mcts, pieces, planner
+    from gp3jax.evaluation import harness
+    from gp3jax.execution import gripper_2f85
+    from gp3jax.planning import config, planner
+    from gp3jax.planning.config import PlannerConfig, SearchConfig
 
-    split = None if oracle else pieces.from_count(psi_pieces)  # raises for bad counts
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims),
-                                psi_prune=None if oracle else psi_prune, psi_pieces=split,
-                                psi_veto=None if oracle else psi_veto)
+    split = None if oracle else config.from_count(psi_pieces)  # raises for bad counts
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=sims),
+                        psi_prune=None if oracle else psi_prune, psi_pieces=split,
+                        psi_veto=None if oracle else psi_veto)
     if oracle:
         return planner.Planner.with_oracle(cfg, gripper=gripper_2f85.gripper_spec(gripper))
     try:
-        return planner.Planner.pretrained(cfg, weights=evaluate.default_weights("robosuite", gripper))
+        return planner.Planner.pretrained(cfg, weights=harness.default_weights("robosuite", gripper))
     except FileNotFoundError as e:
         raise ValueError(f"{e}; or pass --oracle") from e
 
 
 def plan_from_file(args: argparse.Namespace) -> int:
-    """`gp3 plan --observation FILE --target T`: plan on an observation file (`gp3jax.observed_plan`)."""
-    from gp3jax import mcts, observation, observed_plan, pieces
+    """`gp3 plan --observation FILE --target T`: plan on an observation file (`gp3jax.planning.observed_plan`)."""
+    from gp3jax.perception import observation_file
+    from gp3jax.planning import config, observed_plan
+    from gp3jax.planning.config import SearchConfig
 
     if args.target is None:
         raise ValueError("--observation needs --target (pixel:VIEW,ROW,COL, point:X,Y,Z or an object index)")
     if args.oracle:
         raise ValueError("--oracle plans on a simulated scene's ground truth, not on an observation file")
-    obs = observation.load(args.observation)
+    obs = observation_file.load(args.observation)
     labels = observed_plan.label(obs, args.segmentation)
-    p = observed_plan.planner_for(obs, labels.num_objects, search=mcts.SearchConfig(num_simulations=args.simulations),
-                                  psi_prune=args.psi_prune, psi_pieces=pieces.from_count(args.psi_pieces),
+    p = observed_plan.planner_for(obs, labels.num_objects, search=SearchConfig(num_simulations=args.simulations),
+                                  psi_prune=args.psi_prune, psi_pieces=config.from_count(args.psi_pieces),
                                   psi_veto=args.psi_veto)
     t0 = time.perf_counter()
     result = observed_plan.plan_observation(obs, args.target, p, labels=labels, seed=args.seed)
@@ -125,7 +133,7 @@ def plan_from_file(args: argparse.Namespace) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
     if args.observation:
         return plan_from_file(args)
@@ -136,7 +144,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     p = _planner(args.oracle, args.simulations, args.psi_prune, args.psi_pieces, args.psi_veto)
     cloud, truth = None, scene
     if not p.needs_scene:  # networks plan from what the cameras see
-        from gp3jax import pointcloud, sensing
+        from gp3jax.perception import pointcloud, sensing
 
         obs = sensing.observe(scene, sensing.Viewpoints(p.angles))
         cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=1024, seed=args.seed,
@@ -162,7 +170,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from gp3jax import gripper_2f85, planner, scenes
+    from gp3jax.evaluation import episode
+    from gp3jax.execution import gripper_2f85
+    from gp3jax.world import scenes
 
     hand = args.arm or "box"
     summary = observe_scene(2, 0, args.out, gripper=hand)
@@ -171,13 +181,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  merged cloud: {summary['cloud_points']} points, {summary['points_per_object']} per object, "
           f"{summary['background_points']} background")
     print("  wrote: " + ", ".join(summary["files"]))
-    from gp3jax.execute import PhysicalExecutor
+    from gp3jax.execution.physical import PhysicalExecutor
 
     scene = scenes.sample(2, 0, gripper=gripper_2f85.gripper_spec(hand))
     what = "the geometric oracle" if args.oracle else "the shipped ψ/φ networks"
     if args.arm:
-        from gp3jax.arm_execute import ArmExecutor
-        from gp3jax.robosuite_env import OVERVIEW_CAMERA, rendering_problem
+        from gp3jax.execution.arm import ArmExecutor
+        from gp3jax.execution.robosuite_env import OVERVIEW_CAMERA, rendering_problem
 
         camera = None
         if args.frames:
@@ -191,7 +201,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         executor, how = PhysicalExecutor(scene), "pick-and-place simulated in MuJoCo"
     print(f"  planned episode (GP3 search on {what}, {how}):")
-    result = planner.run_episode(scene, _planner(args.oracle, 32, gripper=hand), executor=executor,
+    result = episode.run_episode(scene, _planner(args.oracle, 32, gripper=hand), executor=executor,
                                  log=lambda m: print("    " + m))
     print(f"  {'success' if result.success else 'failure'} ({result.reason}): {result.pick_and_places} "
           f"pick-and-places, {result.collisions} collisions, plan times (s) "
@@ -244,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plan)
 
     from data_gen.cli import add_generate_parser
-    from gp3jax.evaluate import add_evaluate_parser
+    from gp3jax.evaluation.harness import add_evaluate_parser
 
     add_generate_parser(sub)
     _add_train_parser(sub)
@@ -319,14 +329,14 @@ def _add_view_parser(sub) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from gp3jax import training
+    from gp3jax.training import runs
 
-    cfg = training.RunConfig(net=args.net, config=args.config, steps=args.steps, batch_size=args.batch_size,
-                             eval_every=args.eval_every, eval_batches=args.eval_batches, holdout=args.holdout,
-                             context=args.context, seed=args.seed, learning_rate=args.lr,
-                             time_limit=args.time_limit, init=args.init, labels=args.labels,
-                             augment=args.augment)
-    best = training.run(args.data, args.out, cfg)
+    cfg = runs.RunConfig(net=args.net, config=args.config, steps=args.steps, batch_size=args.batch_size,
+                         eval_every=args.eval_every, eval_batches=args.eval_batches, holdout=args.holdout,
+                         context=args.context, seed=args.seed, learning_rate=args.lr,
+                         time_limit=args.time_limit, init=args.init, labels=args.labels,
+                         augment=args.augment)
+    best = runs.run(args.data, args.out, cfg)
     print(json.dumps({"out": args.out, "best": best}, indent=1, default=float))
     return 0
 
@@ -334,9 +344,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval_nets(args: argparse.Namespace) -> int:
     import os
 
-    from gp3jax import eval_nets, provenance
     from gp3jax.nets import io as nets_io
-    from gp3jax.config import WEIGHTS_DIR
+    from gp3jax.planning.config import WEIGHTS_DIR
+    from gp3jax.runtime import provenance
+    from gp3jax.training import eval_nets
 
     path = args.weights or os.path.join(WEIGHTS_DIR, "prehensile.npz")
     cfg = eval_nets.EvalConfig(scenes=args.scenes, scenarios=tuple(args.scenarios),

@@ -184,7 +184,7 @@ class Observation:
 
 @dataclass(frozen=True)
 class MoveOutcome:
-    """What executing one pick-and-place did, as every executor reports it (`gp3jax.episode.Executor`).
+    """What executing one pick-and-place did, as every executor reports it (`gp3jax.evaluation.episode.Executor`).
     collided: objects the gripper or the carried object disturbed; grasped: the object came out of the shelf."""
 
     collided: tuple[int, ...]

@@ -16,7 +16,8 @@ os.environ.setdefault("GP3_COMPILE_CACHE", os.environ["JAX_COMPILATION_CACHE_DIR
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
-from gp3jax import scenes, sensing  # noqa: E402
+from gp3jax.perception import sensing  # noqa: E402
+from gp3jax.world import scenes  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -41,7 +42,7 @@ def obs2(scene2):
 @pytest.fixture(scope="session")
 def three_scenes():
     """Clouds (M = 128, 12 slots) and targets of a scenario 1, 2 and 3 scene (seeds 3, 4, 5)."""
-    from gp3jax import pointcloud
+    from gp3jax.perception import pointcloud
 
     clouds, targets = [], []
     for scenario, seed in ((1, 3), (2, 4), (3, 5)):

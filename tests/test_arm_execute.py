@@ -6,17 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gp3jax import oracle, scenes
-from gp3jax.execute import PhysicalExecutor
-from gp3jax.geometry import PAPER_ANGLES
-from gp3jax.grasp_world import plan_approach
+from gp3jax.execution.grasp_world import plan_approach
+from gp3jax.execution.physical import PhysicalExecutor
+from gp3jax.world import oracle, scenes
+from gp3jax.world.geometry import PAPER_ANGLES
 
-robosuite_env = pytest.importorskip("gp3jax.robosuite_env")
+robosuite_env = pytest.importorskip("gp3jax.execution.robosuite_env")
 if robosuite_env.version_problem() is not None:
     pytest.skip(robosuite_env.version_problem(), allow_module_level=True)
 
-from gp3jax.arm_execute import IK_TOL, ArmExecutor  # noqa: E402
-from gp3jax.robosuite_env import quat_to_mat  # noqa: E402
+from gp3jax.execution.arm import IK_TOL, ArmExecutor  # noqa: E402
+from gp3jax.execution.robosuite_env import quat_to_mat  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_arm_starts_at_ready_and_reaches_every_approach_line(arm, scene) -> None
 
 
 def test_the_ready_posture_is_solved_once_and_the_rotation_error_is_the_columns_cross_products(arm) -> None:
-    from gp3jax import arm_execute
+    from gp3jax.execution import arm as arm_execute
 
     # A second executor of another scene takes the posture solved for the first: same mount, same ready pose.
     solved = len(arm_execute._READY_POSTURES)
@@ -124,7 +124,7 @@ def test_box_gripper_on_the_arm_does_what_the_floating_one_does(scene) -> None:
 
 
 def test_2f85_on_the_arm_preshapes_its_fingers_and_moves_as_the_floating_one(scene) -> None:
-    from gp3jax import gripper_2f85
+    from gp3jax.execution import gripper_2f85
 
     arm, floating = ArmExecutor(scene, gripper="robotiq"), PhysicalExecutor(scene, gripper="robotiq")
     m, d = arm.env.sim.model._model, arm.env.sim.data._data
@@ -167,13 +167,13 @@ def test_frames_of_a_move(scene, tmp_path) -> None:
 
 
 def test_allowed_moves_keep_the_forearm_off_the_shelf_and_the_wrist_off_objects() -> None:
-    from gp3jax import eval_episode
-    from gp3jax.evaluate import EvalConfig
+    from gp3jax.evaluation import worker
+    from gp3jax.evaluation.harness import EvalConfig
 
     # Scenario 1, episode 43 of the UR5e's Table I: taking the target (6) from +30 deg pressed the forearm on the
     # shelf's side board (the hand left its line by 0.14 m, the grasp failed); from +20 deg it came out.
     cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), executor="robosuite", gripper="robotiq")
-    scene = eval_episode.make_scene(cfg, 1, 43)
+    scene = worker.make_scene(cfg, 1, 43)
     arm = ArmExecutor(scene, seed=43)
     n, k = scene.num_objects, len(PAPER_ANGLES)
     present = np.ones(n, bool)

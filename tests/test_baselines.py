@@ -4,11 +4,12 @@ choice of [5] and ROTS, and the ψ angle choice."""
 import numpy as np
 import pytest
 
-from gp3jax import planner, pointcloud, sensing
-from gp3jax.baselines import BaselinePlanner, OraclePsi, psi_view, rots, vfh
-from gp3jax.baselines.estimate import Cylinders, estimate_cylinders
-from gp3jax.geometry import PAPER_ANGLES, viewpoint_xy
+from gp3jax.evaluation import episode
+from gp3jax.perception import pointcloud, sensing
+from gp3jax.planning.baselines import BaselinePlanner, OraclePsi, psi_view, rots, vfh
+from gp3jax.planning.baselines.estimate import Cylinders, estimate_cylinders
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world.geometry import PAPER_ANGLES, viewpoint_xy
 
 SHELF = ShelfSpec()
 VIEWS = viewpoint_xy(SHELF, PAPER_ANGLES)
@@ -113,16 +114,16 @@ def test_bad_baseline_input():
 
 
 def test_baselines_run_in_run_episode():
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
     scene = scenes.sample(2, 3, num_objects=6)
     for psi in (None, OraclePsi(scene)):
-        result = planner.run_episode(scene, BaselinePlanner("rots", scene.shelf, psi=psi), max_moves=6)
+        result = episode.run_episode(scene, BaselinePlanner("rots", scene.shelf, psi=psi), max_moves=6)
         assert result.pick_and_places >= 1 and result.reason
 
 
 def test_psi_view_without_a_free_viewpoint_takes_the_fewest_predicted_touches():
-    from gp3jax.baselines import psi_view
+    from gp3jax.planning.baselines import psi_view
 
     scores = np.ones((3, 3, 4), np.float32)  # [j, i, k]
     scores[0, 1, :] = 0.0  # object 1 blocks object 0 from every viewpoint
@@ -137,8 +138,8 @@ def test_psi_view_without_a_free_viewpoint_takes_the_fewest_predicted_touches():
 def test_network_psi_scores_only_the_rows_asked_for_and_equal_the_full_table():
     import jax
 
-    from gp3jax.baselines import NetworkPsi
     from gp3jax.nets import prehensile
+    from gp3jax.planning.baselines import NetworkPsi
     from tiny_nets import TINY
 
     scene = SceneSpec(SHELF, BLOCKED, target=0)

@@ -23,9 +23,9 @@ def test_observe_writes_pictures_and_arrays(tmp_path, capsys):
     arr = np.load(out / "observation.npz")
     assert arr["depth"].shape == (7, 128, 128) and arr["masks"].shape == (7, 128, 128)
     assert arr["cloud_xyz"].shape == (512, 3)
-    from gp3jax import observation
+    from gp3jax.perception import observation_file
 
-    obs = observation.load(str(out / "observation.npz"))  # the observation file format
+    obs = observation_file.load(str(out / "observation.npz"))  # the observation file format
     assert obs.num_views == 7 and obs.target == summary["target"] and obs.shelf.width == 0.6
     assert summary["cloud_points"] == 512
     assert sum(summary["points_per_object"]) + summary["background_points"] == 512
@@ -79,9 +79,9 @@ def test_plan_with_one_piece_is_a_clear_error(capsys):
 
 
 def test_plan_without_weights_is_a_clear_error(capsys, monkeypatch, tmp_path):
-    from gp3jax import evaluate
+    from gp3jax.evaluation import harness
 
-    monkeypatch.setattr(evaluate, "DEFAULT_WEIGHTS", str(tmp_path))
+    monkeypatch.setattr(harness, "DEFAULT_WEIGHTS", str(tmp_path))
     assert cli.main(["plan", "--scenario", "1"]) == 2
     err = capsys.readouterr().err
     assert "no trained weights" in err and "prehensile.npz" in err and "--oracle" in err
@@ -90,8 +90,8 @@ def test_plan_without_weights_is_a_clear_error(capsys, monkeypatch, tmp_path):
 def test_pretrained_planner_loads_weights_from_a_folder(tmp_path):
     import jax
 
-    from gp3jax import planner
     from gp3jax.nets import get_config, io, prehensile, priority
+    from gp3jax.planning import planner
 
     cfg = get_config("small")
     io.save_params(str(tmp_path / "prehensile.npz"), prehensile.init(jax.random.key(0), cfg), cfg, "prehensile")

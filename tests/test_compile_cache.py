@@ -1,4 +1,4 @@
-"""The persistent compilation cache of the `gp3` commands (gp3jax.compile_cache)."""
+"""The persistent compilation cache of the `gp3` commands (gp3jax.runtime.compile_cache)."""
 
 import os
 import subprocess
@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from gp3jax import compile_cache
+from gp3jax.runtime import compile_cache
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

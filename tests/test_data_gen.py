@@ -10,11 +10,11 @@ import pytest
 
 from data_gen import GENERATOR_VERSION, generate, mjx_backend, reader, shards
 from data_gen.cli import add_generate_parser
-from gp3jax.grasp_world import build_rollout_spec, compile_rollout_model
 from data_gen.rollout import CpuRollouts
 from data_gen.samples import SceneConfig
-from gp3jax import oracle, scenes
+from gp3jax.execution.grasp_world import build_rollout_spec, compile_rollout_model
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import oracle, scenes
 
 TINY = SceneConfig(num_points=128, pairs_per_scene=2, min_objects=6, max_objects=6)
 

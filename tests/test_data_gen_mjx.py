@@ -11,8 +11,8 @@ import pytest
 from data_gen import generate, mjx_backend, mjx_structure, mjx_warp, shards
 from data_gen.rollout import CpuRollouts
 from data_gen.samples import SceneConfig
-from gp3jax import scenes
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import scenes
 
 TINY = SceneConfig(num_points=128, pairs_per_scene=2, min_objects=6, max_objects=6)
 

@@ -16,7 +16,7 @@ import pytest
 from data_gen import generate, mjx_backend, mjx_warp, shards
 from data_gen.rollout import CpuRollouts
 from data_gen.samples import SceneConfig
-from gp3jax.grasp_world import build_rollout_model
+from gp3jax.execution.grasp_world import build_rollout_model
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
 pytestmark = [pytest.mark.mjx, pytest.mark.slow,

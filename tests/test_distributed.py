@@ -10,7 +10,7 @@ import textwrap
 import pytest
 
 from data_gen import shards
-from gp3jax import distributed
+from gp3jax.runtime import distributed
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -6,9 +6,9 @@ import jax
 import numpy as np
 import pytest
 
-from gp3jax import cli, eval_nets
-from gp3jax.nets import io as nets_io
-from gp3jax.nets import prehensile
+from gp3jax import cli
+from gp3jax.nets import io as nets_io, prehensile
+from gp3jax.training import eval_nets
 from tiny_nets import TINY
 
 

@@ -5,17 +5,18 @@ import os
 
 import pytest
 
-from gp3jax import cli, eval_episode
-from gp3jax.evaluate import (PLANNERS, EvalConfig, add_evaluate_parser, evaluate, resolve_planners, summarise,
-                             wilson_interval)
+from gp3jax import cli
+from gp3jax.evaluation import worker
+from gp3jax.evaluation.harness import PLANNERS, EvalConfig, add_evaluate_parser, evaluate, resolve_planners
+from gp3jax.evaluation.summary import summarise, wilson_interval
 
 ALL = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
 def test_two_episodes_per_planner(tmp_path, monkeypatch):
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
-    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    monkeypatch.setattr(worker, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
     cfg = EvalConfig(scenarios=(2,), episodes=2, planners=ALL, executor="kinematic", workers=1, simulations=16)
     out = evaluate(cfg, str(tmp_path), log=None)
     lines = [json.loads(x) for x in open(tmp_path / "episodes.jsonl")]
@@ -47,9 +48,9 @@ def test_two_episodes_per_planner(tmp_path, monkeypatch):
 def test_render_draws_every_move(tmp_path, monkeypatch):
     import matplotlib.image
 
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
-    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    monkeypatch.setattr(worker, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
     cfg = EvalConfig(scenarios=(2,), episodes=1, planners=("lee",), executor="kinematic", workers=1,
                      render=str(tmp_path / "moves"))
     rec = evaluate(cfg, str(tmp_path), log=None)["records"][0]
@@ -116,12 +117,12 @@ def test_cli_errors(tmp_path, capsys):
 
 
 def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
-    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    monkeypatch.setattr(worker, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
     calls = []
-    run_one = eval_episode.run_one
-    monkeypatch.setattr(eval_episode, "run_one", lambda *a: calls.append(a[1:]) or run_one(*a))
+    run_one = worker.run_one
+    monkeypatch.setattr(worker, "run_one", lambda *a: calls.append(a[1:]) or run_one(*a))
     cfg = EvalConfig(scenarios=(1,), episodes=3, planners=("lee",), executor="kinematic", workers=1)
     full = evaluate(cfg, str(tmp_path / "full"), log=None)
 
@@ -162,16 +163,16 @@ def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
 
 
 def test_run_records_older_than_a_setting_or_with_unread_ones_resume(tmp_path):
-    import gp3jax.evaluate as ev
+    import gp3jax.evaluation.harness as ev
 
     cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",))
     # An older record: no decision yet, and ψ pass marks that the oracle's 0/1 scores never read.
     old = {**{k: v for k, v in ev.planner_identity(cfg, "gp3-oracle").items() if k != "decision"},
            "threshold": 0.5, "fallback": [0.4]}
     assert "threshold" in ev.planner_identity(cfg, "gp3") and "threshold" not in ev.planner_identity(cfg, "gp3-oracle")
-    from gp3jax import mcts
+    from gp3jax.planning.config import SearchConfig
 
-    assert cfg.threshold == mcts.SearchConfig.threshold  # the harness plans at the search's default
+    assert cfg.threshold == SearchConfig.threshold  # the harness plans at the search's default
     cfg = EvalConfig(**{**cfg.__dict__, "threshold": 0.7})
     (tmp_path / "run.json").write_text(json.dumps({"planners": {"gp3-oracle": old}}))
     (tmp_path / "episodes.jsonl").write_text(json.dumps({"planner": "gp3-oracle", "scenario": 1, "episode": 0}) + "\n")
@@ -183,9 +184,9 @@ def test_run_records_older_than_a_setting_or_with_unread_ones_resume(tmp_path):
 
 
 def test_a_run_without_running_summarises_what_the_folder_holds(tmp_path, monkeypatch):
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
-    monkeypatch.setattr(eval_episode, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
+    monkeypatch.setattr(worker, "make_scene", lambda cfg, s, e: scenes.sample(s, cfg.seed + e, num_objects=6))
     one = EvalConfig(scenarios=(1,), episodes=1, planners=("lee",), executor="kinematic", workers=1)
     evaluate(one, str(tmp_path), log=None)
     two = EvalConfig(**{**one.__dict__, "episodes": 2, "planners": ("lee", "rots")})
@@ -197,7 +198,7 @@ def test_a_run_without_running_summarises_what_the_folder_holds(tmp_path, monkey
 
 
 def test_2f85_episodes_of_an_older_grasp_rule_are_not_resumed(tmp_path):
-    import gp3jax.evaluate as ev
+    import gp3jax.evaluation.harness as ev
 
     cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",), executor="robosuite", gripper="robotiq")
     now = ev.planner_identity(cfg, "gp3-oracle")
@@ -211,7 +212,7 @@ def test_2f85_episodes_of_an_older_grasp_rule_are_not_resumed(tmp_path):
 
 
 def test_real_setting_observes_with_depth_noise(tmp_path, monkeypatch):
-    from gp3jax import sensing
+    from gp3jax.perception import sensing
 
     seen = []
     observe = sensing.observe
@@ -229,7 +230,7 @@ def test_real_setting_observes_with_depth_noise(tmp_path, monkeypatch):
 def test_table1_run_key_names_the_gp3_settings_that_differ_from_the_defaults():
     from benchmarks.table1 import run_key
 
-    from gp3jax.planner import COARSE_FALLBACK, default_fallback
+    from gp3jax.planning.config import COARSE_FALLBACK, default_fallback
 
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3", "lee"], threshold=0.7,
                 decision="physical", cloud_samples=4, psi_veto=EvalConfig.psi_veto, psi_pieces=EvalConfig.psi_pieces)
@@ -278,7 +279,7 @@ def test_table1_keeps_a_run_whose_key_a_changed_default_now_gives_to_other_setti
 
 
 def test_psi_pruning_is_part_of_gp3s_identity_only_and_checked():
-    import gp3jax.evaluate as ev
+    import gp3jax.evaluation.harness as ev
 
     cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))
     pruned = EvalConfig(**{**cfg.__dict__, "psi_prune": 0.03})
@@ -291,9 +292,9 @@ def test_psi_pruning_is_part_of_gp3s_identity_only_and_checked():
 
 
 def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
-    import gp3jax.evaluate as ev
+    import gp3jax.evaluation.harness as ev
     from benchmarks.table1 import run_key
-    from gp3jax.scenes import sample
+    from gp3jax.world.scenes import sample
 
     split = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))  # 3 pieces, the default
     cfg = EvalConfig(**{**split.__dict__, "psi_pieces": 0})
@@ -301,7 +302,7 @@ def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
     assert ev.planner_identity(split, "gp3")["psi_pieces"] == 3
     assert "psi_pieces" not in ev.planner_identity(split, "gp3-oracle")
     assert ev._LATER_SETTINGS["psi_pieces"] == 0  # records from before the option scored whole objects
-    from gp3jax.pieces import from_count
+    from gp3jax.planning.config import from_count
 
     assert from_count(0) is None and from_count(3).num == 3
     base = dict(executor="physical", gripper="box", psi="network", planners=["gp3"], threshold=0.7,
@@ -315,31 +316,31 @@ def test_psi_pieces_is_part_of_gp3s_identity_only_and_checked():
         with pytest.raises(ValueError, match="at least 2 pieces"):
             ev.check_config(EvalConfig(**{**cfg.__dict__, "psi_pieces": bad}))
     scene = sample(1, 0)
-    assert eval_episode.make_planner(split, "gp3", scene).config.psi_pieces.num == 3  # the planner the episodes run
-    assert eval_episode.make_planner(cfg, "gp3", scene).config.psi_pieces is None
-    assert eval_episode.make_planner(split, "gp3-oracle", scene).config.psi_pieces is None
+    assert worker.make_planner(split, "gp3", scene).config.psi_pieces.num == 3  # the planner the episodes run
+    assert worker.make_planner(cfg, "gp3", scene).config.psi_pieces is None
+    assert worker.make_planner(split, "gp3-oracle", scene).config.psi_pieces is None
 
 
 def test_the_psi_aggregate_choices_are_the_planners():
     import argparse
 
-    from gp3jax import planner
-    from gp3jax.evaluate import add_config_arguments
+    from gp3jax.evaluation.harness import add_config_arguments
+    from gp3jax.planning.config import AGGREGATES, DEFAULT_PIECES, PlannerConfig
 
     p = argparse.ArgumentParser()
     add_config_arguments(p)
     action = next(a for a in p._actions if a.dest == "psi_aggregate")
-    assert tuple(action.choices) == planner.AGGREGATES and action.default == planner.PlannerConfig.psi_aggregate
-    assert p.get_default("cloud_samples") == planner.PlannerConfig.cloud_samples
-    assert p.get_default("psi_veto") == EvalConfig.psi_veto == planner.PlannerConfig.psi_veto
-    assert p.get_default("psi_pieces") == EvalConfig.psi_pieces == planner.DEFAULT_PIECES.num
-    assert planner.PlannerConfig().piece_config == planner.DEFAULT_PIECES
+    assert tuple(action.choices) == AGGREGATES and action.default == PlannerConfig.psi_aggregate
+    assert p.get_default("cloud_samples") == PlannerConfig.cloud_samples
+    assert p.get_default("psi_veto") == EvalConfig.psi_veto == PlannerConfig.psi_veto
+    assert p.get_default("psi_pieces") == EvalConfig.psi_pieces == DEFAULT_PIECES.num
+    assert PlannerConfig().piece_config == DEFAULT_PIECES
 
 
 def test_psi_veto_is_part_of_gp3s_identity_only_and_parsed():
     import argparse
 
-    import gp3jax.evaluate as ev
+    import gp3jax.evaluation.harness as ev
     from benchmarks.table1 import run_key
 
     cfg = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle"))
@@ -367,7 +368,7 @@ def test_psi_veto_is_part_of_gp3s_identity_only_and_parsed():
 def test_robot_limits_are_part_of_gp3s_identity_on_the_arm_only():
     import argparse
 
-    import gp3jax.evaluate as ev
+    import gp3jax.evaluation.harness as ev
     from benchmarks.table1 import run_key
 
     arm = EvalConfig(scenarios=(1,), episodes=1, planners=("gp3", "gp3-oracle", "lee"), executor="robosuite",

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from data_gen.rollout import CpuRollouts
-from gp3jax import gripper_2f85, oracle, world as world_mod
-from gp3jax.execute import PhysicalExecutor
-from gp3jax.geometry import footprint, grip_width, narrowest_width
-from gp3jax.grasp_world import GRASP_DEPTH, SQUEEZE, build_rollout_model, plan_approach
+from gp3jax.execution import gripper_2f85
+from gp3jax.execution.grasp_world import GRASP_DEPTH, SQUEEZE, build_rollout_model, plan_approach
+from gp3jax.execution.physical import PhysicalExecutor
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import model as world_mod, oracle
+from gp3jax.world.geometry import footprint, grip_width, narrowest_width
 
 FRONT = 3  # index of the 0-degree viewpoint
 
@@ -73,7 +74,7 @@ def test_blocked_approach_counts_the_blocker():
 
 
 def test_collision_causes_follow_their_precedence():
-    from gp3jax.execute import collision_causes
+    from gp3jax.execution.physical import collision_causes
 
     hit = np.array([True, False, False, False, False])
     none = np.zeros(5, bool)
@@ -156,7 +157,7 @@ def test_an_episode_whose_target_no_viewpoint_sees_ends_unsolved_without_plannin
     import dataclasses
     from types import SimpleNamespace
 
-    from gp3jax.episode import run_episode
+    from gp3jax.evaluation.episode import run_episode
 
     scene = _scene()
     # The target stands outside the shelf, behind the back board: no camera sees it.

@@ -7,10 +7,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from gp3jax import gripper_2f85 as g85
-from gp3jax import oracle
-from gp3jax.geometry import ROBOTIQ_2F85, corridor_half_width
+from gp3jax.execution import gripper_2f85 as g85
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import oracle
+from gp3jax.world.geometry import ROBOTIQ_2F85, corridor_half_width
 
 WIDTHS = (0.02, 0.03, 0.045, 0.06, 0.07, 0.08)
 
@@ -147,8 +147,8 @@ def test_planning_spec_covers_the_measured_footprint_between_its_samples():
 
 
 def test_the_oracle_planner_plans_for_the_gripper_it_is_given():
-    from gp3jax.config import PlannerConfig, SearchConfig
-    from gp3jax.planner import Planner
+    from gp3jax.planning.config import PlannerConfig, SearchConfig
+    from gp3jax.planning.planner import Planner
 
     # A neighbour in front of the target, 0.08 m to its side: clear of the thin fingers from straight ahead, not
     # of the 2F-85's.
@@ -170,7 +170,7 @@ def test_the_oracle_planner_plans_for_the_gripper_it_is_given():
 def test_the_data_generator_labels_with_the_2f85_where_it_differs_from_the_box_gripper():
     from data_gen.rollout import CpuRollouts
     from data_gen.samples import SceneConfig
-    from gp3jax.grasp_world import SQUEEZE
+    from gp3jax.execution.grasp_world import SQUEEZE
 
     # As in the planner test: straight ahead, the 2F-85's outer finger sweeps the front neighbour, the box's not.
     objs = (ObjectSpec("cylinder", 0.0, 0.20, 0.0, (0.02, 0.02), 0.15, round=True),
@@ -186,7 +186,7 @@ def test_the_data_generator_labels_with_the_2f85_where_it_differs_from_the_box_g
     assert oracle.pair_table(scene, gripper=g85.gripper_spec("robotiq"))[0, 1, 3] == bool(b.labels[1])
     # The 2F-85's fingers start at the preshape of the target's width (0.04 m across its 20-gon's vertices) and
     # close SQUEEZE inside its narrowest width (across two edges).
-    from gp3jax.grasp_world import plan_approach
+    from gp3jax.execution.grasp_world import plan_approach
 
     plan = plan_approach(robotiq.rm, 0, 3)
     np.testing.assert_allclose(plan.ctrl[0], g85.preshape_targets(0.04), atol=1e-9)
@@ -211,7 +211,7 @@ def test_mjx_rollouts_of_the_2f85_build_its_worlds_and_start_at_its_preshape():
     from data_gen import mjx_backend, mjx_structure
     from data_gen.mjx_backend import RolloutJob
     from data_gen.samples import SceneConfig
-    from gp3jax.grasp_world import plan_approach
+    from gp3jax.execution.grasp_world import plan_approach
 
     objs = (ObjectSpec("square", 0.0, 0.25, 0.0, (0.05, 0.05), 0.16),
             ObjectSpec("square", 0.08, 0.13, 0.0, (0.04, 0.04), 0.15))

@@ -1,4 +1,4 @@
-"""Mirror symmetry of the set-up, which mirror augmentation (`training.AUGMENTS`) relies on: a scene reflected across
+"""Mirror symmetry of the set-up, which mirror augmentation (`runs.AUGMENTS`) relies on: a scene reflected across
 the shelf's centre plane (`scenes.mirror`) is the original seen, judged and simulated from the mirrored viewpoints,
 with camera x negated."""
 
@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from data_gen.rollout import CpuRollouts
-from gp3jax import oracle, pointcloud, scenes, sensing, states, training
-from gp3jax.geometry import PAPER_ANGLES, footprint
+from gp3jax.perception import pointcloud, sensing, states
+from gp3jax.training import runs
+from gp3jax.world import oracle, scenes
+from gp3jax.world.geometry import PAPER_ANGLES, footprint
 
 K = len(PAPER_ANGLES)
 
@@ -64,13 +66,13 @@ def test_mirrored_states_are_the_states_of_the_mirrored_scene(scene3):
     clouds = [pointcloud.cloud_from_observation(sensing.observe(s, width=size, height=size), shelf,
                                                 num_points=K * size * size + 8)
               for s in (scene3, scenes.mirror(scene3))]
-    vq = training.viewpoint_transforms(shelf)
+    vq = runs.viewpoint_transforms(shelf)
     removed = jnp.zeros(16, bool)
     t, i = scene3.target, (scene3.target + 1) % scene3.num_objects
     for k in (0, 2, 3):
         a = _valid_points(*states.prehensile_state(clouds[0], removed, t, i, vq[k]))
         b = _valid_points(*states.prehensile_state(clouds[1], removed, t, i, vq[K - 1 - k]))
-        a = np.asarray(training.mirrored(jnp.asarray(a)[None], np.array([True]))[0])
+        a = np.asarray(runs.mirrored(jnp.asarray(a)[None], np.array([True]))[0])
         assert len(a) == len(b) > 500
         d = np.linalg.norm(a[:, None, :3] - b[None, :, :3], axis=-1) + 10.0 * (a[:, None, 3] != b[None, :, 3])
         assert d.min(axis=1).max() < 1e-4 and d.min(axis=0).max() < 1e-4

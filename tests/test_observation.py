@@ -8,9 +8,13 @@ import jax
 import numpy as np
 import pytest
 
-from gp3jax import mcts, observation, observed_plan, planner, pointcloud, scenes, segmentation, sensing
+from gp3jax.evaluation import episode
 from gp3jax.nets import prehensile, priority
-from gp3jax.observation import ObservationFileError
+from gp3jax.perception import observation_file, pointcloud, segmentation, sensing
+from gp3jax.perception.observation_file import ObservationFileError
+from gp3jax.planning import observed_plan, planner
+from gp3jax.planning.config import PlannerConfig, SearchConfig
+from gp3jax.world import scenes
 from tiny_nets import TINY
 
 
@@ -23,27 +27,27 @@ def scene_obs():
 @pytest.fixture(scope="module")
 def entries(scene_obs):
     scene, obs = scene_obs
-    return observation.arrays_of(obs, scene.shelf, masks=obs.ids, target=scene.target)
+    return observation_file.arrays_of(obs, scene.shelf, masks=obs.ids, target=scene.target)
 
 
 @pytest.fixture(scope="module")
 def tiny_planner():
     nets = (prehensile.init(jax.random.key(2), TINY), TINY), (priority.init(jax.random.key(1), TINY), TINY)
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=4), cloud_samples=1, psi_pieces=None,
-                                psi_veto=None, fallback_thresholds=())
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=4), cloud_samples=1, psi_pieces=None,
+                        psi_veto=None, fallback_thresholds=())
     return planner.Planner(*nets, config=cfg)
 
 
 def _error(d: dict) -> ObservationFileError:
     with pytest.raises(ObservationFileError) as e:
-        observation.validate(d)
+        observation_file.validate(d)
     return e.value
 
 
 def test_a_saved_file_loads_back_as_it_was_written(tmp_path, scene_obs):
     scene, obs = scene_obs
-    path = observation.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target)
-    got = observation.load(path)
+    path = observation_file.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target)
+    got = observation_file.load(path)
     np.testing.assert_array_equal(np.isnan(got.depth), np.isnan(obs.depth))
     np.testing.assert_array_equal(got.masks, obs.ids)
     np.testing.assert_allclose(got.cam_pos, obs.cam_pos)
@@ -53,7 +57,7 @@ def test_a_saved_file_loads_back_as_it_was_written(tmp_path, scene_obs):
 
 
 def test_4x4_poses_a_shelf_pose_and_zero_depth_read_as_the_same_observation(entries):
-    base = observation.validate(entries)
+    base = observation_file.validate(entries)
     d = dict(entries)
     shelf_pose = np.eye(4)
     shelf_pose[:3, :3] = segmentation._quat_mat(np.array([np.cos(0.1), 0, 0, np.sin(0.1)]))
@@ -64,7 +68,7 @@ def test_4x4_poses_a_shelf_pose_and_zero_depth_read_as_the_same_observation(entr
         mats[k, :3, 3] = shelf_pose[:3, :3] @ p + shelf_pose[:3, 3]
     d.update(cam_to_shelf=mats, shelf_pose=shelf_pose, depth=np.nan_to_num(d["depth"], nan=0.0))
     del d["angles"]  # derived from the camera positions
-    got = observation.validate(d)
+    got = observation_file.validate(d)
     np.testing.assert_allclose(got.cam_pos, base.cam_pos, atol=1e-9)
     np.testing.assert_allclose(np.abs(np.sum(got.cam_quat * base.cam_quat, -1)), 1.0, atol=1e-9)
     np.testing.assert_allclose(got.angles, base.angles, atol=1e-6)
@@ -95,7 +99,7 @@ def test_quaternion_error_says_unit_norm(entries):
 
 
 def test_targets_by_index_pixel_and_point(entries):
-    obs = observation.validate(entries)
+    obs = observation_file.validate(entries)
     labels = observed_plan.label(obs)
     assert labels.source == "masks"
     t = int(entries["target"])
@@ -110,7 +114,7 @@ def test_targets_by_index_pixel_and_point(entries):
 
 
 def test_a_target_pixel_on_the_background_is_a_clear_error(entries):
-    obs = observation.validate(entries)
+    obs = observation_file.validate(entries)
     labels = observed_plan.label(obs)
     k, r, c = (int(x[0]) for x in np.nonzero(labels.slots < 0))
     with pytest.raises(ValueError, match=r"target pixel .* not on an object"):
@@ -120,7 +124,7 @@ def test_a_target_pixel_on_the_background_is_a_clear_error(entries):
 
 
 def test_more_objects_than_planner_slots_is_a_clear_error(entries):
-    obs = observation.validate(entries)
+    obs = observation_file.validate(entries)
     small = SimpleNamespace(config=SimpleNamespace(num_slots=4, cloud_samples=1), angles=tuple(obs.angles))
     with pytest.raises(ObservationFileError, match=r"'masks'.* 12 mask ids but the planner has 4 object slots"):
         observed_plan.plan_observation(obs, int(entries["target"]), small)
@@ -137,7 +141,7 @@ def test_depth_segmentation_finds_the_objects_of_a_noisy_scene(scene_obs):
 def test_the_fitted_box_absorbs_a_shelf_pose_error(scene_obs):
     scene, obs = scene_obs
     rot = segmentation._quat_mat(np.array([np.cos(np.radians(0.75)), np.sin(np.radians(0.75)), 0, 0]))
-    quat = np.stack([observation._mat_to_quat(rot @ segmentation._quat_mat(q)) for q in obs.cam_quat])
+    quat = np.stack([observation_file._mat_to_quat(rot @ segmentation._quat_mat(q)) for q in obs.cam_quat])
     pos = obs.cam_pos @ rot.T + np.array([0.002, -0.003, 0.003])  # 1.5 degrees about x, a few millimetres
     seg = segmentation.segment(obs.depth, obs.intrinsics, pos, quat, scene.shelf)
     m = segmentation.match(seg.labels, obs.ids, scene.num_objects, min_true_pixels=30)
@@ -168,7 +172,7 @@ def test_the_largest_segments_fill_the_slots_and_the_target_always_keeps_one():
 
 
 def test_a_target_too_small_to_cluster_is_the_segment_of_its_pixels(scene_obs):
-    from gp3jax.segmented_loop import pointed_segment
+    from gp3jax.planning.segmented_planner import pointed_segment
 
     scene, obs = scene_obs
     seg = segmentation.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, scene.shelf)
@@ -181,7 +185,7 @@ def test_a_target_too_small_to_cluster_is_the_segment_of_its_pixels(scene_obs):
     assert np.all(np.isfinite(got.centroids[t])) and 0 < got.centroids[t][1] < scene.shelf.depth
     assert pointed_segment(blind, obs, scene.num_objects + 5) == (blind, -1)  # an object no pixel shows
     # More segments than slots and the target in none: it gets its pixels' segment first, and keeps it.
-    from gp3jax.segmented_loop import fit_segments, target_segment
+    from gp3jax.planning.segmented_planner import fit_segments, target_segment
 
     slots = seg.num_segments - 2
     fit, t = fit_segments(blind, obs, scene.target, slots)
@@ -196,8 +200,8 @@ def test_a_file_plans_as_the_observation_in_memory(tmp_path, scene_obs, tiny_pla
     scene, obs = scene_obs
     cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=128, num_slots=12, seed=3, samples=1)
     want = tiny_planner.plan(cloud, scene.target, seed=3)
-    path = observation.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids)
-    got = observed_plan.plan_observation(observation.load(path), scene.target, tiny_planner, num_points=128, seed=3)
+    path = observation_file.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids)
+    got = observed_plan.plan_observation(observation_file.load(path), scene.target, tiny_planner, num_points=128, seed=3)
     assert (got.plan.objects, got.plan.views, got.plan.target_view, got.plan.found) == (
         want.objects, want.views, want.target_view, want.found)
     assert got.plan.value == pytest.approx(want.value)
@@ -211,10 +215,10 @@ def test_a_file_plans_as_the_observation_in_memory(tmp_path, scene_obs, tiny_pla
 
 @pytest.mark.slow  # compiles a search unless the round trip test ran first
 def test_the_closed_loop_plans_on_depth_segmentation(scene_obs, tiny_planner):
-    from gp3jax.segmented_loop import SegmentingPlanner
+    from gp3jax.planning.segmented_planner import SegmentingPlanner
 
     scene, _ = scene_obs
     seg_planner = SegmentingPlanner(tiny_planner, scene, noise=sensing.DepthNoise(), num_points=128)
-    result = planner.run_episode(scene, seg_planner, max_moves=2, num_points=128, noise=sensing.DepthNoise())
+    result = episode.run_episode(scene, seg_planner, max_moves=2, num_points=128, noise=sensing.DepthNoise())
     assert result.pick_and_places <= 2 and seg_planner.last["segments"] >= 10
     assert all(0 <= o < scene.num_objects for o, _ in result.moves)

@@ -8,9 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gp3jax import pieces, planner, pointcloud, pruning, scenes, sensing
 from gp3jax.nets import get_config, prehensile, priority
+from gp3jax.perception import pointcloud, sensing
+from gp3jax.planning import pieces, planner, pruning
+from gp3jax.planning.config import DEFAULT_PIECES, PieceConfig, PlannerConfig
+from gp3jax.planning.scoring import evaluators, psi as psi_mod, psi_pieces
 from gp3jax.types import Cloud
+from gp3jax.world import scenes
 
 IDENTITY = jnp.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # front camera = world
 
@@ -58,11 +62,11 @@ def test_extents_are_robust_lengths_and_the_widest_objects_are_split():
     ext = np.asarray(pieces.extents(cloud, xy, 4))
     np.testing.assert_allclose(ext[:3], [0.135, 0.054, 0.09], atol=0.006)  # 90 % of each rod's length
     assert ext[3] == 0.0  # an empty slot
-    slots, live = pieces.split_slots(cloud, xy, 4, pieces.PieceConfig(num=3, objects=2, min_extent=0.1))
+    slots, live = pieces.split_slots(cloud, xy, 4, PieceConfig(num=3, objects=2, min_extent=0.1))
     assert np.asarray(slots).tolist() == [0, 2] and np.asarray(live).tolist() == [True, False]
     for bad in (dict(num=1), dict(objects=0), dict(min_extent=-0.1)):
         with pytest.raises(ValueError):
-            pieces.PieceConfig(**bad)
+            PieceConfig(**bad)
 
 
 @pytest.fixture(scope="module")
@@ -76,14 +80,14 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     scene = scenes.sample(3, 13)
     cloud = pointcloud.first_sampling(pointcloud.cloud_from_observation(
         sensing.observe(scene), scene.shelf, num_points=128, num_slots=12, samples=1))
-    split = pieces.PieceConfig(num=3, objects=1)
-    gp3 = planner.Planner(*nets, config=planner.PlannerConfig(cloud_samples=1, psi_pieces=split))
+    split = PieceConfig(num=3, objects=1)
+    gp3 = planner.Planner(*nets, config=PlannerConfig(cloud_samples=1, psi_pieces=split))
     data = gp3._data(cloud, None)
     one = pointcloud.first_sampling(data["cloud"])
-    logits = jax.jit(planner._pair_logits, static_argnames=("s", "cfg", "chunk"))
+    logits = jax.jit(psi_mod.pair_logits, static_argnames=("s", "cfg", "chunk"))
     whole = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
     front = jnp.asarray(pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene.shelf)[0])
-    split_logits = jax.jit(planner._split_logits, static_argnames=("s", "cfg", "chunk", "split"))
+    split_logits = jax.jit(psi_pieces.split_logits, static_argnames=("s", "cfg", "chunk", "split"))
     got = np.asarray(split_logits(psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split,
                                   logits=jnp.asarray(whole)))
     xy = pruning.top_view(one, front)
@@ -103,7 +107,7 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     # score as above.
     views = jnp.asarray(pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene.shelf)[1])
     rel = pruning.relevant_pairs(one, front, views, 12, *pruning.corridor_reach())
-    pooled = jax.jit(planner._pooled_split_logits, static_argnames=("s", "cfg", "split"))
+    pooled = jax.jit(psi_pieces.pooled_split_logits, static_argnames=("s", "cfg", "split"))
     group = lambda x: jnp.asarray(x)[None]
     pruned = np.asarray(pooled(psi, jax.tree.map(group, one), group(data["vq"]), group(front), s=12, cfg=cfg,
                                split=split, logits=group(whole), relevant=group(rel)))[0]
@@ -113,18 +117,18 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     np.testing.assert_array_equal(pruned[:, big][~use], whole[:, big][~use])
     np.testing.assert_array_equal(pruned[rest], whole[rest])
     # The planner's own table carries the split column.
-    table = planner.psi_table(gp3.evaluator, gp3.config.search.eval_states)
+    table = evaluators.psi_table(gp3.evaluator, gp3.config.search.eval_states)
     scores = np.asarray(table(gp3.params, jax.tree.map(lambda x: x[None], data), jnp.zeros((1, 12), bool)))[0, 0]
     np.testing.assert_allclose(scores[others, big], jax.nn.sigmoid(want[others]), atol=1e-4)
     with pytest.raises(ValueError, match="pair"):
-        planner.PlannerConfig(psi_pieces=split, prehensile_context="scene")
+        PlannerConfig(psi_pieces=split, prehensile_context="scene")
     with pytest.raises(ValueError, match="PieceConfig"):
-        planner.PlannerConfig(psi_pieces=3)
+        PlannerConfig(psi_pieces=3)
     with pytest.raises(ValueError, match="PieceConfig"):
-        planner.PlannerConfig(psi_pieces="whole")
+        PlannerConfig(psi_pieces="whole")
     # "auto", the default, splits in the pair context and scores the scene context's states (no pairs) whole.
-    auto = planner.PlannerConfig()
-    assert auto.psi_pieces == "auto" and auto.piece_config == planner.DEFAULT_PIECES == pieces.PieceConfig(3)
+    auto = PlannerConfig()
+    assert auto.psi_pieces == "auto" and auto.piece_config == DEFAULT_PIECES == PieceConfig(3)
     assert dataclasses.replace(auto, prehensile_context="scene").piece_config is None
-    assert planner.PlannerConfig(psi_pieces=None).piece_config is None
-    assert planner.PlannerConfig(psi_pieces=split).piece_config is split
+    assert PlannerConfig(psi_pieces=None).piece_config is None
+    assert PlannerConfig(psi_pieces=split).piece_config is split

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from dataclasses import replace
 
-from gp3jax import pointcloud as pc
-from gp3jax import sensing
+from gp3jax.perception import pointcloud as pc, sensing
+from gp3jax.world import geometry
 
 
 def rand_pose(key):
@@ -111,7 +111,7 @@ def test_remove_erases_objects_only(scene2, obs2):
 
 def test_merge_is_jittable_and_vmappable(scene2, obs2):
     poses = jnp.asarray(pc.poses_from_observation(obs2))
-    rays = jnp.asarray(pc.pixel_rays(obs2.intrinsics))
+    rays = jnp.asarray(geometry.pixel_rays(obs2.intrinsics))
     bounds = jnp.asarray(pc.shelf_bounds(scene2.shelf))
     depth = jnp.stack([jnp.asarray(obs2.depth)] * 2)
     ids = jnp.stack([jnp.asarray(obs2.ids)] * 2)

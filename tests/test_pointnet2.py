@@ -411,7 +411,7 @@ def test_regressor_shared_equals_each_state_alone(chunk):
 
 def test_regressor_frames_equals_sampling_each_frame_anew():
     """One FPS and ball query in the cloud's frame serve every rigidly moved copy of it."""
-    from gp3jax.pointcloud import transform
+    from gp3jax.perception.pointcloud import transform
 
     cfg = pn.NetConfig(name="t", sa1=pn.SAConfig(16, 0.3, 8, (8, 16)), sa2=pn.SAConfig(8, 0.6, 8, (16, 16)),
                        global_mlp=(16, 32), prehensile_fc=(8, 1), priority_fc=(8, 1))

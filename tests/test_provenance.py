@@ -1,11 +1,11 @@
-"""The stamp every results file carries (gp3jax.provenance)."""
+"""The stamp every results file carries (gp3jax.runtime.provenance)."""
 
 import os
 from datetime import datetime
 
 import jax
 
-from gp3jax import provenance
+from gp3jax.runtime import provenance
 
 
 def test_stamp_names_device_host_versions_command_and_date():

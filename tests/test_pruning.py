@@ -8,8 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gp3jax import oracle, planner, pointcloud, pruning, scenes, sensing
 from gp3jax.nets import prehensile, priority
+from gp3jax.perception import pointcloud, sensing
+from gp3jax.planning import planner, pruning
+from gp3jax.planning.config import PlannerConfig
+from gp3jax.planning.scoring import evaluators, passes as passes_mod, psi as psi_mod
+from gp3jax.planning.scoring.passes import POOL_SHARE, PRUNED_LOGIT, PRUNE_CAPACITY
+from gp3jax.types import Cloud
+from gp3jax.world import oracle, scenes
 from tiny_nets import TINY
 
 VIEWS = sensing.PAPER_VIEWPOINTS
@@ -67,13 +73,13 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
     data = planner.Planner(*nets)._data(cloud, None)
     one = pointcloud.first_sampling(data["cloud"])
-    logits = jax.jit(planner._pair_logits, static_argnames=("s", "cfg", "chunk"))
+    logits = jax.jit(psi_mod.pair_logits, static_argnames=("s", "cfg", "chunk"))
     full = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
     rel = _relevant(scene2, one)
     assert 0.1 < rel.mean() < 0.7
     assert (rel != rel.transpose(1, 0, 2)).any()  # units with one relevant order: the other is not scored
     every = np.ones_like(rel)  # all units relevant: eight passes of PRUNE_CAPACITY
-    pruned = jax.jit(planner._pruned_pair_logits, static_argnames=("s", "cfg"))
+    pruned = jax.jit(psi_mod.pruned_pair_logits, static_argnames=("s", "cfg"))
     group = lambda *x: jax.tree.map(lambda *y: jnp.stack(y), *x)
     alone = []
     for mask in (rel, every):
@@ -81,27 +87,27 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
         alone.append(got[0])
         scored = mask  # each relevant order by itself, and every object alone (relevant[j, j] always)
         np.testing.assert_allclose(got[0][scored], full[scored], atol=1e-4)
-        assert (got[0][~scored] == planner.PRUNED_LOGIT).all()
+        assert (got[0][~scored] == PRUNED_LOGIT).all()
     assert full.std() > 1e-2
     # Two scenes pooled: the first one's live states end part-way through a pass that the second's fill.
-    live = int(np.asarray(planner.live_pair_states(jnp.asarray(rel))).sum())
-    assert live % (2 * planner.pair_pass_units(2, 66 * 7)) != 0
+    live = int(np.asarray(psi_mod.live_pair_states(jnp.asarray(rel))).sum())
+    assert live % (2 * passes_mod.pair_pass_units(2, 66 * 7)) != 0
     both = np.asarray(pruned(psi, group(one, one), group(data["vq"], data["vq"]), s=12, cfg=cfg,
                              relevant=jnp.asarray(np.stack([rel, every]))))
     np.testing.assert_allclose(both, np.stack(alone), atol=1e-4)
 
 
 def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
-    from gp3jax import mcts
+    from gp3jax.planning.config import SearchConfig
 
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
     # The search settings of the pooled test below: its single-scene plans reuse this test's compiled programs.
-    cfg = planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1,
-                                search=mcts.SearchConfig(num_simulations=4, eval_states=64))
+    cfg = PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1,
+                        search=SearchConfig(num_simulations=4, eval_states=64))
     gp3 = planner.Planner(*nets, config=cfg)
     result = gp3.plan(cloud, scene2.target)
     data = gp3._data(cloud, None)
-    table = planner.psi_table(gp3.evaluator, cfg.search.eval_states)  # the one the plan used: compiled once
+    table = evaluators.psi_table(gp3.evaluator, cfg.search.eval_states)  # the one the plan used: compiled once
     scores = np.asarray(table(gp3.params, jax.tree.map(lambda x: x[None], data), jnp.zeros((1, 12), bool)))[0, 0]
     rel = _relevant(scene2, pointcloud.first_sampling(data["cloud"]))
     pruned = ~(rel | rel.transpose(1, 0, 2))
@@ -109,21 +115,22 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
     assert pruned.any() and (scores[pruned] == 1.0).all()
     assert all(0 <= o < scene2.num_objects and o != scene2.target for o in result.objects)
     with pytest.raises(ValueError, match="psi_prune"):
-        planner.PlannerConfig(psi_prune=-1.0)
+        PlannerConfig(psi_prune=-1.0)
     with pytest.raises(ValueError, match="pair"):
-        planner.PlannerConfig(psi_prune=0.03, prehensile_context="scene")
+        PlannerConfig(psi_prune=0.03, prehensile_context="scene")
 
 
 def test_pooled_pruning_plans_a_batch_as_it_plans_each_scene(nets, three_scenes):
     """Three scenes of two samplings each are six ψ tables, pooled two at a time at 64 states (three groups): the
     batch's plans are those of each scene planned alone (a group of two samplings)."""
-    from gp3jax import mcts
+    from gp3jax.planning.config import SearchConfig
+    from gp3jax.planning.search import batching
 
     clouds, targets = three_scenes
-    cfg = planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=2,
-                                search=mcts.SearchConfig(num_simulations=4, eval_states=64))
+    cfg = PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=2,
+                        search=SearchConfig(num_simulations=4, eval_states=64))
     gp3 = planner.Planner(*nets, config=cfg)
-    assert mcts.root_group(gp3.evaluator, 64, 6) == 2
+    assert batching.root_group(gp3.evaluator, 64, 6) == 2
     batch = gp3.plan_batch(clouds, targets)
     alone = [gp3.plan(c, t) for c, t in zip(clouds, targets)]
     assert [p.objects for p in batch] == [p.objects for p in alone]
@@ -164,7 +171,7 @@ def test_veto_on_a_hand_built_cloud_sees_an_object_in_the_corridor_and_not_besid
         i = np.stack([np.linspace(-0.01, 0.01, 10) + offset, np.full(10, 0.12)], -1)
         world = np.concatenate([np.r_[j, i], np.full((20, 1), 0.05)], -1)
         xyz = (jnp.asarray(world, jnp.float32) - front[:3]) @ rot
-        return pointcloud.Cloud(xyz=xyz, obj=jnp.asarray([0] * 10 + [1] * 10, jnp.int32), valid=jnp.ones(20, bool))
+        return Cloud(xyz=xyz, obj=jnp.asarray([0] * 10 + [1] * 10, jnp.int32), valid=jnp.ones(20, bool))
 
     in_way = np.asarray(pruning.blocked_pairs(cloud(0.0), front, views, 2, 0.005, 2))
     beside = np.asarray(pruning.blocked_pairs(cloud(0.09), front, views, 2, 0.005, 2))
@@ -173,44 +180,44 @@ def test_veto_on_a_hand_built_cloud_sees_an_object_in_the_corridor_and_not_besid
 
 
 def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, scene2):
-    """The pruned scorer pools the live units of a group of roots (`mcts.Evaluator.prehensile_group`), each
-    scene adding POOL_SHARE of its units to a pass, so roots are grouped by that share (`mcts.root_group` at
+    """The pruned scorer pools the live units of a group of roots (`base.Evaluator.prehensile_group`), each
+    scene adding POOL_SHARE of its units to a pass, so roots are grouped by that share (`batching.root_group` at
     `Evaluator.root_states`), not by all of a root's states: 34 scenes' shares make a pass of 1,020 states at the
     default 1,024. Each scene keeps its own scores, scored together or apart."""
-    from gp3jax import mcts
+    from gp3jax.planning.search import batching
 
-    gp3 = planner.Planner(*nets, config=planner.PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1))
+    gp3 = planner.Planner(*nets, config=PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1))
     ev = gp3.evaluator
     units = 12 * 11 // 2 * 7
     assert ev.prehensile_group is not None
-    assert ev.root_states == 2 * int(np.ceil(planner.POOL_SHARE * units)) < ev.prehensile_states
-    assert mcts.root_group(ev, 1024, 256) == 1024 // ev.root_states == 34
-    assert 2 * planner.pair_pass_units(34, units) == 1020
-    assert planner.pair_pass_units(1, units) == int(np.ceil(planner.PRUNE_CAPACITY * units))  # one scene alone
+    assert ev.root_states == 2 * int(np.ceil(POOL_SHARE * units)) < ev.prehensile_states
+    assert batching.root_group(ev, 1024, 256) == 1024 // ev.root_states == 34
+    assert 2 * passes_mod.pair_pass_units(34, units) == 1020
+    assert passes_mod.pair_pass_units(1, units) == int(np.ceil(PRUNE_CAPACITY * units))  # one scene alone
     # The objects alone (S K = 84 states a scene) go in calls of no more states than a pass: 12 scenes of 34, and
     # one scene at a time with a single scene's pass (116 states). The pieces' (piece, row) units of 34 scenes are
     # pooled too, 4 of 36 a scene: passes of 136 units (952 states); a scene alone keeps its 9.
-    assert planner.pass_scenes(34, 12, 7, 12 * 7) == 12 and planner.pass_scenes(1, 12, 7, 12 * 7) == 1
-    assert planner.piece_pass_units(34, 3 * 12) == 136 and planner.piece_pass_units(1, 3 * 12) == 9
-    assert mcts.root_group(planner.tabled_evaluator(ev), 1024, 256) == 256  # a table read: every root at once
-    whole = planner.Planner(*nets, config=planner.PlannerConfig(cloud_samples=1)).evaluator
+    assert passes_mod.pass_scenes(34, 12, 7, 12 * 7) == 12 and passes_mod.pass_scenes(1, 12, 7, 12 * 7) == 1
+    assert passes_mod.piece_pass_units(34, 3 * 12) == 136 and passes_mod.piece_pass_units(1, 3 * 12) == 9
+    assert batching.root_group(evaluators.tabled_evaluator(ev), 1024, 256) == 256  # a table read: every root at once
+    whole = planner.Planner(*nets, config=PlannerConfig(cloud_samples=1)).evaluator
     assert whole.root_states == 2 * units  # every ordered pair from every viewpoint in one call
-    assert mcts.root_group(whole, 1024, 256) == 1
+    assert batching.root_group(whole, 1024, 256) == 1
 
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
-    fewer = pointcloud.Cloud(xyz=cloud.xyz, obj=cloud.obj, valid=cloud.valid & (cloud.obj < 5))  # 5 objects left
+    fewer = Cloud(xyz=cloud.xyz, obj=cloud.obj, valid=cloud.valid & (cloud.obj < 5))  # 5 objects left
     rel = [_relevant(scene2, c) for c in (cloud, fewer)]
-    passes = [-(-int((r | r.transpose(1, 0, 2))[np.triu_indices(12, 1)].sum()) // planner.pair_pass_units(1, units))
+    passes = [-(-int((r | r.transpose(1, 0, 2))[np.triu_indices(12, 1)].sum()) // passes_mod.pair_pass_units(1, units))
               for r in rel]
     assert passes[0] > passes[1]
     one = [gp3._data(c, None) for c in (cloud, fewer)]
-    cost = [int(planner.pruned_root_cost(d, 12, pruning.DEFAULT_MARGIN)) for d in one]
+    cost = [int(psi_mod.pruned_root_cost(d, 12, pruning.DEFAULT_MARGIN)) for d in one]
     assert cost[0] > cost[1]
     # In pairs: in order of cost, the two `fewer` scenes go together, and so do the two whole ones.
     data = jax.tree.map(lambda *x: jnp.stack(x), *[one[i] for i in (0, 1, 0, 1)])
     removed = jnp.zeros((4, 12), bool)
-    together = np.asarray(planner.psi_table(ev, 2 * ev.root_states)(gp3.params, data, removed))
-    apart = np.asarray(planner.psi_table(ev, ev.root_states)(gp3.params, data, removed))
+    together = np.asarray(evaluators.psi_table(ev, 2 * ev.root_states)(gp3.params, data, removed))
+    apart = np.asarray(evaluators.psi_table(ev, ev.root_states)(gp3.params, data, removed))
     np.testing.assert_allclose(together, apart, atol=1e-5)
     np.testing.assert_allclose(apart[:2], apart[2:], atol=1e-5)
     assert not np.allclose(apart[0], apart[1])

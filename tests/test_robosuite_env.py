@@ -1,4 +1,4 @@
-"""The robosuite LateralShelf environment: construction, object poses, versions, and images against gp3jax.sensing.
+"""The robosuite LateralShelf environment: construction, object poses, versions, and images against gp3jax.perception.sensing.
 
 Rendering needs an offscreen OpenGL through MUJOCO_GL (unset: GLFW; egl or osmesa on headless machines); the image
 tests skip, saying why, when the chosen one cannot render.
@@ -12,14 +12,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from gp3jax import sensing
+from gp3jax.perception import sensing
 
 def test_robosuite_mujoco_versions_compatible() -> None:
     try:
         import robosuite
     except Exception as e:  # an incompatible MuJoCo can break robosuite's import itself
         pytest.fail(f"robosuite does not import with mujoco {mujoco.__version__}: {e!r}")
-    from gp3jax.robosuite_env import version_problem
+    from gp3jax.execution.robosuite_env import version_problem
 
     problem = version_problem()
     assert problem is None, problem
@@ -29,11 +29,11 @@ def test_robosuite_mujoco_versions_compatible() -> None:
 @pytest.fixture(scope="module")
 def rs_env():
     robosuite = pytest.importorskip("robosuite")
-    import gp3jax.robosuite_env  # noqa: F401  (registers LateralShelf)
+    import gp3jax.execution.robosuite_env  # noqa: F401  (registers LateralShelf)
 
-    if gp3jax.robosuite_env.version_problem() is not None:
-        pytest.skip(gp3jax.robosuite_env.version_problem())
-    problem = gp3jax.robosuite_env.rendering_problem()
+    if gp3jax.execution.robosuite_env.version_problem() is not None:
+        pytest.skip(gp3jax.execution.robosuite_env.version_problem())
+    problem = gp3jax.execution.robosuite_env.rendering_problem()
     kw = dict(use_camera_obs=False, has_offscreen_renderer=False) if problem else dict(
         use_camera_obs=True, has_offscreen_renderer=True, camera_depths=True, camera_segmentations="instance")
     env = robosuite.make("LateralShelf", robots="UR5e", scenario=2, seed=0, has_renderer=False, **kw)
@@ -43,10 +43,10 @@ def rs_env():
 
 
 def test_env_builds_and_resets(rs_env) -> None:
-    import gp3jax.robosuite_env
+    import gp3jax.execution.robosuite_env
 
     env, obs, _ = rs_env
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
     assert env.scene == scenes.sample(2, 0)
     assert env.robots[0].gripper["right"].__class__.__name__ == "Robotiq85Gripper"
@@ -54,7 +54,7 @@ def test_env_builds_and_resets(rs_env) -> None:
     assert not env._check_success()
     # shelf_to_world assumes the UR5e base height on its default mount.
     base = env.sim.data.body_xpos[env.sim.model.body_name2id("robot0_base")]
-    assert env.shelf_to_world[2, 3] - base[2] == pytest.approx(gp3jax.robosuite_env.SHELF_FLOOR_ABOVE_BASE, abs=1e-6)
+    assert env.shelf_to_world[2, 3] - base[2] == pytest.approx(gp3jax.execution.robosuite_env.SHELF_FLOOR_ABOVE_BASE, abs=1e-6)
     cam = env.sim.model.camera_name2id("robot0_eye_in_hand")
     assert env.sim.model.cam_fovy[cam] == pytest.approx(sensing.FOV_DEG)
     for name in env.viewpoint_cameras:
@@ -114,7 +114,7 @@ def test_real_depth_matches_robosuite_helper(rs_env) -> None:
         from robosuite.utils.camera_utils import get_real_depth_map
     except ImportError as e:  # robosuite's camera_utils needs h5py
         pytest.skip(f"robosuite.utils.camera_utils does not import: {e}")
-    from gp3jax.robosuite_env import real_depth
+    from gp3jax.execution.robosuite_env import real_depth
 
     buf = obs[f"{env.viewpoint_cameras[0]}_depth"][..., 0]
     assert np.allclose(real_depth(env.sim, buf), get_real_depth_map(env.sim, buf))

@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from gp3jax import geometry, oracle, scenes, sensing
+from gp3jax.perception import sensing
 from gp3jax.types import SceneSpec, ShelfSpec
+from gp3jax.world import geometry, oracle, scenes
 
 SEEDS = range(12)
 
@@ -108,8 +109,8 @@ def test_a_bad_seed_is_named(seed):
 
 
 def test_narrowest_width_is_the_least_width_over_all_directions():
-    from gp3jax.geometry import footprint, grip_width, narrowest_width
     from gp3jax.types import ObjectSpec
+    from gp3jax.world.geometry import footprint, grip_width, narrowest_width
 
     objs = [ObjectSpec("rect", 0.1, 0.2, 0.7, (0.05, 0.09), 0.1),
             ObjectSpec("cylinder", 0.0, 0.2, 0.3, (0.03, 0.03), 0.1, round=True)]

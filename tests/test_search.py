@@ -10,8 +10,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gp3jax import decision, mcts, oracle, planner, scenes
+from gp3jax.evaluation import episode
+from gp3jax.planning import config, decision, planner
+from gp3jax.planning.config import DEFAULT_PIECES, PlannerConfig, SearchConfig
+from gp3jax.planning.scoring import evaluators, passes, phi as phi_mod, psi as psi_mod, psi_readings
+from gp3jax.planning.scoring.evaluators import ORACLE_EVALUATOR
+from gp3jax.planning.scoring.passes import PRIORITY_SHARE
+from gp3jax.planning.search import batching, search as search_mod
+from gp3jax.planning.search.base import Evaluator, SearchInput
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import oracle, scenes
 
 PLANNER = planner.Planner.with_oracle()
 
@@ -57,7 +65,7 @@ def test_one_blocker_is_chosen():
 
 def test_pruning_never_empties_a_node_with_prehensile_moves():
     spec = scene([cyl(0.0, 0.28), box(0.0, 0.15, 0.05, 0.05), cyl(-0.22, 0.08), cyl(0.22, 0.08)])
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=8, prune_below=10.0))  # above every φ
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=8, prune_below=10.0))  # above every φ
     plan = planner.Planner.with_oracle(cfg).plan(None, 0, scene=spec)
     assert plan.found and plan.objects == [1] and plan_valid(spec, plan)
 
@@ -118,7 +126,7 @@ def test_batched_equals_single_and_same_key_same_plan(random_scenes):
 @given(scenario=st.sampled_from(scenes.SCENARIOS), seed=st.integers(100, 10_000), sims=st.sampled_from([4, 16]))
 def test_every_move_is_prehensile(scenario, seed, sims):
     spec = scenes.sample(scenario, seed)
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=sims))
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=sims))
     plan = planner.Planner.with_oracle(cfg).plan(None, spec.target, scene=spec)
     if plan.found:
         assert plan_valid(spec, plan)
@@ -170,7 +178,7 @@ def test_joint_reading_is_physical_on_oracle_scores_and_never_looser(seed, thres
 
 
 def test_literal_mode_plans_are_literal_valid(random_scenes):
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(decision="literal", num_simulations=8))
+    cfg = PlannerConfig(search=SearchConfig(decision="literal", num_simulations=8))
     spec = random_scenes[3]
     plan = planner.Planner.with_oracle(cfg).plan(None, spec.target, scene=spec)
     table = jnp.asarray(oracle.pair_table(spec), jnp.float32)
@@ -189,18 +197,18 @@ def test_bad_input(random_scenes):
         PLANNER.plan(None, 12, scene=spec)
     with pytest.raises(ValueError, match="needs the scene"):
         PLANNER.plan(None, 0)
-    small = planner.Planner.with_oracle(planner.PlannerConfig(num_slots=8))
+    small = planner.Planner.with_oracle(PlannerConfig(num_slots=8))
     with pytest.raises(ValueError, match="object slots"):
         small.plan(None, spec.target, scene=spec)
     with pytest.raises(ValueError, match="at least one scene"):
         PLANNER.plan_batch([], [], scenes=[])
     with pytest.raises(ValueError, match="num_simulations"):
-        mcts.SearchConfig(num_simulations=-1)
+        SearchConfig(num_simulations=-1)
 
 
 def test_closed_loop_episode_retrieves_the_target(random_scenes):
     spec = random_scenes[9]
-    result = planner.run_episode(spec, PLANNER)
+    result = episode.run_episode(spec, PLANNER)
     assert result.success and result.reason == "target retrieved"
     assert result.collisions == 0
     assert result.moves[-1][0] == spec.target
@@ -213,9 +221,9 @@ def test_episode_counts_collisions_of_a_careless_executor(random_scenes):
     spec = random_scenes[9]
 
     def front_only(scene, present, obj, view, angles):
-        return planner.kinematic_executor(scene, present, obj, 3, angles)
+        return episode.kinematic_executor(scene, present, obj, 3, angles)
 
-    result = planner.run_episode(spec, PLANNER, executor=front_only, max_collisions=100, max_moves=30)
+    result = episode.run_episode(spec, PLANNER, executor=front_only, max_collisions=100, max_moves=30)
     table = oracle.pair_table(spec)
     present = np.ones(spec.num_objects, bool)
     expected = 0
@@ -244,7 +252,7 @@ def small_nets():
 
 @pytest.fixture(scope="module")
 def small_cloud(scene2, obs2):
-    from gp3jax import pointcloud
+    from gp3jax.perception import pointcloud
 
     return pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
 
@@ -253,17 +261,17 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
     """Whatever ψ says, each planned move is prehensile under ψ's decision at the node where it is made."""
     import jax
 
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4))
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=3, max_depth=4))
     gp3 = planner.Planner(*small_nets, config=cfg)
     plan = gp3.plan(small_cloud, scene2.target)
     # Every (j, i, k) pair once at the root, the widest object's pieces as the other object of every (j, k), and
     # φ on the slots that the search reads: fewer than 12 a node.
     phi_states = plan.stats["priority_states"]
-    assert plan.stats["states"] == 12 * 12 * 7 + 12 * 7 * planner.DEFAULT_PIECES.num + phi_states
+    assert plan.stats["states"] == 12 * 12 * 7 + 12 * 7 * DEFAULT_PIECES.num + phi_states
     assert 0 < phi_states < 12 * plan.stats["evaluations"]
     data = gp3._data(small_cloud, None)
     # ψ's scores of every pair at the root, from the table program the plan ran (compiled once), before the veto.
-    table = planner.psi_table(gp3.evaluator, cfg.search.eval_states)
+    table = evaluators.psi_table(gp3.evaluator, cfg.search.eval_states)
     scores = table(gp3.params, jax.tree.map(lambda x: x[None], data), jnp.zeros((1, 12), bool))[0, 0]
     present = jnp.asarray(np.bincount(np.asarray(small_cloud.obj)[np.asarray(small_cloud.valid)] + 1,
                                       minlength=13)[1:] >= gp3.config.min_points).at[scene2.target].set(True)
@@ -276,7 +284,7 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
 
 
 def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets, small_cloud):
-    """φ of a call's nodes scored on their live slots only, as one list in passes (`planner._network_priority_group`),
+    """φ of a call's nodes scored on their live slots only, as one list in passes (`phi.network_priority_group`),
     equals φ of every slot of each node on those slots, across a pass boundary (9 of 36 states a pass)."""
     import jax
 
@@ -285,22 +293,22 @@ def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets,
     removed = jnp.zeros((3, 12), bool).at[1, 4].set(True).at[2, :6].set(True)
     target = jnp.array([0, 2, 7], jnp.int32)
     live = jnp.asarray(np.random.default_rng(0).random((3, 12)) < 0.5) & ~removed
-    assert int(live.sum()) > planner.pass_units(planner.PRIORITY_SHARE, 36)  # more than one pass
+    assert int(live.sum()) > passes.pass_units(PRIORITY_SHARE, 36)  # more than one pass
     group = jax.tree.map(lambda x: jnp.stack([x] * 3), data)
-    got = jax.jit(planner._network_priority_group, static_argnames="cfg")(
+    got = jax.jit(phi_mod.network_priority_group, static_argnames="cfg")(
         {"phi": phi}, group, removed, None, None, target, live, cfg=cfg)
-    each = jnp.stack([planner._network_priority({"phi": phi}, data, removed[n], None, None, target[n], cfg, None)
+    each = jnp.stack([phi_mod.network_priority({"phi": phi}, data, removed[n], None, None, target[n], cfg, None)
                       for n in range(3)])
     np.testing.assert_allclose(np.asarray(got)[np.asarray(live)], np.asarray(each)[np.asarray(live)], atol=1e-5)
     assert float(each.std()) > 1e-4
 
 
 def test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot(small_nets, three_scenes):
-    """φ read only where the search reads it (`mcts.Evaluator.priority_group`: movable slots of nodes that are not
+    """φ read only where the search reads it (`base.Evaluator.priority_group`: movable slots of nodes that are not
     success nodes) plans exactly as φ on every slot of every node, and scores far fewer φ states."""
     clouds, targets = three_scenes
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=6, max_depth=4, eval_states=64),
-                                cloud_samples=1)
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=6, max_depth=4, eval_states=64),
+                        cloud_samples=1)
     live = planner.Planner(*small_nets, config=cfg)
     assert live.evaluator.priority_group is not None
     every = planner.Planner(*small_nets, config=cfg)
@@ -326,7 +334,7 @@ def test_network_scores_of_a_node_equal_those_of_its_rows_one_by_one(small_nets,
     params = {"psi": prehensile.init(jax.random.key(2), cfg), "phi": phi}  # unscaled: scores away from 0 and 1
     data = planner.Planner(*small_nets)._data(small_cloud, None)
     removed = jnp.zeros(12, bool).at[5].set(True)
-    score = jax.jit(planner._network_prehensile, static_argnames=("cfg", "context", "chunk"))
+    score = jax.jit(psi_mod.network_prehensile, static_argnames=("cfg", "context", "chunk"))
     whole = np.asarray(score(params, data, removed, cfg=cfg, context=context, chunk=None))
     chunked = np.asarray(score(params, data, removed, cfg=cfg, context=context, chunk=30))
     rows = np.stack([np.asarray(score(params, data, removed, cfg=cfg, context=context, chunk=None,
@@ -353,7 +361,7 @@ def test_network_planner_bad_input(small_nets, small_cloud, scene2):
     with pytest.raises(ValueError, match="both ψ and φ"):
         planner.Planner(small_nets[0], None)
     with pytest.raises(ValueError, match="unknown prehensile context"):
-        planner.network_evaluator(small_nets[0][1], small_nets[1][1], 12, 7, "everything")
+        evaluators.network_evaluator(small_nets[0][1], small_nets[1][1], 12, 7, "everything")
 
 
 def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, small_cloud, scene2):
@@ -366,11 +374,11 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = sigmoid(-0.2) = 0.45
-    search = mcts.SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
-    base = planner.PlannerConfig(search=search, psi_veto=None)  # ψ alone decides: 0.45 on every pair
+    search = SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
+    base = PlannerConfig(search=search, psi_veto=None)  # ψ alone decides: 0.45 on every pair
     strict = planner.Planner((unsure, cfg), phi, dataclasses.replace(base, fallback_thresholds=()))
     assert not strict.plan(small_cloud, scene2.target).found
-    # By default a network planner falls back down planner.NETWORK_FALLBACK, whose first rung below 0.5 is 0.45:
+    # By default a network planner falls back down config.NETWORK_FALLBACK, whose first rung below 0.5 is 0.45:
     # ψ = 0.4502 passes it.
     assert base.fallback_thresholds[:2] == (0.45, 0.4)
     assert planner.Planner((unsure, cfg), phi, base).plan(small_cloud, scene2.target).threshold == pytest.approx(0.45)
@@ -382,7 +390,7 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     assert plan.found and plan.objects == [] and plan.threshold == pytest.approx(0.4)
     both = ladder.plan_batch([small_cloud, small_cloud], [scene2.target, scene2.target])
     assert [p.threshold for p in both] == [pytest.approx(0.4)] * 2
-    at_04 = planner.PlannerConfig(search=dataclasses.replace(search, threshold=0.4), psi_veto=None)
+    at_04 = PlannerConfig(search=dataclasses.replace(search, threshold=0.4), psi_veto=None)
     loose = planner.Planner((unsure, cfg), phi, at_04)
     assert loose.plan(small_cloud, scene2.target).objects == []
     # The threshold is an input of the compiled search: every threshold above ran on the one compiled single-scene
@@ -391,8 +399,8 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     assert single._cache_size() == compiled[0] and batched._cache_size() <= compiled[1] + 1
     for bad in ((0.5,), (0.3, 0.4), (0.0,)):
         with pytest.raises(ValueError, match="fallback thresholds"):
-            planner.PlannerConfig(search=search, fallback_thresholds=bad)
-    low = planner.PlannerConfig(search=dataclasses.replace(search, threshold=0.25))
+            PlannerConfig(search=search, fallback_thresholds=bad)
+    low = PlannerConfig(search=dataclasses.replace(search, threshold=0.25))
     assert low.fallback_thresholds == (0.2, 0.1, 0.05, 0.02)
     assert planner.Planner.with_oracle(low).config.fallback_thresholds == ()
 
@@ -405,43 +413,43 @@ def test_psi_tables_scored_in_groups_equal_those_scored_at_once():
     def prehensile(params, data, removed):  # a table that names its scene, sampling and removal mask
         return (data["cloud"].sum() + data["tag"] + params * removed.sum())[None, None, None] * jnp.ones((s, s, k))
 
-    ev = mcts.Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
+    ev = Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
     b, n = 3, 2
     data = {"cloud": jnp.arange(b * n * 4, dtype=jnp.float32).reshape(b, n, 4), "tag": 100.0 * jnp.arange(b)}
     removed = jnp.arange(b)[:, None] > jnp.arange(s)[None]  # scene r has r slots removed
     expect = data["cloud"].sum(-1) + data["tag"][:, None] + 10.0 * removed.sum(-1)[:, None]
     for per_call in (0, 1, 4, 6, 100):  # all at once, one by one, 4 then a remainder of 2, exactly all, more
-        got = planner.psi_table(ev, per_call * s * s * k)(10.0, data, removed)
+        got = evaluators.psi_table(ev, per_call * s * s * k)(10.0, data, removed)
         assert got.shape == (b, n, s, s, k)
         np.testing.assert_allclose(got[..., 0, 0, 0], expect)
 
 
 def test_roots_scored_in_groups_equal_those_scored_at_once():
-    """`mcts.score_roots` scores eval_states // prehensile_states roots at a time; each scene keeps its own."""
+    """`search.score_roots` scores eval_states // prehensile_states roots at a time; each scene keeps its own."""
     s, k, b = 3, 2, 5
 
     def prehensile(params, data, removed):
         return (data["tag"] + removed.sum())[None, None, None] * jnp.ones((s, s, k))
 
-    ev = mcts.Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
-    inp = mcts.SearchInput(valid=jnp.ones((b, s), bool), target=jnp.zeros(b, jnp.int32),
-                           removed=jnp.arange(b)[:, None] % 2 > jnp.arange(s)[None], data={"tag": 10.0 * jnp.arange(b)})
+    ev = Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
+    inp = SearchInput(valid=jnp.ones((b, s), bool), target=jnp.zeros(b, jnp.int32),
+                      removed=jnp.arange(b)[:, None] % 2 > jnp.arange(s)[None], data={"tag": 10.0 * jnp.arange(b)})
     expect = 10.0 * np.arange(b) + np.arange(b) % 2
     for per_call in (0, 1, 2, 5, 9):
-        got = mcts.score_roots(ev, mcts.SearchConfig(eval_states=per_call * s * s * k), None, inp)
+        got = search_mod.score_roots(ev, SearchConfig(eval_states=per_call * s * s * k), None, inp)
         assert got.shape == (b, s, s, k)
         np.testing.assert_allclose(got[:, 0, 0, 0], expect)
     # Grouped by the largest call (root_states) and in order of a cost: the scores still come back in order.
     costly = dataclasses.replace(ev, root_states=s, root_cost=lambda data: -data["tag"])
-    assert mcts.root_group(costly, 2 * s, b) == 2 and mcts.root_group(ev, 2 * s, b) == 1
-    got = mcts.score_roots(costly, mcts.SearchConfig(eval_states=2 * s), None, inp)
+    assert batching.root_group(costly, 2 * s, b) == 2 and batching.root_group(ev, 2 * s, b) == 1
+    got = search_mod.score_roots(costly, SearchConfig(eval_states=2 * s), None, inp)
     np.testing.assert_allclose(got[:, 0, 0, 0], expect)
     # A group scorer sees whole groups in order of cost (here: tags falling), and the leftover scenes as one
     # smaller group; it marks each score with its group's size.
     sized = lambda params, data, removed: jax.vmap(prehensile, (None, 0, 0))(params, data, removed) + 1000.0 * len(
         removed)
     pooled = dataclasses.replace(costly, prehensile_group=sized)
-    got = np.asarray(mcts.score_roots(pooled, mcts.SearchConfig(eval_states=2 * s), None, inp))[:, 0, 0, 0]
+    got = np.asarray(search_mod.score_roots(pooled, SearchConfig(eval_states=2 * s), None, inp))[:, 0, 0, 0]
     np.testing.assert_allclose(got % 1000.0, expect)
     np.testing.assert_allclose(got // 1000.0, [1, 2, 2, 2, 2])  # tags 0..40 sorted falling: 40 30 | 20 10 | 0
 
@@ -453,12 +461,12 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
 
     import jax
 
-    from gp3jax import pointcloud
+    from gp3jax.perception import pointcloud
 
     from gp3jax.nets import prehensile
 
     clouds = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12, samples=2)
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4))
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=3, max_depth=4))
     (psi, net_cfg), phi = small_nets
     raw = prehensile.init(jax.random.key(0), net_cfg)  # unscaled: scores off 0 and 1, so samplings differ
     gp3 = planner.Planner((raw, net_cfg), phi, config=cfg)
@@ -471,8 +479,8 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     for w, expect in ((0.0, each.mean(0)), (1.0, each.min(0)), (0.5, 0.5 * (each.mean(0) + each.min(0)))):
         got = score(gp3.params, dict(data, pessimism=jnp.float32(w)), removed)
         np.testing.assert_allclose(got, expect, atol=1e-5)
-    table = planner.psi_table(gp3.evaluator, cfg.search.eval_states)(gp3.params, jax.tree.map(lambda x: x[None], data),
-                                                                     removed[None])
+    table = evaluators.psi_table(gp3.evaluator, cfg.search.eval_states)(gp3.params, jax.tree.map(lambda x: x[None], data),
+                                                                        removed[None])
     assert table.shape == (1, 2, 12, 12, 7)
     np.testing.assert_allclose(table[0], each, atol=1e-5)
 
@@ -481,7 +489,7 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     a, b = gp3.plan(single, scene2.target), gp3.plan(same, scene2.target)
     assert (a.objects, a.views, a.target_view, a.found) == (b.objects, b.views, b.target_view, b.found)
 
-    assert cfg.ladder(1) == [(0.7, 0.0)] + [(t, 0.0) for t in planner.default_fallback(0.7)]
+    assert cfg.ladder(1) == [(0.7, 0.0)] + [(t, 0.0) for t in config.default_fallback(0.7)]
     assert cfg.ladder(4)[:3] == [(0.7, 1.0), (0.7, 0.0), (0.65, 0.0)]
     assert all(w == 1.0 for _, w in dataclasses.replace(cfg, psi_aggregate="min").ladder(4))
     assert all(w == 0.0 for _, w in dataclasses.replace(cfg, psi_aggregate="mean").ladder(4))
@@ -490,9 +498,9 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = 0.45 on every sampling
-    search = mcts.SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
-    ladder = planner.Planner((unsure, net_cfg), phi, planner.PlannerConfig(search=search, fallback_thresholds=(0.4,),
-                                                                           psi_veto=None))  # ψ alone decides
+    search = SearchConfig(num_simulations=3, max_depth=4, threshold=0.5)
+    ladder = planner.Planner((unsure, net_cfg), phi, PlannerConfig(search=search, fallback_thresholds=(0.4,),
+                                                                   psi_veto=None))  # ψ alone decides
     plan = ladder.plan(clouds, scene2.target)
     assert plan.found and plan.threshold == pytest.approx(0.4) and plan.pessimism == 0.0
     sure = planner.Planner(*small_nets, config=cfg).plan(clouds, scene2.target)
@@ -503,9 +511,9 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     with pytest.raises(ValueError, match="samples, M"):
         gp3.plan(jax.tree.map(lambda x: x[None], clouds), scene2.target)
     with pytest.raises(ValueError, match="cloud_samples"):
-        planner.PlannerConfig(cloud_samples=0)
+        PlannerConfig(cloud_samples=0)
     with pytest.raises(ValueError, match="psi_aggregate"):
-        planner.PlannerConfig(psi_aggregate="max")
+        PlannerConfig(psi_aggregate="max")
 
 
 def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scene2, tmp_path):
@@ -522,8 +530,8 @@ def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scen
     unsure = {**psi, "head": {**psi["head"], last: jax.tree.map(jnp.zeros_like, psi["head"][last])}}
     bias = [k for k in unsure["head"][last] if k.startswith("b")][0]
     unsure["head"][last][bias] = jnp.full_like(unsure["head"][last][bias], -0.2)  # ψ = 0.450 everywhere
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4),
-                                psi_veto=None)  # the members' scores as they give them
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=3, max_depth=4),
+                        psi_veto=None)  # the members' scores as they give them
     sure_planner = planner.Planner((psi, net_cfg), phi, cfg)
     ens = planner.Planner([(unsure, net_cfg), (psi, net_cfg)], phi, cfg)
     assert len(ens.psi_members) == 2
@@ -564,13 +572,13 @@ def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_
 
     import jax
 
-    from gp3jax import pointcloud, sensing
     from gp3jax.nets import prehensile
+    from gp3jax.perception import pointcloud, sensing
 
     (_, net_cfg), phi = small_nets
     raw = prehensile.init(jax.random.key(0), net_cfg)  # unscaled: scores off 0 and 1, so the readings differ
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_mirror=True,
-                                psi_veto=None)  # the readings as ψ gives them
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=3, max_depth=4), psi_mirror=True,
+                        psi_veto=None)  # the readings as ψ gives them
     gp3 = planner.Planner((raw, net_cfg), phi, cfg)
 
     def tables(cloud):
@@ -596,16 +604,16 @@ def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_
 def test_view_support_keeps_a_score_only_as_far_as_a_neighbouring_viewpoint_backs_it(small_nets):
     import dataclasses
 
-    from gp3jax import sensing
+    from gp3jax.perception import sensing
 
     scores = jnp.asarray([[0.9, 0.1, 0.8, 0.75, 0.2], [0.9, 0.95, 0.1, 0.1, 0.6]])
-    np.testing.assert_allclose(planner.view_support(scores), [[0.1, 0.1, 0.75, 0.75, 0.2],
-                                                              [0.9, 0.9, 0.1, 0.1, 0.1]])
+    np.testing.assert_allclose(psi_readings.view_support(scores), [[0.1, 0.1, 0.75, 0.75, 0.2],
+                                                                   [0.9, 0.9, 0.1, 0.1, 0.1]])
     # On the oracle's 0 / 1 answers it blocks exactly the viewpoints free alone.
     free = jnp.asarray([1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0])
-    np.testing.assert_array_equal(planner.view_support(free), [0, 0, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(psi_readings.view_support(free), [0, 0, 1, 1, 0, 0, 0])
     (psi, net_cfg), phi = small_nets
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=3, max_depth=4), psi_view_support=True)
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=3, max_depth=4), psi_view_support=True)
     with pytest.raises(ValueError, match="increasing order"):
         planner.Planner((psi, net_cfg), phi, cfg, viewpoints=sensing.Viewpoints((10.0, 0.0, -10.0)))
     with pytest.raises(ValueError, match="psi_view_support needs ψ scores reused"):
@@ -619,12 +627,13 @@ def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, s
 
     import jax
 
-    from gp3jax import pointcloud, pruning, sensing
+    from gp3jax.perception import pointcloud, sensing
+    from gp3jax.planning import pruning
 
     (psi, net_cfg), phi = small_nets
     clouds = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12, samples=2)
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=16, max_depth=6), psi_mirror=True,
-                                psi_veto=None)
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=16, max_depth=6), psi_mirror=True,
+                        psi_veto=None)
     vetoing = dataclasses.replace(cfg, psi_veto=0.005, psi_veto_points=2)
     plain, gp3 = planner.Planner((psi, net_cfg), phi, cfg), planner.Planner((psi, net_cfg), phi, vetoing)
     a = np.asarray(plain.psi_tables([plain.search_input(clouds, scene2.target)]))[0]
@@ -647,7 +656,7 @@ def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, s
     for bad in (dict(psi_veto=-0.01), dict(psi_veto="near"), dict(psi_veto_points=0)):
         with pytest.raises(ValueError, match="psi_veto"):
             dataclasses.replace(cfg, **bad)
-    assert planner.PlannerConfig().psi_veto == 0.005  # on by default
+    assert PlannerConfig().psi_veto == 0.005  # on by default
 
     # A search that scores ψ at every node vetoes the same pairs there, whatever the node has removed.
     per_node = dataclasses.replace(vetoing, psi_mirror=False, reuse_prehensile=False)
@@ -667,9 +676,9 @@ def _oracle_batch(specs):
     for b, spec in enumerate(specs):
         t = oracle.pair_table(spec)
         tables[b, : t.shape[0], : t.shape[1]] = t
-    return mcts.SearchInput(valid=jnp.stack([jnp.arange(s) < x.num_objects for x in specs]),
-                            target=jnp.array([x.target for x in specs], jnp.int32),
-                            removed=jnp.zeros((len(specs), s), bool), data={"table": jnp.asarray(tables)})
+    return SearchInput(valid=jnp.stack([jnp.arange(s) < x.num_objects for x in specs]),
+                       target=jnp.array([x.target for x in specs], jnp.int32),
+                       removed=jnp.zeros((len(specs), s), bool), data={"table": jnp.asarray(tables)})
 
 
 def test_transpositions_keep_the_plans_and_save_evaluations(random_scenes):
@@ -681,8 +690,8 @@ def test_transpositions_keep_the_plans_and_save_evaluations(random_scenes):
     keys = jax.random.split(jax.random.key(1), len(random_scenes))
     plans = {}
     for table in (True, False):
-        cfg = mcts.SearchConfig(num_simulations=24, transpositions=table)
-        plans[table] = jax.device_get(jax.jit(functools.partial(mcts.search_batch, planner.ORACLE_EVALUATOR, cfg))(
+        cfg = SearchConfig(num_simulations=24, transpositions=table)
+        plans[table] = jax.device_get(jax.jit(functools.partial(search_mod.search_batch, ORACLE_EVALUATOR, cfg))(
             None, inp, keys))
     with_table, without = plans[True], plans[False]
     for field in ("objects", "views", "length", "target_view", "found", "value", "num_nodes"):
@@ -702,18 +711,18 @@ def test_packed_evaluations_equal_one_by_one(random_scenes, step):
 
     specs = random_scenes[:5]
     inp = _oracle_batch(specs)
-    ev = dataclasses.replace(planner.ORACLE_EVALUATOR, priority_states=12)
-    cfg = mcts.SearchConfig(eval_states=48, packing_step=step)
-    assert mcts.packing_width(ev, cfg, 5) == 4 and mcts.packing_width(ev, cfg, 1) == 1
-    assert mcts.packing_width(planner.ORACLE_EVALUATOR, cfg, 5) == 5
+    ev = dataclasses.replace(ORACLE_EVALUATOR, priority_states=12)
+    cfg = SearchConfig(eval_states=48, packing_step=step)
+    assert batching.packing_width(ev, cfg, 5) == 4 and batching.packing_width(ev, cfg, 1) == 1
+    assert batching.packing_width(ORACLE_EVALUATOR, cfg, 5) == 5
     removed = jnp.zeros((5, 12), bool).at[:, 0].set(True).at[1, 3].set(True)
-    want = [mcts.evaluate(ev, cfg, None, jax.tree.map(lambda x: x[b], inp), removed[b], inp.data["table"][b])
+    want = [batching.evaluate(ev, cfg, None, jax.tree.map(lambda x: x[b], inp), removed[b], inp.data["table"][b])
             for b in range(5)]
     assert all(int(w.priority_states) == 12 for w in want)
     share = dataclasses.replace(ev, priority_states=3)  # a group scorer's share: `evaluate` still scores 12
-    assert int(mcts.evaluate(share, cfg, None, jax.tree.map(lambda x: x[0], inp), removed[0],
-                             inp.data["table"][0]).priority_states) == 12
-    many = jax.jit(lambda need: mcts.evaluate_many(ev, cfg, None, inp, removed, inp.data["table"], need))
+    assert int(batching.evaluate(share, cfg, None, jax.tree.map(lambda x: x[0], inp), removed[0],
+                                 inp.data["table"][0]).priority_states) == 12
+    many = jax.jit(lambda need: batching.evaluate_many(ev, cfg, None, inp, removed, inp.data["table"], need))
     # Counts 0, 1, 3 (a call of 2 and one of 1 with step 2), 4 (one full call) and 5 (a full call and one more).
     for need in ([0, 0, 0, 0, 0], [0, 0, 0, 1, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 1], [1, 1, 1, 1, 1]):
         got = many(jnp.array(need, bool))
@@ -731,27 +740,27 @@ def test_packing_widths_and_their_plans(random_scenes):
 
     import jax
 
-    assert mcts.packing_widths(85, 4) == (85, 21, 5, 1)
-    assert mcts.packing_widths(16, 2) == (16, 8, 4, 2, 1)
-    assert mcts.packing_widths(85, 0) == (85,) and mcts.packing_widths(1, 4) == (1,)
-    calls = lambda widths, left: [widths[int(mcts.next_call(widths, jnp.int32(n)))] for n in left]
+    assert batching.packing_widths(85, 4) == (85, 21, 5, 1)
+    assert batching.packing_widths(16, 2) == (16, 8, 4, 2, 1)
+    assert batching.packing_widths(85, 0) == (85,) and batching.packing_widths(1, 4) == (1,)
+    calls = lambda widths, left: [widths[int(batching.next_call(widths, jnp.int32(n)))] for n in left]
     assert calls((85, 21, 5, 1), [200, 85, 84, 21, 20, 5, 4, 1]) == [85, 85, 21, 21, 5, 5, 1, 1]
     assert calls((4,), [9, 4, 3, 1]) == [4, 4, 4, 4]
     specs = random_scenes[::4]
     inp, keys = _oracle_batch(specs), jax.random.split(jax.random.key(3), len(specs))
     plans = []
     for step in (0, 2):
-        cfg = mcts.SearchConfig(num_simulations=12, packing_step=step)
-        plans.append(jax.device_get(jax.jit(functools.partial(mcts.search_batch, planner.ORACLE_EVALUATOR, cfg))(
+        cfg = SearchConfig(num_simulations=12, packing_step=step)
+        plans.append(jax.device_get(jax.jit(functools.partial(search_mod.search_batch, ORACLE_EVALUATOR, cfg))(
             None, inp, keys)))
     for field in ("objects", "views", "length", "target_view", "found", "value", "num_nodes", "num_evaluations"):
         np.testing.assert_array_equal(getattr(plans[0], field), getattr(plans[1], field), err_msg=field)
     assert plans[0].found.any() and plans[0].length.max() >= 2
     with pytest.raises(ValueError, match="eval_states"):
-        mcts.SearchConfig(eval_states=-1)
+        SearchConfig(eval_states=-1)
     for bad in (1, -2):
         with pytest.raises(ValueError, match="packing_step"):
-            mcts.SearchConfig(packing_step=bad)
+            SearchConfig(packing_step=bad)
 
 
 def test_allowed_moves_are_the_only_moves_planned(random_scenes):
@@ -793,7 +802,7 @@ def test_the_episode_gives_a_limited_executors_moves_to_gp3(random_scenes):
         """The kinematic executor on a robot that cannot take the target from its first planned viewpoint."""
 
         def __call__(self, scene, present, obj, view, angles):
-            return planner.kinematic_executor(scene, present, obj, view, angles)
+            return episode.kinematic_executor(scene, present, obj, view, angles)
 
         def allowed_moves(self, present, angles):
             calls.append(present.copy())
@@ -801,8 +810,8 @@ def test_the_episode_gives_a_limited_executors_moves_to_gp3(random_scenes):
             a[spec.target, spec.target, free.target_view] = False
             return a
 
-    result = planner.run_episode(spec, PLANNER, executor=OneViewShut())
+    result = episode.run_episode(spec, PLANNER, executor=OneViewShut())
     assert result.success and len(calls) == result.pick_and_places
     assert (spec.target, free.target_view) not in result.moves
-    off = planner.run_episode(spec, PLANNER, executor=OneViewShut(), robot_limits=False)
+    off = episode.run_episode(spec, PLANNER, executor=OneViewShut(), robot_limits=False)
     assert off.success and off.moves[-1] == (spec.target, free.target_view)

@@ -10,7 +10,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from gp3jax import planner
+from gp3jax.runtime import devices
 
 SCRIPT = textwrap.dedent("""
     import json, os
@@ -39,11 +39,11 @@ def test_sharded_planning_equals_one_device():
 
 
 def test_device_selection_errors():
-    assert planner.local_devices(None) == () and planner.local_devices(1) == ()
+    assert devices.local_devices(None) == () and devices.local_devices(1) == ()
     with pytest.raises(ValueError, match="asked for 64 devices"):
-        planner.local_devices(64)
+        devices.local_devices(64)
     with pytest.raises(ValueError, match="'all', a count"):
-        planner.local_devices("some")
+        devices.local_devices("some")
 
 
 MJX_SCRIPT = textwrap.dedent("""

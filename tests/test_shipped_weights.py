@@ -7,10 +7,11 @@ import jax
 import numpy as np
 import pytest
 
-from gp3jax import mcts, pointcloud, scenes, sensing
-from gp3jax.nets import SMALL
-from gp3jax.nets import io as nets_io
-from gp3jax.planner import WEIGHTS_DIR, Planner, PlannerConfig
+from gp3jax.nets import SMALL, io as nets_io
+from gp3jax.perception import pointcloud, sensing
+from gp3jax.planning.config import WEIGHTS_DIR, PlannerConfig, SearchConfig
+from gp3jax.planning.planner import Planner
+from gp3jax.world import scenes
 
 
 def test_files_load_with_the_cpu_config():
@@ -39,7 +40,7 @@ def test_pretrained_planner_plans_a_scene_on_cpu():
     scene = scenes.sample(1, 3)
     obs = sensing.observe(scene)
     cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=1024, seed=0)
-    planner = Planner.pretrained(PlannerConfig(search=mcts.SearchConfig(num_simulations=16)))
+    planner = Planner.pretrained(PlannerConfig(search=SearchConfig(num_simulations=16)))
     plan = planner.plan(cloud, scene.target)
     assert plan.found
     assert scene.target not in plan.objects and len(set(plan.objects)) == len(plan.objects)
@@ -55,7 +56,7 @@ def test_pretrained_planner_takes_a_compute_dtype():
 
 
 def test_the_2f85_weights_load_say_how_they_were_made_and_are_the_robotiq_default():
-    from gp3jax import evaluate
+    from gp3jax.evaluation import harness
 
     folder = os.path.join(WEIGHTS_DIR, "robotiq")
     for net in ("prehensile", "priority"):
@@ -67,20 +68,20 @@ def test_the_2f85_weights_load_say_how_they_were_made_and_are_the_robotiq_defaul
     assert any("--gripper robotiq" in c for c in stage["commands"]) and recipe["init"].endswith("prehensile.npz")
     assert stage["data"][0]["config"]["gripper"] == "robotiq" and stage["data"][0]["counts"]["samples"] > 0
     # Labelled under the grasp rule the executors use now.
-    from gp3jax.grasp_world import ROBOTIQ_GRASP
+    from gp3jax.execution.grasp_world import ROBOTIQ_GRASP
 
     assert stage["data"][0]["config"]["grasp"] == ROBOTIQ_GRASP and recipe["grasp"].startswith(ROBOTIQ_GRASP)
     assert stage["metrics"]["best"]["eval_accuracy"] > 0.9
     # The 2F-85 gets its own ψ by default; the box gripper and the kinematic executor the shipped one.
-    cfg = evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq")
-    assert cfg.weights == evaluate.ROBOTIQ_WEIGHTS
-    assert evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",)).weights == evaluate.DEFAULT_WEIGHTS
-    assert evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq",
-                               executor="kinematic").weights == evaluate.DEFAULT_WEIGHTS
+    cfg = harness.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq")
+    assert cfg.weights == harness.ROBOTIQ_WEIGHTS
+    assert harness.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",)).weights == harness.DEFAULT_WEIGHTS
+    assert harness.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3",), gripper="robotiq",
+                              executor="kinematic").weights == harness.DEFAULT_WEIGHTS
     # A 2F-85 run's identity names its footprint, so that folders of the thin-footprint scenes are not resumed.
-    assert evaluate.planner_identity(cfg, "gp3-oracle")["footprint"] == "gripper_2f85.planning_spec"
-    box = evaluate.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",))
-    assert "footprint" not in evaluate.planner_identity(box, "gp3-oracle")
+    assert harness.planner_identity(cfg, "gp3-oracle")["footprint"] == "gripper_2f85.planning_spec"
+    box = harness.EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",))
+    assert "footprint" not in harness.planner_identity(box, "gp3-oracle")
     # ψ differs from the shipped one, φ is the shipped one.
     a = nets_io.load_params(os.path.join(folder, "prehensile.npz"), "prehensile")[0]
     b = nets_io.load_params(os.path.join(WEIGHTS_DIR, "prehensile.npz"), "prehensile")[0]

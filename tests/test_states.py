@@ -5,9 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gp3jax.pointcloud import quat_to_mat
-from gp3jax.states import (conditioned_state, point_features, prehensile_state, prehensile_states, priority_states,
-                           shared_prehensile_states, shared_priority_states)
+from gp3jax.perception.pointcloud import quat_to_mat
+from gp3jax.perception.states import (conditioned_state, point_features, prehensile_state, prehensile_states,
+                                      priority_states, shared_prehensile_states, shared_priority_states)
 from gp3jax.types import Cloud
 
 M, S, K = 96, 5, 3

@@ -9,8 +9,8 @@ import numpy as np
 import optax
 import pytest
 
-from gp3jax import train
 from gp3jax.nets import SMALL, prehensile, priority
+from gp3jax.training import steps
 from tiny_nets import TINY
 
 
@@ -39,10 +39,10 @@ def front_back_clouds(rng, n, m=128, nc=32):
 def test_prehensile_learns_front_back():
     rng = np.random.default_rng(1)
     data, held_out = front_back_clouds(rng, 1024), front_back_clouds(rng, 256)
-    state = train.create_train_state(jax.random.key(1), "prehensile", SMALL, train.TrainConfig(learning_rate=3e-3))
+    state = steps.create_train_state(jax.random.key(1), "prehensile", SMALL, steps.TrainConfig(learning_rate=3e-3))
     acc = 0.0
     for rnd in range(10):  # at most 400 steps: the bound on the work is in steps, not in seconds of this host
-        state, _ = train.fit(state, data, 40, 16, seed=rnd, log_every=40, progress=False)
+        state, _ = steps.fit(state, data, 40, 16, seed=rnd, log_every=40, progress=False)
         pred = np.asarray(prehensile.apply(state.params, held_out["points"], held_out["valid"], SMALL))
         acc = np.mean((pred > 0.5) == (held_out["label"] > 0.5))
         if acc >= 0.95:
@@ -71,9 +71,9 @@ def chain_clouds(rng, n_per, m=64):
             "next_points": next_pts, "next_valid": np.ones(next_pts.shape[:3], bool), "next_mask": next_mask}
 
 
-CHAIN_TC = train.TrainConfig(learning_rate=3e-3, gamma=0.9, target_update="copy", target_period=2, tau=0.25)
+CHAIN_TC = steps.TrainConfig(learning_rate=3e-3, gamma=0.9, target_update="copy", target_period=2, tau=0.25)
 """Shared by the tests below so that the priority train step compiles once per update rule."""
-target_fn = jax.jit(train.bellman_target, static_argnums=(2, 3))
+target_fn = jax.jit(steps.bellman_target, static_argnums=(2, 3))
 
 
 @pytest.fixture(scope="module")
@@ -83,11 +83,11 @@ def chain():
 
 def test_priority_bellman_reduces_td_error(chain):
     tc = CHAIN_TC
-    state = train.create_train_state(jax.random.key(2), "priority", TINY, tc)
+    state = steps.create_train_state(jax.random.key(2), "priority", TINY, tc)
     batch = {k: jnp.asarray(v) for k, v in chain.items()}
-    residual = jax.jit(lambda p: jnp.mean(jnp.abs(train.td_error(p, p, batch, TINY, tc.gamma))))
+    residual = jax.jit(lambda p: jnp.mean(jnp.abs(steps.td_error(p, p, batch, TINY, tc.gamma))))
     before = float(residual(state.params))
-    state, history = train.fit(state, chain, 150, 16, log_every=50, progress=False)
+    state, history = steps.fit(state, chain, 150, 16, log_every=50, progress=False)
     after = float(residual(state.params))
     assert after < 0.5 * before, (before, after, history)
 
@@ -109,16 +109,16 @@ def test_bellman_target_masks_next_states(chain):
 @pytest.mark.parametrize("update", ["copy", "polyak"])
 def test_target_network_update(chain, update):
     tc = dataclasses.replace(CHAIN_TC, target_update=update)
-    state = train.create_train_state(jax.random.key(4), "priority", TINY, tc)
+    state = steps.create_train_state(jax.random.key(4), "priority", TINY, tc)
     batch = {k: jnp.asarray(v[:16]) for k, v in chain.items()}
     leaf = lambda p: np.asarray(p["head"]["fc0"]["w"])
     old_target = leaf(state.target_params)
-    s1, metrics = train.priority_train_step(state, batch)
+    s1, metrics = steps.priority_train_step(state, batch)
     assert set(metrics) == {"loss", "td_abs", "value"} and int(s1.step) == 1
     assert np.abs(leaf(s1.params) - leaf(state.params)).max() > 0
     if update == "copy":
         np.testing.assert_array_equal(leaf(s1.target_params), old_target)
-        s2, _ = train.priority_train_step(s1, batch)
+        s2, _ = steps.priority_train_step(s1, batch)
         np.testing.assert_array_equal(leaf(s2.target_params), leaf(s2.params))
     else:
         np.testing.assert_allclose(leaf(s1.target_params), 0.75 * old_target + 0.25 * leaf(s1.params), rtol=1e-6)
@@ -126,25 +126,25 @@ def test_target_network_update(chain, update):
 
 def test_prehensile_step_loss_is_bce():
     data = front_back_clouds(np.random.default_rng(5), 16)
-    state = train.create_train_state(jax.random.key(5), "prehensile", SMALL, train.TrainConfig(learning_rate=3e-3))
+    state = steps.create_train_state(jax.random.key(5), "prehensile", SMALL, steps.TrainConfig(learning_rate=3e-3))
     logit = prehensile.logits(state.params, data["points"], data["valid"], SMALL)
     want = float(optax.sigmoid_binary_cross_entropy(logit, data["label"]).mean())
-    new, metrics = train.prehensile_train_step(state, {k: jnp.asarray(v) for k, v in data.items()})
+    new, metrics = steps.prehensile_train_step(state, {k: jnp.asarray(v) for k, v in data.items()})
     np.testing.assert_allclose(float(metrics["loss"]), want, rtol=1e-5)
     assert int(new.step) == 1 and new.target_params is None
     assert new.cfg is SMALL
 
 
 def test_fit_rejects_bad_data():
-    state = train.create_train_state(jax.random.key(6), "prehensile", TINY)
+    state = steps.create_train_state(jax.random.key(6), "prehensile", TINY)
     data = front_back_clouds(np.random.default_rng(6), 4, m=64, nc=16)
     with pytest.raises(ValueError, match=r"lacks \['label'\]"):
-        train.fit(state, {k: v for k, v in data.items() if k != "label"}, 1, 2, progress=False)
+        steps.fit(state, {k: v for k, v in data.items() if k != "label"}, 1, 2, progress=False)
     with pytest.raises(ValueError, match="batch_size 8 exceeds"):
-        train.fit(state, data, 1, 8, progress=False)
+        steps.fit(state, data, 1, 8, progress=False)
     with pytest.raises(ValueError, match="do not share the leading size"):
-        train.fit(state, dict(data, label=data["label"][:3]), 1, 2, progress=False)
+        steps.fit(state, dict(data, label=data["label"][:3]), 1, 2, progress=False)
     with pytest.raises(ValueError, match="unknown net"):
-        train.create_train_state(jax.random.key(0), "value", TINY)
+        steps.create_train_state(jax.random.key(0), "value", TINY)
     with pytest.raises(ValueError, match="loss must be"):
-        train.TrainConfig(loss="l1")
+        steps.TrainConfig(loss="l1")

@@ -10,11 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from gp3jax import cli, oracle, scenes
-from gp3jax.geometry import PAPER_ANGLES, viewpoint_xy
+from gp3jax import cli
 from gp3jax.viewer import browser, record, sources
-from gp3jax.viewer.scene import (BACKGROUND_COLOUR, TARGET_COLOUR, describe_move, format_psi_row, point_colours,
-                                 prism, shelf_boxes)
+from gp3jax.viewer.scene import (BACKGROUND_COLOUR, TARGET_COLOUR, describe_move, format_psi_row, point_colours, prism,
+                                 shelf_boxes)
+from gp3jax.world import oracle, scenes
+from gp3jax.world.geometry import PAPER_ANGLES, viewpoint_xy
 
 try:
     import viser  # noqa: F401
@@ -277,20 +278,22 @@ def test_an_observation_file_is_planned_and_drawn(tmp_path):
     over their points, the plan of `plan_observation` and the network's readout."""
     import jax
 
-    from gp3jax import mcts, observation, observed_plan, planner, sensing
     from gp3jax.nets import prehensile, priority
+    from gp3jax.perception import observation_file, sensing
+    from gp3jax.planning import observed_plan, planner
+    from gp3jax.planning.config import PlannerConfig, SearchConfig
     from tiny_nets import TINY
 
     scene = scenes.sample(1, 7)
     obs = sensing.observe(scene)
-    path = observation.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target)
+    path = observation_file.save(str(tmp_path / "o.npz"), obs, scene.shelf, masks=obs.ids, target=scene.target)
     nets = (prehensile.init(jax.random.key(2), TINY), TINY), (priority.init(jax.random.key(1), TINY), TINY)
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=4), cloud_samples=1, psi_pieces=None,
-                                psi_veto=None, fallback_thresholds=())
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=4), cloud_samples=1, psi_pieces=None,
+                        psi_veto=None, fallback_thresholds=())
     p = planner.Planner(*nets, config=cfg)
     vs = sources.from_observation_file(path, num_points=128, planner=p)
-    labels = observed_plan.label(observation.load(path))
-    want = observed_plan.plan_observation(observation.load(path), scene.target, planner=p, labels=labels,
+    labels = observed_plan.label(observation_file.load(path))
+    want = observed_plan.plan_observation(observation_file.load(path), scene.target, planner=p, labels=labels,
                                           num_points=128)
     assert len(vs.frames) == 1 and vs.scene.num_objects == labels.num_objects
     assert vs.scene.target == want.target and vs.frames[0].plan["objects"] == list(want.plan.objects)
@@ -301,5 +304,5 @@ def test_an_observation_file_is_planned_and_drawn(tmp_path):
         assert np.hypot(o.x - true.x, o.y - true.y) < 0.05
     with pytest.raises(ValueError, match="names no target"):
         bare = tmp_path / "bare.npz"
-        observation.save(str(bare), obs, scene.shelf, masks=obs.ids)
+        observation_file.save(str(bare), obs, scene.shelf, masks=obs.ids)
         sources.from_observation_file(str(bare), planner=p)

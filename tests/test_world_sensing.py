@@ -2,8 +2,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from gp3jax import sensing, world
-from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.perception import sensing
+from gp3jax.types import Intrinsics, ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import model as world_model
 
 
 def one_box_scene(y: float = 0.15, side: float = 0.06, height: float = 0.2) -> SceneSpec:
@@ -17,7 +18,7 @@ def test_depth_of_known_box_is_exact():
     scene = one_box_scene(y, side, height)
     vp = sensing.Viewpoints((0.0, 20.0))
     obs = sensing.observe(scene, vp)
-    from gp3jax.pointcloud import pixel_rays
+    from gp3jax.world.geometry import pixel_rays
 
     rays = pixel_rays(obs.intrinsics).reshape(-1, 3).astype(np.float64)
     checked = 0
@@ -36,7 +37,7 @@ def test_depth_of_known_box_is_exact():
 
 
 def test_ids_map_to_objects_and_gripper_is_never_seen(scene2):
-    w = world.build(scene2, gripper=True)
+    w = world_model.build(scene2, gripper=True)
     # Park the gripper right in front of the front camera: rays must pass through it.
     pos, _ = sensing.PAPER_VIEWPOINTS.poses(scene2.shelf)
     mount = w.model.body("gripper_mount").mocapid[0]
@@ -61,7 +62,7 @@ def test_viewpoints_look_at_the_shelf():
         z = rot.reshape(3, 3)[:, 2]
         assert np.allclose(z, (centre - p) / np.linalg.norm(centre - p), atol=1e-6)
         assert p[1] < 0  # in front of the opening
-    assert sensing.Intrinsics.from_fov(128, 128, 75.0).fx == pytest.approx(64 / np.tan(np.deg2rad(37.5)))
+    assert Intrinsics.from_fov(128, 128, 75.0).fx == pytest.approx(64 / np.tan(np.deg2rad(37.5)))
 
 
 def test_depth_noise_is_seeded_and_scaled(scene2):
@@ -81,7 +82,7 @@ def test_depth_noise_is_seeded_and_scaled(scene2):
 def test_mjx_accepts_the_world(scene2):
     from mujoco import mjx
 
-    w = world.build(scene2, gripper=True)
+    w = world_model.build(scene2, gripper=True)
     types = {int(t) for t in w.model.geom_type[w.geom_object >= 0]}
     assert types <= {int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_MESH)}
     m = mjx.put_model(w.model)
@@ -92,7 +93,7 @@ def test_world_bad_input(scene2):
     from dataclasses import replace
 
     with pytest.raises(ValueError, match="target"):
-        world.build(replace(scene2, target=99))
+        world_model.build(replace(scene2, target=99))
     with pytest.raises(TypeError, match="SceneSpec or a World"):
         sensing.observe("scene.json")
     with pytest.raises(ValueError, match="angles"):

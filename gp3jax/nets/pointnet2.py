@@ -27,7 +27,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from gp3jax.pointcloud import transform
+from gp3jax.perception.pointcloud import transform
 
 Params = dict[str, Any]
 

@@ -96,7 +96,7 @@ class ViewerApp:
         scene.add_point_cloud(f"{root}/cloud", points=f.cloud_xyz, colors=point_colours(f.cloud_obj, colours),
                               point_size=0.005, point_shape="rounded")
         sides = vs.scene.sides
-        from gp3jax.geometry import footprint
+        from gp3jax.world.geometry import footprint
 
         for j, o in enumerate(f.objects):
             if not f.present[j]:

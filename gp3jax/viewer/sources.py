@@ -5,7 +5,7 @@
     load("out/eval")                         # a `gp3 evaluate` folder: one of its episodes.jsonl records
 
 A replayed episode is observed again move by move, with the seeds, cloud size and depth noise the closed loop
-used (`planner.run_episode`), on the scene as sampled: episode files do not record where a physical executor's
+used (`episode.run_episode`), on the scene as sampled: episode files do not record where a physical executor's
 pushes left the objects, so replayed objects stand where they were sampled. ψ, the decision and φ at every move
 come from a planner's evaluator (`readout`): the geometric oracle, or the shipped ψ/φ networks.
 
@@ -26,7 +26,7 @@ import numpy as np
 from gp3jax.types import Cloud, Observation, SceneSpec
 from gp3jax.viewer.scene import Frame, Readout, ViewerScene, cameras, cloud_to_world, corridor
 
-DEFAULT_NUM_POINTS = 1024  # planner.run_episode's and EvalConfig's cloud size
+DEFAULT_NUM_POINTS = 1024  # episode.run_episode's and EvalConfig's cloud size
 
 
 @dataclass(frozen=True)
@@ -52,10 +52,12 @@ class Step:
 def make_planner(oracle: bool, scene: SceneSpec, angles: Sequence[float], simulations: int = 32):
     """The planner whose evaluator gives the readout (and plans `from_scenario`): on ground truth (the oracle) or
     on the shipped ψ/φ weights. ValueError when the weights are missing."""
-    from gp3jax import mcts, planner, sensing
+    from gp3jax.perception import sensing
+    from gp3jax.planning import planner
+    from gp3jax.planning.config import PlannerConfig, SearchConfig
 
-    cfg = planner.PlannerConfig(search=mcts.SearchConfig(num_simulations=simulations),
-                                num_slots=max(planner.PlannerConfig().num_slots, scene.num_objects))
+    cfg = PlannerConfig(search=SearchConfig(num_simulations=simulations),
+                        num_slots=max(PlannerConfig().num_slots, scene.num_objects))
     if oracle:
         return planner.Planner.with_oracle(cfg, tuple(angles))
     try:
@@ -77,7 +79,7 @@ def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, thres
     of `truth` (the oracle reads them), or `cloud` (all its samplings, as the planner plans on them)."""
     import jax.numpy as jnp
 
-    from gp3jax.decision import decide_all
+    from gp3jax.planning.decision import decide_all
 
     n = truth.num_objects
     removed = ~np.asarray(present, bool)
@@ -101,7 +103,8 @@ def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, thres
 
 
 def _observe(truth: SceneSpec, present: np.ndarray, angles: Sequence[float], noise, seed: int) -> Observation:
-    from gp3jax import sensing, world as world_mod
+    from gp3jax.perception import sensing
+    from gp3jax.world import model as world_mod
 
     w = world_mod.build(truth)
     world_mod.set_relocated(w, ~np.asarray(present, bool))
@@ -113,7 +116,7 @@ def build(scene: SceneSpec, steps: Sequence[Step], p, angles: Sequence[float], t
           noise=None) -> ViewerScene:
     """The ViewerScene of `steps`: each move's cloud (its observation merged as the closed loop merges it, seed
     `seed + index`), approach corridor and readout by planner `p` (None: no readout)."""
-    from gp3jax import pointcloud
+    from gp3jax.perception import pointcloud
 
     seed = scene.seed if seed is None else seed
     cams = cameras(scene.shelf, angles)
@@ -140,13 +143,13 @@ def build(scene: SceneSpec, steps: Sequence[Step], p, angles: Sequence[float], t
 
 
 def _angles(setting: str) -> tuple[float, ...]:
-    from gp3jax.geometry import PAPER_ANGLES, REAL_ANGLES
+    from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
 
     return REAL_ANGLES if setting == "real" else PAPER_ANGLES
 
 
 def _sample(scenario: int, seed: int, setting: str) -> SceneSpec:
-    from gp3jax import scenes
+    from gp3jax.world import scenes
 
     return scenes.real_setting(scenario, seed) if setting == "real" else scenes.sample(scenario, seed)
 
@@ -157,7 +160,7 @@ def _plan_dict(plan) -> dict:
 
 class _Recording:
     """An executor that records each move's outcome and otherwise is the executor it wraps (its world and
-    current poses stay visible to `planner.run_episode`)."""
+    current poses stay visible to `episode.run_episode`)."""
 
     def __init__(self, executor: Callable) -> None:
         self.inner, self.outcomes = executor, []
@@ -174,10 +177,10 @@ class _Recording:
 def from_scenario(scenario: int, seed: int, setting: str = "paper", oracle: bool = False,
                   num_points: int = DEFAULT_NUM_POINTS, simulations: int = 32, executor: str = "kinematic",
                   max_moves: int = 12, log: Callable[[str], None] | None = None) -> ViewerScene:
-    """Sample scene (scenario, seed), run a closed-loop episode (`planner.run_episode`) with the oracle or the
+    """Sample scene (scenario, seed), run a closed-loop episode (`episode.run_episode`) with the oracle or the
     shipped networks, moves carried out by geometry ("kinematic") or by CPU MuJoCo ("physical"), and keep every
     move: what the planner saw, the plan and the outcome."""
-    from gp3jax import planner as planner_mod
+    from gp3jax.evaluation import episode as episode_mod
 
     if executor not in ("kinematic", "physical"):
         raise ValueError(f"unknown executor {executor!r}: expected kinematic or physical")
@@ -185,18 +188,18 @@ def from_scenario(scenario: int, seed: int, setting: str = "paper", oracle: bool
     angles = _angles(setting)
     p = make_planner(oracle, scene, angles, simulations)
     if executor == "physical":
-        from gp3jax.execute import PhysicalExecutor
+        from gp3jax.execution.physical import PhysicalExecutor
 
         run = _Recording(PhysicalExecutor(scene))
     else:
-        run = _Recording(planner_mod.kinematic_executor)
+        run = _Recording(episode_mod.kinematic_executor)
     views = []
     noise = None
     if setting == "real":
-        from gp3jax.sensing import DepthNoise
+        from gp3jax.perception.sensing import DepthNoise
 
         noise = DepthNoise()
-    result = planner_mod.run_episode(scene, p, executor=run, max_moves=max_moves, num_points=num_points, seed=seed,
+    result = episode_mod.run_episode(scene, p, executor=run, max_moves=max_moves, num_points=num_points, seed=seed,
                                      on_move=views.append, log=log, noise=noise)
     steps = [Step(index=mv.index, truth=mv.truth, present=mv.present, obj=mv.obj, view=mv.view,
                   grasped=bool(out.grasped), collided=tuple(int(c) for c in out.collided), plan=_plan_dict(mv.plan),
@@ -292,7 +295,7 @@ def from_record(record: dict, oracle: bool | None = None, num_points: int | None
                          [r.get("collided", []) for r in mr] if mr else None, success=record.get("success"))
     noise = None
     if setting == "real":
-        from gp3jax.sensing import DepthNoise
+        from gp3jax.perception.sensing import DepthNoise
 
         noise = DepthNoise()
     title = (f"{name}, scenario {scenario}, episode {record.get('episode', '?')} (seed {seed}): "
@@ -366,12 +369,13 @@ def estimated_scene(obs, labels, target: int) -> SceneSpec:
 
 def from_observation_file(path: str, target: str | int | None = None, segmentation: str = "auto",
                           num_points: int | None = None, planner: Any = None) -> ViewerScene:
-    """An observation file (`gp3jax.observation`: a robot's depth views, camera poses, masks or none), planned
-    with the shipped networks (`observed_plan.plan_observation`): the cloud as the planner sees it, the plan's
-    first move and the readout. There is no ground truth, so each object is drawn as the box over its points
+    """An observation file (`gp3jax.perception.observation_file`: a robot's depth views, camera poses, masks or
+    none), planned with the shipped networks (`observed_plan.plan_observation`): the cloud as the planner sees it, the
+    plan's first move and the readout. There is no ground truth, so each object is drawn as the box over its points
     (`estimated_scene`). target: as `gp3 plan --target` takes it, default the file's own. ValueError (naming the
     field) for a file that cannot be planned. planner: default `observed_plan.planner_for` the file."""
-    from gp3jax import observation, observed_plan
+    from gp3jax.perception import observation_file as observation
+    from gp3jax.planning import observed_plan
 
     obs = observation.load(path)
     if target is None:
