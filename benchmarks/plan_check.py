@@ -1,5 +1,5 @@
 """Open-loop check of GP3's plans with the shipped networks: plan once on the first observation of a scene, carry
-the whole plan out in CPU MuJoCo (`execute.PhysicalExecutor`, the box gripper of the training data), and count the
+the whole plan out in CPU MuJoCo (`physical.PhysicalExecutor`, the box gripper of the training data), and count the
 scenes whose every move the simulator confirms: each planned object comes out, then the target, and nothing else
 is disturbed.
 

@@ -25,8 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from gp3jax.evaluation import worker
-from gp3jax.evaluation.summary import (PAPER_TABLE1, PAPER_TABLE2, format_table, save_plot, summarise,  # noqa: F401
-                                       wilson_interval)
+from gp3jax.evaluation.summary import format_table, save_plot, summarise
 from gp3jax.planning.config import (AGGREGATES, DECISION_MODES, ROBOTIQ_WEIGHTS_DIR, WEIGHTS_DIR, PlannerConfig,
                                     SearchConfig, add_arguments, default_fallback, default_of, from_args, from_count)
 
@@ -104,7 +103,7 @@ def gp3_config(base: PlannerConfig, **settings: Any) -> PlannerConfig:
 class EvalConfig:
     """One evaluation. planners: resolved names (`resolve_planners`); scenarios: subset of 1, 2, 3;
     weights: folder of ψ/φ weight files (for "gp3" and psi="network"); render: a folder for one picture per move
-    (`viz.save_move`), one subfolder per episode, or None; gp3: GP3's planner settings (`config.PlannerConfig`;
+    (`pictures.save_move`), one subfolder per episode, or None; gp3: GP3's planner settings (`config.PlannerConfig`;
     "gp3-oracle" reads its search only, and each scene sets the object slots).
 
     GP3's settings may also be given and read flat, under the names of the flags and the run records
@@ -113,7 +112,7 @@ class EvalConfig:
     `EvalConfig.<setting>` is its default, and `EvalConfig(**{**cfg.__dict__, "threshold": 0.5})` changes one.
 
     segmentation: "ids" (GP3 sees objects by the simulator's instance ids) or "depth" (by depth segmentation,
-    `segmented_loop.SegmentingPlanner`; "gp3" only).
+    `segmented_planner.SegmentingPlanner`; "gp3" only).
 
     robot_limits: GP3 ("gp3", "gp3-oracle") plans within the moves the robosuite UR5e's links allow
     (`ArmExecutor.allowed_moves`, `episode.run_episode`); the other executors have no such limits."""

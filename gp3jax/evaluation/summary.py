@@ -36,7 +36,7 @@ def summarise(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict[str
     """planner -> "scenario_N" -> episodes, successes, success_rate, success_ci95 [lo, hi], pick_and_places and
     collisions (means over successful episodes; None when none succeeded), collisions_all (mean over all),
     plan_seconds (mean per planning call), reasons (count per end reason), and collision_causes (cause -> mean
-    count over successful episodes, `execute.CAUSES`, where the records say what each collision was)."""
+    count over successful episodes, `physical.CAUSES`, where the records say what each collision was)."""
     out: dict[str, dict[str, dict[str, Any]]] = {}
     groups: dict[tuple[str, int], list[dict]] = {}
     for r in records:

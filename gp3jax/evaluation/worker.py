@@ -127,7 +127,7 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
 
 
 def _move_renderer(folder: str, title: str, angles: Sequence[float]):
-    """An `on_move` for `episode.run_episode` that draws every move to folder/move_NN.png (`viz.save_move`)."""
+    """An `on_move` for `episode.run_episode` that draws every move to folder/move_NN.png (`pictures.save_move`)."""
     from gp3jax.perception import pictures, sensing
     from gp3jax.world import model as world_mod
 

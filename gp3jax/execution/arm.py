@@ -1,6 +1,6 @@
 """GP3's pick-and-place moves carried out by the UR5e of the robosuite `LateralShelf` environment.
 
-`ArmExecutor.__call__` is an executor of `episode.run_episode`, like `execute.PhysicalExecutor`, and runs the same
+`ArmExecutor.__call__` is an executor of `episode.run_episode`, like `physical.PhysicalExecutor`, and runs the same
 motion: `grasp_world.plan_approach`'s straight line from the viewpoint to the object's current centre, the grasp,
 a 1 cm lift and the pull back out of the shelf front. Here the gripper is carried by the arm: every control
 step's point of the line is solved by damped least-squares inverse kinematics (warm-started from the previous
@@ -14,8 +14,8 @@ start of its line, along the line, back out, and home again. Grippers (`GRIPPERS
 as the floating executor and `gp3 generate --gripper robotiq` hold it (the linkage coupled, the fingers preshaped
 to the object's width and closed SQUEEZE inside it), or `robosuite_env.BoxGripper`, the thin-finger box gripper,
 which isolates what the arm itself changes (its links, its tracking) from what the 2F-85's wider linkage changes.
-Collisions follow `execute.move_collisions`: an object other than the moved one that an arm or gripper geom or
-the carried object touched, or that ended more than `execute.DISPLACEMENT_TOL` from where it stood, once per
+Collisions follow `physical.move_collisions`: an object other than the moved one that an arm or gripper geom or
+the carried object touched, or that ended more than `physical.DISPLACEMENT_TOL` from where it stood, once per
 object per move; a failed grasp counts the object itself. Contacts are sampled at every simulator step.
 
 `ArmExecutor.allowed_moves` tells the planner, before each plan, which moves the arm's links allow (IK along each
@@ -170,7 +170,7 @@ class ArmExecutor:
         return self.env.object_positions()
 
     def current_scene(self) -> SceneSpec:
-        """The scene as it stands now (see `execute.PhysicalExecutor.current_scene`)."""
+        """The scene as it stands now (see `physical.PhysicalExecutor.current_scene`)."""
         import dataclasses
 
         pos = self.object_positions()

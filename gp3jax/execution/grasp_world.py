@@ -205,7 +205,7 @@ def build_rollout_spec(scene: SceneSpec, gripper: GripperSpec | None = None, tim
                        round_geom: str = "mesh", hand: str = "box") -> mujoco.MjSpec:
     """MjSpec of the scene with the gripper `hand` (`HANDS`), implicitfast integration at `timestep` seconds
     (default TIMESTEP for the box gripper, ROBOTIQ_TIMESTEP for the 2F-85); round objects as `round_geom`
-    (`world.ROUND_GEOMS`). gripper: the box gripper's footprint (default `gripper_2f85.gripper_spec(hand)`); the
+    (`model.ROUND_GEOMS`). gripper: the box gripper's footprint (default `gripper_2f85.gripper_spec(hand)`); the
     2F-85 is its own model."""
     check_hand(hand)
     if timestep is None:

@@ -1,7 +1,7 @@
 """robosuite's Robotiq 2F-85, measured from its MuJoCo model: the finger joint targets of a wanted opening, the
 preshape an object needs, and the top-view footprint the open gripper really sweeps.
 
-Everything is computed on the gripper alone (`world.gripper_spec`, its root `robotiq_85_adapter_link` at the
+Everything is computed on the gripper alone (`model.gripper_spec`, its root `robotiq_85_adapter_link` at the
 origin) with `mujoco.mj_forward`, in the gripper base frame: z from the wrist toward the finger tips (the approach
 direction), y the closing axis, x completes the frame (down when the approach is horizontal). The top view of a
 horizontal approach is the (y, z) plane.

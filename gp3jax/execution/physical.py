@@ -6,7 +6,7 @@ the motion whose outcomes label ψ, `grasp_world.plan_approach`, on the episode'
 object's *current* pose (pushed objects stay pushed): the open gripper is put just outside the shelf on the
 straight line from the viewpoint to the object's centre, approaches, closes, lifts 1 cm and pulls back until the
 object is out past the shelf front. The object came out when `grasp_world.held_at_end` says so; it is then taken
-away (teleported to `world.RELOCATED_AT`: the paper assumes enough free space). The gripper is then parked and
+away (teleported to `model.RELOCATED_AT`: the paper assumes enough free space). The gripper is then parked and
 the world settles before anything is measured.
 
 Collisions of a move are the objects, other than the moved one, that a gripper geom or the moved object touched,
@@ -177,7 +177,7 @@ class PhysicalExecutor:
 
     def current_scene(self) -> SceneSpec:
         """The scene as it stands now: every object on the shelf at its current centre (x, y) and yaw (rad); the
-        ones taken away (grasped, or fallen out of the shelf) far outside it at `world.RELOCATED_AT`, where they
+        ones taken away (grasped, or fallen out of the shelf) far outside it at `model.RELOCATED_AT`, where they
         block nothing. Objects are assumed upright: a tipped-over one keeps its spec's footprint about its centre."""
         far = [dataclasses.replace(o, x=float(world_mod.RELOCATED_AT[0] + 0.5 * k), y=float(world_mod.RELOCATED_AT[1]))
                for k, o in enumerate(self.scene.objects)]

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gp3jax.types import Cloud, Intrinsics, Observation, ShelfSpec
-from gp3jax.world.geometry import pixel_rays  # noqa: F401  (camera geometry, kept importable from here)
+from gp3jax.world.geometry import pixel_rays
 
 DEFAULT_NUM_POINTS = 2048
 DEFAULT_NUM_SLOTS = 16

@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from gp3jax.planning.config import PieceConfig, from_count  # noqa: F401 (their home before config)
+from gp3jax.planning.config import PieceConfig
 from gp3jax.types import Cloud
 
 

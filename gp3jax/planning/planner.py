@@ -7,7 +7,7 @@
 Objects are identified by their slot (the index in `SceneSpec.objects`, which is also `Cloud.obj`). The stages it
 sequences: `gp3jax.planning.config` (settings), `gp3jax.planning.scoring` (ψ/φ and the evaluators),
 `gp3jax.planning.search` (the tree search), `gp3jax.runtime.devices` (sharding); the closed loop is
-`gp3jax.evaluation.episode`. The names that lived here before those modules are re-exported at the end of this one.
+`gp3jax.evaluation.episode`.
 """
 
 from __future__ import annotations
@@ -189,7 +189,7 @@ class Planner:
         """GP3 on the ψ/φ weights in `weights` (default: the package's `gp3jax/weights/`), their grouped layers
         run in `compute_dtype` (NetConfig.compute_dtype: "bfloat16" halves their activation memory on a GPU).
 
-        extra_psi: more ψ weight files of the same config, an experimental ensemble (`experimental.psi_readings`)
+        extra_psi: more ψ weight files of the same config, an experimental ensemble (`scoring.psi_readings`)
         whose members' scores combine as the samplings' do (`aggregate_samples`, over members x samplings)."""
         psi, phi = load_weights(weights)
         extra = psi_readings.load_members(extra_psi)
@@ -388,41 +388,3 @@ class Planner:
                 plan = batched(self.params, jax.tree.map(lambda *x: jnp.stack(x), *inputs), keys)
         return _to_results(plan, self.evaluator, threshold, pessimism)
 
-
-# ---------------------------------------------------------------------------------------------------------------
-# Former names of this module, for code and stored commands that import them from here.
-
-from gp3jax.planning.config import (AGGREGATES, COARSE_FALLBACK, DEFAULT_PIECES, NETWORK_FALLBACK,  # noqa: E402, F401
-                                    PREHENSILE_CONTEXTS, check_thresholds, default_fallback)
-from gp3jax.planning.scoring.evaluators import (_oracle_table, _tabled_prehensile,  # noqa: E402, F401
-                                                _vetoed_prehensile, oracle_priority, vetoed_pairs)
-from gp3jax.planning.scoring.passes import (PIECE_CAPACITY, PIECE_SHARE, POOL_SHARE, PRIORITY_SHARE,  # noqa: E402, F401
-                                            PRUNED_LOGIT, PRUNE_CAPACITY, pair_call_states, pair_pass_units,
-                                            pass_scenes, pass_units, piece_pass_units, priority_share, score_live)
-from gp3jax.planning.scoring.phi import network_priority, network_priority_group  # noqa: E402, F401
-from gp3jax.planning.scoring.psi import (aggregate_samples, alone_logits, live_pair_states,  # noqa: E402, F401
-                                         network_prehensile, network_prehensile_group, pair_logits, pruned_pair_logits,
-                                         pruned_root_cost)
-from gp3jax.planning.scoring.psi_pieces import (piece_logits, piece_units, pooled_split_logits,  # noqa: E402, F401
-                                                split_logits)
-from gp3jax.planning.scoring.psi_readings import view_support  # noqa: E402, F401
-from gp3jax.types import MoveOutcome  # noqa: E402, F401
-
-_network_prehensile, _network_prehensile_group = network_prehensile, network_prehensile_group
-_network_priority, _network_priority_group = network_priority, network_priority_group
-_pair_logits, _alone_logits, _pruned_pair_logits = pair_logits, alone_logits, pruned_pair_logits
-_split_logits, _piece_logits, _pooled_split_logits = split_logits, piece_logits, pooled_split_logits
-_score_live, _veto_table, _vetoed_pairs = score_live, veto_table, vetoed_pairs
-_psi_members = psi_readings.members
-
-_EPISODE_NAMES = ("EpisodeResult", "MoveView", "kinematic_executor", "run_episode")
-
-
-def __getattr__(name: str):
-    """The closed loop's former names (`planner.run_episode` ...), read from `gp3jax.evaluation.episode` on first
-    use, so that the planner itself does not import the later stage."""
-    if name in _EPISODE_NAMES:
-        from gp3jax.evaluation import episode
-
-        return getattr(episode, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -10,8 +10,6 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from gp3jax.planning.config import SearchConfig  # noqa: F401 (re-exported: the search's parameters)
-
 
 @dataclass(frozen=True)
 class Evaluator:
