@@ -37,8 +37,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from results_io import write_json  # noqa: E402
+from scene_inputs import K, S, make_inputs  # noqa: E402
 
-from gp3jax.nets import NETS, NetConfig, get_config, pointnet2  # noqa: E402
+from gp3jax.nets import NETS, NetConfig, get_config, pointnet2, prehensile, priority  # noqa: E402
+from gp3jax.planning.scoring import phi as phi_mod, psi as psi_mod  # noqa: E402
 from gp3jax.runtime import provenance  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "leaf_eval.json")
@@ -123,11 +125,6 @@ def time_one(cfg: NetConfig, net: str, num_points: int, batch: int, repeats: int
 def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk: int | None) -> dict[str, Any]:
     """One root node of a 12-slot scene, as the planner evaluates it: ψ over its S x S x K states, then φ over its
     S slots (random weights: the time does not depend on them)."""
-    from plan_latency import K, S, make_inputs
-
-    from gp3jax.nets import prehensile, priority
-    from gp3jax.planning.scoring import phi as phi_mod, psi as psi_mod
-
     params = {"psi": prehensile.init(jax.random.key(0), cfg), "phi": priority.init(jax.random.key(1), cfg)}
     node = make_inputs(1, num_points)[0]
     psi = jax.jit(lambda p, d, r: psi_mod.network_prehensile(p, d, r, cfg, context, chunk))

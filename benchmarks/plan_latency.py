@@ -45,9 +45,9 @@ from results_io import write_json  # noqa: E402
 
 import reference_mcts  # noqa: E402
 from leaf_eval import add_kernel_args, flops_per_state, merge_runs, sa_tiling_label, use_kernel_args  # noqa: E402
+from scene_inputs import K, S, make_inputs  # noqa: E402
 
 from gp3jax.nets import get_config, pointnet2, prehensile, priority  # noqa: E402
-from gp3jax.perception import pointcloud, sensing  # noqa: E402
 from gp3jax.planning import config, pieces, pruning  # noqa: E402
 from gp3jax.planning.config import DEFAULT_PIECES, PieceConfig, SearchConfig  # noqa: E402
 from gp3jax.planning.scoring import evaluators, passes, phi as phi_mod, psi as psi_mod, psi_pieces  # noqa: E402
@@ -55,10 +55,8 @@ from gp3jax.planning.scoring.passes import PIECE_CAPACITY, PRUNE_CAPACITY  # noq
 from gp3jax.planning.search import batching, search  # noqa: E402
 from gp3jax.planning.search.base import Evaluator, SearchInput  # noqa: E402
 from gp3jax.runtime.provenance import device_name  # noqa: E402
-from gp3jax.world import oracle, scenes  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "plan_latency.json")
-S, K = 12, 7
 
 
 def _bench_scores(data, psi):
@@ -122,25 +120,6 @@ def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: s
         prehensile_group=(functools.partial(_bench_prehensile_group, cfg=cfg, context="pair", chunk=chunk, prune=prune,
                                             split=split) if pooled else None),
     )
-
-
-def make_inputs(num_scenes: int, num_points: int) -> list[SearchInput]:
-    out = []
-    for seed in range(num_scenes):
-        spec = scenes.sample(2, seed)
-        obs = sensing.observe(spec)
-        cloud = pointcloud.cloud_from_observation(obs, spec.shelf, num_points=num_points, num_slots=S, seed=seed)
-        pos, quat = sensing.PAPER_VIEWPOINTS.poses(spec.shelf)
-        vq = pointcloud.viewpoint_transforms(jnp.asarray(np.c_[pos, quat], jnp.float32), 3)
-        table = np.ones((S, S, K), np.float32)
-        t = oracle.pair_table(spec)
-        table[: t.shape[0], : t.shape[1]] = t
-        front, views = (jnp.asarray(x) for x in pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, spec.shelf))
-        out.append(SearchInput(valid=jnp.arange(S) < spec.num_objects, target=jnp.int32(spec.target),
-                               removed=jnp.zeros(S, bool),
-                               data={"cloud": cloud, "vq": vq, "table": jnp.asarray(table), "front": front,
-                                     "views": views}))
-    return out
 
 
 def pruned_psi_states(batch: list[SearchInput], num_pieces: int = 0, group: int = 1,

@@ -29,7 +29,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from results_io import write_json  # noqa: E402
 
+import leaf_eval  # noqa: E402
 import plan_latency  # noqa: E402
+import scene_inputs  # noqa: E402
 
 from gp3jax.nets import get_config, prehensile, priority  # noqa: E402
 from gp3jax.planning import planner  # noqa: E402
@@ -61,8 +63,8 @@ def main(argv: list[str] | None = None) -> None:
         runs += scale_planning(args, local, counts)
     if "generate" in args.parts:
         runs += scale_generation(args, counts)
-    doc = plan_latency.merge_runs(args.out, runs, " ".join(["python"] + sys.argv),
-                                  key=("part", "device", "gpus", "config", "per_device"))
+    doc = leaf_eval.merge_runs(args.out, runs, " ".join(["python"] + sys.argv),
+                               key=("part", "device", "gpus", "config", "per_device"))
     write_json(args.out, doc)
     print(f"wrote {len(runs)} runs to {args.out}; {time.strftime('%H:%M:%S')}")
 
@@ -94,7 +96,7 @@ def scale_planning(args: argparse.Namespace, local: list, counts: list[int]) -> 
     cfg = SearchConfig(num_simulations=args.simulations)
     net_cfg = get_config(args.config)
     params = {"psi": prehensile.init(jax.random.key(0), net_cfg), "phi": priority.init(jax.random.key(1), net_cfg)}
-    inputs = plan_latency.make_inputs(8, args.points)
+    inputs = scene_inputs.make_inputs(8, args.points)
     chunk = max(1, args.max_states // args.per_device)
     ev = plan_latency.bench_evaluator(args.config, "reuse", chunk if chunk < 12 * 12 * 7 else None)
     runs, base = [], None

@@ -11,12 +11,16 @@ import time
 
 import numpy as np
 
-from gp3jax.evaluation.harness import PLANNER_FLAGS, SEARCH_FLAGS, EvalConfig, add_psi_reading_arguments
+from data_gen.cli import add_generate_parser
+from gp3jax.evaluation import harness
+from gp3jax.evaluation.harness import (PLANNER_FLAGS, SEARCH_FLAGS, EvalConfig, add_evaluate_parser,
+                                       add_psi_reading_arguments)
 from gp3jax.planning.config import PlannerConfig, SearchConfig, add_arguments
 from gp3jax.runtime import compile_cache
 
 
 def _viewpoints(setting: str):
+    # Per command: each command loads only the stages it runs.
     from gp3jax.perception import sensing
 
     return sensing.REAL_VIEWPOINTS if setting == "real" else sensing.PAPER_VIEWPOINTS
@@ -27,6 +31,7 @@ def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", no
     """Sample a scene (its target retrievable by `gripper`, `gripper_2f85.gripper_spec`), observe it from every
     viewpoint, merge the cloud and write pictures, scene.json and the observation file observation.npz
     (`gp3jax.perception.observation_file`'s format) to `out`."""
+    # Per command: each command loads only the stages it runs.
     from gp3jax.execution import gripper_2f85
     from gp3jax.perception import observation_file, pictures, pointcloud, sensing
     from gp3jax.world import scenes
@@ -83,7 +88,7 @@ def cmd_observe(args: argparse.Namespace) -> int:
 def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces: int = EvalConfig.psi_pieces,
              psi_veto: float | None = EvalConfig.psi_veto, gripper: str = "box"):
     """GP3 on the shipped weights of `gripper`, or on the oracle of its footprint."""
-    from gp3jax.evaluation import harness
+    # Per command: each command loads only the stages it runs.
     from gp3jax.execution import gripper_2f85
     from gp3jax.planning import config, planner
     from gp3jax.planning.config import PlannerConfig, SearchConfig
@@ -102,6 +107,7 @@ def _planner(oracle: bool, sims: int, psi_prune: float | None = None, psi_pieces
 
 def plan_from_file(args: argparse.Namespace) -> int:
     """`gp3 plan --observation FILE --target T`: plan on an observation file (`gp3jax.planning.observed_plan`)."""
+    # Per command: each command loads only the stages it runs.
     from gp3jax.perception import observation_file
     from gp3jax.planning import config, observed_plan
     from gp3jax.planning.config import SearchConfig
@@ -133,6 +139,8 @@ def plan_from_file(args: argparse.Namespace) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    # Per command: each command loads only the stages it runs.
+    from gp3jax.perception import pointcloud, sensing
     from gp3jax.world import scenes
 
     if args.observation:
@@ -144,8 +152,6 @@ def cmd_plan(args: argparse.Namespace) -> int:
     p = _planner(args.oracle, args.simulations, args.psi_prune, args.psi_pieces, args.psi_veto)
     cloud, truth = None, scene
     if not p.needs_scene:  # networks plan from what the cameras see
-        from gp3jax.perception import pointcloud, sensing
-
         obs = sensing.observe(scene, sensing.Viewpoints(p.angles))
         cloud = pointcloud.cloud_from_observation(obs, scene.shelf, num_points=1024, seed=args.seed,
                                                   num_slots=p.config.num_slots, samples=p.config.cloud_samples)
@@ -170,8 +176,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    # Per command: each command loads only the stages it runs.
     from gp3jax.evaluation import episode
     from gp3jax.execution import gripper_2f85
+    from gp3jax.execution.physical import PhysicalExecutor
     from gp3jax.world import scenes
 
     hand = args.arm or "box"
@@ -181,11 +189,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"  merged cloud: {summary['cloud_points']} points, {summary['points_per_object']} per object, "
           f"{summary['background_points']} background")
     print("  wrote: " + ", ".join(summary["files"]))
-    from gp3jax.execution.physical import PhysicalExecutor
-
     scene = scenes.sample(2, 0, gripper=gripper_2f85.gripper_spec(hand))
     what = "the geometric oracle" if args.oracle else "the shipped ψ/φ networks"
     if args.arm:
+        # robosuite loads only for --arm.
         from gp3jax.execution.arm import ArmExecutor
         from gp3jax.execution.robosuite_env import OVERVIEW_CAMERA, rendering_problem
 
@@ -253,9 +260,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "(auto: masks where the file has them)")
     p.set_defaults(func=cmd_plan)
 
-    from data_gen.cli import add_generate_parser
-    from gp3jax.evaluation.harness import add_evaluate_parser
-
     add_generate_parser(sub)
     _add_train_parser(sub)
     _add_eval_nets_parser(sub)
@@ -265,11 +269,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    # Per command: each command loads only the stages it runs.
     from gp3jax.viewer import sources
+    from gp3jax.viewer.record import write_html
+    from gp3jax.viewer.server import ViewerApp, require_viser
 
     if args.record is None:  # fail before planning when the live viewer cannot start
-        from gp3jax.viewer.server import require_viser
-
         try:
             require_viser()
         except ImportError as e:
@@ -286,12 +291,8 @@ def cmd_view(args: argparse.Namespace) -> int:
                           planner=args.planner, episode=args.episode, num_points=args.num_points,
                           target=args.target, segmentation=args.segmentation)
     if args.record is not None:
-        from gp3jax.viewer.record import write_html
-
         print(f"wrote {write_html(vs, args.record)} (opens in a browser without a server)")
         return 0
-    from gp3jax.viewer.server import ViewerApp
-
     app = ViewerApp(vs, host=args.host, port=args.port)
     if app.port != args.port:
         print(f"port {args.port} is in use: serving on port {app.port} instead")
@@ -329,6 +330,7 @@ def _add_view_parser(sub) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    # Per command: each command loads only the stages it runs.
     from gp3jax.training import runs
 
     cfg = runs.RunConfig(net=args.net, config=args.config, steps=args.steps, batch_size=args.batch_size,
@@ -342,8 +344,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_nets(args: argparse.Namespace) -> int:
-    import os
-
+    # Per command: each command loads only the stages it runs.
     from gp3jax.nets import io as nets_io
     from gp3jax.planning.config import WEIGHTS_DIR
     from gp3jax.runtime import provenance

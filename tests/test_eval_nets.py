@@ -8,29 +8,29 @@ import pytest
 
 from gp3jax import cli
 from gp3jax.nets import io as nets_io, prehensile
-from gp3jax.training import eval_nets
+from gp3jax.training import eval_nets, metrics
 from tiny_nets import TINY
 
 
 def test_binary_metrics_by_hand():
-    m = eval_nets.binary_metrics(np.array([0.9, 0.2, 0.7, 0.4]), np.array([True, False, False, True]))
+    m = metrics.binary_metrics(np.array([0.9, 0.2, 0.7, 0.4]), np.array([True, False, False, True]))
     assert m["n"] == 4 and m["accuracy"] == 0.5 and m["precision"] == 0.5 and m["recall"] == 0.5
     assert m["false_prehensile"] == 0.25 and m["positives"] == 0.5
     assert m["ece"] == pytest.approx((0.1 + 0.2 + 0.7 + 0.6) / 4)
-    perfect = eval_nets.binary_metrics(np.array([1.0, 0.0, 1.0]), np.array([True, False, True]))
+    perfect = metrics.binary_metrics(np.array([1.0, 0.0, 1.0]), np.array([True, False, True]))
     assert perfect["accuracy"] == 1 and perfect["ece"] == 0 and perfect["false_prehensile"] == 0
-    assert eval_nets.binary_metrics(np.zeros(0), np.zeros(0, bool)) == {"n": 0}
+    assert metrics.binary_metrics(np.zeros(0), np.zeros(0, bool)) == {"n": 0}
     with pytest.raises(ValueError, match="alike"):
-        eval_nets.binary_metrics(np.zeros(3), np.zeros(2, bool))
+        metrics.binary_metrics(np.zeros(3), np.zeros(2, bool))
 
 
 def test_safe_threshold_trades_recall_for_fewer_false_answers():
     prob = np.array([0.95, 0.9, 0.8, 0.7, 0.6, 0.2])
     truth = np.array([True, True, False, True, False, False])
-    t = eval_nets.safe_threshold(prob, truth, max_false=0.0)
+    t = metrics.safe_threshold(prob, truth, max_false=0.0)
     assert t["threshold"] == 0.8 and t["recall"] == 2 / 3 and t["false_prehensile"] == 0  # 0.8 itself is "not"
-    assert eval_nets.safe_threshold(prob, truth, max_false=0.5)["threshold"] == 0.5
-    assert eval_nets.safe_threshold(np.ones(2), np.zeros(2, bool))["threshold"] is None
+    assert metrics.safe_threshold(prob, truth, max_false=0.5)["threshold"] == 0.5
+    assert metrics.safe_threshold(np.ones(2), np.zeros(2, bool))["threshold"] is None
 
 
 def test_scene_states_cover_every_seen_slot_of_every_rollout():

@@ -118,3 +118,110 @@ def test_every_name_is_imported_from_its_home():
                 if f"{module}.{n.attr}" not in MODULES and n.attr not in DEFINED[module]:
                     wrong.append(f"{shown}:{n.lineno}: {n.value.id}.{n.attr}: {n.attr} is not defined in {module}")
     assert not wrong, "\n".join(wrong)
+
+
+FLOORS = {
+    "gp3jax.types": 0, "gp3jax.runtime": 0,
+    "gp3jax.world": 1,
+    "gp3jax.perception": 2,
+    "gp3jax.nets": 3, "gp3jax.execution": 3,
+    "gp3jax.planning": 4, "data_gen": 4,
+    "gp3jax.evaluation": 5, "gp3jax.training": 5,
+    "gp3jax.viewer": 6,
+    "gp3jax.cli": 7, "gp3jax": 7,
+}
+"""The stages in pipeline order. A module imports from its own stage (without a cycle) or from a stage on a lower
+floor; stages on one floor are independent of each other. The viewer stands above evaluation: it replays episodes
+with the closed loop."""
+
+KNOWN_CYCLES = {
+    frozenset({"data_gen.generate", "data_gen.mjx_backend"}):
+        "generate's MJX path calls mjx_backend, which reads generate's world settings; to be cut by splitting "
+        "world preparation out of generate",
+}
+"""Cycles left to cut, each with why it is still there."""
+
+
+def stage_of(module: str) -> str:
+    parts = module.split(".")
+    for k in range(len(parts), 0, -1):
+        if ".".join(parts[:k]) in FLOORS:
+            return ".".join(parts[:k])
+    raise AssertionError(f"{module} is in no stage of FLOORS")
+
+
+def graph() -> dict[str, set[str]]:
+    return {m: {t for t, _, _ in imports(m) if t != m} for m in MODULES}
+
+
+def cycles(g: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(g[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(comp)
+
+    for v in sorted(g):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_every_module_has_a_stage():
+    for m in MODULES:
+        stage_of(m)
+
+
+def test_no_import_cycle():
+    found = [c for c in cycles(graph()) if frozenset(c) not in KNOWN_CYCLES]
+    assert not found, found
+
+
+def test_no_import_from_a_later_stage():
+    backward = []
+    for m in MODULES:
+        for t, line, inner in imports(m):
+            a, b = stage_of(m), stage_of(t)
+            if a != b and FLOORS[b] >= FLOORS[a]:
+                where = "in a function" if inner else "at module level"
+                backward.append(f"{MODULES[m]}:{line}: {m} ({a}) imports {t} ({b}) {where}")
+    assert not backward, "\n".join(backward)
+
+
+def test_imports_inside_functions_say_why():
+    """An import inside a function (an optional dependency, or start-up time) has a comment saying why: on its line
+    or just above its group of imports. data_gen's are its own engineers' to review."""
+    silent = []
+    for m, tree in TREES.items():
+        if not m.startswith("gp3jax"):
+            continue
+        with open(MODULES[m]) as f:
+            lines = f.read().split("\n")
+        top = _module_level(tree)
+        for n in ast.walk(tree):
+            if not isinstance(n, (ast.Import, ast.ImportFrom)) or id(n) in top:
+                continue
+            k = n.lineno - 1  # up through the imports of its group to a comment
+            while "#" not in lines[k] and lines[k - 1].lstrip().startswith(("import ", "from ", "#")):
+                k -= 1
+            if "#" not in lines[k]:
+                silent.append(f"{MODULES[m]}:{n.lineno}: {lines[n.lineno - 1].strip()}")
+    assert not silent, "\n".join(silent)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gp3jax.nets import pointnet2 as pn
+from gp3jax.nets.layers import masked_max_pool
 
 SA = pn.SAConfig(npoint=16, radius=0.25, nsample=8, mlp=(8, 16))
 M = 64
@@ -332,7 +333,7 @@ def test_first_layer_terms_equal_the_layer_on_grouped_inputs(sa_params):
 def test_set_abstraction_equals_the_shared_mlp_on_sampled_groups(sa_params):
     xyz, feat, valid = random_cloud(5, frac_valid=0.4)
     new_xyz, new_valid, grouped, gvalid = pn.sample_and_group(xyz, feat, valid, SA)
-    want = pn.masked_max_pool(pn.mlp(sa_params, grouped, "mlp"), gvalid)
+    want = masked_max_pool(pn.mlp(sa_params, grouped, "mlp"), gvalid)
     got_xyz, got, got_valid = pn.set_abstraction(sa_params, xyz, feat, valid, SA)
     np.testing.assert_array_equal(np.asarray(got_valid), np.asarray(new_valid))
     np.testing.assert_array_equal(np.asarray(got_xyz), np.asarray(new_xyz))
@@ -392,7 +393,7 @@ def test_set_abstraction_invariant_to_order_with_fixed_start(jitted, sa_params):
 def test_masked_max_pool_empty_and_negative():
     h = jnp.array([[[-3.0, -1.0], [-2.0, -5.0]], [[1.0, 2.0], [3.0, 4.0]]])
     ok = jnp.array([[True, True], [False, False]])
-    np.testing.assert_array_equal(np.asarray(pn.masked_max_pool(h, ok)), [[-2.0, -1.0], [0.0, 0.0]])
+    np.testing.assert_array_equal(np.asarray(masked_max_pool(h, ok)), [[-2.0, -1.0], [0.0, 0.0]])
 
 
 @pytest.mark.parametrize("chunk", [None, 2])

@@ -7,13 +7,15 @@ Executors and planners satisfy these protocols by their shape; none of them impo
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from gp3jax.perception import pointcloud, sensing
 from gp3jax.types import Cloud, MoveOutcome, Observation, SceneSpec
-from gp3jax.world import oracle
+from gp3jax.world import model as world_mod, oracle
 from gp3jax.world.geometry import PAPER_ANGLES
 
 if TYPE_CHECKING:
@@ -145,11 +147,6 @@ def run_episode(scene: SceneSpec, planner: EpisodePlanner, executor: Executor | 
     observation (`sensing.DepthNoise`, drawn afresh per observation from seed + move number), None for exact depth.
     robot_limits: give a planner that `takes_allowed` (GP3's) a `LimitedExecutor`'s `allowed_moves`, taken
     afresh before every plan; the planner's time includes it."""
-    import time
-
-    from gp3jax.perception import pointcloud, sensing
-    from gp3jax.world import model as world_mod
-
     executor = executor or kinematic_executor
     present = np.ones(scene.num_objects, bool)
     moves: list[tuple[int, int]] = []

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -24,7 +25,6 @@ import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from gp3jax.evaluation import worker
 from gp3jax.evaluation.summary import format_table, save_plot, summarise
 from gp3jax.planning.config import (AGGREGATES, DECISION_MODES, ROBOTIQ_WEIGHTS_DIR, WEIGHTS_DIR, PlannerConfig,
                                     SearchConfig, add_arguments, default_fallback, default_of, from_args, from_count)
@@ -200,6 +200,7 @@ def resolve_planners(names: Sequence[str] | str, weights: str = DEFAULT_WEIGHTS,
 
 def check_config(cfg: EvalConfig) -> None:
     """ValueError for input the harness cannot run."""
+    # JAX and MuJoCo load only when a run needs them: `gp3 --help` imports this module.
     from gp3jax.world.scenes import SCENARIOS
 
     if cfg.episodes < 1:
@@ -248,8 +249,6 @@ _LATER_SETTINGS = {"decision": "physical", "cloud_samples": 1, "psi_aggregate": 
 
 
 def _digest(path: str) -> str:
-    import hashlib
-
     with open(path, "rb") as f:
         return hashlib.sha256(f.read()).hexdigest()[:16]
 
@@ -258,6 +257,9 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
     """What planner `name`'s episodes depend on under `cfg`: the episode settings, the settings that planner
     reads, and a digest of the weight files it loads (so that retrained weights never mix with old episodes).
     Two runs whose identities agree record the same episodes, whatever their episode counts or workers."""
+    # JAX and MuJoCo load only when a run needs them: `gp3 --help` imports this module.
+    from gp3jax.evaluation import worker
+
     keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if name.startswith("gp3") else ()) + (
         _NETWORK_SEARCH_SETTINGS if name == "gp3" else ()) + (("psi",) if name.endswith("-psi") else ()) + (
         ("robot_limits",) if name.startswith("gp3") and cfg.executor == "robosuite" else ())
@@ -273,6 +275,7 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
         # folder of earlier 2F-85 episodes, sampled and planned for the thin footprint, is not resumed.
         ident["footprint"] = "gripper_2f85.planning_spec"
     if cfg.gripper == "robotiq" and cfg.executor != "kinematic":
+        # MuJoCo loads only when a run needs it: `gp3 --help` imports this module.
         from gp3jax.execution.grasp_world import ROBOTIQ_GRASP
 
         ident["grasp"] = ROBOTIQ_GRASP
@@ -330,6 +333,9 @@ def evaluate(cfg: EvalConfig, out: str, log=print, run: bool = True) -> dict[str
     (`planner_identity`): the same command run again after an interruption keeps the finished episodes and runs
     only the rest, and a run may add episodes, scenarios or planners to a folder; a folder holding a planner's
     episodes of other settings is refused, never overwritten."""
+    # JAX and MuJoCo load only when a run needs them: `gp3 --help` imports this module.
+    from gp3jax.evaluation import worker
+
     check_config(cfg)
     os.makedirs(out, exist_ok=True)
     tasks = [(cfg, n, s, e) for n in cfg.planners for s in cfg.scenarios for e in range(cfg.episodes)]

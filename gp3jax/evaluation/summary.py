@@ -96,10 +96,10 @@ def format_table(summary: dict, setting: str = "paper") -> str:
 
 def save_plot(summary: dict, path: str) -> str:
     """Grouped bars (success rate with its 95 % interval, pick-and-places, collisions) per scenario and planner."""
-    import matplotlib
+    import matplotlib  # loads only to draw: `gp3 --help` imports this module (through the harness)
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     names = list(summary)
     scenarios = sorted({int(k.split("_")[1]) for v in summary.values() for k in v})

@@ -1,24 +1,51 @@
 """One episode of `gp3 evaluate`, as a worker process runs it: the scene (`make_scene`), the planner
 (`make_planner`, GP3's compiled once per process), the executor, and the episode's JSON record (`run_one`).
-`gp3jax.evaluation.harness` sequences these over scenarios, episodes and planners; `cfg` is its `EvalConfig`."""
+`gp3jax.evaluation.harness` sequences these over scenarios, episodes and planners; `cfg` is its `EvalConfig`,
+of which a worker reads the settings of `RunSettings` (the harness imports this module, not the reverse)."""
 
 from __future__ import annotations
 
 import dataclasses
 import os
 import time
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any, Protocol, Sequence
+
+from gp3jax.evaluation.episode import run_episode
+from gp3jax.execution import gripper_2f85
+from gp3jax.execution.physical import CAUSES, PhysicalExecutor
+from gp3jax.perception import sensing
+from gp3jax.planning import baselines, planner
+from gp3jax.planning.planner import load_weights
+from gp3jax.planning.segmented_planner import SegmentingPlanner
+from gp3jax.world import model as world_mod, scenes
+from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
 
 if TYPE_CHECKING:
-    from gp3jax.evaluation.harness import EvalConfig
+    from gp3jax.planning.config import PlannerConfig
+
+
+class RunSettings(Protocol):
+    """What a worker reads of the run's `harness.EvalConfig`."""
+
+    seed: int
+    executor: str
+    gripper: str
+    setting: str
+    psi: str
+    weights: str
+    max_moves: int
+    max_collisions: int
+    num_points: int
+    render: str | None
+    segmentation: str
+    robot_limits: bool
+    gp3: PlannerConfig
 
 
 _GP3_CACHE: dict[tuple, Any] = {}
 
 
-def make_scene(cfg: EvalConfig, scenario: int, episode: int):
-    from gp3jax.world import scenes
-
+def make_scene(cfg: RunSettings, scenario: int, episode: int):
     seed = cfg.seed + episode
     # The scene's target is retrievable by the gripper that carries the plan out (the sampler's oracle check).
     gripper = planning_gripper(cfg)
@@ -26,31 +53,22 @@ def make_scene(cfg: EvalConfig, scenario: int, episode: int):
             else scenes.sample(scenario, seed, gripper=gripper))
 
 
-def angles_of(cfg: EvalConfig) -> tuple[float, ...]:
-    from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
-
+def angles_of(cfg: RunSettings) -> tuple[float, ...]:
     return REAL_ANGLES if cfg.setting == "real" else PAPER_ANGLES
 
 
 def _load_nets(weights: str):
-    from gp3jax.planning.planner import load_weights
-
     return load_weights(weights)
 
 
-def planning_gripper(cfg: EvalConfig):
+def planning_gripper(cfg: RunSettings):
     """The footprint the oracle plans for (`gripper_2f85.gripper_spec`): the executor's gripper, or the box
     gripper's thin-finger one for the kinematic executor."""
-    from gp3jax.execution import gripper_2f85
-
     return gripper_2f85.gripper_spec("box" if cfg.executor == "kinematic" else cfg.gripper)
 
 
-def make_planner(cfg: EvalConfig, name: str, scene, current=None):
+def make_planner(cfg: RunSettings, name: str, scene, current=None):
     """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
-    from gp3jax.perception import sensing
-    from gp3jax.planning import baselines, planner
-
     angles = angles_of(cfg)
     footprint = planning_gripper(cfg)
     # Depth segmentation can split an object in two: room for a few more segments than objects.
@@ -78,18 +96,14 @@ def make_planner(cfg: EvalConfig, name: str, scene, current=None):
     return baselines.BaselinePlanner(method, scene.shelf, angles, psi, baselines.BaselineConfig(num_slots=slots))
 
 
-def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str, Any]:
+def run_one(cfg: RunSettings, name: str, scenario: int, episode: int) -> dict[str, Any]:
     """One episode of planner `name` on scene (scenario, episode) -> its JSON record."""
-    from gp3jax.evaluation.episode import run_episode
-    from gp3jax.execution.physical import CAUSES, PhysicalExecutor
-    from gp3jax.perception import sensing
-
     scene = make_scene(cfg, scenario, episode)
     executor: Any = None
     if cfg.executor == "physical":
         executor = PhysicalExecutor(scene, gripper=cfg.gripper)
     elif cfg.executor == "robosuite":
-        from gp3jax.execution.arm import ArmExecutor
+        from gp3jax.execution.arm import ArmExecutor  # robosuite loads only for the arm's runs
 
         executor = ArmExecutor(scene, gripper=cfg.gripper, seed=cfg.seed + episode)
     p = make_planner(cfg, name, scene, current=None if executor is None else executor.current_scene)
@@ -101,8 +115,6 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
     # The Table II set-up observes through a structured-light camera's depth noise, as the real robot did.
     noise = sensing.DepthNoise() if cfg.setting == "real" else None
     if cfg.segmentation == "depth":
-        from gp3jax.planning.segmented_planner import SegmentingPlanner
-
         p = SegmentingPlanner(p, scene, executor=executor, noise=noise, num_points=cfg.num_points)
     result = run_episode(scene, p, executor=executor, max_moves=cfg.max_moves, max_collisions=cfg.max_collisions,
                          num_points=cfg.num_points, seed=cfg.seed + episode, on_move=on_move, noise=noise,
@@ -128,8 +140,7 @@ def run_one(cfg: EvalConfig, name: str, scenario: int, episode: int) -> dict[str
 
 def _move_renderer(folder: str, title: str, angles: Sequence[float]):
     """An `on_move` for `episode.run_episode` that draws every move to folder/move_NN.png (`pictures.save_move`)."""
-    from gp3jax.perception import pictures, sensing
-    from gp3jax.world import model as world_mod
+    from gp3jax.perception import pictures  # matplotlib loads only where moves are drawn
 
     viewpoints = sensing.Viewpoints(tuple(angles))
 

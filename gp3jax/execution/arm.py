@@ -30,12 +30,15 @@ of the way (the environment's tests check robosuite's depth and ids against `gp3
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import mujoco
 import numpy as np
+import robosuite
+from robosuite.controllers import load_composite_controller_config
 
 from gp3jax.execution import grasp_world
 from gp3jax.execution.grasp_world import PALM_DEPTH, build_rollout_model, held_at_end, open_grasp_depth, plan_approach
@@ -82,9 +85,6 @@ def make_env(scene: SceneSpec, gripper: str = "robotiq", render_camera: str | No
     `robosuite_env.rendering_problem()` says whether this one does)."""
     if gripper not in GRIPPERS:
         raise ValueError(f"unknown gripper {gripper!r}: expected one of {tuple(GRIPPERS)}")
-    import robosuite
-    from robosuite.controllers import load_composite_controller_config
-
     problem = version_problem()
     if problem is not None:
         raise RuntimeError(problem)
@@ -171,8 +171,6 @@ class ArmExecutor:
 
     def current_scene(self) -> SceneSpec:
         """The scene as it stands now (see `physical.PhysicalExecutor.current_scene`)."""
-        import dataclasses
-
         pos = self.object_positions()
         rot = self.env.shelf_to_world[:3, :3]
         objs = []
@@ -495,7 +493,7 @@ class ArmExecutor:
         """Write the kept frames as one strip image (PNG) at `path`; returns the path."""
         if self.frames is None or not self.frames.images:
             raise ValueError("no frames were kept: make the executor with render_camera=... on a machine with GL")
-        import matplotlib.image
+        import matplotlib.image  # only where a contact sheet is written
 
         imgs = self.frames.images
         step = max(len(imgs) // (columns * 2), 1)

@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import functools
 import os
+import subprocess
+import sys
+import tempfile
 import xml.etree.ElementTree as ET
 from collections import OrderedDict
 from typing import Any
@@ -86,9 +89,6 @@ _RENDER_PROBE = (
 def rendering_problem() -> str | None:
     """Why offscreen rendering with this MUJOCO_GL (egl, osmesa, ...) fails here, or None when it works. Probed in
     a subprocess, as a broken GL can abort the interpreter."""
-    import subprocess
-    import sys
-
     gl = os.environ.get("MUJOCO_GL", "(unset)")
     try:
         res = subprocess.run([sys.executable, "-c", _RENDER_PROBE], capture_output=True, text=True, timeout=60,
@@ -185,8 +185,6 @@ def box_gripper_xml() -> str:
 @functools.lru_cache(maxsize=1)
 def _box_gripper_file() -> str:
     """`box_gripper_xml()` written once per process to a temporary file (robosuite loads grippers from files)."""
-    import tempfile
-
     path = os.path.join(tempfile.gettempdir(), f"gp3jax_box_gripper_{os.getpid()}.xml")
     with open(path, "w") as f:
         f.write(box_gripper_xml())

@@ -6,7 +6,7 @@ node's evaluation by memory bandwidth, not by the tensor cores. Here one program
 (`G * nsample` member rows), gathers their first-layer rows, runs every further layer and the pool in on-chip
 memory, and writes only the pooled [G, C] features.
 
-Same result as `pointnet2.grouped_mlp_pool`, the XLA form (up to float rounding: the dots run on tensor cores, TF32
+Same result as `layers.grouped_mlp_pool`, the XLA form (up to float rounding: the dots run on tensor cores, TF32
 for float32). Gradients come from the XLA form (`jax.custom_vjp`), so training can use the kernel.
 """
 
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
 
-from gp3jax.nets import pointnet2
+from gp3jax.nets import layers
 
 
 def _is_pow2(n: int) -> bool:
@@ -113,7 +113,7 @@ def _kernel(pp_ref, pc_ref, idx_ref, gv_ref, *refs, nsample: int, block: int, dt
     cid = pl.program_id(0) * g + jax.lax.broadcasted_iota(jnp.int32, (rows,), 0) // nsample
     h = pp_ref[ids, :] - pc_ref[cid, :]  # the first layer's pre-activation on every member row
     weights = tuple((wb[2 * n][...], wb[2 * n + 1][...]) for n in range(len(wb) // 2 - 1))
-    a = jax.nn.relu(pointnet2.member_layers(h, weights, dtype)).astype(dtype)
+    a = jax.nn.relu(layers.member_layers(h, weights, dtype)).astype(dtype)
     w_ref, b_ref = wb[-2], wb[-1]
     any_ok = jnp.max(ok.astype(jnp.int32).reshape(g, nsample), axis=1) > 0
     for c0 in range(0, out_ref.shape[1], block):  # the last layer, `block` columns at a time
@@ -152,7 +152,7 @@ def _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret):
 def grouped_mlp_pool(per_point: jax.Array, per_centroid: jax.Array, idx: jax.Array, gvalid: jax.Array,
                      weights: tuple[tuple[jax.Array, jax.Array], ...], dtype: Any = jnp.float32,
                      interpret: bool = False) -> jax.Array:
-    """`pointnet2.grouped_mlp_pool` in one GPU kernel: max-pooled features [P, C] float32 of P groups. Check
+    """`layers.grouped_mlp_pool` in one GPU kernel: max-pooled features [P, C] float32 of P groups. Check
     `supported` first. interpret: run through the Pallas interpreter (CPU, tests)."""
     return _call(per_point, per_centroid, idx, gvalid, weights, dtype, interpret)
 
@@ -164,7 +164,7 @@ def _fwd(per_point, per_centroid, idx, gvalid, weights, dtype, interpret):
 
 def _bwd(dtype, interpret, res, g):
     per_point, per_centroid, idx, gvalid, weights = res
-    xla = lambda a, c, w: pointnet2.grouped_mlp_pool(a, c, idx, gvalid, w, dtype)
+    xla = lambda a, c, w: layers.grouped_mlp_pool(a, c, idx, gvalid, w, dtype)
     _, vjp = jax.vjp(xla, per_point, per_centroid, weights)
     d_pp, d_pc, d_w = vjp(g)
     return d_pp, d_pc, None, None, d_w

@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from gp3jax.types import Intrinsics, Observation, ShelfSpec
@@ -146,16 +147,12 @@ def _check_pose(name: str, pose: np.ndarray) -> None:
 
 def _mat_to_quat(rot: np.ndarray) -> np.ndarray:
     """Rotation [3, 3] -> unit quaternion (w, x, y, z), w >= 0."""
-    import mujoco
-
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, np.float64).ravel())
     return q * (1.0 if q[0] >= 0 else -1.0)
 
 
 def _quat_to_mat(q: np.ndarray) -> np.ndarray:
-    import mujoco
-
     m = np.zeros(9)
     mujoco.mju_quat2Mat(m, np.asarray(q, np.float64))
     return m.reshape(3, 3)

@@ -9,8 +9,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon, Rectangle  # noqa: E402
 
 from gp3jax.types import Cloud, Observation, SceneSpec  # noqa: E402
+from gp3jax.world.geometry import footprint, viewpoint_xy  # noqa: E402
 
 
 def _object_colours(n: int) -> np.ndarray:
@@ -75,10 +77,6 @@ def save_move(path: str, truth: SceneSpec, present: np.ndarray, obj: int, view: 
     object orange, the others blue). Returns the path.
 
     truth: the scene as it stood (metres, world frame); present: [N] bool objects on the shelf; angles: degrees."""
-    from matplotlib.patches import Polygon, Rectangle
-
-    from gp3jax.world.geometry import footprint, viewpoint_xy
-
     k = len(angles)
     fig = plt.figure(figsize=(max(2.0 * k, 10), 7.5))
     grid = fig.add_gridspec(2, k, height_ratios=[1, 2.2])

@@ -16,10 +16,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from gp3jax.perception import pointcloud, segmentation as seg_mod
+from gp3jax.perception import pointcloud, segmentation as seg_mod, sensing
 from gp3jax.perception.observation_file import ObservationFileError, ShelfObservation
+from gp3jax.planning import planner
+from gp3jax.planning.config import PlannerConfig
 from gp3jax.types import Cloud
 from gp3jax.world import geometry
 from gp3jax.world.geometry import ROBOTIQ_2F85, VIEW_RADIUS, corridor_half_width, grip_width, viewpoint_xy
@@ -186,9 +190,6 @@ def cloud_of(obs: ShelfObservation, slots: np.ndarray, num_points: int, num_slot
         return pointcloud.cloud_from_observation(obs.to_observation(slots), obs.shelf, num_points=num_points,
                                                  num_slots=num_slots, seed=seed, samples=samples,
                                                  front_index=front_index)
-    import jax
-    import jax.numpy as jnp
-
     ids = np.where(np.isnan(obs.depth), -1, slots).astype(np.int32)
     front = int(np.argmin(np.abs(obs.angles))) if front_index is None else front_index
     rays = np.stack([geometry.pixel_rays(i) for i in obs.intrinsics])
@@ -204,10 +205,6 @@ def cloud_of(obs: ShelfObservation, slots: np.ndarray, num_points: int, num_slot
 def planner_for(obs: ShelfObservation, num_objects: int = 0, **config: Any):
     """The shipped GP3 planner for an observation's viewpoints and shelf (`PlannerConfig(**config)`),
     with object slots for `num_objects` (at least the config's)."""
-    from gp3jax.perception import sensing
-    from gp3jax.planning import planner
-    from gp3jax.planning.config import PlannerConfig
-
     cfg = PlannerConfig(**config)
     if num_objects > cfg.num_slots:
         cfg = PlannerConfig(**{**config, "num_slots": int(num_objects)})

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gp3jax.nets.io import load_params
 from gp3jax.nets.pointnet2 import NetConfig
 from gp3jax.perception import pointcloud, sensing
 from gp3jax.planning import pruning
@@ -129,8 +130,6 @@ def load_weights(folder: str | None = None) -> tuple[Network, Network]:
 
     Raises FileNotFoundError naming what is missing, ValueError (from `nets.io`) for a file that is corrupt or of
     another config or format version."""
-    from gp3jax.nets.io import load_params
-
     folder = folder or WEIGHTS_DIR
     paths = [os.path.join(folder, f"{net}.npz") for net in ("prehensile", "priority")]
     missing = [p for p in paths if not os.path.exists(p)]

@@ -47,7 +47,7 @@ def enable(path: str | os.PathLike | None = None) -> str | None:
     ones, and skipping them all is most of what the cache saves. The setting is also put in the environment, so
     that worker processes started afterwards use the same folder. A folder that cannot be made is a warning, not an
     error: the run goes on without the cache."""
-    import jax
+    import jax  # on use only: the CLI imports this module before it parses its arguments
 
     given = os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir
     if given and path is None:

@@ -10,6 +10,7 @@ from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 
 def local_devices(devices: str | int | Sequence[Any] | None) -> tuple:
@@ -35,8 +36,6 @@ def shard_scenes(body: Callable, devices: tuple) -> Callable:
     """jit of body(shared, batch, keys) split over `devices` along the leading (scene) axis of batch and keys,
     `shared` (e.g. network parameters) replicated; the outputs are split the same way. The batch must divide
     evenly. The caller caches the result: each call builds a new program."""
-    from jax.sharding import Mesh, PartitionSpec
-
     mesh = Mesh(np.array(devices), ("scenes",))
     spec = PartitionSpec("scenes")
     return jax.jit(jax.shard_map(body, mesh=mesh, in_specs=(PartitionSpec(), spec, spec), out_specs=spec,

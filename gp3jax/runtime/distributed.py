@@ -14,6 +14,8 @@ from __future__ import annotations
 import os
 from typing import Mapping
 
+import jax
+
 ENV_VARS = ("GP3_COORDINATOR", "GP3_NUM_PROCESSES", "GP3_PROCESS_ID")
 
 
@@ -48,8 +50,6 @@ def initialize(environ: Mapping[str, str] = os.environ) -> tuple[int, int]:
     spec = process_from_env(environ)
     if spec is None:
         return 0, 1
-    import jax
-
     coordinator, n, p = spec
     if n > 1:
         jax.distributed.initialize(coordinator_address=coordinator, num_processes=n, process_id=p)

@@ -11,6 +11,7 @@ import platform
 import subprocess
 import sys
 from datetime import datetime, timezone
+from importlib import metadata
 from typing import Any, Sequence
 
 PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "robosuite")
@@ -19,8 +20,6 @@ PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "optax", "robosuit
 
 def package_versions(names: Sequence[str] = PACKAGES) -> dict[str, str]:
     """{"python": ..., name: version or "not installed"} for each distribution name."""
-    from importlib import metadata
-
     out = {"python": platform.python_version()}
     for name in names:
         try:
@@ -32,7 +31,7 @@ def package_versions(names: Sequence[str] = PACKAGES) -> dict[str, str]:
 
 def device_name() -> str:
     """JAX's first device as "platform:kind" (e.g. "gpu:NVIDIA H100 80GB HBM3", "cpu:cpu")."""
-    import jax
+    import jax  # on use only: data_gen.recipe stamps versions without starting JAX
 
     d = jax.devices()[0]
     return f"{d.platform}:{d.device_kind}"
@@ -45,7 +44,7 @@ def host() -> str:
 
 def device_info() -> dict[str, Any]:
     """JAX's devices and the host, with nvidia-smi's name and memory of each GPU where it answers."""
-    import jax
+    import jax  # on use only: data_gen.recipe stamps versions without starting JAX
 
     d = jax.devices()[0]
     info: dict[str, Any] = {"platform": d.platform, "kind": d.device_kind, "count": jax.device_count(),

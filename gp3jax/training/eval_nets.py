@@ -19,15 +19,18 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
+from data_gen import samples
 from gp3jax.nets import prehensile
 from gp3jax.nets.pointnet2 import NetConfig, Params
 from gp3jax.perception import pointcloud, sensing
+from gp3jax.training.metrics import binary_metrics, safe_threshold
+from gp3jax.training.runs import PSI_STATES, viewpoint_transforms
 from gp3jax.types import Cloud
 from gp3jax.world import oracle, scenes
 
 EVAL_SEED_BASE = 900_000_000
-CALIBRATION_BINS = 10
 
 
 @dataclass(frozen=True)
@@ -53,45 +56,9 @@ class EvalConfig:
             raise ValueError(f"scenarios must be among {scenes.SCENARIOS}, got {self.scenarios}")
 
 
-def binary_metrics(prob: np.ndarray, truth: np.ndarray, bins: int = CALIBRATION_BINS, threshold: float = 0.5
-                   ) -> dict[str, float]:
-    """Scores of probabilities prob [n] against boolean truth [n] (prob > threshold says "prehensile"): accuracy,
-    precision, recall,
-    false_prehensile (false positives over all answers), positives (rate of true ones), ece (expected
-    calibration error over `bins` equal-width bins) and the count n."""
-    prob, truth = np.asarray(prob, np.float64), np.asarray(truth, bool)
-    if prob.shape != truth.shape or prob.ndim != 1:
-        raise ValueError(f"prob and truth must be [n] alike, got {prob.shape} and {truth.shape}")
-    n = len(prob)
-    if n == 0:
-        return {"n": 0}
-    pred = prob > threshold
-    tp, fp = float((pred & truth).sum()), float((pred & ~truth).sum())
-    which = np.minimum((prob * bins).astype(int), bins - 1)
-    ece = sum(abs(prob[which == b].mean() - truth[which == b].mean()) * (which == b).sum() / n
-              for b in range(bins) if (which == b).any())
-    return {"n": n, "accuracy": float((pred == truth).mean()), "precision": tp / max(int(pred.sum()), 1),
-            "recall": tp / max(int(truth.sum()), 1), "false_prehensile": fp / n, "positives": float(truth.mean()),
-            "ece": float(ece)}
-
-
-def safe_threshold(prob: np.ndarray, truth: np.ndarray, max_false: float = 0.03) -> dict[str, float]:
-    """The lowest threshold on a 0.01 grid in [0.5, 0.99] whose false "prehensile" rate is at most `max_false`,
-    with the accuracy and recall it gives (threshold None when no grid point gets there): the planner's
-    `SearchConfig.threshold` that trades recall for fewer collisions."""
-    for t in np.round(np.arange(0.5, 1.0, 0.01), 2):
-        m = binary_metrics(prob, truth, threshold=float(t))
-        if m["n"] and m["false_prehensile"] <= max_false:
-            return {"threshold": float(t), **{k: m[k] for k in ("accuracy", "recall", "false_prehensile")}}
-    return {"threshold": None}
-
-
 def scene_states(scenario: int, index: int, cfg: EvalConfig) -> dict[str, np.ndarray]:
     """Rollouts, oracle answers and ψ states of one evaluation scene: points [n, M, 4], valid [n, M], sim [n]
     bool (simulator label), oracle [n] bool, viewpoint [n], is_target [n] bool (i == j); {} if no state."""
-    from data_gen import samples
-    from gp3jax.training.runs import PSI_STATES, viewpoint_transforms
-
     seed = EVAL_SEED_BASE + 1000 * cfg.seed + index
     scene = scenes.sample(scenario, seed)
     scfg = samples.SceneConfig(num_points=cfg.num_points, pairs_per_scene=cfg.pairs_per_scene,
@@ -119,8 +86,6 @@ def evaluate(params: Params, net_cfg: NetConfig, cfg: EvalConfig = EvalConfig(),
              ) -> dict[str, Any]:
     """ψ's scores (`binary_metrics`) against simulator labels and the oracle: overall, per scenario, per
     viewpoint (of all scenarios) and for target states (i == j) alone."""
-    from tqdm.auto import tqdm
-
     t0 = time.perf_counter()
     per: dict[int, list[dict[str, np.ndarray]]] = {s: [] for s in cfg.scenarios}
     bar = tqdm(total=cfg.scenes * len(cfg.scenarios), desc="eval ψ", disable=not progress, unit="scene")

@@ -31,11 +31,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from gp3jax.nets import get_config, io as nets_io
+from data_gen import shards
+from data_gen.reader import LABELS, ShardReader, shard_paths
+from gp3jax.nets import get_config, io as nets_io, prehensile
 from gp3jax.nets.pointnet2 import NetConfig
 from gp3jax.perception import pointcloud, sensing, states
+from gp3jax.training.metrics import binary_metrics
 from gp3jax.training.steps import (TrainConfig, TrainState, create_train_state, prehensile_train_step,
-                                   priority_train_step)
+                                   priority_train_step, td_error)
 from gp3jax.types import Cloud, ShelfSpec
 
 CONTEXTS = ("pair", "scene")
@@ -92,8 +95,6 @@ class RunConfig:
             raise ValueError(f"holdout must be in (0, 1), got {self.holdout}")
         if self.time_limit is not None and not self.time_limit > 0:
             raise ValueError(f"time_limit must be positive seconds or None, got {self.time_limit}")
-        from data_gen.reader import LABELS
-
         if self.labels not in LABELS:
             raise ValueError(f"unknown labels {self.labels!r}: expected one of {LABELS}")
         if self.labels != "sim" and self.net != "prehensile":
@@ -237,10 +238,8 @@ def priority_batch(raw: dict[str, np.ndarray], num_slots: int, flip: np.ndarray 
 
 
 def prehensile_metrics(logits: np.ndarray, labels: np.ndarray) -> dict[str, float]:
-    """`eval_nets.binary_metrics` of ψ's logits against labels (1 prehensile): accuracy, precision, recall, the
+    """`metrics.binary_metrics` of ψ's logits against labels (1 prehensile): accuracy, precision, recall, the
     rate of false "prehensile" answers (of all answers), positives, calibration error."""
-    from gp3jax.training.eval_nets import binary_metrics
-
     logits = np.asarray(logits, np.float64)
     return binary_metrics(0.5 * (1.0 + np.tanh(0.5 * logits)), np.asarray(labels) > 0.5)  # sigmoid, no overflow
 
@@ -256,9 +255,6 @@ def split_folders(folders: list[str], holdout: float) -> tuple[list[str], list[s
     """Train and held-out shard paths over one or more data folders: the last `holdout` of each folder's shards
     (in index order, at least one) is held out, so that every run is represented in the evaluation. Folders
     must hold data of one kind and cloud size (ValueError naming them)."""
-    from data_gen import shards
-    from data_gen.reader import shard_paths
-
     if not folders:
         raise ValueError("no data folder given")
     seen: dict[tuple, str] = {}
@@ -314,10 +310,10 @@ def _checkpoint_load(path: str, state: TrainState) -> tuple[TrainState, float, d
 
 
 def save_curve(rows: list[dict[str, Any]], path: str, net: str) -> None:
-    import matplotlib
+    import matplotlib  # with its Agg backend, only where a curve is drawn
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     steps = [r["step"] for r in rows]
     fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -339,8 +335,6 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
 
     data_dir: one data folder or several (see `split_folders`). Returns the best held-out metrics. Raises
     ValueError for missing or mismatched data."""
-    from data_gen.reader import ShardReader
-
     net_cfg: NetConfig = get_config(cfg.config)
     train_paths, eval_paths = split_folders([data_dir] if isinstance(data_dir, str) else list(data_dir),
                                             cfg.holdout)
@@ -427,9 +421,6 @@ def run(data_dir: str | list[str], out: str, cfg: RunConfig = RunConfig(), progr
 def evaluate(state: TrainState, held_out: list[dict[str, np.ndarray]], vq: jax.Array, cfg: RunConfig
              ) -> dict[str, float]:
     """Held-out metrics over fixed raw batches (the pair drawn for each ψ sample is fixed too)."""
-    from gp3jax.nets import prehensile
-    from gp3jax.training.steps import td_error
-
     rng = np.random.default_rng(12345)
     if state.net == "prehensile":
         logits, labels = [], []

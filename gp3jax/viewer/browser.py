@@ -88,7 +88,7 @@ def screenshot_live(url: str, ready: Callable[[], bool] | None = None, width: in
     and capture the window; with `until`, capture again every second until `until(png)` holds. TimeoutError
     when `ready` or `until` never holds within `timeout` seconds. Needs the `websockets` package (viser brings
     it)."""
-    from websockets.sync.client import connect
+    from websockets.sync.client import connect  # an optional dependency (viser brings it)
 
     deadline = time.monotonic() + timeout
     with tempfile.TemporaryDirectory(prefix="gp3-chromium-") as tmp:

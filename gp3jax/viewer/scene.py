@@ -21,6 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from gp3jax.execution.grasp_world import FINGER_HALF_HEIGHT, grasp_height
+from gp3jax.perception import sensing
 from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
 from gp3jax.world.geometry import (ROBOTIQ_2F85, VIEW_RADIUS, approach_corridor, corridor_half_width, footprint,
                                    grip_width, shelf_boards, viewpoint_xy)
@@ -71,8 +72,6 @@ class Camera:
 def cameras(shelf: ShelfSpec, angles: Sequence[float], fov_deg: float | None = None, width: int | None = None,
             height: int | None = None) -> list[Camera]:
     """The cameras of the viewpoints at `angles` about `shelf` (`sensing.Viewpoints`, `sensing.FOV_DEG`)."""
-    from gp3jax.perception import sensing
-
     fov_deg = sensing.FOV_DEG if fov_deg is None else fov_deg
     width, height = width or sensing.IMAGE_SIZE, height or sensing.IMAGE_SIZE
     pos, quat = sensing.Viewpoints(tuple(float(a) for a in angles)).poses(shelf)

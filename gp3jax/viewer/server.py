@@ -21,6 +21,7 @@ import numpy as np
 
 from gp3jax.viewer.scene import (SHELF_COLOUR, ViewerScene, degrees, describe_move, format_psi_row, point_colours,
                                  prism, shelf_boxes)
+from gp3jax.world.geometry import footprint
 
 MISSING = "gp3 view needs viser, the viewer extra: pip install -e '.[viewer]'"
 CORRIDOR_COLOUR = (255, 140, 0)
@@ -31,7 +32,7 @@ CAMERA_COLOUR = (70, 70, 70)
 def require_viser():
     """The viser module, or ImportError saying how to install it."""
     try:
-        import viser
+        import viser  # the optional `viewer` extra
     except ImportError as e:
         raise ImportError(MISSING) from e
     return viser
@@ -96,8 +97,6 @@ class ViewerApp:
         scene.add_point_cloud(f"{root}/cloud", points=f.cloud_xyz, colors=point_colours(f.cloud_obj, colours),
                               point_size=0.005, point_shape="rounded")
         sides = vs.scene.sides
-        from gp3jax.world.geometry import footprint
-
         for j, o in enumerate(f.objects):
             if not f.present[j]:
                 continue

@@ -21,10 +21,21 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from gp3jax.types import Cloud, Observation, SceneSpec
+from gp3jax.evaluation import episode as episode_mod
+from gp3jax.execution.physical import PhysicalExecutor
+from gp3jax.perception import observation_file, pointcloud, sensing
+from gp3jax.perception.sensing import DepthNoise
+from gp3jax.planning import observed_plan, planner
+from gp3jax.planning.config import PlannerConfig, SearchConfig
+from gp3jax.planning.decision import decide_all
+from gp3jax.types import Cloud, ObjectSpec, Observation, SceneSpec
 from gp3jax.viewer.scene import Frame, Readout, ViewerScene, cameras, cloud_to_world, corridor
+from gp3jax.world import model as world_mod, scenes
+from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
 
 DEFAULT_NUM_POINTS = 1024  # episode.run_episode's and EvalConfig's cloud size
 
@@ -52,10 +63,6 @@ class Step:
 def make_planner(oracle: bool, scene: SceneSpec, angles: Sequence[float], simulations: int = 32):
     """The planner whose evaluator gives the readout (and plans `from_scenario`): on ground truth (the oracle) or
     on the shipped ψ/φ weights. ValueError when the weights are missing."""
-    from gp3jax.perception import sensing
-    from gp3jax.planning import planner
-    from gp3jax.planning.config import PlannerConfig, SearchConfig
-
     cfg = PlannerConfig(search=SearchConfig(num_simulations=simulations),
                         num_slots=max(PlannerConfig().num_slots, scene.num_objects))
     if oracle:
@@ -68,8 +75,6 @@ def make_planner(oracle: bool, scene: SceneSpec, angles: Sequence[float], simula
 
 @functools.lru_cache(maxsize=8)
 def _compiled(ev) -> tuple[Callable, Callable]:
-    import jax
-
     return jax.jit(ev.prehensile), jax.jit(ev.priority)
 
 
@@ -77,10 +82,6 @@ def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, thres
             pessimism: float = 0.0) -> Readout:
     """ψ [N, N, K], eq. (2)'s decision and φ [N] of planner `p`'s evaluator on one node: the objects `present`
     of `truth` (the oracle reads them), or `cloud` (all its samplings, as the planner plans on them)."""
-    import jax.numpy as jnp
-
-    from gp3jax.planning.decision import decide_all
-
     n = truth.num_objects
     removed = ~np.asarray(present, bool)
     if p.needs_scene:
@@ -103,9 +104,6 @@ def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, thres
 
 
 def _observe(truth: SceneSpec, present: np.ndarray, angles: Sequence[float], noise, seed: int) -> Observation:
-    from gp3jax.perception import sensing
-    from gp3jax.world import model as world_mod
-
     w = world_mod.build(truth)
     world_mod.set_relocated(w, ~np.asarray(present, bool))
     return sensing.observe(w, sensing.Viewpoints(tuple(angles)), noise=noise, seed=seed)
@@ -116,8 +114,6 @@ def build(scene: SceneSpec, steps: Sequence[Step], p, angles: Sequence[float], t
           noise=None) -> ViewerScene:
     """The ViewerScene of `steps`: each move's cloud (its observation merged as the closed loop merges it, seed
     `seed + index`), approach corridor and readout by planner `p` (None: no readout)."""
-    from gp3jax.perception import pointcloud
-
     seed = scene.seed if seed is None else seed
     cams = cameras(scene.shelf, angles)
     front = cams[int(np.argmin(np.abs(np.asarray(angles))))]
@@ -143,14 +139,10 @@ def build(scene: SceneSpec, steps: Sequence[Step], p, angles: Sequence[float], t
 
 
 def _angles(setting: str) -> tuple[float, ...]:
-    from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
-
     return REAL_ANGLES if setting == "real" else PAPER_ANGLES
 
 
 def _sample(scenario: int, seed: int, setting: str) -> SceneSpec:
-    from gp3jax.world import scenes
-
     return scenes.real_setting(scenario, seed) if setting == "real" else scenes.sample(scenario, seed)
 
 
@@ -180,24 +172,18 @@ def from_scenario(scenario: int, seed: int, setting: str = "paper", oracle: bool
     """Sample scene (scenario, seed), run a closed-loop episode (`episode.run_episode`) with the oracle or the
     shipped networks, moves carried out by geometry ("kinematic") or by CPU MuJoCo ("physical"), and keep every
     move: what the planner saw, the plan and the outcome."""
-    from gp3jax.evaluation import episode as episode_mod
-
     if executor not in ("kinematic", "physical"):
         raise ValueError(f"unknown executor {executor!r}: expected kinematic or physical")
     scene = _sample(scenario, seed, setting)
     angles = _angles(setting)
     p = make_planner(oracle, scene, angles, simulations)
     if executor == "physical":
-        from gp3jax.execution.physical import PhysicalExecutor
-
         run = _Recording(PhysicalExecutor(scene))
     else:
         run = _Recording(episode_mod.kinematic_executor)
     views = []
     noise = None
     if setting == "real":
-        from gp3jax.perception.sensing import DepthNoise
-
         noise = DepthNoise()
     result = episode_mod.run_episode(scene, p, executor=run, max_moves=max_moves, num_points=num_points, seed=seed,
                                      on_move=views.append, log=log, noise=noise)
@@ -295,8 +281,6 @@ def from_record(record: dict, oracle: bool | None = None, num_points: int | None
                          [r.get("collided", []) for r in mr] if mr else None, success=record.get("success"))
     noise = None
     if setting == "real":
-        from gp3jax.perception.sensing import DepthNoise
-
         noise = DepthNoise()
     title = (f"{name}, scenario {scenario}, episode {record.get('episode', '?')} (seed {seed}): "
              f"{'success' if record.get('success') else 'failure'} ({record.get('reason', '?')})")
@@ -355,8 +339,6 @@ def from_evaluate_folder(folder: str, planner: str | None = None, scenario: int 
 def estimated_scene(obs, labels, target: int) -> SceneSpec:
     """A SceneSpec standing in for the ground truth of an observation: one upright box per slot over the top-view
     extent of its points (shelf frame, metres; at least 1 cm a side), as tall as its highest point."""
-    from gp3jax.types import ObjectSpec
-
     objects = []
     for k in range(labels.num_objects):
         pts = labels.points[(labels.slots == k) & labels.returned]
@@ -374,10 +356,7 @@ def from_observation_file(path: str, target: str | int | None = None, segmentati
     plan's first move and the readout. There is no ground truth, so each object is drawn as the box over its points
     (`estimated_scene`). target: as `gp3 plan --target` takes it, default the file's own. ValueError (naming the
     field) for a file that cannot be planned. planner: default `observed_plan.planner_for` the file."""
-    from gp3jax.perception import observation_file as observation
-    from gp3jax.planning import observed_plan
-
-    obs = observation.load(path)
+    obs = observation_file.load(path)
     if target is None:
         if obs.target is None:
             raise ValueError(f"{path} names no target: pass --target pixel:VIEW,ROW,COL, point:X,Y,Z or an index")

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from gp3jax.nets.io import load_params
 from gp3jax.nets.pointnet2 import NetConfig
 from gp3jax.perception import pointcloud, sensing
 from gp3jax.planning.config import PlannerConfig
@@ -42,8 +43,6 @@ def members(prehensile: Network | Sequence[Network]) -> list[Network]:
 
 def load_members(paths: Sequence[str]) -> list[Network]:
     """The ψ weight files `paths` as ensemble members; FileNotFoundError naming the first that is missing."""
-    from gp3jax.nets.io import load_params
-
     for path in paths:
         if not os.path.exists(path):
             raise FileNotFoundError(f"no ψ weights at {path}")
