@@ -17,8 +17,8 @@ at once. ψ's state P_{j,i} shows one pair (j, i), so a label must say what appr
                       other objects moved away when the approach collided (P_{j,j} asks whether j itself can be
                       taken at this angle).
 
-The motion (`gp3jax.grasp_world.plan_approach`) is plain numpy arrays, shared with the MJX backend and with the
-physical executor (`gp3jax.execute`), so all three run the same trajectory.
+The motion (`gp3jax.execution.grasp_world.plan_approach`) is plain numpy arrays, shared with the MJX backend and
+with the physical executor (`gp3jax.execution.physical`), so all three run the same trajectory.
 """
 
 from __future__ import annotations
