@@ -11,6 +11,8 @@ from gp3jax.execution.physical import PhysicalExecutor
 from gp3jax.world import oracle, scenes
 from gp3jax.world.geometry import PAPER_ANGLES
 
+pytestmark = [pytest.mark.robosuite, pytest.mark.slow]
+
 robosuite_env = pytest.importorskip("gp3jax.execution.robosuite_env")
 if robosuite_env.version_problem() is not None:
     pytest.skip(robosuite_env.version_problem(), allow_module_level=True)

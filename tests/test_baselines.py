@@ -135,6 +135,7 @@ def test_psi_view_without_a_free_viewpoint_takes_the_fewest_predicted_touches():
     assert psi_view(scores, present, 0) == 3
 
 
+@pytest.mark.slow
 def test_network_psi_scores_only_the_rows_asked_for_and_equal_the_full_table():
     import jax
 

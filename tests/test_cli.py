@@ -53,6 +53,7 @@ def test_a_negative_seed_and_an_unwritable_folder_are_error_messages(capsys, tmp
     assert err.startswith("gp3 observe: error: ") and str(blocker) in err
 
 
+@pytest.mark.slow
 def test_plan_json(capsys):
     assert cli.main(["plan", "--oracle", "--scenario", "1", "--seed", "2", "--json", "--simulations", "8"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -87,6 +88,7 @@ def test_plan_without_weights_is_a_clear_error(capsys, monkeypatch, tmp_path):
     assert "no trained weights" in err and "prehensile.npz" in err and "--oracle" in err
 
 
+@pytest.mark.slow
 def test_pretrained_planner_loads_weights_from_a_folder(tmp_path):
     import jax
 

@@ -8,6 +8,8 @@ import pytest
 
 from gp3jax.runtime import compile_cache
 
+pytestmark = pytest.mark.subprocess
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # Compiles one program with the cache on and prints the folder, the environment its workers inherit, the result

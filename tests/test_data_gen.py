@@ -47,6 +47,8 @@ def test_cpu_labels_agree_with_oracle():
     assert all(r.labels.dtype == np.int8 and r.labels.shape == (8,) for r in results)
 
 
+@pytest.mark.mjx
+@pytest.mark.slow
 def test_cpu_and_mjx_give_the_same_labels(boxes):
     pairs = [(0, 3), (1, 3)]
     cpu = CpuRollouts(boxes).run_all(pairs)
@@ -111,6 +113,8 @@ def test_interrupted_run_resumes_to_the_same_samples(tmp_path):
         generate.generate("prehensile", 3, part, seed=6, shard_size=1, cfg=TINY, progress=False)
 
 
+@pytest.mark.subprocess
+@pytest.mark.slow
 def test_worker_pool_writes_the_serial_run_shards(tmp_path):
     # Workers run ahead into the next shards; what lands must still be the serial run's shards, whole and in
     # order, also when the run stops after a shard and resumes.

@@ -14,6 +14,8 @@ from data_gen.samples import SceneConfig
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 from gp3jax.world import scenes
 
+pytestmark = pytest.mark.mjx
+
 TINY = SceneConfig(num_points=128, pairs_per_scene=2, min_objects=6, max_objects=6)
 
 
@@ -38,6 +40,7 @@ def sim():
     return mjx_backend.MjxRollouts(batch_size=4)
 
 
+@pytest.mark.slow
 def test_two_scenes_in_one_batch_match_cpu(sim):
     a, b = three_boxes(0.0, 0.05, 1), three_boxes(-0.05, 0.045, 2)
     jobs = [(a, 0, 3), (a, 1, 3), (b, 0, 3), (b, 1, 3)]
@@ -105,7 +108,6 @@ def test_cylinder_primitive_is_refused():
         mjx_structure.check_mjx_geoms(rm.model)
 
 
-@pytest.mark.mjx
 def test_missing_warp_lang_is_named_with_its_install_command(tmp_path, monkeypatch):
     """Without warp-lang (its import simulated missing), asking for Warp fails before anything is written, with
     the install command; 'auto' takes the JAX implementation."""
@@ -125,7 +127,6 @@ def test_missing_warp_lang_is_named_with_its_install_command(tmp_path, monkeypat
         mjx_backend.MjxRollouts(impl="cuda")
 
 
-@pytest.mark.mjx
 def test_warp_takes_boxes_and_cylinders_not_prisms():
     mjx_warp.check_structure(("box", 12, 0, 0))
     mjx_warp.check_structure(("cylinder", 8, 4, 0))
@@ -194,6 +195,7 @@ def _cpu_run_batch(self, jobs, prepared=None):
     return [CpuRollouts(scene, self.angles).run(j, k) for scene, j, k in jobs]
 
 
+@pytest.mark.slow
 def test_generate_mjx_packs_shards_like_cpu(tmp_path, monkeypatch):
     PREPARED.clear()
     monkeypatch.setattr(mjx_backend.MjxRollouts, "run_batch", _cpu_run_batch)

@@ -12,6 +12,8 @@ import pytest
 from data_gen import shards
 from gp3jax.runtime import distributed
 
+pytestmark = pytest.mark.subprocess
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

@@ -13,6 +13,7 @@ from gp3jax.evaluation.summary import summarise, wilson_interval
 ALL = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
 
+@pytest.mark.slow
 def test_two_episodes_per_planner(tmp_path, monkeypatch):
     from gp3jax.world import scenes
 
@@ -116,6 +117,7 @@ def test_cli_errors(tmp_path, capsys):
     assert "evaluate" in cli.build_parser().format_help()
 
 
+@pytest.mark.slow
 def test_rerun_resumes_and_refuses_another_run(tmp_path, monkeypatch):
     from gp3jax.world import scenes
 

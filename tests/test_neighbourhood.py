@@ -143,6 +143,8 @@ def test_prepare_subset_starts_from_the_full_worlds_settled_poses():
     assert got["held"] == want["held"]
 
 
+@pytest.mark.mjx
+@pytest.mark.slow
 def test_mjx_neighbourhood_rollouts_give_cpu_labels(monkeypatch):
     """The front approach to 0 steps 0 and 1 alone (2 far right is left out): CPU MuJoCo's full-world labels."""
     objs = (ObjectSpec("square", 0.0, 0.25, 0.0, (0.05, 0.05), 0.16),

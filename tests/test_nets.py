@@ -55,6 +55,7 @@ def test_outputs_shapes_and_ranges(params):
     assert len(set(np.round(v, 6))) == 3, "different clouds should give different values"
 
 
+@pytest.mark.slow
 def test_bfloat16_compute_is_close_to_float32(params):
     """bfloat16 grouped layers move ψ's probabilities and φ's values by a little, and only by that: the same
     clouds, features and padding give the same ranking of states."""
@@ -71,6 +72,7 @@ def test_bfloat16_compute_is_close_to_float32(params):
     assert '"compute_dtype"' not in bf16.to_json() and NetConfig.from_json(bf16.to_json()) == TINY
 
 
+@pytest.mark.slow
 def test_leading_dims_and_chunking(params):
     """ψ: one unbatched cloud equals its row of the batch; φ: a [2, 3] grid and lax.map chunks equal the batch."""
     pts, valid = states(1, b=6)

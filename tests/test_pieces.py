@@ -75,6 +75,7 @@ def nets():
     return (prehensile.init(jax.random.key(2), cfg), cfg), (priority.init(jax.random.key(1), cfg), cfg)
 
 
+@pytest.mark.slow
 def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     (psi, cfg), _ = nets
     scene = scenes.sample(3, 13)

@@ -60,6 +60,7 @@ def test_batch_buckets():
         planner.batch_bucket(0)
 
 
+@pytest.mark.slow
 def test_fallback_rungs(unsure_planner, alone):
     """The scenes this module plans need the ladder to different depths: the tests below mix them."""
     first, mean, lower = unsure_planner.config.ladder(3)[:3]
@@ -67,6 +68,7 @@ def test_fallback_rungs(unsure_planner, alone):
     assert all(p[3] for p in alone)
 
 
+@pytest.mark.slow
 def test_a_batch_of_3_padded_to_4_plans_each_scene_as_alone(unsure_planner, clouds_targets, alone):
     """Three scenes that need the ladder run padded to 4 with copies of the last, at every search: the second
     search takes all three (bucket 4), the third the last alone."""
@@ -76,6 +78,7 @@ def test_a_batch_of_3_padded_to_4_plans_each_scene_as_alone(unsure_planner, clou
     assert [_plan(r) for r in batch] == [alone[k] for k in pick]
 
 
+@pytest.mark.slow
 def test_a_batch_mixing_fallback_scenes_plans_each_as_alone_and_compiles_nothing(unsure_planner, clouds_targets,
                                                                                    alone):
     """After a batch of 3 (bucket 4), one of 4 plans each scene as alone, one at the first search, two at the
@@ -90,6 +93,7 @@ def test_a_batch_mixing_fallback_scenes_plans_each_as_alone_and_compiles_nothing
     assert compiled > 0 and unsure_planner.compiled_programs() == compiled
 
 
+@pytest.mark.slow
 def test_allowed_moves_in_a_padded_batch(unsure_planner, clouds_targets, alone):
     """A robot's `allowed` table of one scene of a padded batch limits that scene's plan as it limits it alone."""
     clouds, targets = clouds_targets

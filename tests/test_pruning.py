@@ -68,6 +68,7 @@ def nets():
     return (prehensile.init(jax.random.key(2), cfg), cfg), (priority.init(jax.random.key(1), cfg), cfg)
 
 
+@pytest.mark.slow
 def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2, obs2):
     (psi, cfg), _ = nets
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
@@ -97,6 +98,7 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     np.testing.assert_allclose(both, np.stack(alone), atol=1e-4)
 
 
+@pytest.mark.slow
 def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
     from gp3jax.planning.config import SearchConfig
 
@@ -120,6 +122,7 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
         PlannerConfig(psi_prune=0.03, prehensile_context="scene")
 
 
+@pytest.mark.slow
 def test_pooled_pruning_plans_a_batch_as_it_plans_each_scene(nets, three_scenes):
     """Three scenes of two samplings each are six ψ tables, pooled two at a time at 64 states (three groups): the
     batch's plans are those of each scene planned alone (a group of two samplings)."""
@@ -179,6 +182,7 @@ def test_veto_on_a_hand_built_cloud_sees_an_object_in_the_corridor_and_not_besid
     assert not in_way[1, 0, straight]  # j lies behind i: approaching i never reaches it
 
 
+@pytest.mark.slow
 def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, scene2):
     """The pruned scorer pools the live units of a group of roots (`base.Evaluator.prehensile_group`), each
     scene adding POOL_SHARE of its units to a pass, so roots are grouped by that share (`batching.root_group` at

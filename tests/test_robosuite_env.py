@@ -6,13 +6,14 @@ tests skip, saying why, when the chosen one cannot render.
 
 from __future__ import annotations
 
-
-
 import mujoco
 import numpy as np
 import pytest
 
 from gp3jax.perception import sensing
+
+pytestmark = pytest.mark.robosuite
+
 
 def test_robosuite_mujoco_versions_compatible() -> None:
     try:

@@ -63,6 +63,7 @@ def test_one_blocker_is_chosen():
     assert plan_valid(spec, plan)
 
 
+@pytest.mark.slow
 def test_pruning_never_empties_a_node_with_prehensile_moves():
     spec = scene([cyl(0.0, 0.28), box(0.0, 0.15, 0.05, 0.05), cyl(-0.22, 0.08), cyl(0.22, 0.08)])
     cfg = PlannerConfig(search=SearchConfig(num_simulations=8, prune_below=10.0))  # above every φ
@@ -102,6 +103,7 @@ def random_scenes():
     return [scenes.sample(sc, s) for sc in scenes.SCENARIOS for s in range(8)]
 
 
+@pytest.mark.slow
 def test_plan_length_is_minimal_on_random_scenes(random_scenes):
     plans = PLANNER.plan_batch([None] * len(random_scenes), [s.target for s in random_scenes], scenes=random_scenes)
     optimal = 0
@@ -111,6 +113,7 @@ def test_plan_length_is_minimal_on_random_scenes(random_scenes):
     assert optimal / len(random_scenes) >= 0.95
 
 
+@pytest.mark.slow
 def test_batched_equals_single_and_same_key_same_plan(random_scenes):
     specs = random_scenes[:5]
     batch = PLANNER.plan_batch([None] * 5, [s.target for s in specs], scenes=specs, seed=3)
@@ -122,6 +125,7 @@ def test_batched_equals_single_and_same_key_same_plan(random_scenes):
                                                                        batch[k].target_view)
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(scenario=st.sampled_from(scenes.SCENARIOS), seed=st.integers(100, 10_000), sims=st.sampled_from([4, 16]))
 def test_every_move_is_prehensile(scenario, seed, sims):
@@ -177,6 +181,7 @@ def test_joint_reading_is_physical_on_oracle_scores_and_never_looser(seed, thres
     assert not bool((joint[1] & ~phys[1]).any())
 
 
+@pytest.mark.slow
 def test_literal_mode_plans_are_literal_valid(random_scenes):
     cfg = PlannerConfig(search=SearchConfig(decision="literal", num_simulations=8))
     spec = random_scenes[3]
@@ -257,6 +262,7 @@ def small_cloud(scene2, obs2):
     return pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
 
 
+@pytest.mark.slow
 def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, scene2):
     """Whatever ψ says, each planned move is prehensile under ψ's decision at the node where it is made."""
     import jax
@@ -283,6 +289,7 @@ def test_network_planner_moves_follow_its_own_decision(small_nets, small_cloud, 
     assert jax.tree.leaves(gp3.params)
 
 
+@pytest.mark.slow
 def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets, small_cloud):
     """φ of a call's nodes scored on their live slots only, as one list in passes (`phi.network_priority_group`),
     equals φ of every slot of each node on those slots, across a pass boundary (9 of 36 states a pass)."""
@@ -303,6 +310,7 @@ def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets,
     assert float(each.std()) > 1e-4
 
 
+@pytest.mark.slow
 def test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot(small_nets, three_scenes):
     """φ read only where the search reads it (`base.Evaluator.priority_group`: movable slots of nodes that are not
     success nodes) plans exactly as φ on every slot of every node, and scores far fewer φ states."""
@@ -322,6 +330,7 @@ def test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot(small_ne
     assert any(p.objects for p in got)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("context", ["pair", "scene"])
 def test_network_scores_of_a_node_equal_those_of_its_rows_one_by_one(small_nets, small_cloud, context):
     """The node-wide ψ call (shared sampling across states with the same points) gives each target's scores as
@@ -364,6 +373,7 @@ def test_network_planner_bad_input(small_nets, small_cloud, scene2):
         evaluators.network_evaluator(small_nets[0][1], small_nets[1][1], 12, 7, "everything")
 
 
+@pytest.mark.slow
 def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, small_cloud, scene2):
     import dataclasses
 
@@ -454,6 +464,7 @@ def test_roots_scored_in_groups_equal_those_scored_at_once():
     np.testing.assert_allclose(got // 1000.0, [1, 2, 2, 2, 2])  # tags 0..40 sorted falling: 40 30 | 20 10 | 0
 
 
+@pytest.mark.slow
 def test_psi_over_several_samplings(small_nets, obs2, scene2):
     """ψ scored on every sampling of a cloud combines as mean / min by the pessimism; a cloud of identical
     samplings plans as the single cloud does; the ladder runs min first, then the mean, then the fallbacks."""
@@ -516,6 +527,7 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
         PlannerConfig(psi_aggregate="max")
 
 
+@pytest.mark.slow
 def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scene2, tmp_path):
     """Each ψ member's root table joins the samplings axis; an ensemble plans on the members' combined scores
     (the ladder's min, then mean), not on its first member's alone; members must share one config."""
@@ -565,6 +577,7 @@ def test_psi_ensemble_members_score_like_samplings(small_nets, small_cloud, scen
     assert len(loaded.psi_members) == 2
 
 
+@pytest.mark.slow
 def test_psi_mirror_reads_the_mirrored_scene_from_the_mirrored_viewpoints(small_nets, small_cloud, scene2):
     """psi_mirror adds, per member, the table of the mirrored cloud with its viewpoint axis reversed: on a cloud
     that is itself mirrored, the plain and mirrored readings trade places, reversed."""
@@ -620,6 +633,7 @@ def test_view_support_keeps_a_score_only_as_far_as_a_neighbouring_viewpoint_back
         planner.Planner((psi, net_cfg), phi, dataclasses.replace(cfg, reuse_prehensile=False, psi_veto=None))
 
 
+@pytest.mark.slow
 def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, scene2, obs2):
     """psi_veto scores 0 the pairs `pruning.blocked_pairs` finds in some sampling, in every reading, and leaves
     every other score as ψ gave it."""
@@ -681,6 +695,7 @@ def _oracle_batch(specs):
                        removed=jnp.zeros((len(specs), s), bool), data={"table": jnp.asarray(tables)})
 
 
+@pytest.mark.slow
 def test_transpositions_keep_the_plans_and_save_evaluations(random_scenes):
     import functools
 
@@ -733,6 +748,7 @@ def test_packed_evaluations_equal_one_by_one(random_scenes, step):
                                               err_msg=f"{field} of scene {b}, need {need}")
 
 
+@pytest.mark.slow
 def test_packing_widths_and_their_plans(random_scenes):
     """The call widths step down to one scene (or stay one width with step 0), and the search plans the same
     scenes the same way with either packing."""

@@ -12,6 +12,8 @@ import pytest
 
 from gp3jax.runtime import devices
 
+pytestmark = pytest.mark.subprocess
+
 SCRIPT = textwrap.dedent("""
     import json, os
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"

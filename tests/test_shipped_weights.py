@@ -36,6 +36,7 @@ def test_recipe_says_how_they_were_made():
     assert recipe["metrics"]["prehensile"]["best"]["eval_accuracy"] > 0.5
 
 
+@pytest.mark.slow
 def test_pretrained_planner_plans_a_scene_on_cpu():
     scene = scenes.sample(1, 3)
     obs = sensing.observe(scene)

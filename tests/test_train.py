@@ -36,6 +36,7 @@ def front_back_clouds(rng, n, m=128, nc=32):
     return {"points": pts, "valid": valid, "label": label}
 
 
+@pytest.mark.slow
 def test_prehensile_learns_front_back():
     rng = np.random.default_rng(1)
     data, held_out = front_back_clouds(rng, 1024), front_back_clouds(rng, 256)
@@ -81,6 +82,7 @@ def chain():
     return chain_clouds(np.random.default_rng(0), 16)
 
 
+@pytest.mark.slow
 def test_priority_bellman_reduces_td_error(chain):
     tc = CHAIN_TC
     state = steps.create_train_state(jax.random.key(2), "priority", TINY, tc)
@@ -106,6 +108,7 @@ def test_bellman_target_masks_next_states(chain):
     np.testing.assert_allclose(np.asarray(target_fn(params, batch, TINY, 0.5)), batch["reward"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("update", ["copy", "polyak"])
 def test_target_network_update(chain, update):
     tc = dataclasses.replace(CHAIN_TC, target_update=update)

@@ -49,6 +49,7 @@ def _rows(out):
         return [json.loads(line) for line in f]
 
 
+@pytest.mark.slow
 def test_run_keeps_best_logs_and_resumes_like_an_unbroken_run(psi_data, tmp_path):
     whole, parts = str(tmp_path / "whole.npz"), str(tmp_path / "parts.npz")
     best = runs.run(psi_data, whole, _cfg(), progress=False)
@@ -81,6 +82,7 @@ def test_time_limit_stops_after_one_evaluated_step(psi_data, tmp_path):
     assert os.path.exists(out)
 
 
+@pytest.mark.slow
 def test_priority_run_lowers_td_error_target(phi_data, tmp_path):
     out = str(tmp_path / "phi.npz")
     best = runs.run(phi_data, out, _cfg(net="priority", steps=2, eval_every=1, batch_size=1), progress=False)

@@ -78,6 +78,7 @@ def test_depth_noise_is_seeded_and_scaled(scene2):
     assert (a.ids[np.isnan(a.depth)] == -1).all()
 
 
+@pytest.mark.mjx
 @pytest.mark.filterwarnings("ignore:Mesh .* has a coplanar face")
 def test_mjx_accepts_the_world(scene2):
     from mujoco import mjx
