@@ -11,7 +11,7 @@ Three runs, in this order:
 
 1. `mjx-first`: a short MJX run (`--warm-scenes`, another seed) on a machine whose caches may be empty: its
    start-up is what a user's first run pays (XLA programs and Warp kernels, both kept in the folder of
-   `gp3jax.compile_cache`).
+   `gp3jax.runtime.compile_cache`).
 2. `mjx`: the timed MJX run, which finds the caches warm: samples an hour from start to manifest, and the steady
    state after its first call (`generate_stats.json`, written by `gp3 generate`): rollouts an hour, device-busy
    fraction (device seconds over wall seconds), host fraction, compile seconds, useful world-step fraction
@@ -35,7 +35,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from benchmarks.results_io import write_json  # noqa: E402
-from gp3jax import provenance  # noqa: E402
+from gp3jax.runtime import provenance  # noqa: E402
 
 
 def run_generate(out: str, scenes: int, backend: str, args: argparse.Namespace, seed: int, workers: int,

@@ -50,11 +50,15 @@ import jax  # noqa: E402
 from leaf_eval import add_kernel_args, flops_per_state, merge_runs, sa_tiling_label, use_kernel_args  # noqa: E402
 from plan_latency import matmul_tflops  # noqa: E402
 
-from gp3jax import planner, pointcloud, scenes, sensing  # noqa: E402
-from gp3jax.config import ROBOTIQ_WEIGHTS_DIR, WEIGHTS_DIR, PlannerConfig  # noqa: E402
-from gp3jax.gripper_2f85 import gripper_spec  # noqa: E402
+from gp3jax.execution.gripper_2f85 import gripper_spec  # noqa: E402
 from gp3jax.nets import pointnet2  # noqa: E402
-from gp3jax.provenance import device_name  # noqa: E402
+from gp3jax.perception import pointcloud, sensing  # noqa: E402
+from gp3jax.planning import planner  # noqa: E402
+from gp3jax.planning.config import ROBOTIQ_WEIGHTS_DIR, WEIGHTS_DIR, PlannerConfig  # noqa: E402
+from gp3jax.runtime import compile_cache  # noqa: E402
+from gp3jax.runtime.provenance import device_name  # noqa: E402
+from gp3jax.types import Cloud  # noqa: E402
+from gp3jax.world import scenes  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "planner_throughput.json")
 WEIGHTS = {"box": WEIGHTS_DIR, "robotiq": ROBOTIQ_WEIGHTS_DIR}
@@ -85,7 +89,7 @@ def _observe_job(job: tuple[str, int, int, int]) -> tuple[dict[str, np.ndarray],
 
 
 def observe_scenes(gripper: str, count: int, first_seed: int, samples: int, workers: int
-                   ) -> list[tuple[pointcloud.Cloud, int]]:
+                   ) -> list[tuple[Cloud, int]]:
     """`count` scenes of scenarios 1, 2, 3 in turn, seeds first_seed, first_seed + 1, ...: (Cloud, target) each,
     observed in `workers` processes (0: in this one)."""
     jobs = [(gripper, 1 + n % 3, first_seed + n, samples) for n in range(count)]
@@ -99,7 +103,7 @@ def observe_scenes(gripper: str, count: int, first_seed: int, samples: int, work
     else:
         done = [observed_scene(*job) for job in jobs]
     # On the device, as `cloud_from_observation` gives a caller its clouds.
-    return [(pointcloud.Cloud(**{f: jax.device_put(x) for f, x in fields.items()}), target) for fields, target in done]
+    return [(Cloud(**{f: jax.device_put(x) for f, x in fields.items()}), target) for fields, target in done]
 
 
 # -- measuring ---------------------------------------------------------------------------------------------------
@@ -146,7 +150,7 @@ def peak_memory() -> int | None:
     return None if not stats else stats.get("peak_bytes_in_use")
 
 
-def measure(gp3: planner.Planner, batch: int, items: list[tuple[pointcloud.Cloud, int]], repeats: int,
+def measure(gp3: planner.Planner, batch: int, items: list[tuple[Cloud, int]], repeats: int,
             latency_scenes: int, clock: CompileClock) -> dict[str, Any]:
     """One row: batch 1 (`plan`, one scene at a time) or batch > 1 (`plan_batch`)."""
     programs = gp3.compiled_programs()
@@ -235,7 +239,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="processes that observe the scenes (default: one per core where there are more than 4, "
                          "else 0: this one)")
     ap.add_argument("--compile-cache", default=None,
-                    help="a folder for JAX's persistent compilation cache (`gp3jax.compile_cache.enable`); the "
+                    help="a folder for JAX's persistent compilation cache (`gp3jax.runtime.compile_cache.enable`); the "
                          "default compiles everything afresh, so that compile seconds are compile seconds")
     ap.add_argument("--max-seconds", type=float, default=1e9,
                     help="start no further row after this many seconds; rows measured are saved as they finish")
@@ -246,8 +250,6 @@ def main(argv: list[str] | None = None) -> None:
         ap.error("batches, --repeats and --latency-scenes must be at least 1, --scenes at least 0")
     workers = args.workers if args.workers is not None else (os.cpu_count() if os.cpu_count() > 4 else 0)
     if args.compile_cache:
-        from gp3jax import compile_cache
-
         compile_cache.enable(args.compile_cache)
     use_kernel_args(args)
     start = time.perf_counter()

@@ -6,7 +6,8 @@
                [--structure-bin N] [--devices all|N] [--gripper box|robotiq]
 
 Re-running the same command resumes after the last complete shard. With the GP3_* variables of
-`gp3jax.distributed` set, each host runs the same command into one shared folder and makes its share of the shards.
+`gp3jax.runtime.distributed` set, each host runs the same command into one shared folder and makes its share of the
+shards.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ GPU_BATCH, CPU_BATCH = 16384, 1024
 def cmd_generate(args: argparse.Namespace) -> int:
     from data_gen.generate import generate
     from data_gen.samples import SceneConfig
-    from gp3jax import distributed
+    from gp3jax.runtime import distributed
 
     process = distributed.initialize()
 

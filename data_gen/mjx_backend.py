@@ -35,14 +35,15 @@ from typing import Any, Sequence
 import numpy as np
 
 from data_gen import mjx_jax, mjx_warp, samples
+from data_gen.mjx_calls import Call, CallTimer
 from data_gen.mjx_warp import IMPL_CHOICES, IMPLS, resolve_impl
 from data_gen.neighbourhood import Neighbourhood, object_gaps, simulated_objects
 from data_gen.mjx_structure import (STRUCTURE_BIN, UNSUPPORTED, StepOptions, WorldLeaves, build_mjx_rollout_model,
                                     canonical_scene, check_mjx_geoms, padded_scene, structure_key)
 from data_gen.rollout import CpuRollouts, RolloutResult, labels_from_outcome, tilt_of
 from data_gen.samples import SceneConfig
-from gp3jax import sensing
-from gp3jax.grasp_world import ApproachPlan, held_at_end, plan_approach
+from gp3jax.perception import sensing
+from gp3jax.execution.grasp_world import ApproachPlan, held_at_end, plan_approach
 from gp3jax.types import SceneSpec
 
 __all__ = ["MjxRollouts", "StepOptions", "scene_records", "build_mjx_rollout_model", "check_mjx_geoms",
@@ -105,17 +106,6 @@ class SceneWorlds:
     solos: dict[int, PreparedWorld]
 
 
-@dataclass
-class _Call:
-    """A dispatched rollout call (`MjxRollouts._dispatch`): the padded jobs' plans, the device arrays it will
-    return, when it was launched, and whether it compiled."""
-
-    plans: list[ApproachPlan]
-    result: Any
-    launched: float
-    fresh: bool
-
-
 class _WorldSet:
     """The prepared worlds of one `run_batch` call, in one list (a RolloutJob's `world` indexes it): taken from
     worlds made ahead where there are some, made here otherwise, each once."""
@@ -167,7 +157,7 @@ _STEPPERS: dict[tuple, Any] = {}
 steps."""
 
 
-class MjxRollouts:
+class MjxRollouts(CallTimer):
     """Batched approach rollouts with MJX over many scenes (module docstring).
 
     batch_size: most worlds stepped at once; max_steps: trajectory capacity (steps); structure_bin: box and round
@@ -176,7 +166,8 @@ class MjxRollouts:
     step each rollout in a world of the objects it can reach (`data_gen.neighbourhood`), a rollout that
     reached beyond them again in the full world; None steps every rollout in its full world. compact (Warp):
     carry only a call's live worlds into narrower segments as its shortest rollouts end
-    (`mjx_warp.segment_schedule`), none narrower than segment_width; the labels are the same either way."""
+    (`mjx_warp.segment_schedule`), none narrower than segment_width; the labels are the same either way.
+    Its calls' time counters are `mjx_calls.CallTimer`'s."""
 
     def __init__(self, impl: str = "jax", batch_size: int = 1024, max_steps: int = MAX_STEPS,
                  angles: Sequence[float] = sensing.PAPER_VIEWPOINTS.angles,
@@ -184,9 +175,10 @@ class MjxRollouts:
                  options: StepOptions = StepOptions(), neighbourhood: Neighbourhood | None = None,
                  hand: str = "box", compact: bool = True,
                  segment_width: int = mjx_warp.MIN_SEGMENT_WIDTH) -> None:
-        from gp3jax.devices import local_devices
-        from gp3jax.grasp_world import check_hand
+        from gp3jax.execution.grasp_world import check_hand
+        from gp3jax.runtime.devices import local_devices
 
+        super().__init__()
         impl = resolve_impl(impl)
         check_hand(hand)
         self.hand = hand
@@ -210,13 +202,9 @@ class MjxRollouts:
         self.round_geom = ROUND_GEOM[impl]
         self.angles = tuple(angles)
         self.cpu_fallbacks = 0  # rollouts re-run on CPU MuJoCo because their contact budget filled up
-        self.compile_seconds = 0.0  # time spent in calls that compiled a new (structure, width)
         self.neighbourhood_rollouts = 0  # approach rollouts stepped in a neighbourhood world
         self.escaped_rollouts = 0  # of those, the ones that reached a left-out object and ran again in full
         self.bodies_stepped = 0  # object bodies (stand-ins included) of the approach rollouts' worlds, summed
-        self.device_seconds = 0.0  # in compiled rollout calls that compiled nothing, results' transfer included
-        self.world_steps = self.trajectory_steps = 0  # worlds x loop steps of the calls; of those, the rollouts'
-        self._device_free = 0.0  # when the last collected call ended (`_collect`)
 
     def host_settings(self) -> dict[str, Any]:
         """What another process needs to make the same worlds (`scene_inputs`): everything but the devices and the
@@ -325,11 +313,9 @@ class MjxRollouts:
         return call.plans, self._collect(call)
 
     def _dispatch(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], n_steps: int | None = None,
-                  plans: list[ApproachPlan] | None = None) -> "_Call":
+                  plans: list[ApproachPlan] | None = None) -> Call:
         """`step_chunk` up to the device: its inputs built and the call launched (JAX dispatches it
         asynchronously), not waited for. The host builds the next chunk's inputs while the device steps this one."""
-        import time
-
         import jax.numpy as jnp
 
         key = worlds[jobs[0].world].key
@@ -347,31 +333,14 @@ class MjxRollouts:
         qpos, pos, quat, ctrl = self._inputs(worlds, padded, plans)
         model = self.structure(key).batched_model([worlds[jb.world].leaves for jb in padded])
         f32 = jnp.float32
-        programs = fn.cache_size()
-        t0 = time.perf_counter()
-        res = fn(model, d0, jnp.asarray(qpos, f32), jnp.asarray(pos, f32), jnp.asarray(quat, f32),
-                 jnp.asarray(ctrl, f32), jnp.asarray([p.num_steps for p in plans], jnp.int32),
-                 jnp.asarray([jb.j for jb in padded], jnp.int32), jnp.asarray(first.geom_slot),
-                 jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf), jnp.int32(loop))
-        fresh = fn.cache_size() > programs
-        if fresh:  # jit compiles inside the dispatch: its time is compiling, whatever the device did
+        args = (model, d0, jnp.asarray(qpos, f32), jnp.asarray(pos, f32), jnp.asarray(quat, f32),
+                jnp.asarray(ctrl, f32), jnp.asarray([p.num_steps for p in plans], jnp.int32),
+                jnp.asarray([jb.j for jb in padded], jnp.int32), jnp.asarray(first.geom_slot),
+                jnp.asarray(first.is_gripper), jnp.asarray(first.is_shelf), jnp.int32(loop))
+        call = self._launch(fn, args, plans, width, loop, len(jobs))
+        if call.fresh:
             compiled.add((width, self.max_steps))
-            self.compile_seconds += time.perf_counter() - t0
-        self.world_steps += fn.world_steps(np.array([p.num_steps for p in plans]), width, loop)
-        self.trajectory_steps += sum(min(p.num_steps, loop) for p in plans[:len(jobs)])
-        return _Call(plans=plans, result=res, launched=time.perf_counter(), fresh=fresh)
-
-    def _collect(self, call: "_Call") -> tuple[np.ndarray, ...]:
-        """The host arrays of a dispatched call, once the device has them. Device time is counted from the later
-        of its launch and the previous call's end (the device steps calls one after another) to its end."""
-        import time
-
-        out = tuple(map(np.asarray, call.result))
-        done = time.perf_counter()
-        if not call.fresh:
-            self.device_seconds += done - max(call.launched, self._device_free)
-        self._device_free = done
-        return out
+        return call
 
     def _simulate(self, worlds: list[PreparedWorld], jobs: list[RolloutJob]) -> list[dict]:
         """Outcomes (canonical slots, as `CpuRollouts.simulate` returns them) of jobs of one structure."""
@@ -391,7 +360,7 @@ class MjxRollouts:
             calls.append(([int(idx[i]) for i in sel], [motions[i] for i in sel]))
         return calls
 
-    def _finish(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], ids: list[int], call: "_Call",
+    def _finish(self, worlds: list[PreparedWorld], jobs: list[RolloutJob], ids: list[int], call: Call,
                 out: list) -> None:
         """The outcomes of a dispatched call's jobs (job indices `ids`) into out."""
         by_g, by_t, xpos, xquat, hit, full = self._collect(call)

@@ -3,7 +3,8 @@
 Every batch has exactly `batch_size` samples (a remainder smaller than a batch is carried into the next epoch's
 first batch, so nothing is dropped over a long run). Each sample comes with its node's cloud gathered from the
 shard (xyz float32 metres in the front-view frame, obj int32 slots with -1 background, valid bool); priority
-samples also carry the next node's cloud. Training states (`gp3jax.states`) are built from these by the trainer.
+samples also carry the next node's cloud. Training states (`gp3jax.perception.states`) are built from these by the
+trainer.
 """
 
 from __future__ import annotations

@@ -10,11 +10,11 @@ import pytest
 
 from data_gen import GENERATOR_VERSION, generate, mjx_backend, reader, shards
 from data_gen.cli import add_generate_parser
-from gp3jax.grasp_world import build_rollout_spec, compile_rollout_model
 from data_gen.rollout import CpuRollouts
 from data_gen.samples import SceneConfig
-from gp3jax import oracle, scenes
+from gp3jax.execution.grasp_world import build_rollout_spec, compile_rollout_model
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import oracle, scenes
 
 TINY = SceneConfig(num_points=128, pairs_per_scene=2, min_objects=6, max_objects=6)
 
@@ -47,6 +47,8 @@ def test_cpu_labels_agree_with_oracle():
     assert all(r.labels.dtype == np.int8 and r.labels.shape == (8,) for r in results)
 
 
+@pytest.mark.mjx
+@pytest.mark.slow
 def test_cpu_and_mjx_give_the_same_labels(boxes):
     pairs = [(0, 3), (1, 3)]
     cpu = CpuRollouts(boxes).run_all(pairs)
@@ -111,6 +113,8 @@ def test_interrupted_run_resumes_to_the_same_samples(tmp_path):
         generate.generate("prehensile", 3, part, seed=6, shard_size=1, cfg=TINY, progress=False)
 
 
+@pytest.mark.subprocess
+@pytest.mark.slow
 def test_worker_pool_writes_the_serial_run_shards(tmp_path):
     # Workers run ahead into the next shards; what lands must still be the serial run's shards, whole and in
     # order, also when the run stops after a shard and resumes.

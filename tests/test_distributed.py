@@ -10,7 +10,9 @@ import textwrap
 import pytest
 
 from data_gen import shards
-from gp3jax import distributed
+from gp3jax.runtime import distributed
+
+pytestmark = pytest.mark.subprocess
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

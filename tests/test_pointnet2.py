@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gp3jax.nets import pointnet2 as pn
+from gp3jax.nets.layers import masked_max_pool
 
 SA = pn.SAConfig(npoint=16, radius=0.25, nsample=8, mlp=(8, 16))
 M = 64
@@ -332,7 +333,7 @@ def test_first_layer_terms_equal_the_layer_on_grouped_inputs(sa_params):
 def test_set_abstraction_equals_the_shared_mlp_on_sampled_groups(sa_params):
     xyz, feat, valid = random_cloud(5, frac_valid=0.4)
     new_xyz, new_valid, grouped, gvalid = pn.sample_and_group(xyz, feat, valid, SA)
-    want = pn.masked_max_pool(pn.mlp(sa_params, grouped, "mlp"), gvalid)
+    want = masked_max_pool(pn.mlp(sa_params, grouped, "mlp"), gvalid)
     got_xyz, got, got_valid = pn.set_abstraction(sa_params, xyz, feat, valid, SA)
     np.testing.assert_array_equal(np.asarray(got_valid), np.asarray(new_valid))
     np.testing.assert_array_equal(np.asarray(got_xyz), np.asarray(new_xyz))
@@ -392,7 +393,7 @@ def test_set_abstraction_invariant_to_order_with_fixed_start(jitted, sa_params):
 def test_masked_max_pool_empty_and_negative():
     h = jnp.array([[[-3.0, -1.0], [-2.0, -5.0]], [[1.0, 2.0], [3.0, 4.0]]])
     ok = jnp.array([[True, True], [False, False]])
-    np.testing.assert_array_equal(np.asarray(pn.masked_max_pool(h, ok)), [[-2.0, -1.0], [0.0, 0.0]])
+    np.testing.assert_array_equal(np.asarray(masked_max_pool(h, ok)), [[-2.0, -1.0], [0.0, 0.0]])
 
 
 @pytest.mark.parametrize("chunk", [None, 2])
@@ -411,7 +412,7 @@ def test_regressor_shared_equals_each_state_alone(chunk):
 
 def test_regressor_frames_equals_sampling_each_frame_anew():
     """One FPS and ball query in the cloud's frame serve every rigidly moved copy of it."""
-    from gp3jax.pointcloud import transform
+    from gp3jax.perception.pointcloud import transform
 
     cfg = pn.NetConfig(name="t", sa1=pn.SAConfig(16, 0.3, 8, (8, 16)), sa2=pn.SAConfig(8, 0.6, 8, (16, 16)),
                        global_mlp=(16, 32), prehensile_fc=(8, 1), priority_fc=(8, 1))
