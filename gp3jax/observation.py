@@ -162,14 +162,15 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
 
 
 def _intrinsics(d: dict, k: int, h: int, w: int) -> tuple[Intrinsics, ...]:
+    from gp3jax import observation_checks as checks
+
     a = _array(d, "intrinsics").astype(np.float64)
     _shape("intrinsics", a, f"[3, 3] or [{k}, 3, 3]", a.shape == (3, 3) or a.shape == (k, 3, 3))
     mats = np.broadcast_to(a, (k, 3, 3))
     out = []
     for v, m in enumerate(mats):
         if not (np.allclose(m[2], [0, 0, 1]) and m[1, 0] == 0 and m[0, 1] == 0 and m[0, 0] > 0 and m[1, 1] > 0):
-            raise ObservationFileError("intrinsics", f"view {v}: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] "
-                                       f"with fx, fy > 0, got {m.tolist()}")
+            raise ObservationFileError("intrinsics", checks.intrinsics_message(m, v))
         out.append(Intrinsics(w, h, float(m[0, 0]), float(m[1, 1]), float(m[0, 2]), float(m[1, 2])))
     return tuple(out)
 
@@ -183,8 +184,10 @@ def _poses(d: dict, k: int) -> tuple[np.ndarray, np.ndarray]:
         return m[:, :3, 3].copy(), np.stack([_mat_to_quat(r) for r in m[:, :3, :3]])
     missing = [f for f in ("cam_pos", "cam_quat") if f not in d]
     if missing:
+        from gp3jax.observation_checks import missing_message
+
         raise ObservationFileError(missing[0], "missing: give camera poses as cam_to_shelf [K, 4, 4], or as "
-                                   "cam_pos [K, 3] with cam_quat [K, 4]")
+                                   "cam_pos [K, 3] with cam_quat [K, 4]" + missing_message("cam_to_shelf", d))
     pos = _array(d, "cam_pos").astype(np.float64)
     quat = _array(d, "cam_quat").astype(np.float64)
     _shape("cam_pos", pos, f"[{k}, 3]", pos.shape == (k, 3))
@@ -206,13 +209,17 @@ def derived_angles(cam_pos: np.ndarray, shelf: ShelfSpec) -> np.ndarray:
 def validate(d: dict) -> ShelfObservation:
     """A ShelfObservation from the entries of an observation file (a mapping of name -> array), or an
     ObservationFileError naming the field at fault."""
+    from gp3jax import observation_checks as checks
+
     for name in REQUIRED:
         if name not in d:
-            raise ObservationFileError(name, "missing (required: " + ", ".join(REQUIRED) + ", and camera poses)")
+            raise ObservationFileError(name, "missing (required: " + ", ".join(REQUIRED) + ", and camera poses)"
+                                       + checks.missing_message(name, d))
+    checks.unknown_fields(d)
     depth = np.asarray(d["depth"])
-    if not np.issubdtype(depth.dtype, np.floating):
-        raise ObservationFileError("depth", f"must be floating-point metres, got dtype {depth.dtype}")
-    _shape("depth", depth, "[K, H, W]", depth.ndim == 3 and min(depth.shape) > 0)
+    problem = checks.depth_array_message(depth)
+    if problem:
+        raise ObservationFileError("depth", problem)
     k, h, w = depth.shape
     depth = depth.astype(np.float32)
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
@@ -224,10 +231,12 @@ def validate(d: dict) -> ShelfObservation:
     if empty.any():
         raise ObservationFileError("depth", f"views {np.flatnonzero(empty).tolist()} have no return at all")
     intr = _intrinsics(d, k, h, w)
+    checks.image_axes(depth.shape, intr)
     size = _array(d, "shelf_size").astype(np.float64)
     _shape("shelf_size", size, "[3] (width, depth, height)", size.shape == (3,))
     if (size <= 0).any():
         raise ObservationFileError("shelf_size", f"width, depth and height must be positive, got {size.tolist()}")
+    checks.shelf_size_units(size)
     shelf = ShelfSpec(width=float(size[0]), depth=float(size[1]), height=float(size[2]))
     pos, quat = _poses(d, k)
     if "shelf_pose" in d:
@@ -240,7 +249,8 @@ def validate(d: dict) -> ShelfObservation:
     masks = None
     if "masks" in d:
         masks = _array(d, "masks", "i")
-        _shape("masks", masks, f"[{k}, {h}, {w}] (as depth)", masks.shape == (k, h, w))
+        if masks.shape != (k, h, w):
+            raise ObservationFileError("masks", checks.masks_shape_message(masks, k, h, w))
         if masks.min() < -1:
             raise ObservationFileError("masks", f"ids must be >= 0, or -1 for background; got {int(masks.min())}")
         masks = np.where(np.isnan(depth), -1, masks).astype(np.int32)
@@ -257,17 +267,14 @@ def validate(d: dict) -> ShelfObservation:
         if t.shape != () or not np.issubdtype(t.dtype, np.integer) or int(t) < 0:
             raise ObservationFileError("target", f"must be one mask id >= 0, got {t.tolist()!r}")
         target = int(t)
-    return ShelfObservation(depth=depth, intrinsics=intr, cam_pos=pos, cam_quat=quat, masks=masks, shelf=shelf,
-                            angles=angles, target=target)
+    obs = ShelfObservation(depth=depth, intrinsics=intr, cam_pos=pos, cam_quat=quat, masks=masks, shelf=shelf,
+                           angles=angles, target=target)
+    checks.plausible(obs, d)
+    return obs
 
 
 def load(path: str) -> ShelfObservation:
     """Read and validate an observation file (.npz)."""
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no observation file at {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            d = {name: z[name] for name in z.files}
-    except (ValueError, OSError, EOFError) as e:
-        raise ValueError(f"{path} is not a readable .npz observation file ({e})") from None
-    return validate(d)
+    from gp3jax.observation_checks import read_entries
+
+    return validate(read_entries(path))
