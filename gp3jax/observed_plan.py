@@ -160,15 +160,15 @@ class ObservedPlan:
                 "moves": self.moves, "plan": self.plan.to_dict(angles)}
 
 
-def _moves(plan: Any, target: int, labels: Labels, angles: Sequence[float], shelf: Any, radius: float
-           ) -> list[dict]:
+def _moves(plan: Any, target: int, labels: Labels, angles: Sequence[float], shelf: Any, radius: float,
+           view_xy: np.ndarray | None = None) -> list[dict]:
     if not plan.found:
         return []
     steps = list(zip(plan.objects, plan.views)) + [(target, plan.target_view)]
     out = []
     for obj, view in steps:
         pts = labels.points[labels.slots == obj]
-        vxy = viewpoint_xy(shelf, [angles[view]], radius)[0]
+        vxy = viewpoint_xy(shelf, [angles[view]], radius)[0] if view_xy is None else np.asarray(view_xy[view])
         out.append({"object": int(obj), "object_id": int(labels.slot_ids[obj]), "is_target": obj == target,
                     "view": int(view), "angle": float(angles[view]),
                     "centroid": [round(float(x), 5) for x in pts.mean(axis=0)],
@@ -201,15 +201,16 @@ def cloud_of(obs: ShelfObservation, slots: np.ndarray, num_points: int, num_slot
 
 def planner_for(obs: ShelfObservation, num_objects: int = 0, **config: Any):
     """The shipped GP3 planner for an observation's viewpoints and shelf (`planner.PlannerConfig(**config)`),
-    with object slots for `num_objects` (at least the config's)."""
-    from gp3jax import planner, sensing
+    with object slots for `num_objects` (at least the config's). The viewpoints are the file's camera poses
+    (`observed_viewpoints.viewpoints_of`); views outside the angles the networks learned are refused."""
+    from gp3jax import planner
+    from gp3jax.observed_viewpoints import viewpoints_of
 
+    viewpoints = viewpoints_of(obs)
     cfg = planner.PlannerConfig(**config)
     if num_objects > cfg.num_slots:
         cfg = planner.PlannerConfig(**{**config, "num_slots": int(num_objects)})
-    return planner.Planner.pretrained(cfg,
-                                      viewpoints=sensing.Viewpoints(tuple(float(a) for a in obs.angles)),
-                                      shelf=obs.shelf)
+    return planner.Planner.pretrained(cfg, viewpoints=viewpoints, shelf=obs.shelf)
 
 
 def plan_observation(obs: ShelfObservation, target: str | int, planner: Any = None, segmentation: str = "auto",
@@ -233,7 +234,13 @@ def plan_observation(obs: ShelfObservation, target: str | int, planner: Any = No
     if len(planner.angles) != obs.num_views or not np.allclose(planner.angles, obs.angles, atol=1e-6):
         raise ObservationFileError("angles", f"the views are at {np.round(obs.angles, 3).tolist()} deg but the "
                                    f"planner approaches from {list(planner.angles)}")
+    views = getattr(planner, "_views", None)  # a network planner's viewpoint positions (top view)
+    if views is not None and np.abs(np.asarray(views) - obs.cam_pos[:, :2]).max() > 0.005:
+        raise ObservationFileError("cam_pos", "the file's cameras stand elsewhere than the planner's viewpoints: "
+                                   "make the planner with observed_plan.planner_for(obs), which takes the file's "
+                                   "camera poses")
     cloud = cloud_of(obs, labels.slots, num_points, s, seed, planner.config.cloud_samples)
     plan = planner.plan(cloud, slot, seed=seed)
     return ObservedPlan(plan=plan, target=slot, labels=labels,
-                        moves=_moves(plan, slot, labels, planner.angles, obs.shelf, VIEW_RADIUS))
+                        moves=_moves(plan, slot, labels, planner.angles, obs.shelf, VIEW_RADIUS,
+                                     view_xy=obs.cam_pos[:, :2]))

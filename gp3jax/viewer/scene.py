@@ -80,6 +80,14 @@ def cameras(shelf: ShelfSpec, angles: Sequence[float], fov_deg: float | None = N
             for k, a in enumerate(angles)]
 
 
+def file_cameras(obs) -> list[Camera]:
+    """The cameras of an observation file (`observation.ShelfObservation`): its own poses and each view's
+    intrinsics, wherever they stood."""
+    return [Camera(float(a), np.asarray(obs.cam_pos[k], float), np.asarray(obs.cam_quat[k], float),
+                   float(2 * np.arctan(0.5 * i.height / i.fy)), i.width / i.height)
+            for k, (a, i) in enumerate(zip(obs.angles, obs.intrinsics))]
+
+
 def cameras_of(obs: Observation) -> list[Camera]:
     """The cameras an Observation was taken from."""
     intr = obs.intrinsics
@@ -107,12 +115,14 @@ def cloud_to_world(cloud: Cloud, front: Camera) -> tuple[np.ndarray, np.ndarray]
 
 
 def corridor(scene: SceneSpec, obj: int, view: int, angles: Sequence[float],
-             radius: float = VIEW_RADIUS) -> tuple[np.ndarray, tuple[float, float]]:
+             radius: float = VIEW_RADIUS, view_xy: np.ndarray | None = None
+             ) -> tuple[np.ndarray, tuple[float, float]]:
     """The top-view rectangle [4, 2] the gripper sweeps approaching `obj` from viewpoint `view` (the oracle's
-    corridor, finger tips included) and its vertical extent (z low, z high) about the object's grasp height."""
+    corridor, finger tips included) and its vertical extent (z low, z high) about the object's grasp height.
+    view_xy: the viewpoint's top-view position (default: on the arc of `radius` at its angle)."""
     o = scene.objects[obj]
     poly = footprint(o, scene.sides)
-    v = viewpoint_xy(scene.shelf, [angles[view]], radius)[0]
+    v = viewpoint_xy(scene.shelf, [angles[view]], radius)[0] if view_xy is None else np.asarray(view_xy, float)
     centre = np.array([o.x, o.y])
     half = corridor_half_width(grip_width(poly, centre - v), ROBOTIQ_2F85)
     z = grasp_height(o.height)

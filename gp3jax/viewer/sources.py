@@ -24,7 +24,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from gp3jax.types import Cloud, Observation, SceneSpec
-from gp3jax.viewer.scene import Frame, Readout, ViewerScene, cameras, cloud_to_world, corridor
+from gp3jax.viewer.scene import (Camera, Frame, Readout, ViewerScene, cameras, cloud_to_world, corridor,
+                                 file_cameras)
 
 DEFAULT_NUM_POINTS = 1024  # planner.run_episode's and EvalConfig's cloud size
 
@@ -110,13 +111,15 @@ def _observe(truth: SceneSpec, present: np.ndarray, angles: Sequence[float], noi
 
 def build(scene: SceneSpec, steps: Sequence[Step], p, angles: Sequence[float], title: str,
           outcome: dict | None = None, num_points: int = DEFAULT_NUM_POINTS, seed: int | None = None,
-          noise=None) -> ViewerScene:
+          noise=None, cams: Sequence[Camera] | None = None) -> ViewerScene:
     """The ViewerScene of `steps`: each move's cloud (its observation merged as the closed loop merges it, seed
-    `seed + index`), approach corridor and readout by planner `p` (None: no readout)."""
+    `seed + index`), approach corridor and readout by planner `p` (None: no readout). cams: where the cameras
+    stood (default: the viewpoints at `angles`, `scene.cameras`); the clouds are drawn from the front one's frame
+    and the approaches start at theirs."""
     from gp3jax import pointcloud
 
     seed = scene.seed if seed is None else seed
-    cams = cameras(scene.shelf, angles)
+    cams = list(cams) if cams is not None else cameras(scene.shelf, angles)
     front = cams[int(np.argmin(np.abs(np.asarray(angles))))]
     slots = max(pointcloud.DEFAULT_NUM_SLOTS, scene.num_objects, p.config.num_slots if p is not None else 0)
     samples = getattr(p.config, "cloud_samples", 1) if p is not None and not p.needs_scene else 1
@@ -132,7 +135,7 @@ def build(scene: SceneSpec, steps: Sequence[Step], p, angles: Sequence[float], t
                 r = readout(p, s.truth, s.present, cloud, s.threshold, s.pessimism)
             except ValueError:  # e.g. the target has no points left in view: nothing to score
                 r = None
-        cor, cz = corridor(s.truth, s.obj, s.view, angles)
+        cor, cz = corridor(s.truth, s.obj, s.view, angles, view_xy=cams[s.view].position[:2])
         frames.append(Frame(index=s.index, objects=s.truth.objects, present=np.asarray(s.present, bool).copy(),
                             obj=int(s.obj), view=int(s.view), grasped=s.grasped, collided=tuple(s.collided),
                             plan=s.plan, cloud_xyz=xyz, cloud_obj=obj, corridor=cor, corridor_z=cz, readout=r))
@@ -368,9 +371,10 @@ def from_observation_file(path: str, target: str | int | None = None, segmentati
                           num_points: int | None = None, planner: Any = None) -> ViewerScene:
     """An observation file (`gp3jax.observation`: a robot's depth views, camera poses, masks or none), planned
     with the shipped networks (`observed_plan.plan_observation`): the cloud as the planner sees it, the plan's
-    first move and the readout. There is no ground truth, so each object is drawn as the box over its points
-    (`estimated_scene`). target: as `gp3 plan --target` takes it, default the file's own. ValueError (naming the
-    field) for a file that cannot be planned. planner: default `observed_plan.planner_for` the file."""
+    first move and the readout, drawn from the file's own cameras (`scene.file_cameras`). There is no ground
+    truth, so each object is drawn as the box over its points (`estimated_scene`). target: as `gp3 plan
+    --target` takes it, default the file's own. ValueError (naming the field) for a file that cannot be planned.
+    planner: default `observed_plan.planner_for` the file."""
     from gp3jax import observation, observed_plan
 
     obs = observation.load(path)
@@ -392,7 +396,7 @@ def from_observation_file(path: str, target: str | int | None = None, segmentati
     title = (f"{os.path.basename(path)}: GP3 planner on {labels.source} "
              f"({labels.num_objects} objects), {'plan found' if plan.found else 'no plan'}")
     return build(scene, [step], p, [float(a) for a in obs.angles], title, {"planner": "gp3", "found": plan.found},
-                 n)
+                 n, cams=file_cameras(obs))
 
 
 def load(path: str, scenario: int | None = None, seed: int | None = None, oracle: bool | None = None,
