@@ -111,10 +111,56 @@ def plan_from_file(args: argparse.Namespace) -> int:
     result = observed_plan.plan_observation(obs, args.target, p, labels=labels, seed=args.seed)
     out = {"observation": args.observation, **result.to_dict(p.angles),
            "seconds": round(time.perf_counter() - t0, 3)}
+    return _print_plan(args, args.observation, out, result)
+
+
+def plan_from_cloud(args: argparse.Namespace) -> int:
+    """`gp3 plan --cloud FILE --shelf W,D,H --target T`: plan on a point-cloud file (`gp3jax.observed_cloud`)."""
+    from gp3jax import cloud_file, mcts, observed_cloud, pieces
+
+    if args.observation:
+        raise ValueError("pass --observation FILE or --cloud FILE, not both")
+    if args.shelf is None:
+        raise ValueError("--cloud needs --shelf WIDTH,DEPTH,HEIGHT (metres): a cloud does not say where the shelf is")
+    if args.target is None:
+        raise ValueError("--cloud needs --target (point:X,Y,Z or an object index)")
+    if args.oracle:
+        raise ValueError("--oracle plans on a simulated scene's ground truth, not on a point-cloud file")
+    shelf = observed_cloud.parse_shelf(args.shelf)
+    pose = observed_cloud.parse_pose(args.shelf_pose) if args.shelf_pose else None
+    angles = _parse_angles(args.angles)
+    pf = cloud_file.read(args.cloud)
+    labels = observed_cloud.label_points(pf, shelf, args.segmentation, pose, path=args.cloud)
+    p = observed_cloud.planner_for(shelf, angles, labels.num_objects,
+                                   search=mcts.SearchConfig(num_simulations=args.simulations),
+                                   psi_prune=args.psi_prune, psi_pieces=pieces.from_count(args.psi_pieces),
+                                   psi_veto=args.psi_veto)
+    t0 = time.perf_counter()
+    result = observed_cloud.plan_cloud(pf, shelf, args.target, p, labels=labels, seed=args.seed, path=args.cloud)
+    out = {"cloud": args.cloud, "points": pf.num_points, **result.to_dict(p.angles),
+           "seconds": round(time.perf_counter() - t0, 3)}
+    return _print_plan(args, args.cloud, out, result)
+
+
+def _parse_angles(text: str | None) -> tuple[float, ...]:
+    from gp3jax.geometry import PAPER_ANGLES
+
+    if text is None:
+        return tuple(PAPER_ANGLES)
+    try:
+        angles = tuple(float(a) for a in text.split(","))
+    except ValueError:
+        raise ValueError(f"--angles {text!r}: expected degrees separated by commas, e.g. -20,-10,0,10,20") from None
+    if not angles or not all(np.isfinite(angles)):
+        raise ValueError(f"--angles {text!r}: expected degrees separated by commas, e.g. -20,-10,0,10,20")
+    return angles
+
+
+def _print_plan(args: argparse.Namespace, source: str, out: dict, result) -> int:
     if args.json:
         print(json.dumps(out))
         return 0
-    print(f"{args.observation}: {out['num_objects']} objects ({out['segmentation']}), target object "
+    print(f"{source}: {out['num_objects']} objects ({out['segmentation']}), target object "
           f"{out['target']} (id {out['target_id']})" + ("" if result.plan.found else ": no valid plan found"))
     for m in out["moves"]:
         a = m["approach"]
@@ -127,6 +173,11 @@ def plan_from_file(args: argparse.Namespace) -> int:
 def cmd_plan(args: argparse.Namespace) -> int:
     from gp3jax import scenes
 
+    if args.cloud:
+        return plan_from_cloud(args)
+    for flag in ("shelf", "shelf_pose", "angles"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--{flag.replace('_', '-')} describes a point-cloud file: pass --cloud FILE too")
     if args.observation:
         return plan_from_file(args)
     if args.target is not None:
@@ -240,7 +291,18 @@ def build_parser() -> argparse.ArgumentParser:
                    "segment with depth segmentation)")
     p.add_argument("--segmentation", choices=("auto", "masks", "depth"), default="auto",
                    help="with --observation: objects from the file's masks, or segmented from depth alone "
-                        "(auto: masks where the file has them)")
+                        "(auto: masks where the file has them); with --cloud: from its per-point labels, or "
+                        "segmented from the points' geometry")
+    p.add_argument("--cloud", metavar="FILE", help="plan on a point cloud (.ply or .pcd, points in the shelf frame, "
+                   "an optional per-point label/instance/segment property; docs/observation_format.md) instead of "
+                   "a sampled scene; needs --shelf and --target point:X,Y,Z or an index")
+    p.add_argument("--shelf", metavar="W,D,H", help="with --cloud: the shelf compartment's inner width, depth and "
+                   "height (metres)")
+    p.add_argument("--shelf-pose", metavar="POSE", help="with --cloud: the shelf frame's pose in the cloud's frame, "
+                   "X,Y,Z,QW,QX,QY,QZ or 16 numbers of a [4, 4] row by row (default: the points are in the shelf "
+                   "frame)")
+    p.add_argument("--angles", metavar="DEG,...", help="with --cloud: the viewpoint angles GP3 approaches from "
+                   "(default the paper's: --angles=-30,-20,-10,0,10,20,30)")
     p.set_defaults(func=cmd_plan)
 
     from data_gen.cli import add_generate_parser

@@ -90,7 +90,7 @@ def resolve_target(target: str | int, labels: Labels) -> int:
     if kind == "index":
         hit = np.flatnonzero(labels.slot_ids == v[0])
         if hit.size == 0:
-            what = "mask id" if labels.source == "masks" else "segment"
+            what = {"masks": "mask id", "labels": "label"}.get(labels.source, "segment")
             raise ValueError(f"target: no object with {what} {v[0]} (there are {list(map(int, labels.slot_ids))})")
         return int(hit[0])
     if kind == "pixel":

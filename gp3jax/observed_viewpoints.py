@@ -57,16 +57,19 @@ class PosedViewpoints:
         return np.array(self.positions, np.float64), np.array(self.quats, np.float64)
 
 
-def check_trained(angles) -> None:
-    """ObservationFileError for views outside the angles the shipped networks know."""
+def check_trained(angles, flag: str | None = None) -> None:
+    """ObservationFileError (a ValueError naming `flag` where given) for views outside the angles the shipped
+    networks know."""
     a = np.asarray(angles, np.float64)
     lo, hi = TRAINED_ANGLES
     out = np.flatnonzero((a < lo - ANGLE_SLACK) | (a > hi + ANGLE_SLACK))
     if out.size:
         views = ", ".join(f"view {k} at {a[k]:+.1f}" for k in out)
-        raise ObservationFileError("angles", f"{views} degrees: the shipped networks learned viewpoints at "
-                                   f"{lo:+.0f}..{hi:+.0f} degrees only and cannot judge grasps from there; leave "
-                                   "such views out of the file")
+        why = (f"{views} degrees: the shipped networks learned viewpoints at {lo:+.0f}..{hi:+.0f} degrees only and "
+               "cannot judge grasps from there")
+        if flag is not None:
+            raise ValueError(f"{flag}: {why}; choose angles within that range")
+        raise ObservationFileError("angles", why + "; leave such views out of the file")
 
 
 def on_default_arc(obs: ShelfObservation) -> bool:
