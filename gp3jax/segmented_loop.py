@@ -12,7 +12,10 @@ and translates the plan back to the simulator's object slots so that an executor
 * where there are more segments than the planner has slots, the smallest give way (`segmentation.largest`):
   they are the glimpses of deep objects seen through gaps, which split into several small segments;
 * a plan that names a segment of shelf pixels only, or a scene where no segment holds the target, is reported
-  as no plan.
+  as no plan;
+* a robot's limits on the moves (`allowed`, an executor's [N, N, K] table over the true objects,
+  `episode.run_episode(robot_limits=True)`) reach the planner through the segments' owners
+  (`segment_allowed`).
 """
 
 from __future__ import annotations
@@ -35,6 +38,26 @@ def segment_owners(labels: np.ndarray, ids: np.ndarray, num_segments: int) -> np
         if hit.size:
             owners[s] = int(np.bincount(hit).argmax())
     return owners
+
+
+def segment_allowed(allowed: np.ndarray, owners: np.ndarray) -> np.ndarray:
+    """A robot's allowed-move table over true objects [N, N, K] (`[j, i, k]`: moving j from viewpoint k while i is
+    on the shelf; `[j, j, k]`: the move at all) as a table over segments [S, S, K] through their owners [S]:
+    segment a moving past segment b is the owner of a moving past the owner of b; two segments of one object
+    take that object's own move, and a segment of background pixels only (owner -1) limits nothing."""
+    allowed = np.asarray(allowed, bool)
+    owners = np.asarray(owners, np.int64)
+    n = allowed.shape[0]
+    if allowed.ndim != 3 or allowed.shape[1] != n:
+        raise ValueError(f"allowed must be [N, N, K] bool, got shape {allowed.shape}")
+    if (owners >= n).any():
+        raise ValueError(f"segment owners {owners.tolist()} name objects beyond the table's {n}")
+    known = owners >= 0
+    o = np.where(known, owners, 0)
+    out = allowed[o[:, None], o[None, :]]  # [S, S, K]
+    out[~known] = True
+    out[:, ~known] = True
+    return out
 
 
 def target_segment(labels: np.ndarray, ids: np.ndarray, target: int) -> int:
@@ -89,6 +112,7 @@ class SegmentingPlanner:
         self.angles = inner.angles
         self.config = inner.config
         self.needs_scene = False
+        self.takes_allowed = getattr(inner, "takes_allowed", False)
         self.last: dict[str, Any] = {}
 
     def observe(self, removed: np.ndarray | None, seed: int) -> Observation:
@@ -98,7 +122,9 @@ class SegmentingPlanner:
         return sensing.observe(self._world, sensing.Viewpoints(self.angles), noise=self.noise, seed=seed)
 
     def plan(self, cloud: Any, target: int, scene: SceneSpec | None = None, removed: np.ndarray | None = None,
-             seed: int = 0) -> PlanResult:
+             seed: int = 0, allowed: np.ndarray | None = None) -> PlanResult:
+        """Plan on the segments of the shelf as it stands (module docstring). allowed: the robot's limits on
+        the moves over the true objects [N, N, K], mapped to the segments (`segment_allowed`)."""
         obs = self.observe(removed, seed)
         seg = seg_mod.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, self.scene.shelf,
                               self.seg_config)
@@ -115,7 +141,8 @@ class SegmentingPlanner:
                                 angles=obs.angles, intrinsics=obs.intrinsics)
         c = pointcloud.cloud_from_observation(segmented, self.scene.shelf, num_points=self.num_points, seed=seed,
                                               num_slots=s, samples=self.inner.config.cloud_samples)
-        plan = self.inner.plan(c, t, seed=seed)
+        limits = {} if allowed is None else {"allowed": segment_allowed(allowed, owners)}
+        plan = self.inner.plan(c, t, seed=seed, **limits)
         if not plan.found:
             return plan
         objects = [int(owners[o]) for o in plan.objects]
