@@ -11,7 +11,7 @@ import pytest
 from gp3jax.evaluation import episode
 from gp3jax.nets import prehensile, priority
 from gp3jax.perception import observation_file, pointcloud, segmentation, sensing
-from gp3jax.perception.observation_file import ObservationFileError
+from gp3jax.perception.observation_fields import ObservationFileError, mat_to_quat
 from gp3jax.planning import observed_plan, planner
 from gp3jax.planning.config import PlannerConfig, SearchConfig
 from gp3jax.world import scenes
@@ -141,7 +141,7 @@ def test_depth_segmentation_finds_the_objects_of_a_noisy_scene(scene_obs):
 def test_the_fitted_box_absorbs_a_shelf_pose_error(scene_obs):
     scene, obs = scene_obs
     rot = segmentation._quat_mat(np.array([np.cos(np.radians(0.75)), np.sin(np.radians(0.75)), 0, 0]))
-    quat = np.stack([observation_file._mat_to_quat(rot @ segmentation._quat_mat(q)) for q in obs.cam_quat])
+    quat = np.stack([mat_to_quat(rot @ segmentation._quat_mat(q)) for q in obs.cam_quat])
     pos = obs.cam_pos @ rot.T + np.array([0.002, -0.003, 0.003])  # 1.5 degrees about x, a few millimetres
     seg = segmentation.segment(obs.depth, obs.intrinsics, pos, quat, scene.shelf)
     m = segmentation.match(seg.labels, obs.ids, scene.num_objects, min_true_pixels=30)

@@ -20,8 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gp3jax.perception import pointcloud, segmentation as seg_mod, sensing
-from gp3jax.perception.observation_file import ObservationFileError, ShelfObservation
+from gp3jax.perception import pointcloud, segmentation as seg_mod
+from gp3jax.perception.observation_fields import ObservationFileError
+from gp3jax.perception.observation_file import ShelfObservation
+from gp3jax.perception.observed_viewpoints import viewpoints_of
 from gp3jax.planning import planner
 from gp3jax.planning.config import PlannerConfig
 from gp3jax.types import Cloud
@@ -96,7 +98,7 @@ def resolve_target(target: str | int, labels: Labels) -> int:
     if kind == "index":
         hit = np.flatnonzero(labels.slot_ids == v[0])
         if hit.size == 0:
-            what = "mask id" if labels.source == "masks" else "segment"
+            what = {"masks": "mask id", "labels": "label"}.get(labels.source, "segment")
             raise ValueError(f"target: no object with {what} {v[0]} (there are {list(map(int, labels.slot_ids))})")
         return int(hit[0])
     if kind == "pixel":
@@ -166,15 +168,15 @@ class ObservedPlan:
                 "moves": self.moves, "plan": self.plan.to_dict(angles)}
 
 
-def _moves(plan: Any, target: int, labels: Labels, angles: Sequence[float], shelf: Any, radius: float
-           ) -> list[dict]:
+def _moves(plan: Any, target: int, labels: Labels, angles: Sequence[float], shelf: Any, radius: float,
+           view_xy: np.ndarray | None = None) -> list[dict]:
     if not plan.found:
         return []
     steps = list(zip(plan.objects, plan.views)) + [(target, plan.target_view)]
     out = []
     for obj, view in steps:
         pts = labels.points[labels.slots == obj]
-        vxy = viewpoint_xy(shelf, [angles[view]], radius)[0]
+        vxy = viewpoint_xy(shelf, [angles[view]], radius)[0] if view_xy is None else np.asarray(view_xy[view])
         out.append({"object": int(obj), "object_id": int(labels.slot_ids[obj]), "is_target": obj == target,
                     "view": int(view), "angle": float(angles[view]),
                     "centroid": [round(float(x), 5) for x in pts.mean(axis=0)],
@@ -204,13 +206,13 @@ def cloud_of(obs: ShelfObservation, slots: np.ndarray, num_points: int, num_slot
 
 def planner_for(obs: ShelfObservation, num_objects: int = 0, **config: Any):
     """The shipped GP3 planner for an observation's viewpoints and shelf (`PlannerConfig(**config)`),
-    with object slots for `num_objects` (at least the config's)."""
+    with object slots for `num_objects` (at least the config's). The viewpoints are the file's camera poses
+    (`observed_viewpoints.viewpoints_of`); views outside the angles the networks learned are refused."""
+    viewpoints = viewpoints_of(obs)
     cfg = PlannerConfig(**config)
     if num_objects > cfg.num_slots:
         cfg = PlannerConfig(**{**config, "num_slots": int(num_objects)})
-    return planner.Planner.pretrained(cfg,
-                                      viewpoints=sensing.Viewpoints(tuple(float(a) for a in obs.angles)),
-                                      shelf=obs.shelf)
+    return planner.Planner.pretrained(cfg, viewpoints=viewpoints, shelf=obs.shelf)
 
 
 def plan_observation(obs: ShelfObservation, target: str | int, planner: Any = None, segmentation: str = "auto",
@@ -234,7 +236,13 @@ def plan_observation(obs: ShelfObservation, target: str | int, planner: Any = No
     if len(planner.angles) != obs.num_views or not np.allclose(planner.angles, obs.angles, atol=1e-6):
         raise ObservationFileError("angles", f"the views are at {np.round(obs.angles, 3).tolist()} deg but the "
                                    f"planner approaches from {list(planner.angles)}")
+    views = getattr(planner, "_views", None)  # a network planner's viewpoint positions (top view)
+    if views is not None and np.abs(np.asarray(views) - obs.cam_pos[:, :2]).max() > 0.005:
+        raise ObservationFileError("cam_pos", "the file's cameras stand elsewhere than the planner's viewpoints: "
+                                   "make the planner with observed_plan.planner_for(obs), which takes the file's "
+                                   "camera poses")
     cloud = cloud_of(obs, labels.slots, num_points, s, seed, planner.config.cloud_samples)
     plan = planner.plan(cloud, slot, seed=seed)
     return ObservedPlan(plan=plan, target=slot, labels=labels,
-                        moves=_moves(plan, slot, labels, planner.angles, obs.shelf, VIEW_RADIUS))
+                        moves=_moves(plan, slot, labels, planner.angles, obs.shelf, VIEW_RADIUS,
+                                     view_xy=obs.cam_pos[:, :2]))
