@@ -38,6 +38,7 @@ from benchmarks.datagen_throughput import MIXES, _structured_scene  # noqa: E402
 from data_gen.mjx_structure import StepOptions  # noqa: E402
 from data_gen.neighbourhood import Neighbourhood  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
+from gp3jax.execution import gripper_2f85  # noqa: E402
 from gp3jax.execution.grasp_world import build_rollout_model  # noqa: E402
 from gp3jax.runtime import provenance  # noqa: E402
 from gp3jax.world import oracle  # noqa: E402
@@ -53,8 +54,8 @@ def _pairs(scene, count: int, seed: int) -> list[tuple[int, int]]:
 
 def _cpu_labels(args: tuple) -> list[np.ndarray]:
     """CPU MuJoCo's labels of a scene's pairs, round objects as `round_geom` (the MJX batch's twin)."""
-    scene, pairs, round_geom = args
-    sim = CpuRollouts(scene, rm=build_rollout_model(scene, round_geom=round_geom))
+    scene, pairs, round_geom, hand = args
+    sim = CpuRollouts(scene, rm=build_rollout_model(scene, round_geom=round_geom, hand=hand))
     return [sim.run(j, k).labels for j, k in pairs]
 
 
@@ -109,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--neighbourhood", default="off",
                    help="'off', or MJX steps each rollout in a world of the objects it can reach: 'default' or "
                         "data_gen.neighbourhood.Neighbourhood fields, e.g. bin=4")
+    p.add_argument("--gripper", choices=("box", "robotiq"), default="box",
+                   help="the rollouts' gripper: the box gripper or robosuite's 2F-85, whose footprint the oracle "
+                        "answers for (scenes sampled retrievable by it)")
     p.add_argument("--shards", default=None, help="compare this generated ψ run's first shards with CPU MuJoCo")
     p.add_argument("--max-shards", type=int, default=2)
     p.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
@@ -139,20 +143,23 @@ def main(argv: list[str] | None = None) -> int:
     round_geom = mjx_backend.ROUND_GEOM[args.impl]
     t0 = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-        scene_list = pool.starmap(_structured_scene, [(s, args.mix) for s in range(2000, 2000 + args.scenes)])
+        scene_list = pool.starmap(_structured_scene, [(s, args.mix, args.gripper)
+                                                      for s in range(2000, 2000 + args.scenes)])
         pairs = [_pairs(s, args.pairs_per_scene, i) for i, s in enumerate(scene_list)]
         t1 = time.perf_counter()
-        cpu = [lab for labs in pool.map(_cpu_labels, [(s, ps, round_geom) for s, ps in zip(scene_list, pairs)])
+        cpu = [lab for labs in pool.map(_cpu_labels, [(s, ps, round_geom, args.gripper)
+                                            for s, ps in zip(scene_list, pairs)])
                for lab in labs]
     cpu_s = time.perf_counter() - t1
     print(f"sampled {len(scene_list)} scenes in {t1 - t0:.0f} s; CPU rollouts in {cpu_s:.0f} s", flush=True)
     sim = mjx_backend.MjxRollouts(impl=args.impl, batch_size=args.batch,
-                                  options=mjx_backend.StepOptions.parse(args.mjx_options), neighbourhood=hood)
+                                  options=mjx_backend.StepOptions.parse(args.mjx_options), neighbourhood=hood,
+                                  hand=args.gripper)
     t2 = time.perf_counter()
     results = sim.run_batch([(s, j, k) for s, ps in zip(scene_list, pairs) for j, k in ps])
     mjx_s = time.perf_counter() - t2
     print(f"MJX rollouts in {mjx_s:.0f} s (compiling and first batches {sim.compile_seconds:.0f} s)", flush=True)
-    tables = [oracle.pair_table(s) for s in scene_list]
+    tables = [oracle.pair_table(s, gripper=gripper_2f85.gripper_spec(args.gripper)) for s in scene_list]
     truth = [tables[i][j, :, k] for i, ps in enumerate(pairs) for j, k in ps]
     mjx = [r.labels for r in results]
 
@@ -169,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             d["same"] += int((cpu[r] == mjx[r]).sum())
         at += len(ps)
     run = {"device": provenance.device_name(), "backend": "cpu+mjx", "impl": args.impl, "mix": args.mix,
+           "gripper": args.gripper,
            "round_geom": round_geom,
            "identical_labels_by_scenario": {k: v["same"] / v["labels"] for k, v in sorted(per_scenario.items())},
            "options": sim.options.describe(),

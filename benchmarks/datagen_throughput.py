@@ -44,6 +44,7 @@ from results_io import write_json  # noqa: E402
 from data_gen.mjx_structure import StepOptions  # noqa: E402
 from data_gen.neighbourhood import Neighbourhood  # noqa: E402
 from data_gen.rollout import CpuRollouts  # noqa: E402
+from gp3jax.execution import gripper_2f85  # noqa: E402
 from gp3jax.runtime import provenance  # noqa: E402
 from gp3jax.world import scenes  # noqa: E402
 
@@ -79,10 +80,13 @@ scenarios mixed, scenario 1 + seed % 3 with its own random kinds, whose scenes f
 comparisons."""
 
 
-def _structured_scene(seed: int, mix: str = "table1"):
+def _structured_scene(seed: int, mix: str = "table1", gripper: str = "box"):
+    """The benchmarks' scene of `seed`: scenarios 1, 2, 3 in turn (or the mix's kinds), sampled retrievable by
+    `gripper`'s footprint ("box" or "robotiq", as `gp3 generate --gripper` samples them)."""
+    spec = gripper_2f85.gripper_spec(gripper)
     if MIXES[mix] is None:
-        return scenes.sample(1 + seed % 3, seed)
-    return scenes.sample(2, seed, kinds=MIXES[mix])
+        return scenes.sample(1 + seed % 3, seed, gripper=spec)
+    return scenes.sample(2, seed, kinds=MIXES[mix], gripper=spec)
 
 
 def _observe(scene) -> None:

@@ -2,7 +2,7 @@
 # GPU benchmarks on a machine that has JAX with CUDA: install the carried wheels (the `install` step), then run the
 # leaf-evaluation sweep and the plan-latency benchmark, writing results under $RESULTS (default
 # benchmarks/results). Each step has its own time limit so that one slow step cannot take the others with it.
-#   bash benchmarks/run_gpu.sh [install|warp-part|warp-install|generate-cpu|generate-warp-first|generate-warp|planner|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-goal|plan-packing|plan-roots|plan-phi|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
+#   bash benchmarks/run_gpu.sh [install|warp-part|warp-install|generate-cpu|generate-warp-first|generate-warp|planner|agreement-2f85|leaf|leaf-key|leaf-node|kernels|plan-paper|plan-goal|plan-packing|plan-roots|plan-phi|plan-key|plan-small|datagen|datagen-warp|agreement|weights|psi-grow]...
 # BUDGET_S=N skips every step whose time limit no longer fits in N seconds from the start, so that a job with a
 # hard wall-clock limit finishes the steps it starts instead of losing the last one half-way.
 set -uo pipefail
@@ -22,7 +22,7 @@ declare -A limit=([leaf]=180 [leaf-key]=90 [leaf-node]=120 [kernels]=420 [plan-k
                   [agreement]=330 [weights]=$(( ${GEN_S:-230} + ${TRAIN_S:-200} + 150 ))
                   [psi-grow]=$(( ${GEN_S:-300} + ${TRAIN_S:-200} + 150 )) [install]=0 [warp-part]=0
                   [warp-install]=0 [generate-cpu]=${GEN_CPU_S:-240} [generate-warp-first]=${GEN_FIRST_S:-480}
-                  [generate-warp]=${GEN_WARP_S:-480} [planner]=${PLANNER_S:-300})
+                  [generate-warp]=${GEN_WARP_S:-480} [planner]=${PLANNER_S:-300} [agreement-2f85]=150)
 for step in "${steps[@]}"; do
   t=${limit[$step]:-0}
   if [ -n "${BUDGET_S:-}" ] && [ $(( BUDGET_S - SECONDS )) -lt "$t" ]; then
@@ -90,6 +90,9 @@ for step in "${steps[@]}"; do
         --variants default iterations=8 --max-seconds 45 --workers 16 --out "$RESULTS/mjx_profile_warp.json"
       timeout 140 python3 benchmarks/datagen_agreement.py --impl warp --mix scenarios --scenes 200 --pairs-per-scene 12 \
         --batch 4096 --workers 16 --out "$RESULTS/datagen_agreement_warp.json" ;;
+    agreement-2f85)  # needs warp-lang: robosuite's 2F-85 rollouts on Warp vs CPU MuJoCo vs the oracle (its footprint)
+      timeout $t python3 benchmarks/datagen_agreement.py --impl warp --gripper robotiq --mix scenarios --scenes 200 \
+        --pairs-per-scene 12 --batch 4096 --workers 16 --out "$RESULTS/datagen_agreement_warp_2f85.json" ;;
     agreement)
       timeout $t python3 benchmarks/datagen_agreement.py --scenes 200 --pairs-per-scene 12 --batch 1024 --workers 16 \
         --out "$RESULTS/datagen_agreement.json" ;;

@@ -154,3 +154,17 @@ def test_compacted_calls_step_only_live_worlds_and_give_the_same_outcomes():
         assert np.array_equal(a.touched, b.touched) and a.held == b.held and a.hit_shelf == b.hit_shelf
         np.testing.assert_allclose(a.displacement, b.displacement, atol=1e-5)
     assert compacted_steps < plain_steps  # world-steps stepped: the ended worlds were left behind
+
+
+def test_the_2f85_rollouts_give_cpu_mujoco_labels_on_the_warp_path():
+    """`gp3 generate --gripper robotiq` on Warp: robosuite's 2F-85 approaching the scenario scenes gives CPU
+    MuJoCo's labels, held flags and shelf hits, with no world sent back to the CPU."""
+    sim = mjx_backend.MjxRollouts(impl="warp", batch_size=16, structure_bin=1, hand="robotiq")
+    jobs = [(scenario_scene(s), j, k) for s in (1, 2) for j, k in JOBS]
+    got = sim.run_batch(jobs)
+    for (scene, j, k), m in zip(jobs, got):
+        c = CpuRollouts(scene, rm=build_rollout_model(scene, round_geom="cylinder", hand="robotiq")).run(j, k)
+        assert (m.target, m.viewpoint) == (j, k)
+        assert m.labels.tolist() == c.labels.tolist(), (scene.scenario, j, k)
+        assert m.held == c.held and m.hit_shelf == c.hit_shelf
+    assert sim.cpu_fallbacks == 0
