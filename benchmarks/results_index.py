@@ -32,10 +32,10 @@ def _num(x: Any, digits: int = 3) -> str:
     return s if s not in ("", "-0") else "0"
 
 
-def _items(parts: list[str]) -> str:
-    """The headline's items as a bullet list, the first MAX_ITEMS of them."""
-    if len(parts) > MAX_ITEMS:
-        parts = parts[:MAX_ITEMS] + [f"and {len(parts) - MAX_ITEMS} more (in the file)"]
+def _items(parts: list[str], limit: int | None = MAX_ITEMS) -> str:
+    """The headline's items as a bullet list, the first `limit` of them (all where None)."""
+    if limit is not None and len(parts) > limit:
+        parts = parts[:limit] + [f"and {len(parts) - limit} more (in the file)"]
     return "".join(f"\n- {p}" for p in parts)
 
 
@@ -82,27 +82,49 @@ def _episode_table(doc: dict[str, Any]) -> str:
     return f"{len(runs)} closed-loop runs (each run's command is in the file):" + _items(parts)
 
 
-def _plan_check(doc: dict[str, Any]) -> str:
-    """plan_check.py: open-loop first plans confirmed by the simulator, per scenario."""
-    settings = [f"planner {doc.get('planner', 'gp3')}"]
+def _plan_check_settings(run: dict[str, Any]) -> str:
+    settings = [f"planner {run.get('planner', 'gp3')}"]
+    if run.get("gripper", "box") != "box":
+        settings.append(f"gripper {run['gripper']}")
     for k in ("threshold", "samples", "veto", "prune"):
-        if doc.get(k) is not None:
-            settings.append(f"{k} {doc[k]}")
-    pieces = doc.get("pieces")
+        if run.get(k) is not None:
+            settings.append(f"{k} {run[k]}")
+    pieces = run.get("pieces")
     settings.append(f"pieces {pieces['num']}" if isinstance(pieces, dict) else "whole objects")
-    if doc.get("fallback") is not None:
-        settings.append(f"fallback ladder of {len(doc['fallback'])}")
+    if run.get("fallback") is not None:
+        settings.append(f"fallback ladder of {len(run['fallback'])}")
     for k in ("mirror", "view_support"):
-        if doc.get(k):
+        if run.get(k):
             settings.append(k.replace("_", " "))
+    return ", ".join(settings)
+
+
+def _plan_check(doc: dict[str, Any]) -> str:
+    """plan_check.py: open-loop first plans confirmed by the simulator; one item per run (its key, its settings and
+    per scenario the share confirmed). A file of the layout before runs were merged is one run."""
+    runs = _runs(doc)
+    if not all("scenarios" in r for r in runs):
+        runs = [{**doc, "scenarios": runs}]
     parts = []
-    for r in _runs(doc):
-        seed = f", seeds from {r['first_seed']}" if "first_seed" in r else ""
-        changed = (f", {r['changed_sequences']} of {r['compared_scenes']} sequences changed"
-                   if "changed_sequences" in r else "")
-        parts.append(f"scenario {r['scenario']}: {_rate(r['confirmed'])} of {r['scenes']} scenes confirmed{seed}, "
-                     f"{_num(r.get('mean_plan_seconds'), 1)} s a plan{changed}")
-    return f"Open-loop first plans confirmed collision-free by the simulator ({', '.join(settings)}):" + _items(parts)
+    for i, run in enumerate(runs):
+        entries = [e for e in run["scenarios"] if isinstance(e, dict)]
+        join = lambda xs: " / ".join(xs)
+        seeds = [str(e.get("first_seed", (e.get("records") or [{}])[0].get("seed", "?"))) for e in entries]
+        scenes = sorted({str(e.get("scenes")) for e in entries})
+        changed = (f", {join(str(e['changed_sequences']) for e in entries)} of "
+                   f"{join(sorted({str(e.get('compared_scenes')) for e in entries}))} sequences changed"
+                   if all("changed_sequences" in e for e in entries) and entries else "")
+        name = run.get("key") or f"run {i + 1}"
+        scenarios = join(str(e.get("scenario")) for e in entries)
+        confirmed = join(_rate(e.get("confirmed")) for e in entries)
+        seeds = seeds[0] if len(set(seeds)) == 1 else join(seeds)
+        seconds = join(_num(e.get("mean_plan_seconds"), 1 if (e.get("mean_plan_seconds") or 0) >= 0.1 else 3)
+                       for e in entries)
+        parts.append(f"`{name}` ({_plan_check_settings(run)}): scenario {scenarios}: {confirmed} of {join(scenes)} "
+                     f"scenes confirmed, seeds from {seeds}, {seconds} s a plan{changed}")
+    head = (f"{len(runs)} runs of open-loop first plans, each confirmed collision-free by the simulator or not "
+            "(each run's command and date are in the file):")
+    return head + _items(parts, limit=None)
 
 
 def _leaf_eval(doc: dict[str, Any]) -> str:
@@ -128,7 +150,8 @@ def _fps(doc: dict[str, Any]) -> str:
             continue
         parts.append(f"{r.get('impl')} batch {r.get('batch')}: {_num(r.get('ms_per_batch'), 2)} ms")
     same = {r.get("same_indices_as_xla") for r in runs if "same_indices_as_xla" in r}
-    return f"{len(runs)} farthest-point-sampling runs, same indices as XLA: {sorted(same)}:" + _items(parts)
+    share = " / ".join(_num(x) for x in sorted(same)) if same else "not measured"
+    return f"{len(runs)} farthest-point-sampling runs, the share of indices the same as XLA's {share}:" + _items(parts)
 
 
 def _plan_latency(doc: dict[str, Any]) -> str:
@@ -173,6 +196,8 @@ def _datagen(doc: dict[str, Any]) -> str:
               if r.get("backend") == "mjx" else f"{r.get('backend')}, {r.get('workers')} workers")
              + f": {_num(r['rollouts_per_hour'])} labelled rollouts an hour"
              + (f" ({r['code']})" if "code" in r else "") for r in runs if "rollouts_per_hour" in r]
+    parts += [f"{r['backend']} ({r.get('scenes')} scenes, {r.get('device')}): {_num(r['seconds_per_scene'])} s a scene"
+              for r in runs if "rollouts_per_hour" not in r and "seconds_per_scene" in r]
     ratios = [f"{k.replace('_', ' ')} {_num(doc[k], 2)}" for k in ("mjx_over_cpu", "mjx_after_over_before")
               if isinstance(doc.get(k), (int, float))]
     tail = f" ({', '.join(ratios)})" if ratios else ""
@@ -202,11 +227,20 @@ def _nets(doc: dict[str, Any]) -> str:
 
 
 def _arm(doc: dict[str, Any]) -> str:
-    """arm_agreement.py: the UR5e against the floating grippers."""
-    parts = [f"{r.get('executor')}: success {_rate(r.get('success'))}, collisions {_rate(r.get('collisions'))} an "
+    """arm_agreement.py: the UR5e against the floating grippers. The planner and scenario are the file's, or each
+    run's where the file merges runs of several."""
+    runs = _runs(doc)
+    planners = _distinct(doc, "planner")
+    scenarios = [str(doc["scenario"])] if "scenario" in doc else sorted(
+        {str(r["scenario"]) for r in runs if "scenario" in r})
+    per_run = "scenario" not in doc
+    parts = [(f"scenario {r['scenario']}, " if per_run and "scenario" in r else "") +
+             f"{r.get('executor')}" + (f" ({r['episodes']} episodes)" if "episodes" in r else "") +
+             f": success {_rate(r.get('success'))}, collisions {_rate(r.get('collisions'))} an "
              f"episode; success agrees with {r.get('against')} in {_rate(r.get('success_agreement'))}"
-             for r in _runs(doc)]
-    return f"Arm execution, {doc.get('planner', '')} on scenario {doc.get('scenario', '')}:" + _items(parts)
+             for r in runs]
+    where = (f" on scenario{'s' if len(scenarios) > 1 else ''} {', '.join(scenarios)}" if scenarios else "")
+    return f"Arm execution{', ' + ', '.join(planners) if planners else ''}{where}:" + _items(parts)
 
 
 def _mjx_profile(doc: dict[str, Any]) -> str:
@@ -231,6 +265,14 @@ def _segmentation_loop(doc: dict[str, Any]) -> str:
     return "GP3's closed loop on depth segmentation against instance ids:" + _items(parts)
 
 
+def _segmentation(doc: dict[str, Any]) -> str:
+    """segmentation.py: depth segmentation's objects against the instance ids, per setting and scenario."""
+    runs = _runs(doc)
+    parts = [f"{r.get('name')} scenario {r.get('scenario')} ({r.get('scenes')} scenes, {r.get('setting')} set-up): "
+             f"precision {_num(r.get('precision'), 2)}, recall {_num(r.get('recall'), 2)}" for r in runs]
+    return f"{len(runs)} depth segmentation runs against the instance ids:" + _items(parts)
+
+
 def _generic(doc: dict[str, Any]) -> str:
     runs = _runs(doc)
     fields = sorted({k for r in runs for k in r})[:8]
@@ -240,7 +282,7 @@ def _generic(doc: dict[str, Any]) -> str:
 KINDS: list[tuple[Callable[[dict, dict], bool], Callable[[dict], str]]] = [
     (lambda d, r: "summary" in r, _episode_table),
     (lambda d, r: "scenarios" in r and "identity" in r, _segmentation_loop),
-    (lambda d, r: "confirmed" in r, _plan_check),
+    (lambda d, r: "confirmed" in r or ("key" in r and "confirmed" in (r.get("scenarios") or [{}])[0]), _plan_check),
     (lambda d, r: "states_per_s" in r, _leaf_eval),
     (lambda d, r: "clouds_per_s" in r, _fps),
     (lambda d, r: "latency_ms" in r, _plan_latency),
@@ -249,6 +291,7 @@ KINDS: list[tuple[Callable[[dict, dict], bool], Callable[[dict], str]]] = [
     (lambda d, r: "identical_labels" in r, _agreement),
     (lambda d, r: "success_agreement" in r, _arm),
     (lambda d, r: "ms_per_step" in r, _mjx_profile),
+    (lambda d, r: "segments" in r and "recall" in r, _segmentation),
     (lambda d, r: "evaluations_per_plan" in r, _search_table),
     (lambda d, r: "overall" in d, _nets),
 ]

@@ -44,3 +44,23 @@ def test_relative_links_resolve():
             if not os.path.exists(path):
                 broken.append(f"{os.path.relpath(page, ROOT)} -> {target}")
     assert not broken, broken
+
+
+PLACEHOLDERS = {
+    "None": re.compile(r"\bNone\b"),
+    "nan": re.compile(r"\b(nan|NaN|inf)\b"),
+    "an empty field before a colon": re.compile(r"(^|[^\S\n])[:;,]|[,(]\s*[,:;)]"),
+    "empty brackets or code": re.compile(r"\(\s*\)|\[\s*\]|``"),
+}
+
+
+def test_index_has_no_empty_fields():
+    """Every headline is filled from its file's fields: none renders a field it lacks as nothing, None or nan."""
+    found = []
+    for section in built().split("\n## ")[1:]:
+        name = section.split("]", 1)[0].lstrip("[")
+        for line in section.splitlines()[1:]:
+            for what, pattern in PLACEHOLDERS.items():
+                if pattern.search(line):
+                    found.append(f"{name}: {what}: {line.strip()}")
+    assert not found, found
