@@ -141,7 +141,7 @@ class PlannerConfig:
     for `default_fallback(search.threshold)`, () for none. The oracle planner has none (its answers are 0 or 1).
     cloud_samples: how many samplings of each observation the closed loop and the command line build
     (`pointcloud.cloud_from_observation(samples=...)`); a planner scores ψ on every sampling a cloud holds
-    (results: benchmarks/results/plan_check_samples4.json against plan_check.json).
+    (results: benchmarks/results/plan_check.json, run "base" against run "samples1").
     psi_aggregate: how the samplings' ψ scores combine (`scoring.psi.aggregate_samples`): "mean", "min", or
     "min-mean" (the default): search on the minimum first, then, where that finds no plan, on the mean at the same
     threshold, then the fallback thresholds on the mean. With one sampling all three are the plain scores.
@@ -160,7 +160,8 @@ class PlannerConfig:
     psi_veto: a margin in metres (0.005, the default) scores 0 every pair whose other object shows at least
     `psi_veto_points` points inside the approach corridor narrowed by that margin in some sampling
     (`pruning.blocked_pairs`): a collision the cloud itself shows, at every threshold of the ladder and at every
-    node of a search that scores ψ per node; None trusts ψ (results: benchmarks/results/plan_check_veto*.json)."""
+    node of a search that scores ψ per node; None trusts ψ (results: benchmarks/results/plan_check.json, the runs
+    "veto-*")."""
 
     search: SearchConfig = field(default_factory=SearchConfig)
     num_slots: int = 12

@@ -4,9 +4,10 @@
 - ensembles: several ψ weight files of one config (`Planner.pretrained(extra_psi=...)`, `plan_check.py
   --extra-psi`); measured on scenario 3 and stopped early, no result file kept;
 - `PlannerConfig.psi_mirror`: ψ also read on the scene mirrored across the shelf's centre plane from the mirrored
-  viewpoints (`plan_check.py --mirror`); retired by benchmarks/results/plan_check_mirror.json;
+  viewpoints (`plan_check.py --mirror`); retired by run "samples2-mirror-sc3" of benchmarks/results/plan_check.json;
 - `PlannerConfig.psi_view_support`: a score counts only as far as a neighbouring viewpoint backs it
-  (`view_support`, `plan_check.py --view-support`); retired by benchmarks/results/plan_check_view_support.json.
+  (`view_support`, `plan_check.py --view-support`); retired by run "view_support-sc3" of
+  benchmarks/results/plan_check.json.
 """
 
 from __future__ import annotations
