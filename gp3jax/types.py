@@ -24,9 +24,22 @@ from typing import Any
 import jax
 import numpy as np
 
-OBJECT_KINDS = ("cylinder", "square", "rect", "large")
+OBJECT_KINDS = ("cylinder", "square", "rect", "large", "mesh")
 """Object kinds: round cylinders and square pillars (graspable from any side), rectangular cylinders with one
-side wider than the gripper opening (graspable only at some angles), and large objects (never graspable)."""
+side wider than the gripper opening (graspable only at some angles), large objects (never graspable), and
+household meshes (`ObjectSpec.mesh`, one of MESH_NAMES)."""
+MESH_NAMES = ("milk", "cereal", "can", "bottle", "bread", "lemon")
+"""robosuite's household meshes that a "mesh" object can be (`gp3jax.world.meshes`)."""
+MESH_SCALES = {
+    "milk": (0.8, 1.25),
+    "cereal": (0.85, 1.2),
+    "can": (1.0, 1.5),
+    "bottle": (0.8, 1.25),
+    "bread": (1.0, 1.3),
+    "lemon": (1.0, 1.6),
+}
+"""The uniform scale range of each mesh: its objects stay between the gripper's fingers across their narrow side
+(at most 0.075 m there; a cereal box is wider than the opening across its broad side, like a "rect")."""
 
 
 @jax.tree_util.register_dataclass
@@ -65,14 +78,17 @@ class ShelfSpec:
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """One upright prism standing on the shelf floor. Metres and radians.
+    """One upright object standing on the shelf floor: a prism, or a household mesh's convex hull. Metres, radians.
 
     kind:   one of OBJECT_KINDS.
-    x, y:   centre of the footprint in the world frame.
+    x, y:   centre of the footprint in the world frame (for a mesh, of its hull's bounding box).
     yaw:    rotation about z of the footprint's local x axis.
-    size:   (a, b): radius and radius for round objects, full side lengths along local x and y otherwise.
+    size:   (a, b): radius and radius for round objects, full side lengths along local x and y otherwise (for a
+            mesh, its scaled hull's bounding box; `gp3jax.world.meshes.mesh_object` fills it and the height in).
     height: full height.
     round:  True for a circular footprint (modelled as a convex polygon of `sides` sides).
+    mesh:   for kind "mesh", one of MESH_NAMES; empty otherwise.
+    scale:  for kind "mesh", the uniform scale of the mesh, within MESH_SCALES[mesh].
     """
 
     kind: str
@@ -82,10 +98,33 @@ class ObjectSpec:
     size: tuple[float, float]
     height: float
     round: bool = False
+    mesh: str = ""
+    scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind != "mesh" and not self.mesh:
+            return
+        if self.kind != "mesh":
+            raise ValueError(f"ObjectSpec.mesh={self.mesh!r} is only for kind 'mesh', got kind {self.kind!r}")
+        if self.mesh not in MESH_NAMES:
+            raise ValueError(f"ObjectSpec.mesh: unknown mesh {self.mesh!r}: expected one of {MESH_NAMES}")
+        lo, hi = MESH_SCALES[self.mesh]
+        if not np.isfinite(self.scale) or self.scale <= 0:
+            raise ValueError(f"ObjectSpec.scale of a {self.mesh} must be positive, got {self.scale!r}")
+        if not lo - 1e-9 <= self.scale <= hi + 1e-9:
+            raise ValueError(f"ObjectSpec.scale={self.scale!r} of a {self.mesh} is outside its range [{lo}, {hi}]")
+        if self.round:
+            raise ValueError("ObjectSpec.round: a mesh object's footprint is its hull's outline, not round")
+
+    @property
+    def is_mesh(self) -> bool:
+        return self.kind == "mesh"
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["size"] = list(self.size)
+        if not self.is_mesh:
+            del d["mesh"], d["scale"]
         return d
 
     @staticmethod
@@ -98,6 +137,8 @@ class ObjectSpec:
             size=(float(d["size"][0]), float(d["size"][1])),
             height=float(d["height"]),
             round=bool(d.get("round", False)),
+            mesh=str(d.get("mesh", "")),
+            scale=float(d.get("scale", 1.0)),
         )
 
 

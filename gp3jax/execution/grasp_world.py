@@ -47,14 +47,13 @@ import numpy as np
 from gp3jax.execution import gripper_2f85
 from gp3jax.types import SceneSpec
 from gp3jax.world import model as world_mod
-from gp3jax.world.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, corridor_half_width, footprint,
-                                   grip_width, narrowest_width, viewpoint_xy)
+from gp3jax.world.geometry import (FINGER_HALF_HEIGHT, PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec,
+                                   corridor_half_width, footprint, grasp_height, grip_width, narrowest_width,
+                                   viewpoint_xy)
 
 GRASP_DEPTH = 0.07
 """Palm face to grasp point (m): a rectangular cylinder held across its short side (long half-side <= 0.06 m)
 fits between the fingers without touching the palm."""
-FINGER_HALF_HEIGHT = 0.012
-"""Vertical half-extent of fingers and palm (m): every object (>= 0.12 m tall) stands taller than the gripper."""
 PALM_DEPTH = 0.04
 PALM_HALF_WIDTH = 0.03
 """Half-width (m) of the palm: less than the corridor half-width of the narrowest object (0.04 m wide)."""
@@ -278,11 +277,6 @@ def approach_quat(direction: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.stack([x, y, d], axis=1).ravel())
     return q
-
-
-def grasp_height(height: float) -> float:
-    """Grasp height (m) for an object of `height`: 45 % of it, kept clear of the floor and the object's top."""
-    return float(np.clip(0.45 * height, FINGER_HALF_HEIGHT + 0.02, height - FINGER_HALF_HEIGHT - 0.01))
 
 
 @dataclass(frozen=True)

@@ -288,7 +288,8 @@ def footprint_spec(widths: float | np.ndarray, margin: float = PRESHAPE_MARGIN,
     order = np.argsort(widths)
     return GripperSpec(opening=full, preshape=margin, finger=float(finger),
                        overshoot=float(max(fp.reach for fp in fps)), grip_margin=grip_margin, clearance=clearance,
-                       half_widths=tuple((float(widths[i]), float(fps[i].half_width)) for i in order))
+                       half_widths=tuple((float(widths[i]), float(fps[i].half_width)) for i in order),
+                       half_height=float("inf"))  # its linkage's height is not measured: it passes over nothing
 
 
 PLANNING_WIDTHS = np.round(np.arange(0.0025, 0.0801, 0.0025), 4)

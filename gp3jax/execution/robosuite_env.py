@@ -45,7 +45,7 @@ from gp3jax.execution import grasp_world, gripper_2f85
 from gp3jax.perception.sensing import FOV_DEG, IMAGE_SIZE, PAPER_VIEWPOINTS, Viewpoints
 from gp3jax.types import SceneSpec
 from gp3jax.world import scenes
-from gp3jax.world.geometry import ROBOTIQ_2F85
+from gp3jax.world.geometry import FINGER_HALF_HEIGHT, ROBOTIQ_2F85
 from gp3jax.world.model import OBJECT_DENSITY
 
 ROBOT_BASE_XY = np.array([-0.6, 0.0])
@@ -136,7 +136,7 @@ def box_gripper_xml() -> str:
     """MJCF of `BoxGripper`: `grasp_world.add_box_gripper`'s palm and two sliding fingers (same sizes, masses,
     friction and finger servo), its root at the back of the palm. Root frame: z = approach, y = closing axis."""
     g, t = ROBOTIQ_2F85, ROBOTIQ_2F85.finger
-    palm, half_h = grasp_world.PALM_DEPTH, grasp_world.FINGER_HALF_HEIGHT
+    palm, half_h = grasp_world.PALM_DEPTH, FINGER_HALF_HEIGHT
     finger_len = grasp_world.GRASP_DEPTH + g.overshoot
     contact = (f'friction="1.5 0.01 0.001" solref="{grasp_world.GRIPPER_SOLREF[0]} {grasp_world.GRIPPER_SOLREF[1]}" '
                'rgba="0.3 0.3 0.3 1" group="0"')

@@ -20,11 +20,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from gp3jax.execution.grasp_world import FINGER_HALF_HEIGHT, grasp_height
 from gp3jax.perception import sensing
 from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
-from gp3jax.world.geometry import (ROBOTIQ_2F85, VIEW_RADIUS, approach_corridor, corridor_half_width, footprint,
-                                   grip_width, shelf_boards, viewpoint_xy)
+from gp3jax.world.geometry import (FINGER_HALF_HEIGHT, ROBOTIQ_2F85, VIEW_RADIUS, approach_corridor,
+                                   corridor_half_width, footprint, grasp_height, grip_width, shelf_boards,
+                                   viewpoint_xy)
 
 PALETTE = np.array([
     [31, 119, 180], [255, 127, 14], [44, 160, 44], [148, 103, 189], [140, 86, 75], [227, 119, 194],

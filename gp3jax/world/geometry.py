@@ -15,6 +15,16 @@ from typing import Sequence
 import numpy as np
 
 from gp3jax.types import Intrinsics, ObjectSpec, ShelfSpec
+from gp3jax.world import meshes
+
+
+FINGER_HALF_HEIGHT = 0.012
+"""Vertical half-extent (m) of the box gripper's fingers and palm (`gp3jax.execution.grasp_world`)."""
+
+
+def grasp_height(height: float) -> float:
+    """Grasp height (m) for an object of `height`: 45 % of it, kept clear of the floor and the object's top."""
+    return float(np.clip(0.45 * height, FINGER_HALF_HEIGHT + 0.02, height - FINGER_HALF_HEIGHT - 0.01))
 
 
 @dataclass(frozen=True)
@@ -41,6 +51,7 @@ class GripperSpec:
     grip_margin: float = 0.005
     clearance: float = 0.003
     half_widths: tuple[tuple[float, float], ...] = ()
+    half_height: float = FINGER_HALF_HEIGHT
 
 
 ROBOTIQ_2F85 = GripperSpec()
@@ -61,9 +72,12 @@ def footprint(obj: ObjectSpec, sides: int = 20, pad_to: int | None = None) -> np
     """Convex footprint polygon [V, 2] of an object in the world frame, counter-clockwise.
 
     Round objects are regular `sides`-gons with the radius as circumradius (the same vertices as the simulated
-    convex mesh); other objects are their rectangle. `pad_to` repeats the last vertex up to that many vertices.
+    convex mesh); mesh objects the top-view outline of their hull (`meshes.outline`); other objects are their
+    rectangle. `pad_to` repeats the last vertex up to that many vertices.
     """
-    if obj.round:
+    if obj.is_mesh:
+        local = meshes.outline(obj)
+    elif obj.round:
         ang = 2 * np.pi * np.arange(sides) / sides
         local = np.stack([obj.size[0] * np.cos(ang), obj.size[1] * np.sin(ang)], -1)
     else:
@@ -78,10 +92,26 @@ def footprint(obj: ObjectSpec, sides: int = 20, pad_to: int | None = None) -> np
     return poly
 
 
+def footprint_vertices(objects: Sequence[ObjectSpec], sides: int = 20) -> int:
+    """The vertex count that every footprint of `objects` pads to: max(sides, 4), or more for a mesh's outline."""
+    return max([max(sides, 4)] + [len(meshes.outline(o)) for o in objects if o.is_mesh])
+
+
 def footprints(objects: tuple[ObjectSpec, ...] | list[ObjectSpec], sides: int = 20) -> np.ndarray:
-    """All footprints stacked [N, max(sides, 4), 2]."""
-    v = max(sides, 4)
+    """All footprints stacked [N, V, 2], V = `footprint_vertices(objects, sides)`."""
+    v = footprint_vertices(objects, sides)
     return np.stack([footprint(o, sides, pad_to=v) for o in objects]) if objects else np.zeros((0, v, 2))
+
+
+def polygon_area(poly: np.ndarray) -> float:
+    """Area (m^2) of a simple polygon [V, 2] (shoelace formula; repeated padding vertices add nothing)."""
+    x, y = poly[:, 0], poly[:, 1]
+    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def polygon_diameter(poly: np.ndarray) -> float:
+    """Largest width (m) of a convex polygon [V, 2] over all directions: its largest vertex distance."""
+    return float(np.linalg.norm(poly[:, None] - poly[None], axis=-1).max())
 
 
 def _edge_normals(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

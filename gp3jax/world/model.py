@@ -1,7 +1,8 @@
 """The MuJoCo world of a SceneSpec: shelf, free objects and (optionally) a floating Robotiq 2F-85 gripper.
 
 Built with MjSpec. Round objects are convex trimesh meshes (MJX has no cylinder-box or cylinder-mesh collision and
-`mjx.ray` never hits a cylinder primitive), the others are boxes, so the same model is accepted by
+`mjx.ray` never hits a cylinder primitive), household mesh objects their convex hull (`gp3jax.world.meshes`), the
+others are boxes, so the same model is accepted by
 `mjx.put_model`; rollout worlds for MJX's Warp implementation and their CPU MuJoCo twins may ask for cylinder
 primitives instead (`ROUND_GEOMS`). Geom groups say what a geom is and which rays see it:
 
@@ -13,7 +14,6 @@ line; its fingers keep their joints and the robosuite tendons that couple them.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -23,7 +23,9 @@ import numpy as np
 import trimesh
 
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.world import meshes
 from gp3jax.world.geometry import shelf_boards
+from gp3jax.world.meshes import robosuite_asset
 
 OBJECT_GROUP, SHELF_GROUP, GRIPPER_GROUP, GRIPPER_VISUAL_GROUP = 0, 1, 3, 4
 SENSED_GROUPS = np.array([1, 1, 0, 0, 0, 0], dtype=np.uint8)
@@ -31,17 +33,6 @@ SENSED_GROUPS = np.array([1, 1, 0, 0, 0, 0], dtype=np.uint8)
 GRIPPER_PARK = np.array([0.0, -1.5, 0.6])
 """Where the gripper waits, far outside the shelf and every camera's view (world frame, metres)."""
 OBJECT_DENSITY = 400.0  # kg / m^3: light household objects
-
-
-def robosuite_asset(*parts: str) -> str:
-    """Path of a file inside robosuite's model assets, found without importing robosuite (its import is slow)."""
-    spec = importlib.util.find_spec("robosuite")
-    if spec is None or not spec.submodule_search_locations:
-        raise RuntimeError("robosuite is not installed: it provides the Robotiq 2F-85 gripper model")
-    path = os.path.join(list(spec.submodule_search_locations)[0], "models", "assets", *parts)
-    if not os.path.exists(path):
-        raise RuntimeError(f"robosuite asset not found: {path}")
-    return path
 
 
 def object_mesh(obj: ObjectSpec, sides: int) -> trimesh.Trimesh:
@@ -73,7 +64,13 @@ def _add_object(spec: mujoco.MjSpec, k: int, obj: ObjectSpec, sides: int, round_
     body = spec.worldbody.add_body(name=f"object_{k}", pos=[obj.x, obj.y, obj.height / 2], quat=yaw_quat(obj.yaw))
     body.add_freejoint(name=f"object_{k}_joint")
     rgba = [0.2, 0.5, 0.9, 1] if obj.kind != "large" else [0.5, 0.5, 0.5, 1]
-    if obj.round and round_geom == "cylinder":
+    if obj.is_mesh:
+        mesh = meshes.hull_mesh(obj)
+        spec.add_mesh(name=f"object_{k}_mesh", uservert=mesh.vertices.astype(np.float32).ravel().tolist(),
+                      userface=mesh.faces.astype(np.int32).ravel().tolist())
+        body.add_geom(name=f"object_{k}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"object_{k}_mesh",
+                      group=OBJECT_GROUP, density=OBJECT_DENSITY, rgba=[0.85, 0.55, 0.2, 1])
+    elif obj.round and round_geom == "cylinder":
         if obj.size[0] != obj.size[1]:
             raise ValueError(f"object {k} has an elliptical footprint {obj.size}: a cylinder primitive is circular")
         body.add_geom(name=f"object_{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[obj.size[0], obj.height / 2, 0],

@@ -8,8 +8,13 @@ labeller, a check of the simulated labels, the "perfect ψ" upper bound of the p
 search.
 
 `pair_table(scene)[j, i, k]` plays the role of ψ(P_{j,i}^{X_{q_k}}) > 0.5:
-  i != j: the corridor to j from viewpoint k keeps at least `clearance` from i's footprint;
+  i != j: the corridor to j from viewpoint k keeps at least `clearance` from i's footprint, or, when i is lower
+          than the gripper's underside at j's grasp height (`geometry.grasp_height`, `GripperSpec.half_height`:
+          a lemon or a loaf under a tall target's grasp), the gripper passes over i and only j carried out
+          along the approach line must miss it;
   i == j: j fits between the fingers across the approach direction and the corridor misses the shelf walls.
+
+Objects are upright prisms of their footprint (a mesh object's footprint is its hull's top-view outline).
 """
 
 from __future__ import annotations
@@ -20,7 +25,24 @@ import numpy as np
 
 from gp3jax.types import SceneSpec
 from gp3jax.world.geometry import (PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, approach_corridor,
-                                   corridor_half_width, footprints, grip_width, separation, viewpoint_xy, wall_polygons)
+                                   corridor_half_width, footprints, grasp_height, grip_width, separation, viewpoint_xy,
+                                   wall_polygons)
+from gp3jax.world.meshes import convex_outline
+
+
+def passed_over(scene: SceneSpec, gripper: GripperSpec = ROBOTIQ_2F85) -> np.ndarray:
+    """[N(j), N(i)] bool: object i is lower than the gripper's underside, less `clearance`, when it approaches j."""
+    heights = np.array([o.height for o in scene.objects])
+    under = np.array([grasp_height(h) for h in heights]) - gripper.half_height - gripper.clearance
+    out = heights[None, :] < under[:, None]
+    np.fill_diagonal(out, False)
+    return out
+
+
+def carried_sweep(poly: np.ndarray, centre: np.ndarray, view: np.ndarray) -> np.ndarray:
+    """The region [V, 2] (convex, counter-clockwise) that footprint `poly` [P, 2] of an object at `centre` sweeps
+    when carried straight back toward `view` until its centre reaches it."""
+    return convex_outline(np.concatenate([poly, poly + (view - centre)]))
 
 
 def pair_table(
@@ -40,6 +62,13 @@ def pair_table(
     fits = width <= gripper.opening - gripper.grip_margin
     walls = (separation(cor[:, :, None], wall_polygons(scene.shelf)[None, None]) >= gripper.clearance).all(-1)
     clear[np.arange(n), np.arange(n)] = fits & walls
+    over = passed_over(scene, gripper)
+    for j in np.flatnonzero(over.any(1)):
+        hulls = [carried_sweep(polys[j], centres[j], v) for v in views]
+        v = max(len(h) for h in hulls)
+        sweeps = np.stack([np.concatenate([h, np.repeat(h[-1:], v - len(h), 0)]) for h in hulls])  # [K, V', 2]
+        low = np.flatnonzero(over[j])
+        clear[j, low] = (separation(sweeps[None], polys[low, None]) >= gripper.clearance)
     return clear
 
 
