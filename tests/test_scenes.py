@@ -86,7 +86,7 @@ def test_real_setting_overrides():
 @pytest.mark.parametrize(
     "scenario, overrides, match",
     [
-        (4, {}, "unknown scenario"),
+        (5, {}, "unknown scenario"),
         ("1", {}, "unknown scenario"),
         (1, {"num_objects": 40}, "more than fits"),
         (1, {"num_objects": 1}, "at least 2 objects"),

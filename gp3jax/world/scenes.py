@@ -4,6 +4,10 @@ Scenario 1: cylinders and square pillars, graspable from any direction.
 Scenario 2: scenario 1 plus rectangular cylinders with one side wider than the gripper opening (graspable only
             across their short side).
 Scenario 3: scenario 2 plus one large object that cannot be grasped at all (unseen in training).
+Scenario 4: household objects, robosuite's six meshes (`gp3jax.world.meshes`) at random scales and yaw: two or
+            three cereal boxes (wider than the gripper opening across their broad side, like scenario 2's
+            rectangular cylinders), the rest milk cartons, cans, bottles, loaves of bread and lemons; the target is
+            an object that fits between the fingers from every direction, occluded as in scenario 2.
 
 Every scene has its target partly visible from the front viewpoint and not graspable at the start: from no
 viewpoint is the straight approach to it free of other objects and the shelf walls.
@@ -16,12 +20,22 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from gp3jax.types import OBJECT_KINDS, ObjectSpec, SceneSpec, ShelfSpec
+from gp3jax.types import MESH_NAMES, MESH_SCALES, OBJECT_KINDS, ObjectSpec, SceneSpec, ShelfSpec
 from gp3jax.world import oracle
-from gp3jax.world.geometry import (PAPER_ANGLES, REAL_ANGLES, ROBOTIQ_2F85, GripperSpec, footprint, separation,
-                                   viewpoint_xy, wall_polygons)
+from gp3jax.world.geometry import (PAPER_ANGLES, REAL_ANGLES, ROBOTIQ_2F85, GripperSpec, footprint, footprint_vertices,
+                                   polygon_area, polygon_diameter, separation, viewpoint_xy, wall_polygons)
+from gp3jax.world.meshes import mesh_object
 
 SCENARIOS = (1, 2, 3)
+"""The paper's scenarios, those the planners are trained and evaluated on."""
+MESH_SCENARIO = 4
+"""The scenario of household mesh objects (no trained networks or Table I for it yet)."""
+ALL_SCENARIOS = SCENARIOS + (MESH_SCENARIO,)
+"""Every scenario `sample` makes."""
+TARGET_KINDS = ("cylinder", "square")
+"""Prism kinds that may be the target: graspable from any direction."""
+SCENE_KINDS = OBJECT_KINDS[:4] + MESH_NAMES
+"""What `sample(kinds=...)` takes: a prism kind, or a mesh's name for a mesh object of that mesh."""
 
 
 @dataclass(frozen=True)
@@ -44,9 +58,15 @@ RECT_YAW = np.deg2rad(55.0)
 
 def default_kinds(scenario: int, num_objects: int, rng: np.random.Generator) -> list[str]:
     """The object kinds of a scenario: index 0.. in placement order (largest first)."""
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}: expected one of {SCENARIOS}")
+    if scenario not in ALL_SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}: expected one of {ALL_SCENARIOS}")
     kinds: list[str] = []
+    if scenario == MESH_SCENARIO:
+        kinds = ["cereal"] * int(rng.integers(2, 4))
+        if len(kinds) > num_objects:
+            raise ValueError(f"scenario 4 needs at least {len(kinds)} objects, got num_objects={num_objects}")
+        others = [m for m in MESH_NAMES if m != "cereal"]
+        return kinds + [str(k) for k in rng.choice(others, size=num_objects - len(kinds))]
     if scenario == 3:
         kinds.append("large")
     if scenario >= 2:
@@ -58,8 +78,11 @@ def default_kinds(scenario: int, num_objects: int, rng: np.random.Generator) -> 
 
 
 def random_object(kind: str, rng: np.random.Generator, sizes: SizeRanges = SIZES) -> ObjectSpec:
-    """An object of `kind` with random dimensions and yaw, placed at the origin."""
+    """An object of `kind` (a prism kind, or a mesh name: SCENE_KINDS) with random dimensions and yaw, placed at
+    the origin. A mesh object's scale is uniform in MESH_SCALES of its mesh, its yaw uniform in [-pi, pi)."""
     yaw = float(rng.uniform(-np.pi, np.pi))
+    if kind in MESH_NAMES:
+        return mesh_object(kind, float(rng.uniform(*MESH_SCALES[kind])), yaw=yaw)
     h = float(rng.uniform(*sizes.height))
     if kind == "cylinder":
         r = float(rng.uniform(*sizes.cylinder_radius))
@@ -80,7 +103,7 @@ def random_object(kind: str, rng: np.random.Generator, sizes: SizeRanges = SIZES
             return ObjectSpec(kind, 0.0, 0.0, yaw, (r, r), h, round=True)
         return ObjectSpec(kind, 0.0, 0.0, yaw, (float(rng.uniform(*sizes.large_side)),
                                                float(rng.uniform(*sizes.large_side))), h)
-    raise ValueError(f"unknown object kind {kind!r}: expected one of {OBJECT_KINDS}")
+    raise ValueError(f"unknown object kind {kind!r}: expected one of {SCENE_KINDS}")
 
 
 MAX_FILL = 0.5
@@ -90,6 +113,10 @@ the minimum gap, would cover more than this fraction of the floor are refused at
 
 def footprint_area(obj: ObjectSpec, gap: float = 0.0) -> float:
     """Area (m^2) of the footprint grown by gap / 2 on every side."""
+    if obj.is_mesh:
+        poly = footprint(obj)
+        perimeter = float(np.linalg.norm(np.roll(poly, -1, 0) - poly, axis=-1).sum())
+        return polygon_area(poly) + perimeter * gap / 2 + np.pi * (gap / 2) ** 2
     if obj.round:
         return float(np.pi * (obj.size[0] + gap / 2) ** 2)
     return float((obj.size[0] + gap) * (obj.size[1] + gap))
@@ -110,7 +137,8 @@ def visible_fraction(
     pts = pts[facing]
     if len(pts) == 0:
         return 0.0
-    others = np.stack([footprint(o, sides, pad_to=max(sides, 4)) for k, o in enumerate(objects) if k != j])
+    v = footprint_vertices(objects, sides)
+    others = np.stack([footprint(o, sides, pad_to=v) for k, o in enumerate(objects) if k != j])
     # Pull each sample point slightly toward the eye so that j's own outline does not block it.
     pull = pts + 1e-4 * (eye_xy - pts) / np.linalg.norm(eye_xy - pts, axis=-1, keepdims=True)
     segs = np.stack([np.broadcast_to(eye_xy, pull.shape), pull, pull, np.broadcast_to(eye_xy, pull.shape)], 1)
@@ -124,7 +152,7 @@ def _place(
     """Rejection-sample positions for the objects in order; None when one cannot be placed."""
     placed: list[ObjectSpec] = []
     polys: list[np.ndarray] = []
-    v = max(sides, 4)
+    v = footprint_vertices(protos, sides)
     walls = wall_polygons(shelf)
     for proto in protos:
         for _ in range(tries):
@@ -145,13 +173,22 @@ def _place(
     return placed
 
 
+def target_candidate(obj: ObjectSpec, gripper: GripperSpec = ROBOTIQ_2F85, sides: int = 20) -> bool:
+    """Whether an object may be a scene's target: a cylinder or square pillar, or a mesh object that fits between
+    the fingers from every direction."""
+    if obj.is_mesh:
+        return polygon_diameter(footprint(obj, sides)) <= gripper.opening - gripper.grip_margin
+    return obj.kind in TARGET_KINDS
+
+
 def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
-    """A random scene of `scenario` (1, 2 or 3), the same for the same seed and overrides.
+    """A random scene of `scenario` (1, 2, 3 or 4), the same for the same seed and overrides.
 
     Overrides:
       shelf:        ShelfSpec, or width / depth / height (metres) to change the paper's 60 x 35 cm shelf.
       num_objects:  object count (default 12).
-      kinds:        explicit list of object kinds (overrides the scenario's mix), e.g. ["cylinder"] * 8.
+      kinds:        explicit list of object kinds (overrides the scenario's mix), e.g. ["cylinder"] * 8, or mesh
+                    names for mesh objects (SCENE_KINDS), e.g. ["milk", "can", "cereal"].
       angles:       viewpoint angles (degrees) for the "not graspable at the start" check (default paper's 7).
       min_gap:      minimum distance between objects and to the walls (default 0.01 m).
       min_visible:  minimum visible fraction of the target's outline from the front (default 0.25).
@@ -163,8 +200,8 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
 
     Raises ValueError for an unknown scenario or override, a negative seed, or when no valid scene can be made.
     """
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}: expected one of {SCENARIOS}")
+    if scenario not in ALL_SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}: expected one of {ALL_SCENARIOS}")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"a scene seed must be a non-negative integer, got {seed!r}")
     known = {"shelf", "width", "depth", "height", "num_objects", "kinds", "angles", "min_gap", "min_visible",
@@ -188,9 +225,9 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
 
     if "kinds" in overrides:
         kinds = [str(k) for k in overrides["kinds"]]
-        bad = [k for k in kinds if k not in OBJECT_KINDS]
+        bad = [k for k in kinds if k not in SCENE_KINDS]
         if bad:
-            raise ValueError(f"unknown object kinds {bad}: expected some of {OBJECT_KINDS}")
+            raise ValueError(f"unknown object kinds {bad}: expected some of {SCENE_KINDS}")
         if "num_objects" in overrides and int(overrides["num_objects"]) != len(kinds):
             raise ValueError(f"num_objects={overrides['num_objects']} but {len(kinds)} kinds were given")
     else:
@@ -198,8 +235,9 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
         if num_objects < 2:
             raise ValueError(f"a scene needs at least 2 objects (a target and a blocker), got {num_objects}")
         kinds = default_kinds(scenario, num_objects, rng)
-    if not any(k in ("cylinder", "square") for k in kinds):
-        raise ValueError("a scene needs at least one cylinder or square pillar to serve as the target")
+    if not any(k in TARGET_KINDS or k in MESH_NAMES for k in kinds):
+        raise ValueError("a scene needs at least one cylinder or square pillar (or a mesh object) to serve as the "
+                         "target")
 
     front = viewpoint_xy(shelf, [0.0])[0]
     for attempt in range(max_attempts):
@@ -221,7 +259,7 @@ def sample(scenario: int, seed: int, **overrides: Any) -> SceneSpec:
         graspable = oracle.prehensile_views(table, np.ones(len(placed), bool)).any(-1)
         candidates = [
             j for j, o in enumerate(placed)
-            if o.kind in ("cylinder", "square") and not graspable[j]
+            if target_candidate(o, gripper, sides) and not graspable[j]
             and visible_fraction(placed, j, front, sides) >= min_visible
         ]
         # The hardest retrievable candidate: the paper's targets sit deep behind several objects.
@@ -247,7 +285,10 @@ def mirror(spec: SceneSpec) -> SceneSpec:
     The shelf, the paper's viewpoint sets and the gripper are symmetric about that plane, so the mirrored scene
     seen and approached from viewpoint angle -a is the original seen and approached from a, with camera x
     negated: the exact relation that mirror augmentation of network states relies on. Mirroring twice gives the
-    scene back (up to yaw wrapping)."""
+    scene back (up to yaw wrapping). A mesh has no mirror image among the meshes: ValueError for mesh objects."""
+    if any(o.is_mesh for o in spec.objects):
+        raise ValueError("mirror: a scene of mesh objects cannot be mirrored (a mesh's mirror image is not a mesh)")
+
     def reflect(o: ObjectSpec) -> ObjectSpec:
         # A regular polygon's vertices sit at yaw + 2 pi k / sides: pi - yaw reflects them for any side count.
         # A rectangle is symmetric under a half turn, so -yaw reflects it and stays in the sampler's yaw range.
