@@ -36,14 +36,15 @@ from robosuite import macros
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import EmptyArena
 from robosuite.models.grippers import GripperModel, Robotiq85Gripper, register_gripper
-from robosuite.models.objects import BoxObject, CylinderObject, MujocoObject
+from robosuite.models.objects import BoxObject, CylinderObject, MujocoObject, MujocoXMLObject
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import find_elements, new_geom
 from robosuite.utils.observables import Observable, sensor
 
 from gp3jax.execution import grasp_world, gripper_2f85
 from gp3jax.perception.sensing import FOV_DEG, IMAGE_SIZE, PAPER_VIEWPOINTS, Viewpoints
-from gp3jax.types import SceneSpec
+from gp3jax.types import ObjectSpec, SceneSpec
+from gp3jax.world import meshes
 from gp3jax.world import scenes
 from gp3jax.world.geometry import FINGER_HALF_HEIGHT, ROBOTIQ_2F85
 from gp3jax.world.model import OBJECT_DENSITY
@@ -189,6 +190,43 @@ def _box_gripper_file() -> str:
     with open(path, "w") as f:
         f.write(box_gripper_xml())
     return path
+
+
+def hull_object_xml(obj: ObjectSpec, rgba: list[float]) -> str:
+    """robosuite's object XML of a mesh object (`gp3jax.world.meshes`): its hull, inline, as in gp3jax's world."""
+    hull = meshes.hull_mesh(obj)
+    vert = " ".join(f"{v:.7g}" for v in hull.vertices.ravel())
+    face = " ".join(str(int(f)) for f in hull.faces.ravel())
+    h = obj.height / 2
+    return f"""<mujoco model="{obj.mesh}_hull">
+  <asset><mesh name="hull_mesh" vertex="{vert}" face="{face}"/></asset>
+  <worldbody>
+    <body>
+      <body name="object">
+        <geom pos="0 0 0" mesh="hull_mesh" type="mesh" density="{OBJECT_DENSITY:g}" group="0"
+              rgba="{' '.join(f'{c:g}' for c in rgba)}"/>
+      </body>
+      <site rgba="0 0 0 0" size="0.005" pos="0 0 {-h:.6g}" name="bottom_site"/>
+      <site rgba="0 0 0 0" size="0.005" pos="0 0 {h:.6g}" name="top_site"/>
+      <site rgba="0 0 0 0" size="0.005" pos="{obj.size[0] / 2:.6g} {obj.size[1] / 2:.6g} 0"
+            name="horizontal_radius_site"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+class HullObject(MujocoXMLObject):
+    """A mesh object of a SceneSpec as a robosuite object: its convex hull, from a temporary XML file (robosuite
+    loads objects from files)."""
+
+    def __init__(self, name: str, obj: ObjectSpec, rgba: list[float]) -> None:
+        with tempfile.NamedTemporaryFile("w", suffix=".xml", prefix=f"gp3jax_{obj.mesh}_", delete=False) as f:
+            f.write(hull_object_xml(obj, rgba))
+        try:
+            super().__init__(f.name, name=name, joints="default", obj_type="all", duplicate_collision_geoms=True)
+        finally:
+            os.unlink(f.name)
 
 
 class AbsoluteFingerTarget:
@@ -386,7 +424,9 @@ class LateralShelf(ManipulationEnv):
             rgba = [0.2, 0.5, 0.9, 1] if o.kind != "large" else [0.5, 0.5, 0.5, 1]
             if k == self.scene.target:
                 rgba = [0.9, 0.2, 0.2, 1]
-            if o.round:
+            if o.is_mesh:
+                obj = HullObject(f"object_{k}", o, rgba)
+            elif o.round:
                 # A true cylinder: gp3jax's 20-gon inscribed in it differs by at most 1.2 % of the radius.
                 obj = CylinderObject(name=f"object_{k}", size=[o.size[0], o.height / 2], rgba=rgba,
                                      density=OBJECT_DENSITY)
