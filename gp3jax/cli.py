@@ -18,6 +18,10 @@ from gp3jax.evaluation.harness import (PLANNER_FLAGS, SEARCH_FLAGS, EvalConfig, 
 from gp3jax.planning.config import PlannerConfig, SearchConfig, add_arguments
 from gp3jax.runtime import compile_cache
 
+SCENE_CHOICES = (1, 2, 3, 4)
+"""`gp3 observe` and `gp3 plan`: the paper's scenarios and scenario 4 of household meshes
+(`gp3jax.world.scenes.ALL_SCENARIOS`, not imported here: a command's --help loads no world)."""
+
 
 def _viewpoints(setting: str):
     # Per command: each command loads only the stages it runs.
@@ -61,7 +65,7 @@ def observe_scene(scenario: int, seed: int, out: str, setting: str = "paper", no
         "scenario": scenario,
         "seed": seed,
         "setting": setting,
-        "objects": [o.kind for o in scene.objects],
+        "objects": [o.mesh or o.kind for o in scene.objects],
         "target": scene.target,
         "target_pixels_per_view": [int((obs.ids[k] == scene.target).sum()) for k in range(len(obs.angles))],
         "cloud_points": int(len(obj)),
@@ -288,7 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("observe", help="sample a scene, render its depth views and merged cloud to a folder")
-    p.add_argument("--scenario", type=int, default=2, choices=(1, 2, 3))
+    p.add_argument("--scenario", type=int, default=2, choices=SCENE_CHOICES,
+                   help="1-3: the paper's scenarios; 4: household mesh objects")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--setting", choices=("paper", "real"), default="paper",
@@ -299,7 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plan", help="plan the relocations that free a scene's target (a sampled scene, or an "
                        "observation file)")
-    p.add_argument("--scenario", type=int, default=2, choices=(1, 2, 3))
+    p.add_argument("--scenario", type=int, default=2, choices=SCENE_CHOICES,
+                   help="1-3: the paper's scenarios; 4: household mesh objects")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--setting", choices=("paper", "real"), default="paper")
     p.add_argument("--oracle", action="store_true", help="search on exact geometric answers instead of ψ/φ")
@@ -377,7 +383,8 @@ def _add_view_parser(sub) -> None:
                    "index (default: the file's own target)")
     p.add_argument("--segmentation", choices=("auto", "masks", "depth"), default="auto",
                    help="of an observation file: objects from its masks or from depth alone (default auto)")
-    p.add_argument("--scenario", type=int, default=None, choices=(1, 2, 3), help="scenario to plan (default 2)")
+    p.add_argument("--scenario", type=int, default=None, choices=SCENE_CHOICES,
+                   help="scenario to plan (default 2; 4: household mesh objects)")
     p.add_argument("--seed", type=int, default=None, help="scene seed (default 0)")
     p.add_argument("--setting", choices=("paper", "real"), default="paper")
     p.add_argument("--oracle", action="store_true",
