@@ -40,6 +40,18 @@ def test_hulls_are_small_and_outlines_convex():
         assert _outside(verts[:, :2], out).max() <= 1e-9
 
 
+def test_slabs_of_a_hull():
+    bottle = mesh_object("bottle", 1.0, 0.1, 0.2, 0.7)
+    full = geometry.band_footprint(bottle, -1.0, 1.0)
+    assert geometry.polygon_area(full) == pytest.approx(geometry.polygon_area(geometry.footprint(bottle)), rel=1e-9)
+    neck = geometry.band_footprint(bottle, 0.9 * bottle.height, bottle.height)
+    assert geometry.polygon_area(neck) < 0.5 * geometry.polygon_area(full)
+    assert _outside(neck, geometry.footprint(bottle)).max() <= 1e-9
+    assert geometry.band_footprint(bottle, bottle.height + 0.01, 1.0) is None
+    square = ObjectSpec("square", 0.0, 0.1, 0.3, (0.05, 0.05), 0.15)
+    np.testing.assert_array_equal(geometry.band_footprint(square, 0.1, 0.2), geometry.footprint(square))
+
+
 def test_world_hull_and_footprint_agree(six):
     w = model.build(six)
     for k, o in enumerate(six.objects):

@@ -47,7 +47,7 @@ import numpy as np
 from gp3jax.execution import gripper_2f85
 from gp3jax.types import SceneSpec
 from gp3jax.world import model as world_mod
-from gp3jax.world.geometry import (FINGER_HALF_HEIGHT, PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec,
+from gp3jax.world.geometry import (FINGER_HALF_HEIGHT, LIFT, PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec,
                                    corridor_half_width, footprint, grasp_height, grip_width, narrowest_width,
                                    viewpoint_xy)
 
@@ -78,7 +78,6 @@ episodes made when it squeezed inside the width across the approach only are not
 # The approach motion (`plan_approach`), the one whose outcomes label ψ and which the physical executor runs.
 SPEED = 0.4  # m/s of the approach and the retreat
 CLOSE_STEPS = 40
-LIFT = 0.01  # m the closed gripper rises before the retreat
 LIFT_STEPS = 10
 HOLD_STEPS = 10
 FRONT_MARGIN = 0.005  # m: the gripper starts this far in front of the shelf's front edge

@@ -20,6 +20,8 @@ from gp3jax.world import meshes
 
 FINGER_HALF_HEIGHT = 0.012
 """Vertical half-extent (m) of the box gripper's fingers and palm (`gp3jax.execution.grasp_world`)."""
+LIFT = 0.01
+"""How far (m) the closed gripper rises before it pulls the object back out (`grasp_world.plan_approach`)."""
 
 
 def grasp_height(height: float) -> float:
@@ -90,6 +92,21 @@ def footprint(obj: ObjectSpec, sides: int = 20, pad_to: int | None = None) -> np
             raise ValueError(f"cannot pad a {len(poly)}-gon to {pad_to} vertices")
         poly = np.concatenate([poly, np.repeat(poly[-1:], pad_to - len(poly), 0)])
     return poly
+
+
+def band_footprint(obj: ObjectSpec, z_lo: float, z_hi: float, sides: int = 20) -> np.ndarray | None:
+    """Top-view outline [V, 2] (world frame, counter-clockwise) of the part of an object between heights z_lo and
+    z_hi above the floor, None when it has none. A prism's is its footprint; a mesh object's the outline of its hull
+    cut to that slab (`meshes.section_outline`), narrower where the hull tapers (a bottle's neck, a lemon's ends)."""
+    if z_lo > obj.height or z_hi < 0.0:
+        return None
+    if not obj.is_mesh:
+        return footprint(obj, sides)
+    local = meshes.section_outline(obj, z_lo, z_hi)
+    if local is None:
+        return None
+    c, s = np.cos(obj.yaw), np.sin(obj.yaw)
+    return local @ np.array([[c, s], [-s, c]]) + np.array([obj.x, obj.y])
 
 
 def footprint_vertices(objects: Sequence[ObjectSpec], sides: int = 20) -> int:

@@ -137,6 +137,37 @@ def outline(obj: ObjectSpec) -> np.ndarray:
     return _unit_outline(obj.mesh) * obj.scale
 
 
+@functools.lru_cache(maxsize=None)
+def _unit_edges(name: str) -> np.ndarray:
+    faces = unit_hull(name)[1]
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    return np.unique(edges, axis=0)
+
+
+def section_outline(obj: ObjectSpec, z_lo: float, z_hi: float) -> np.ndarray | None:
+    """The top-view outline [V, 2] (local frame, counter-clockwise) of a mesh object's hull cut to heights z_lo..z_hi
+    above the floor (metres; the hull stands on the floor from 0 to its height), None when the slab misses it. A
+    slab that only touches the hull (fewer than three distinct points) gives a 1 mm square about them."""
+    check(obj)
+    lo, hi = max(float(z_lo), 0.0), min(float(z_hi), obj.height)
+    if lo > hi:
+        return None
+    verts = unit_hull(obj.mesh)[0] * obj.scale
+    z = verts[:, 2] + obj.height / 2
+    pts = [verts[(z >= lo) & (z <= hi), :2]]
+    a, b = _unit_edges(obj.mesh).T
+    for plane in (lo, hi):
+        cut = (z[a] - plane) * (z[b] - plane) < 0
+        t = (plane - z[a][cut]) / (z[b][cut] - z[a][cut])
+        pts.append(verts[a[cut], :2] + t[:, None] * (verts[b[cut], :2] - verts[a[cut], :2]))
+    p = np.concatenate(pts)
+    if not len(p):
+        return None
+    if len(np.unique(np.round(p, 9), axis=0)) < 3:
+        p = (p[:, None] + 0.0005 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]])).reshape(-1, 2)
+    return convex_outline(p)
+
+
 def hull_mesh(obj: ObjectSpec) -> trimesh.Trimesh:
     """A mesh object's hull in its body frame (origin at the hull's bounding-box centre), scaled."""
     check(obj)
