@@ -175,3 +175,14 @@ def test_robosuite_lateral_shelf_holds_mesh_objects(six):
         env.step(np.zeros(env.action_dim))
     assert np.abs(env.object_positions() - start).max() < 0.002  # the hulls rest on the floor
     env.close()
+
+
+def test_viewer_draws_the_hull(six):
+    from gp3jax.viewer.scene import object_mesh  # the viewer stage: only this test needs it
+
+    for o in six.objects:
+        verts, faces = object_mesh(o)
+        assert faces.max() < len(verts)
+        assert _outside(verts[:, :2].astype(float), geometry.footprint(o)).max() <= 1e-6
+        assert verts[:, 2].min() == pytest.approx(0.0, abs=1e-6)
+        assert verts[:, 2].max() == pytest.approx(o.height, abs=1e-6)

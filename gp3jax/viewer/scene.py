@@ -21,7 +21,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from gp3jax.perception import sensing
-from gp3jax.types import Cloud, Observation, SceneSpec, ShelfSpec
+from gp3jax.types import Cloud, ObjectSpec, Observation, SceneSpec, ShelfSpec
+from gp3jax.world import meshes
 from gp3jax.world.geometry import (FINGER_HALF_HEIGHT, ROBOTIQ_2F85, VIEW_RADIUS, approach_corridor,
                                    corridor_half_width, footprint, grasp_height, grip_width, shelf_boards,
                                    viewpoint_xy)
@@ -237,6 +238,18 @@ class ViewerScene:
                 "cameras": [{"angle": c.angle, "position": r4(c.position), "wxyz": r4(c.wxyz),
                              "fov": round(c.fov, 5), "aspect": round(c.aspect, 5)} for c in self.cameras],
                 "frames": frames, "outcome": self.outcome}
+
+
+def object_mesh(o: ObjectSpec, sides: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Triangle mesh (vertices [V, 3] float32 in the world frame, faces [F, 3] int32) of an object as the simulator
+    has it: a mesh object's convex hull, else the prism over its footprint."""
+    if not o.is_mesh:
+        return prism(footprint(o, sides), 0.0, o.height)
+    hull = meshes.hull_mesh(o)
+    c, s = np.cos(o.yaw), np.sin(o.yaw)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    verts = np.asarray(hull.vertices) @ rot.T + np.array([o.x, o.y, o.height / 2])
+    return verts.astype(np.float32), np.asarray(hull.faces, np.int32)
 
 
 def prism(poly: np.ndarray, z0: float, z1: float) -> tuple[np.ndarray, np.ndarray]:

@@ -4,9 +4,9 @@
     app.wait()                                                  # until Ctrl-C
 
 The scene: the shelf boards, the camera frustum of every viewpoint, and per move (a slider steps through them) the
-cloud the planner saw coloured by object, the objects still on the shelf as translucent prisms, the object taken
-out, its approach corridor from the chosen viewpoint (highlighted) and the target's marker. Picking an object (in
-the list, or by clicking its prism) shows its ψ row and φ at that move.
+cloud the planner saw coloured by object, the objects still on the shelf as translucent prisms (mesh objects as
+their hulls), the object taken out, its approach corridor from the chosen viewpoint (highlighted) and the target's
+marker. Picking an object (in the list, or by clicking its prism) shows its ψ row and φ at that move.
 
 viser is imported here only, when a viewer is made: gp3jax imports without it. A port in use is passed over for
 the next free one (`ViewerApp.port` is the one bound).
@@ -19,9 +19,8 @@ import time
 
 import numpy as np
 
-from gp3jax.viewer.scene import (SHELF_COLOUR, ViewerScene, degrees, describe_move, format_psi_row, point_colours,
-                                 prism, shelf_boxes)
-from gp3jax.world.geometry import footprint
+from gp3jax.viewer.scene import (SHELF_COLOUR, ViewerScene, degrees, describe_move, format_psi_row, object_mesh,
+                                 point_colours, prism, shelf_boxes)
 
 MISSING = "gp3 view needs viser, the viewer extra: pip install -e '.[viewer]'"
 CORRIDOR_COLOUR = (255, 140, 0)
@@ -100,7 +99,7 @@ class ViewerApp:
         for j, o in enumerate(f.objects):
             if not f.present[j]:
                 continue
-            verts, faces = prism(footprint(o, sides), 0.0, o.height)
+            verts, faces = object_mesh(o, sides)
             moved = j == f.obj
             mesh = scene.add_mesh_simple(f"{root}/objects/{j}", verts, faces, color=tuple(int(c) for c in colours[j]),
                                          opacity=0.85 if moved else 0.3, flat_shading=True)
