@@ -99,10 +99,15 @@ def _unit_outline(name: str) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def _unit_extents(name: str) -> tuple[float, float, float]:
+    verts = unit_hull(name)[0]
+    return tuple(float(e) for e in verts.max(0) - verts.min(0))
+
+
 def unit_extents(name: str) -> np.ndarray:
     """Full size [3] (metres) of mesh `name`'s hull at scale 1 along its local x, y and z."""
-    verts = unit_hull(name)[0]
-    return verts.max(0) - verts.min(0)
+    return np.array(_unit_extents(name))
 
 
 def mesh_object(name: str, scale: float, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> ObjectSpec:
@@ -122,11 +127,11 @@ def mesh_object(name: str, scale: float, x: float = 0.0, y: float = 0.0, yaw: fl
 
 def check(obj: ObjectSpec) -> None:
     """Raise ValueError unless a mesh object's height and size are those of its scaled hull (`mesh_object`)."""
-    ext = unit_extents(obj.mesh) * obj.scale
-    if not np.isclose(obj.height, ext[2], rtol=0, atol=1e-6):
+    ext = [e * obj.scale for e in _unit_extents(obj.mesh)]
+    if abs(obj.height - ext[2]) > 1e-6:
         raise ValueError(f"height={obj.height!r} of a {obj.mesh} at scale {obj.scale} should be {ext[2]:.6f} "
                          "(make mesh objects with gp3jax.world.meshes.mesh_object)")
-    if not np.allclose(obj.size, ext[:2], rtol=0, atol=1e-6):
+    if abs(obj.size[0] - ext[0]) > 1e-6 or abs(obj.size[1] - ext[1]) > 1e-6:
         raise ValueError(f"size={tuple(obj.size)!r} of a {obj.mesh} at scale {obj.scale} should be "
                          f"{tuple(np.round(ext[:2], 6))} (make mesh objects with gp3jax.world.meshes.mesh_object)")
 
