@@ -44,7 +44,7 @@ def make_node_eval(ev: Evaluator, cfg: SearchConfig) -> Callable:
 
     def one(params: Any, inp: SearchInput, removed: jax.Array) -> NodeEval:
         scores = ev.prehensile(params, inp.data, removed)
-        return batching.evaluate(ev, cfg, params, inp, removed, scores, is_root=True)
+        return batching.evaluate(ev, cfg, params, inp, removed=removed, root_scores=scores, is_root=True)
 
     return jax.jit(one)
 

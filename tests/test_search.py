@@ -731,13 +731,15 @@ def test_packed_evaluations_equal_one_by_one(random_scenes, step):
     assert batching.packing_width(ev, cfg, 5) == 4 and batching.packing_width(ev, cfg, 1) == 1
     assert batching.packing_width(ORACLE_EVALUATOR, cfg, 5) == 5
     removed = jnp.zeros((5, 12), bool).at[:, 0].set(True).at[1, 3].set(True)
-    want = [batching.evaluate(ev, cfg, None, jax.tree.map(lambda x: x[b], inp), removed[b], inp.data["table"][b])
+    want = [batching.evaluate(ev, cfg, None, jax.tree.map(lambda x: x[b], inp), removed=removed[b],
+                              root_scores=inp.data["table"][b])
             for b in range(5)]
     assert all(int(w.priority_states) == 12 for w in want)
     share = dataclasses.replace(ev, priority_states=3)  # a group scorer's share: `evaluate` still scores 12
-    assert int(batching.evaluate(share, cfg, None, jax.tree.map(lambda x: x[0], inp), removed[0],
-                                 inp.data["table"][0]).priority_states) == 12
-    many = jax.jit(lambda need: batching.evaluate_many(ev, cfg, None, inp, removed, inp.data["table"], need))
+    assert int(batching.evaluate(share, cfg, None, jax.tree.map(lambda x: x[0], inp), removed=removed[0],
+                                 root_scores=inp.data["table"][0]).priority_states) == 12
+    many = jax.jit(lambda need: batching.evaluate_many(ev, cfg, None, inp, removed=removed,
+                                                             root_scores=inp.data["table"], need=need))
     # Counts 0, 1, 3 (a call of 2 and one of 1 with step 2), 4 (one full call) and 5 (a full call and one more).
     for need in ([0, 0, 0, 0, 0], [0, 0, 0, 1, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 1], [1, 1, 1, 1, 1]):
         got = many(jnp.array(need, bool))

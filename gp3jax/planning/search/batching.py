@@ -16,7 +16,7 @@ from gp3jax.planning.decision import decide_all
 from gp3jax.planning.search.base import Evaluator, NodeEval, SearchInput, empty_evals
 
 
-def _decide(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
+def _decide(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, *, removed: jax.Array,
             root_scores: jax.Array, is_root: bool) -> tuple:
     """A node's pair scores [S, S, K], present [S], eq. (2)'s prehensile objects [S] with their viewpoints [S],
     and its movable slots [S]: present, prehensile and not the target, the only ones whose φ the search reads."""
@@ -28,7 +28,7 @@ def _decide(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, rem
     return scores, present, ok, best, movable
 
 
-def _node_eval(cfg: SearchConfig, ok: jax.Array, best: jax.Array, movable: jax.Array, prio: jax.Array,
+def _node_eval(cfg: SearchConfig, *, ok: jax.Array, best: jax.Array, movable: jax.Array, prio: jax.Array,
                target: jax.Array, scored: jax.Array) -> NodeEval:
     kept = movable & (prio >= cfg.prune_below)
     # Pruning narrows the search; it never empties a node that has prehensile moves (an untrained or pessimistic
@@ -38,27 +38,31 @@ def _node_eval(cfg: SearchConfig, ok: jax.Array, best: jax.Array, movable: jax.A
                     target_ok=ok[target], priority_states=jnp.asarray(scored, jnp.int32))
 
 
-def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
+def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, *, removed: jax.Array,
              root_scores: jax.Array, is_root: bool = False) -> NodeEval:
     """Score one node (removal mask [S]) with the evaluator; the root's pair scores serve the root itself and,
     when the evaluator reuses them, every other node."""
-    scores, present, ok, best, movable = _decide(ev, cfg, params, inp, removed, root_scores, is_root)
+    scores, present, ok, best, movable = _decide(ev, cfg, params, inp, removed=removed, root_scores=root_scores,
+                                                 is_root=is_root)
     prio = ev.priority(params, inp.data, removed, scores, present, inp.target)
     # `priority` scores every slot, whatever share of a group call priority_states gives; 0 means no network.
-    return _node_eval(cfg, ok, best, movable, prio, inp.target, removed.shape[0] if ev.priority_states else 0)
+    return _node_eval(cfg, ok=ok, best=best, movable=movable, prio=prio, target=inp.target,
+                      scored=removed.shape[0] if ev.priority_states else 0)
 
 
-def evaluate_group(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
+def evaluate_group(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, *, removed: jax.Array,
                    root_scores: jax.Array, real: jax.Array, is_root: bool = False) -> NodeEval:
     """`evaluate` of W nodes (inp fields, removed and root_scores with a leading axis W) with the evaluator's
     priority_group: φ is scored only on the live slots (movable, at a node that is not a success node) of the
     nodes where real [W], in one call. Slots that are not live get φ 0; the search never reads them."""
     scores, present, ok, best, movable = jax.vmap(
-        lambda i, r, sc: _decide(ev, cfg, params, i, r, sc, is_root))(inp, removed, root_scores)
+        lambda i, r, sc: _decide(ev, cfg, params, i, removed=r, root_scores=sc, is_root=is_root))(
+        inp, removed, root_scores)
     target_ok = jnp.take_along_axis(ok, inp.target[:, None], axis=1)
     live = movable & ~target_ok & real[:, None]
     prio = jnp.where(live, ev.priority_group(params, inp.data, removed, scores, present, inp.target, live), 0.0)
-    return jax.vmap(functools.partial(_node_eval, cfg))(ok, best, movable, prio, inp.target, live.sum(-1))
+    return jax.vmap(functools.partial(_node_eval, cfg))(ok=ok, best=best, movable=movable, prio=prio,
+                                                        target=inp.target, scored=live.sum(-1))
 
 
 def group_size(budget: int, per_item: int, items: int) -> int:
@@ -123,7 +127,7 @@ def next_call(widths: tuple[int, ...], left: jax.Array) -> jax.Array:
     return jnp.minimum(jnp.sum(jnp.asarray(widths) > left), len(widths) - 1)
 
 
-def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, removed: jax.Array,
+def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, *, removed: jax.Array,
                   root_scores: jax.Array, need: jax.Array, is_root: bool = False) -> NodeEval:
     """Evaluate the nodes (removal masks [B, S]) of the scenes where need [B]; the others get zeros.
 
@@ -137,7 +141,7 @@ def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInpu
     order = jnp.nonzero(need, size=b, fill_value=b)[0]
     order = jnp.concatenate([order, jnp.full(widths[0] - 1, b, order.dtype)])  # the padding of a one-width call
     count = need.sum()
-    one = jax.vmap(lambda i, r, sc: evaluate(ev, cfg, params, i, r, sc, is_root))
+    one = jax.vmap(lambda i, r, sc: evaluate(ev, cfg, params, i, removed=r, root_scores=sc, is_root=is_root))
 
     def call(width: int, start: jax.Array, out: NodeEval) -> NodeEval:
         idx = jax.lax.dynamic_slice(order, (start,), (width,))
@@ -145,8 +149,8 @@ def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInpu
         if ev.priority_group is None:
             e = one(jax.tree.map(take, inp), take(removed), take(root_scores))
         else:
-            e = evaluate_group(ev, cfg, params, jax.tree.map(take, inp), take(removed), take(root_scores), idx < b,
-                               is_root)
+            e = evaluate_group(ev, cfg, params, jax.tree.map(take, inp), removed=take(removed),
+                               root_scores=take(root_scores), real=idx < b, is_root=is_root)
         return jax.tree.map(lambda o, v: o.at[idx].set(v, mode="drop"), out, e)
 
     def body(carry):

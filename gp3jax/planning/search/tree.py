@@ -6,6 +6,7 @@ the plan (`extract_plan`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -69,31 +70,53 @@ def empty_trees(b: int, s: int, cfg: SearchConfig) -> Tree:
     )
 
 
-def lookup_mask(tree: Tree, removed: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Where a removal mask [S] was evaluated before in this tree: (found, chain, state)."""
+class MaskLookup(NamedTuple):
+    """Where a removal mask was evaluated before in a tree (`find_mask`): state `state` of chain `chain`, when
+    `found` (bool); chain and state are 0 otherwise."""
+
+    found: jax.Array
+    chain: jax.Array  # int32
+    state: jax.Array  # int32
+
+
+class ChainTail(NamedTuple):
+    """The greedy rollout from a chain's state (`chain_tail`)."""
+
+    success: jax.Array  # bool: it ends with the target prehensile
+    length: jax.Array  # int32: its relocations
+    actions: jax.Array  # [D] int32, -1 padded
+    views: jax.Array  # [D] int32, -1 padded
+    target_view: jax.Array  # int32
+
+
+def lookup_mask(tree: Tree, removed: jax.Array) -> MaskLookup:
+    """Where a removal mask [S] was evaluated before in this tree."""
     length = tree.chain_removed.shape[1]
     match = jnp.all(tree.chain_removed == removed, axis=-1) & (jnp.arange(length) < tree.chain_size[:, None])
     flat = jnp.argmax(match.reshape(-1)).astype(jnp.int32)
-    return match.any(), flat // length, flat % length
+    return MaskLookup(found=match.any(), chain=flat // length, state=flat % length)
 
 
-def find_mask(cfg: SearchConfig, tree: Tree, removed: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+def find_mask(cfg: SearchConfig, tree: Tree, removed: jax.Array) -> MaskLookup:
     """`lookup_mask`, or a miss when the search keeps no transposition table."""
     if cfg.transpositions:
         return lookup_mask(tree, removed)
-    return jnp.bool_(False), jnp.int32(0), jnp.int32(0)
+    return MaskLookup(found=jnp.bool_(False), chain=jnp.int32(0), state=jnp.int32(0))
 
 
-def chain_tail(cfg: SearchConfig, tree: Tree, chain: jax.Array, state: jax.Array) -> tuple:
-    """The greedy rollout from state `state` of chain `chain`: (success, relocations, actions [D], views [D],
-    target_view). The rollout from a node depends on its mask alone, so it is the rest of any chain through it."""
+def chain_tail(cfg: SearchConfig, tree: Tree, at: MaskLookup) -> ChainTail:
+    """The greedy rollout from state `at.state` of chain `at.chain`. The rollout from a node depends on its mask
+    alone, so it is the rest of any chain through it."""
     d = cfg.max_depth
+    chain, state = at.chain, at.state
     n = tree.chain_length[chain] - state
     idx = jnp.arange(d)
     src = jnp.clip(idx + state, 0, d - 1)
     keep = idx < n
-    return (tree.chain_success[chain], n, jnp.where(keep, tree.chain_actions[chain, src], -1),
-            jnp.where(keep, tree.chain_views[chain, src], -1), tree.chain_target_view[chain])
+    return ChainTail(success=tree.chain_success[chain], length=n,
+                     actions=jnp.where(keep, tree.chain_actions[chain, src], -1),
+                     views=jnp.where(keep, tree.chain_views[chain, src], -1),
+                     target_view=tree.chain_target_view[chain])
 
 
 def node_kind(cfg: SearchConfig, e: NodeEval, depth: jax.Array) -> jax.Array:
@@ -107,45 +130,56 @@ def child_g(tree: Tree, child: jax.Array, step: float) -> jax.Array:
     return jnp.where(tree.kind[child] == 1, 1.0, jnp.maximum(tree.value[child] - step, 0.0))
 
 
+class PlanWalk(NamedTuple):
+    """The loop state of `extract_plan`: the node reached, the n relocations so far and their viewpoints."""
+
+    node: jax.Array  # int32
+    n: jax.Array  # int32
+    objects: jax.Array  # [D] int32, -1 padded
+    views: jax.Array  # [D] int32, -1 padded
+    target_view: jax.Array  # int32
+    done: jax.Array  # int32: 1 once the walk has ended
+
+
 def extract_plan(cfg: SearchConfig, tree: Tree) -> Plan:
     """Follow the best values from the root: tree children while they beat a node's own rollout, then the
     rollout's relocations. The last move makes the target prehensile."""
     d = cfg.max_depth
 
-    def cond(c):
-        return c["done"] == 0
+    def cond(c: PlanWalk):
+        return c.done == 0
 
-    def body(c):
-        node = c["node"]
+    def body(c: PlanWalk) -> PlanWalk:
+        node = c.node
         kids = tree.children[node]
         g = jnp.where(kids >= 0, tree.child_value[node], -1.0)
         a = jnp.argmax(g + 1e-3 * jnp.where(kids >= 0, tree.visits[jnp.maximum(kids, 0)], 0) / (
             1.0 + tree.visits[node])).astype(jnp.int32)
         use_rollout = (tree.rollout_value[node] >= g[a]) | (g[a] <= 0.0)
-        n = c["n"]
+        n = c.n
         # rollout: copy the whole sequence and stop
         ro_len = jnp.sum(tree.rollout_actions[node] >= 0)
         idx = jnp.arange(d)
         shifted_a = jnp.where((idx >= n) & (idx < n + ro_len),
-                              tree.rollout_actions[node][jnp.clip(idx - n, 0, d - 1)], c["objects"])
+                              tree.rollout_actions[node][jnp.clip(idx - n, 0, d - 1)], c.objects)
         shifted_v = jnp.where((idx >= n) & (idx < n + ro_len),
-                              tree.rollout_views[node][jnp.clip(idx - n, 0, d - 1)], c["views"])
-        ro = dict(node=node, n=n + ro_len, objects=shifted_a, views=shifted_v,
-                  target_view=tree.target_view[node], done=jnp.int32(1))
+                              tree.rollout_views[node][jnp.clip(idx - n, 0, d - 1)], c.views)
+        ro = PlanWalk(node=node, n=n + ro_len, objects=shifted_a, views=shifted_v,
+                      target_view=tree.target_view[node], done=jnp.int32(1))
         child = kids[a]
-        step = dict(node=child, n=n + 1, objects=c["objects"].at[n].set(a),
-                    views=c["views"].at[n].set(tree.evals.best_view[node, a]),
-                    target_view=tree.target_view[jnp.maximum(child, 0)],
-                    done=(tree.kind[jnp.maximum(child, 0)] == 1).astype(jnp.int32) | (n + 1 >= d))
+        step = PlanWalk(node=child, n=n + 1, objects=c.objects.at[n].set(a),
+                        views=c.views.at[n].set(tree.evals.best_view[node, a]),
+                        target_view=tree.target_view[jnp.maximum(child, 0)],
+                        done=(tree.kind[jnp.maximum(child, 0)] == 1).astype(jnp.int32) | (n + 1 >= d))
         return jax.tree.map(lambda r, s: jnp.where(use_rollout, r, s), ro, step)
 
     root_success = tree.kind[0] == 1
-    init = dict(node=jnp.int32(0), n=jnp.int32(0), objects=jnp.full(d, -1, jnp.int32),
-                views=jnp.full(d, -1, jnp.int32), target_view=tree.target_view[0],
-                done=(root_success | (tree.value[0] <= 0.0)).astype(jnp.int32))
+    init = PlanWalk(node=jnp.int32(0), n=jnp.int32(0), objects=jnp.full(d, -1, jnp.int32),
+                    views=jnp.full(d, -1, jnp.int32), target_view=tree.target_view[0],
+                    done=(root_success | (tree.value[0] <= 0.0)).astype(jnp.int32))
     out = jax.lax.while_loop(cond, body, init)
     found = root_success | (tree.value[0] > 0.0)
-    return Plan(objects=jnp.where(found, out["objects"], -1), views=jnp.where(found, out["views"], -1),
-                length=jnp.where(found, out["n"], 0), target_view=jnp.where(found, out["target_view"], -1),
+    return Plan(objects=jnp.where(found, out.objects, -1), views=jnp.where(found, out.views, -1),
+                length=jnp.where(found, out.n, 0), target_view=jnp.where(found, out.target_view, -1),
                 found=found, value=tree.value[0], num_nodes=tree.num_nodes, num_evaluations=tree.num_evaluations,
                 num_priority_states=tree.num_priority_states)
