@@ -127,10 +127,11 @@ def time_node(cfg: NetConfig, context: str, num_points: int, repeats: int, chunk
     S slots (random weights: the time does not depend on them)."""
     params = {"psi": prehensile.init(jax.random.key(0), cfg), "phi": priority.init(jax.random.key(1), cfg)}
     node = make_inputs(1, num_points)[0]
-    psi = jax.jit(lambda p, d, r: psi_mod.network_prehensile(p, d, r, cfg, context, chunk))
-    phi = jax.jit(lambda p, d, r, t: phi_mod.network_priority(p, d, r, None, None, t, cfg, chunk))
-    psi_sec = median_seconds(lambda: psi(params, node.data, node.removed), repeats)
-    phi_sec = median_seconds(lambda: phi(params, node.data, node.removed, node.target), repeats)
+    psi = jax.jit(lambda p, d, r: psi_mod.network_prehensile(p, d, r, cfg=cfg, context=context, chunk=chunk))
+    phi = jax.jit(lambda p, d, r, t: phi_mod.network_priority(p, d, removed=r, scores=None, present=None, target=t,
+                                                              cfg=cfg, chunk=chunk))
+    psi_sec = median_seconds(lambda: psi(params, node.data.scene, node.removed), repeats)
+    phi_sec = median_seconds(lambda: phi(params, node.data.scene, node.removed, node.target), repeats)
     return {"device": provenance.device_name(), "config": cfg.name, "net": "node", "context": context,
             "num_points": num_points, "batch": S * S * K, "states_per_s": S * S * K / psi_sec,
             "node_ms": 1e3 * (psi_sec + phi_sec), "psi_ms": 1e3 * psi_sec, "phi_ms": 1e3 * phi_sec,

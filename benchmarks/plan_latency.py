@@ -53,7 +53,7 @@ from gp3jax.planning.config import DEFAULT_PIECES, PieceConfig, SearchConfig  # 
 from gp3jax.planning.scoring import evaluators, passes, phi as phi_mod, psi as psi_mod, psi_pieces  # noqa: E402
 from gp3jax.planning.scoring.passes import PIECE_CAPACITY, PRUNE_CAPACITY  # noqa: E402
 from gp3jax.planning.search import batching, search  # noqa: E402
-from gp3jax.planning.search.base import Evaluator, SearchInput  # noqa: E402
+from gp3jax.planning.search.base import Evaluator, PrehensileScorer, PriorityScorer, SearchInput  # noqa: E402
 from gp3jax.runtime.provenance import device_name  # noqa: E402
 
 DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "plan_latency.json")
@@ -62,27 +62,35 @@ DEFAULT_OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results"
 def _bench_scores(data, psi):
     """The oracle's table with the network's scores as a small perturbation, so that the plans are the oracle's
     while the network work is the network's."""
-    return jnp.where(data["table"] > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
+    return jnp.where(data.table > 0.5, 0.75, 0.25) + 1e-3 * (psi - 0.5)
 
 
-def _bench_prehensile(params, data, removed, cfg, context, chunk, prune=None, split=None):
-    return _bench_scores(data, psi_mod.network_prehensile(params, data, removed, cfg, context, chunk, prune=prune,
-                                                          split=split))
+def _bench_prehensile(params, data, removed, *, cfg, context, chunk, prune=None, split=None):
+    return _bench_scores(data, psi_mod.network_prehensile(params, data.scene, removed, cfg=cfg, context=context,
+                                                          chunk=chunk, prune=prune, split=split))
 
 
-def _bench_prehensile_group(params, data, removed, cfg, context, chunk, prune=None, split=None):
-    return _bench_scores(data, psi_mod.network_prehensile_group(params, data, removed, cfg, context, chunk,
-                                                                prune=prune, split=split))
+def _bench_prehensile_group(params, data, removed, *, cfg, context, chunk, prune=None, split=None):
+    return _bench_scores(data, psi_mod.network_prehensile_group(params, data.scene, removed, cfg=cfg,
+                                                                context=context, chunk=chunk, prune=prune,
+                                                                split=split))
 
 
-def _bench_priority(params, data, removed, scores, present, target, cfg, chunk):
-    phi = phi_mod.network_priority(params, data, removed, scores, present, target, cfg, chunk)
-    return evaluators.oracle_priority(params, data, removed, scores, present, target) + 1e-3 * jnp.tanh(phi)
+def _bench_root_cost(data, *, num_slots, margin):
+    return psi_mod.pruned_root_cost(data.scene, num_slots, margin)
 
 
-def _bench_priority_group(params, data, removed, scores, present, target, live, cfg):
-    phi = phi_mod.network_priority_group(params, data, removed, scores, present, target, live, cfg)
-    oracle = jax.vmap(lambda *a: evaluators.oracle_priority(params, *a))(data, removed, scores, present, target)
+def _bench_priority(params, data, *, cfg, chunk, **node):
+    phi = phi_mod.network_priority(params, data.scene, cfg=cfg, chunk=chunk, **node)
+    return evaluators.oracle_priority(params, data, **node) + 1e-3 * jnp.tanh(phi)
+
+
+def _bench_priority_group(params, data, *, removed, scores, present, target, live, cfg):
+    phi = phi_mod.network_priority_group(params, data.scene, removed=removed, scores=scores, present=present,
+                                         target=target, live=live, cfg=cfg)
+    oracle = jax.vmap(lambda d, r, sc, pr, t: evaluators.oracle_priority(params, d, removed=r, scores=sc, present=pr,
+                                                                         target=t))(data, removed, scores, present,
+                                                                                    target)
     return oracle + 1e-3 * jnp.tanh(phi)
 
 
@@ -96,30 +104,33 @@ def bench_evaluator(cfg_name: str, mode: str, chunk: int | None = None, dtype: s
     compute dtype (NetConfig.compute_dtype). num_pieces: the widest object's pieces in the pair context
     (`pieces.from_count`: 0 for whole objects); the per-node mode scores whole objects, as the planner does.
     root_grouping: "pooled" (as the planner's evaluator does): score as many roots together as fit the largest call
-    of one root's ψ scoring (`base.Evaluator.root_states`), their live units in one list
-    (`base.Evaluator.prehensile_group`); "call": as many, each in its own passes; "total": as fit all of one
+    of one root's ψ scoring (`base.PrehensileScorer.root_states`), their live units in one list
+    (`base.PrehensileScorer.group`); "call": as many, each in its own passes; "total": as fit all of one
     root's states. priority_scoring: "live" (as the planner's evaluator does): φ only on the slots the search
-    reads, pooled over a call's nodes (`base.Evaluator.priority_group`); "all": every slot of every node."""
+    reads, pooled over a call's nodes (`base.PriorityScorer.group`); "all": every slot of every node."""
     cfg = dataclasses.replace(get_config(cfg_name), compute_dtype=dtype)
     reuse = mode in ("reuse", "pruned")
     prune = pruning.DEFAULT_MARGIN if mode == "pruned" else None
     by_call = root_grouping in ("pooled", "call")
     pooled = prune is not None and root_grouping == "pooled"
     split = config.from_count(num_pieces) if reuse else None
-    return Evaluator(
-        prehensile=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
-                                     prune=prune, split=split),
-        priority=functools.partial(_bench_priority, cfg=cfg, chunk=None),
-        priority_group=(functools.partial(_bench_priority_group, cfg=cfg) if priority_scoring == "live" else None),
-        reuse_prehensile=reuse, prehensile_states=S * S * K,
-        priority_states=passes.priority_share(S) if priority_scoring == "live" else S,
-        root_states=(passes.pair_call_states(S, K, chunk, prune is not None, split, pooled=pooled)
+    prehensile = PrehensileScorer(
+        score=functools.partial(_bench_prehensile, cfg=cfg, context="pair" if reuse else "scene", chunk=chunk,
+                                prune=prune, split=split),
+        states=S * S * K, reuse=reuse,
+        root_states=(passes.pair_call_states(S, K, chunk=chunk, pruned=prune is not None, split=split, pooled=pooled)
                      if reuse and by_call else 0),
-        root_cost=(functools.partial(psi_mod.pruned_root_cost, num_slots=S, margin=prune)
+        root_cost=(functools.partial(_bench_root_cost, num_slots=S, margin=prune)
                    if prune is not None and by_call else None),
-        prehensile_group=(functools.partial(_bench_prehensile_group, cfg=cfg, context="pair", chunk=chunk, prune=prune,
-                                            split=split) if pooled else None),
+        group=(functools.partial(_bench_prehensile_group, cfg=cfg, context="pair", chunk=chunk, prune=prune,
+                                 split=split) if pooled else None),
     )
+    priority = PriorityScorer(
+        score=functools.partial(_bench_priority, cfg=cfg, chunk=None),
+        states=passes.priority_share(S) if priority_scoring == "live" else S,
+        group=(functools.partial(_bench_priority_group, cfg=cfg) if priority_scoring == "live" else None),
+    )
+    return Evaluator(prehensile=prehensile, priority=priority)
 
 
 def pruned_psi_states(batch: list[SearchInput], num_pieces: int = 0, group: int = 1,
@@ -128,7 +139,7 @@ def pruned_psi_states(batch: list[SearchInput], num_pieces: int = 0, group: int 
     at a time (`batching.map_roots`; by_cost: grouped in order of `psi.pruned_root_cost`).
 
     Each scene's relevant ordered pair states run in passes of PRUNE_CAPACITY of its (pair, viewpoint) units (two
-    states each), as many as the busiest scene of its group needs, or, pooled (`base.Evaluator.prehensile_group`),
+    states each), as many as the busiest scene of its group needs, or, pooled (`base.PrehensileScorer.group`),
     in as many passes of `passes.pair_pass_units` as the group's live states fill (each scene its share). Then the
     S x K states of each object alone, and the (piece, row) units (K states each) of the relevant rows of its
     widest object: in passes of PIECE_CAPACITY, as many as the busiest scene of its group needs, or, pooled, in as
@@ -138,11 +149,11 @@ def pruned_psi_states(batch: list[SearchInput], num_pieces: int = 0, group: int 
     piece_cap = passes.pass_units(PIECE_CAPACITY, num_pieces * S)
     piece_units, pair_live = (np.zeros(len(batch), int) for _ in range(2))
     for n, inp in enumerate(batch):
-        d = inp.data
-        rel = np.asarray(pruning.relevant_pairs(d["cloud"], d["front"], d["views"], S, *pruning.corridor_reach()))
+        d = inp.data.scene
+        rel = np.asarray(pruning.relevant_pairs(d.cloud, d.front, d.views, S, *pruning.corridor_reach()))
         pair_live[n] = int(psi_mod.live_pair_states(rel).sum())  # psi.pruned_root_cost: what map_roots sorts by
         if num_pieces:
-            split_at, live = pieces.split_slots(d["cloud"], pruning.top_view(d["cloud"], d["front"]), S,
+            split_at, live = pieces.split_slots(d.cloud, pruning.top_view(d.cloud, d.front), S,
                                                 PieceConfig(num_pieces))
             rows = np.asarray(psi_pieces.piece_units(rel, split_at[0], live[0], S)).any(1)
             piece_units[n] = int(rows.sum()) * num_pieces
@@ -296,7 +307,7 @@ def main(argv: list[str] | None = None) -> None:
                     print(f"{cfg_name} {mode} batch {b}: failed ({type(e).__name__}: {str(e)[:200]})", flush=True)
                     continue
                 root_sec = None
-                if args.time_roots and ev.reuse_prehensile:  # the roots' ψ tables alone, as the search scores them
+                if args.time_roots and ev.prehensile.reuse:  # the roots' ψ tables alone, as the search scores them
                     roots = jax.jit(lambda p, i, ev=ev: search.score_roots(ev, cfg, p, i))
                     stacked = batch if b > 1 else jax.tree.map(lambda x: x[None], inputs[0])
                     root_sec = timed(lambda: roots(params, stacked), args.repeats)
@@ -305,11 +316,11 @@ def main(argv: list[str] | None = None) -> None:
                 psi_states = S * S * K
                 if mode == "pruned":
                     psi_states = pruned_psi_states([inputs[i % len(inputs)] for i in range(b)], num_pieces, root_group,
-                                                   ev.root_cost is not None, ev.prehensile_group is not None)
+                                                   ev.prehensile.root_cost is not None, ev.prehensile.group is not None)
                 elif mode == "reuse":
                     psi_states += S * K * num_pieces  # every row of the widest object's column, from each view
                 phi_states = np.atleast_1d(plan.num_priority_states)
-                states = psi_states * (1 if ev.reuse_prehensile else evals) + phi_states
+                states = psi_states * (1 if ev.prehensile.reuse else evals) + phi_states
                 states_per_plan = float(np.mean(states))
                 run = dict(device=device_name(), config=cfg_name, mode=mode,
                            search="transpositions" if cfg.transpositions else "plain", batch=b, chunk=chunk,
@@ -329,7 +340,7 @@ def main(argv: list[str] | None = None) -> None:
                            speedup_vs_sequential=round((b / sec) / (1.0 / ref_s), 2), fps=pointnet2.impl("fps"),
                            sa=pointnet2.impl("sa"), sa_tiling=sa_tiling_label(),
                            compute_dtype=dtype, pieces=num_pieces, packing_step=cfg.packing_step,
-                           root_group=root_group, root_pooling=ev.prehensile_group is not None,
+                           root_group=root_group, root_pooling=ev.prehensile.group is not None,
                            priority_scoring=args.priority_scoring,
                            plan_digest=plan_digest(plan))
                 runs.append(run)

@@ -185,9 +185,9 @@ def measure(gp3: planner.Planner, batch: int, items: list[tuple[Cloud, int]], re
     ms = np.asarray(times) * 1e3
     samples = int(np.shape(timed_items[0][0].obj)[0])
     first_rung = gp3.config.ladder(samples)[0]
-    psi_cfg, phi_cfg = gp3.evaluator.prehensile.keywords["cfg"], gp3.evaluator.priority.keywords["cfg"]
+    psi_cfg, phi_cfg = gp3.evaluator.prehensile.score.keywords["cfg"], gp3.evaluator.priority.score.keywords["cfg"]
     readings = samples * len(gp3.psi_members)
-    psi_states = readings * gp3.evaluator.prehensile_states
+    psi_states = readings * gp3.evaluator.prehensile.states
     phi_states = float(np.mean([p.stats["priority_states"] for p in plans]))
     flops = (psi_states * flops_per_state(psi_cfg, "prehensile", NUM_POINTS)
              + phi_states * flops_per_state(phi_cfg, "priority", NUM_POINTS))

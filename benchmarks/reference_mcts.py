@@ -43,7 +43,7 @@ def make_node_eval(ev: Evaluator, cfg: SearchConfig) -> Callable:
     """jit(params, inp, removed) -> NodeEval, scoring pairs at this node (no reuse: one network call per node)."""
 
     def one(params: Any, inp: SearchInput, removed: jax.Array) -> NodeEval:
-        scores = ev.prehensile(params, inp.data, removed)
+        scores = ev.prehensile.score(params, inp.data, removed)
         return batching.evaluate(ev, cfg, params, inp, removed=removed, root_scores=scores, is_root=True)
 
     return jax.jit(one)

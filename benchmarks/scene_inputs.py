@@ -4,15 +4,30 @@ them for a network evaluator."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from gp3jax.perception import pointcloud, sensing
 from gp3jax.planning import pruning
+from gp3jax.planning.scoring.inputs import CloudData
 from gp3jax.planning.search.base import SearchInput
 from gp3jax.world import oracle, scenes
 
 S, K = 12, 7
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class BenchData:
+    """A benchmark scene's evaluator input: its `CloudData`, as the planner builds it for a network evaluator
+    (no pessimism: ψ of one sampling), and the oracle's pair table [S, S, K] (`plan_latency` takes its decisions
+    from it)."""
+
+    scene: CloudData
+    table: jax.Array
 
 
 def make_inputs(num_scenes: int, num_points: int) -> list[SearchInput]:
@@ -29,6 +44,6 @@ def make_inputs(num_scenes: int, num_points: int) -> list[SearchInput]:
         front, views = (jnp.asarray(x) for x in pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, spec.shelf))
         out.append(SearchInput(valid=jnp.arange(S) < spec.num_objects, target=jnp.int32(spec.target),
                                removed=jnp.zeros(S, bool),
-                               data={"cloud": cloud, "vq": vq, "table": jnp.asarray(table), "front": front,
-                                     "views": views}))
+                               data=BenchData(scene=CloudData(cloud=cloud, vq=vq, front=front, views=views),
+                                              table=jnp.asarray(table))))
     return out

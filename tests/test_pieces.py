@@ -84,18 +84,18 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     split = PieceConfig(num=3, objects=1)
     gp3 = planner.Planner(*nets, config=PlannerConfig(cloud_samples=1, psi_pieces=split))
     data = gp3._data(cloud, None)
-    one = pointcloud.first_sampling(data["cloud"])
+    one = pointcloud.first_sampling(data.cloud)
     logits = jax.jit(psi_mod.pair_logits, static_argnames=("s", "cfg", "chunk"))
-    whole = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
+    whole = np.asarray(logits(psi, one, data.vq, s=12, cfg=cfg, chunk=None))
     front = jnp.asarray(pruning.front_pose_and_views(sensing.PAPER_VIEWPOINTS, scene.shelf)[0])
     split_logits = jax.jit(psi_pieces.split_logits, static_argnames=("s", "cfg", "chunk", "split"))
-    got = np.asarray(split_logits(psi, one, data["vq"], front, s=12, cfg=cfg, chunk=None, split=split,
+    got = np.asarray(split_logits(psi, one, data.vq, front, s=12, cfg=cfg, chunk=None, split=split,
                                   logits=jnp.asarray(whole)))
     xy = pruning.top_view(one, front)
     big = int(pieces.split_slots(one, xy, 12, split)[0][0])
     assert big == int(np.argmax(np.asarray(pieces.extents(one, xy, 12))))
     piece = pieces.piece_index(one, xy, jnp.int32(big), 3)
-    per_piece = [np.asarray(logits(psi, pieces.piece_cloud(one, piece, jnp.int32(p)), data["vq"], s=12, cfg=cfg,
+    per_piece = [np.asarray(logits(psi, pieces.piece_cloud(one, piece, jnp.int32(p)), data.vq, s=12, cfg=cfg,
                                    chunk=None))[:, big] for p in range(3)]
     want = np.min(per_piece, axis=0)  # [S(j), K]
     others = np.arange(12) != big
@@ -110,7 +110,7 @@ def test_split_scores_are_the_smallest_over_the_piece_clouds(nets):
     rel = pruning.relevant_pairs(one, front, views, 12, *pruning.corridor_reach())
     pooled = jax.jit(psi_pieces.pooled_split_logits, static_argnames=("s", "cfg", "split"))
     group = lambda x: jnp.asarray(x)[None]
-    pruned = np.asarray(pooled(psi, jax.tree.map(group, one), group(data["vq"]), group(front), s=12, cfg=cfg,
+    pruned = np.asarray(pooled(psi, jax.tree.map(group, one), group(data.vq), group(front), s=12, cfg=cfg,
                                split=split, logits=group(whole), relevant=group(rel)))[0]
     use = np.asarray(rel)[:, big] & others[:, None]  # [S(j), K]: where big reaches j's corridor
     assert use.any() and not use.any(1)[others].all()  # some rows are run, some skipped

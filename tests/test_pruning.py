@@ -73,9 +73,9 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     (psi, cfg), _ = nets
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
     data = planner.Planner(*nets)._data(cloud, None)
-    one = pointcloud.first_sampling(data["cloud"])
+    one = pointcloud.first_sampling(data.cloud)
     logits = jax.jit(psi_mod.pair_logits, static_argnames=("s", "cfg", "chunk"))
-    full = np.asarray(logits(psi, one, data["vq"], s=12, cfg=cfg, chunk=None))
+    full = np.asarray(logits(psi, one, data.vq, s=12, cfg=cfg, chunk=None))
     rel = _relevant(scene2, one)
     assert 0.1 < rel.mean() < 0.7
     assert (rel != rel.transpose(1, 0, 2)).any()  # units with one relevant order: the other is not scored
@@ -84,7 +84,7 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     group = lambda *x: jax.tree.map(lambda *y: jnp.stack(y), *x)
     alone = []
     for mask in (rel, every):
-        got = np.asarray(pruned(psi, group(one), group(data["vq"]), s=12, cfg=cfg, relevant=jnp.asarray(mask)[None]))
+        got = np.asarray(pruned(psi, group(one), group(data.vq), s=12, cfg=cfg, relevant=jnp.asarray(mask)[None]))
         alone.append(got[0])
         scored = mask  # each relevant order by itself, and every object alone (relevant[j, j] always)
         np.testing.assert_allclose(got[0][scored], full[scored], atol=1e-4)
@@ -93,7 +93,7 @@ def test_pruned_scores_equal_the_full_ones_on_the_pairs_they_score(nets, scene2,
     # Two scenes pooled: the first one's live states end part-way through a pass that the second's fill.
     live = int(np.asarray(psi_mod.live_pair_states(jnp.asarray(rel))).sum())
     assert live % (2 * passes_mod.pair_pass_units(2, 66 * 7)) != 0
-    both = np.asarray(pruned(psi, group(one, one), group(data["vq"], data["vq"]), s=12, cfg=cfg,
+    both = np.asarray(pruned(psi, group(one, one), group(data.vq, data.vq), s=12, cfg=cfg,
                              relevant=jnp.asarray(np.stack([rel, every]))))
     np.testing.assert_allclose(both, np.stack(alone), atol=1e-4)
 
@@ -111,7 +111,7 @@ def test_pruning_planner_plans_and_bad_settings_are_refused(nets, scene2, obs2):
     data = gp3._data(cloud, None)
     table = evaluators.psi_table(gp3.evaluator, cfg.search.eval_states)  # the one the plan used: compiled once
     scores = np.asarray(table(gp3.params, jax.tree.map(lambda x: x[None], data), jnp.zeros((1, 12), bool)))[0, 0]
-    rel = _relevant(scene2, pointcloud.first_sampling(data["cloud"]))
+    rel = _relevant(scene2, pointcloud.first_sampling(data.cloud))
     pruned = ~(rel | rel.transpose(1, 0, 2))
     assert cfg.piece_config is not None  # ψ on pieces, the default, keeps the pruned pairs prehensile too
     assert pruned.any() and (scores[pruned] == 1.0).all()
@@ -184,18 +184,18 @@ def test_veto_on_a_hand_built_cloud_sees_an_object_in_the_corridor_and_not_besid
 
 @pytest.mark.slow
 def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, scene2):
-    """The pruned scorer pools the live units of a group of roots (`base.Evaluator.prehensile_group`), each
+    """The pruned scorer pools the live units of a group of roots (`base.PrehensileScorer.group`), each
     scene adding POOL_SHARE of its units to a pass, so roots are grouped by that share (`batching.root_group` at
-    `Evaluator.root_states`), not by all of a root's states: 34 scenes' shares make a pass of 1,020 states at the
+    `PrehensileScorer.root_states`), not by all of a root's states: 34 scenes' shares make a pass of 1,020 states at the
     default 1,024. Each scene keeps its own scores, scored together or apart."""
     from gp3jax.planning.search import batching
 
     gp3 = planner.Planner(*nets, config=PlannerConfig(psi_prune=pruning.DEFAULT_MARGIN, cloud_samples=1))
     ev = gp3.evaluator
     units = 12 * 11 // 2 * 7
-    assert ev.prehensile_group is not None
-    assert ev.root_states == 2 * int(np.ceil(POOL_SHARE * units)) < ev.prehensile_states
-    assert batching.root_group(ev, 1024, 256) == 1024 // ev.root_states == 34
+    assert ev.prehensile.group is not None
+    assert ev.prehensile.root_states == 2 * int(np.ceil(POOL_SHARE * units)) < ev.prehensile.states
+    assert batching.root_group(ev, 1024, 256) == 1024 // ev.prehensile.root_states == 34
     assert 2 * passes_mod.pair_pass_units(34, units) == 1020
     assert passes_mod.pair_pass_units(1, units) == int(np.ceil(PRUNE_CAPACITY * units))  # one scene alone
     # The objects alone (S K = 84 states a scene) go in calls of no more states than a pass: 12 scenes of 34, and
@@ -205,7 +205,7 @@ def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, 
     assert passes_mod.piece_pass_units(34, 3 * 12) == 136 and passes_mod.piece_pass_units(1, 3 * 12) == 9
     assert batching.root_group(evaluators.tabled_evaluator(ev), 1024, 256) == 256  # a table read: every root at once
     whole = planner.Planner(*nets, config=PlannerConfig(cloud_samples=1)).evaluator
-    assert whole.root_states == 2 * units  # every ordered pair from every viewpoint in one call
+    assert whole.prehensile.root_states == 2 * units  # every ordered pair from every viewpoint in one call
     assert batching.root_group(whole, 1024, 256) == 1
 
     cloud = pointcloud.cloud_from_observation(obs2, scene2.shelf, num_points=128, num_slots=12)
@@ -220,8 +220,8 @@ def test_pruned_roots_scored_together_equal_those_scored_one_by_one(nets, obs2, 
     # In pairs: in order of cost, the two `fewer` scenes go together, and so do the two whole ones.
     data = jax.tree.map(lambda *x: jnp.stack(x), *[one[i] for i in (0, 1, 0, 1)])
     removed = jnp.zeros((4, 12), bool)
-    together = np.asarray(evaluators.psi_table(ev, 2 * ev.root_states)(gp3.params, data, removed))
-    apart = np.asarray(evaluators.psi_table(ev, ev.root_states)(gp3.params, data, removed))
+    together = np.asarray(evaluators.psi_table(ev, 2 * ev.prehensile.root_states)(gp3.params, data, removed))
+    apart = np.asarray(evaluators.psi_table(ev, ev.prehensile.root_states)(gp3.params, data, removed))
     np.testing.assert_allclose(together, apart, atol=1e-5)
     np.testing.assert_allclose(apart[:2], apart[2:], atol=1e-5)
     assert not np.allclose(apart[0], apart[1])

@@ -15,9 +15,10 @@ from gp3jax.planning import config, decision, planner
 from gp3jax.planning.config import DEFAULT_PIECES, PlannerConfig, SearchConfig
 from gp3jax.planning.scoring import evaluators, passes, phi as phi_mod, psi as psi_mod, psi_readings
 from gp3jax.planning.scoring.evaluators import ORACLE_EVALUATOR
+from gp3jax.planning.scoring.inputs import OracleData
 from gp3jax.planning.scoring.passes import PRIORITY_SHARE
 from gp3jax.planning.search import batching, search as search_mod
-from gp3jax.planning.search.base import Evaluator, SearchInput
+from gp3jax.planning.search.base import Evaluator, PrehensileScorer, PriorityScorer, SearchInput
 from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 from gp3jax.world import oracle, scenes
 
@@ -303,8 +304,9 @@ def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets,
     assert int(live.sum()) > passes.pass_units(PRIORITY_SHARE, 36)  # more than one pass
     group = jax.tree.map(lambda x: jnp.stack([x] * 3), data)
     got = jax.jit(phi_mod.network_priority_group, static_argnames="cfg")(
-        {"phi": phi}, group, removed, None, None, target, live, cfg=cfg)
-    each = jnp.stack([phi_mod.network_priority({"phi": phi}, data, removed[n], None, None, target[n], cfg, None)
+        {"phi": phi}, group, removed=removed, scores=None, present=None, target=target, live=live, cfg=cfg)
+    each = jnp.stack([phi_mod.network_priority({"phi": phi}, data, removed=removed[n], scores=None, present=None,
+                                               target=target[n], cfg=cfg, chunk=None)
                       for n in range(3)])
     np.testing.assert_allclose(np.asarray(got)[np.asarray(live)], np.asarray(each)[np.asarray(live)], atol=1e-5)
     assert float(each.std()) > 1e-4
@@ -312,15 +314,16 @@ def test_priority_of_the_live_slots_pooled_equals_that_of_every_slot(small_nets,
 
 @pytest.mark.slow
 def test_search_plans_alike_with_phi_on_the_live_slots_or_on_every_slot(small_nets, three_scenes):
-    """φ read only where the search reads it (`base.Evaluator.priority_group`: movable slots of nodes that are not
+    """φ read only where the search reads it (`base.PriorityScorer.group`: movable slots of nodes that are not
     success nodes) plans exactly as φ on every slot of every node, and scores far fewer φ states."""
     clouds, targets = three_scenes
     cfg = PlannerConfig(search=SearchConfig(num_simulations=6, max_depth=4, eval_states=64),
                         cloud_samples=1)
     live = planner.Planner(*small_nets, config=cfg)
-    assert live.evaluator.priority_group is not None
+    assert live.evaluator.priority.group is not None
     every = planner.Planner(*small_nets, config=cfg)
-    every._setup(dataclasses.replace(live.evaluator, priority_group=None, priority_states=12), live.params, cfg,
+    every._setup(dataclasses.replace(live.evaluator, priority=dataclasses.replace(live.evaluator.priority, group=None,
+                                                                             states=12)), live.params, cfg,
                  live.angles, needs_scene=False)
     got, want = live.plan_batch(clouds, targets), every.plan_batch(clouds, targets)
     assert [(p.objects, p.views, p.value) for p in got] == [(p.objects, p.views, p.value) for p in want]
@@ -370,7 +373,7 @@ def test_network_planner_bad_input(small_nets, small_cloud, scene2):
     with pytest.raises(ValueError, match="both ψ and φ"):
         planner.Planner(small_nets[0], None)
     with pytest.raises(ValueError, match="unknown prehensile context"):
-        evaluators.network_evaluator(small_nets[0][1], small_nets[1][1], 12, 7, "everything")
+        evaluators.network_evaluator(small_nets[0][1], small_nets[1][1], 12, 7, context="everything")
 
 
 @pytest.mark.slow
@@ -415,19 +418,29 @@ def test_fallback_thresholds_plan_where_the_first_finds_nothing(small_nets, smal
     assert planner.Planner.with_oracle(low).config.fallback_thresholds == ()
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Tagged:
+    """A `psi_table` input of the test's own: a cloud (here any array [N, ...]) and a tag."""
+
+    cloud: jax.Array
+    tag: jax.Array
+
+
 def test_psi_tables_scored_in_groups_equal_those_scored_at_once():
     """`psi_table` bounds its memory by scoring max_states // prehensile_states tables at a time; every grouping,
     a remainder included, gives each scene and sampling its own table."""
     s, k = 3, 2
 
     def prehensile(params, data, removed):  # a table that names its scene, sampling and removal mask
-        return (data["cloud"].sum() + data["tag"] + params * removed.sum())[None, None, None] * jnp.ones((s, s, k))
+        return (data.cloud.sum() + data.tag + params * removed.sum())[None, None, None] * jnp.ones((s, s, k))
 
-    ev = Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
+    ev = Evaluator(prehensile=PrehensileScorer(score=prehensile, states=s * s * k),
+                   priority=PriorityScorer(score=lambda *a, **k: jnp.zeros(s)))
     b, n = 3, 2
-    data = {"cloud": jnp.arange(b * n * 4, dtype=jnp.float32).reshape(b, n, 4), "tag": 100.0 * jnp.arange(b)}
+    data = _Tagged(cloud=jnp.arange(b * n * 4, dtype=jnp.float32).reshape(b, n, 4), tag=100.0 * jnp.arange(b))
     removed = jnp.arange(b)[:, None] > jnp.arange(s)[None]  # scene r has r slots removed
-    expect = data["cloud"].sum(-1) + data["tag"][:, None] + 10.0 * removed.sum(-1)[:, None]
+    expect = data.cloud.sum(-1) + data.tag[:, None] + 10.0 * removed.sum(-1)[:, None]
     for per_call in (0, 1, 4, 6, 100):  # all at once, one by one, 4 then a remainder of 2, exactly all, more
         got = evaluators.psi_table(ev, per_call * s * s * k)(10.0, data, removed)
         assert got.shape == (b, n, s, s, k)
@@ -441,7 +454,8 @@ def test_roots_scored_in_groups_equal_those_scored_at_once():
     def prehensile(params, data, removed):
         return (data["tag"] + removed.sum())[None, None, None] * jnp.ones((s, s, k))
 
-    ev = Evaluator(prehensile=prehensile, priority=lambda *a: jnp.zeros(s), prehensile_states=s * s * k)
+    ev = Evaluator(prehensile=PrehensileScorer(score=prehensile, states=s * s * k),
+                   priority=PriorityScorer(score=lambda *a, **k: jnp.zeros(s)))
     inp = SearchInput(valid=jnp.ones((b, s), bool), target=jnp.zeros(b, jnp.int32),
                       removed=jnp.arange(b)[:, None] % 2 > jnp.arange(s)[None], data={"tag": 10.0 * jnp.arange(b)})
     expect = 10.0 * np.arange(b) + np.arange(b) % 2
@@ -450,7 +464,8 @@ def test_roots_scored_in_groups_equal_those_scored_at_once():
         assert got.shape == (b, s, s, k)
         np.testing.assert_allclose(got[:, 0, 0, 0], expect)
     # Grouped by the largest call (root_states) and in order of a cost: the scores still come back in order.
-    costly = dataclasses.replace(ev, root_states=s, root_cost=lambda data: -data["tag"])
+    costly = dataclasses.replace(ev, prehensile=dataclasses.replace(ev.prehensile, root_states=s,
+                                                                    root_cost=lambda data: -data["tag"]))
     assert batching.root_group(costly, 2 * s, b) == 2 and batching.root_group(ev, 2 * s, b) == 1
     got = search_mod.score_roots(costly, SearchConfig(eval_states=2 * s), None, inp)
     np.testing.assert_allclose(got[:, 0, 0, 0], expect)
@@ -458,7 +473,7 @@ def test_roots_scored_in_groups_equal_those_scored_at_once():
     # smaller group; it marks each score with its group's size.
     sized = lambda params, data, removed: jax.vmap(prehensile, (None, 0, 0))(params, data, removed) + 1000.0 * len(
         removed)
-    pooled = dataclasses.replace(costly, prehensile_group=sized)
+    pooled = dataclasses.replace(costly, prehensile=dataclasses.replace(costly.prehensile, group=sized))
     got = np.asarray(search_mod.score_roots(pooled, SearchConfig(eval_states=2 * s), None, inp))[:, 0, 0, 0]
     np.testing.assert_allclose(got % 1000.0, expect)
     np.testing.assert_allclose(got // 1000.0, [1, 2, 2, 2, 2])  # tags 0..40 sorted falling: 40 30 | 20 10 | 0
@@ -483,12 +498,12 @@ def test_psi_over_several_samplings(small_nets, obs2, scene2):
     gp3 = planner.Planner((raw, net_cfg), phi, config=cfg)
     data = gp3._data(clouds, None)
     removed = jnp.zeros(12, bool)
-    score = jax.jit(gp3.evaluator.prehensile)  # eager, each call would run its chunked map uncompiled
+    score = jax.jit(gp3.evaluator.prehensile.score)  # eager, each call would run its chunked map uncompiled
     each = jnp.stack([score(gp3.params, gp3._data(jax.tree.map(lambda x: x[r], clouds), None), removed)
                       for r in range(2)])
     assert float(jnp.abs(each[0] - each[1]).max()) > 1e-3  # the samplings differ
     for w, expect in ((0.0, each.mean(0)), (1.0, each.min(0)), (0.5, 0.5 * (each.mean(0) + each.min(0)))):
-        got = score(gp3.params, dict(data, pessimism=jnp.float32(w)), removed)
+        got = score(gp3.params, data.with_pessimism(jnp.float32(w)), removed)
         np.testing.assert_allclose(got, expect, atol=1e-5)
     table = evaluators.psi_table(gp3.evaluator, cfg.search.eval_states)(gp3.params, jax.tree.map(lambda x: x[None], data),
                                                                         removed[None])
@@ -678,8 +693,8 @@ def test_psi_veto_zeroes_exactly_the_pairs_the_cloud_shows_blocked(small_nets, s
     node = planner.Planner((psi, net_cfg), phi, per_node)
     data = node._data(clouds, None)
     removed = jnp.zeros(12, bool).at[int(np.argmax(blocked.sum((0, 2))))].set(True)
-    raw = np.asarray(jax.jit(trusting.evaluator.prehensile)(trusting.params, data, removed))
-    vetoed = np.asarray(jax.jit(node.evaluator.prehensile)(node.params, data, removed))
+    raw = np.asarray(jax.jit(trusting.evaluator.prehensile.score)(trusting.params, data, removed))
+    vetoed = np.asarray(jax.jit(node.evaluator.prehensile.score)(node.params, data, removed))
     assert (vetoed[blocked] == 0).all() and (raw[blocked] > 0.5).any()
     np.testing.assert_array_equal(vetoed[~blocked], raw[~blocked])
 
@@ -692,7 +707,7 @@ def _oracle_batch(specs):
         tables[b, : t.shape[0], : t.shape[1]] = t
     return SearchInput(valid=jnp.stack([jnp.arange(s) < x.num_objects for x in specs]),
                        target=jnp.array([x.target for x in specs], jnp.int32),
-                       removed=jnp.zeros((len(specs), s), bool), data={"table": jnp.asarray(tables)})
+                       removed=jnp.zeros((len(specs), s), bool), data=OracleData(table=jnp.asarray(tables)))
 
 
 @pytest.mark.slow
@@ -726,20 +741,20 @@ def test_packed_evaluations_equal_one_by_one(random_scenes, step):
 
     specs = random_scenes[:5]
     inp = _oracle_batch(specs)
-    ev = dataclasses.replace(ORACLE_EVALUATOR, priority_states=12)
+    ev = dataclasses.replace(ORACLE_EVALUATOR, priority=dataclasses.replace(ORACLE_EVALUATOR.priority, states=12))
     cfg = SearchConfig(eval_states=48, packing_step=step)
     assert batching.packing_width(ev, cfg, 5) == 4 and batching.packing_width(ev, cfg, 1) == 1
     assert batching.packing_width(ORACLE_EVALUATOR, cfg, 5) == 5
     removed = jnp.zeros((5, 12), bool).at[:, 0].set(True).at[1, 3].set(True)
     want = [batching.evaluate(ev, cfg, None, jax.tree.map(lambda x: x[b], inp), removed=removed[b],
-                              root_scores=inp.data["table"][b])
+                              root_scores=inp.data.table[b])
             for b in range(5)]
     assert all(int(w.priority_states) == 12 for w in want)
-    share = dataclasses.replace(ev, priority_states=3)  # a group scorer's share: `evaluate` still scores 12
+    share = dataclasses.replace(ev, priority=dataclasses.replace(ev.priority, states=3))  # a group scorer's share: `evaluate` still scores 12
     assert int(batching.evaluate(share, cfg, None, jax.tree.map(lambda x: x[0], inp), removed=removed[0],
-                                 root_scores=inp.data["table"][0]).priority_states) == 12
+                                 root_scores=inp.data.table[0]).priority_states) == 12
     many = jax.jit(lambda need: batching.evaluate_many(ev, cfg, None, inp, removed=removed,
-                                                             root_scores=inp.data["table"], need=need))
+                                                             root_scores=inp.data.table, need=need))
     # Counts 0, 1, 3 (a call of 2 and one of 1 with step 2), 4 (one full call) and 5 (a full call and one more).
     for need in ([0, 0, 0, 0, 0], [0, 0, 0, 1, 0], [1, 0, 1, 1, 0], [1, 1, 0, 1, 1], [1, 1, 1, 1, 1]):
         got = many(jnp.array(need, bool))

@@ -50,8 +50,8 @@ def test_pretrained_planner_plans_a_scene_on_cpu():
 
 def test_pretrained_planner_takes_a_compute_dtype():
     planner = Planner.pretrained(compute_dtype="bfloat16")
-    assert planner.evaluator.prehensile.keywords["cfg"].compute_dtype == "bfloat16"
-    assert planner.evaluator.priority.keywords["cfg"].compute_dtype == "bfloat16"
+    assert planner.evaluator.prehensile.score.keywords["cfg"].compute_dtype == "bfloat16"
+    assert planner.evaluator.priority.score.keywords["cfg"].compute_dtype == "bfloat16"
     with pytest.raises(ValueError, match="compute_dtype"):
         Planner.pretrained(compute_dtype="float16")
 

@@ -28,6 +28,7 @@ from gp3jax.perception import pointcloud, sensing
 from gp3jax.planning import pruning
 from gp3jax.planning.config import WEIGHTS_DIR, PlannerConfig, SearchConfig
 from gp3jax.planning.scoring import psi_readings
+from gp3jax.planning.scoring.inputs import CloudData, OracleData, TabledData
 from gp3jax.planning.scoring.evaluators import (ORACLE_EVALUATOR, network_evaluator, psi_table, tabled_evaluator,
                                                 veto_table, vetoed_evaluator)
 from gp3jax.planning.search.base import Evaluator, Plan, SearchInput
@@ -81,7 +82,7 @@ def _to_results(plan: Plan, ev: Evaluator, threshold: float, pessimism: float = 
             target_view=int(p.target_view[b]), found=bool(p.found[b]), value=float(p.value[b]),
             stats={"nodes": int(p.num_nodes[b]), "evaluations": evals,
                    "priority_states": int(p.num_priority_states[b]),
-                   "states": ev.prehensile_states * (1 if ev.reuse_prehensile else evals)
+                   "states": ev.prehensile.states * (1 if ev.prehensile.reuse else evals)
                    + int(p.num_priority_states[b])},
             threshold=threshold, pessimism=pessimism,
         ))
@@ -181,9 +182,9 @@ class Planner:
         members = psi_readings.members(prehensile)
         (psi, psi_cfg), (phi, phi_cfg) = members[0], priority
         ev = network_evaluator(psi_cfg, phi_cfg, config.num_slots, len(viewpoints.angles),
-                               config.prehensile_context, config.reuse_prehensile, config.chunk, config.psi_prune,
-                               config.piece_config)
-        if config.psi_veto is not None and not ev.reuse_prehensile:  # else `psi_tables` vetoes the root table
+                               context=config.prehensile_context, reuse=config.reuse_prehensile, chunk=config.chunk,
+                               prune=config.psi_prune, split=config.piece_config)
+        if config.psi_veto is not None and not ev.prehensile.reuse:  # else `psi_tables` vetoes the root table
             ev = vetoed_evaluator(ev, float(config.psi_veto), config.num_slots, config.psi_veto_points)
         pos, quat = viewpoints.poses(shelf)
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
@@ -205,7 +206,7 @@ class Planner:
         self.psi_members = [params["psi"]] if params is not None else []
         # Root ψ scores that the search reuses are computed once per scene, before the search: a fallback ladder
         # then re-runs only the search.
-        self._tabled = evaluator is not ORACLE_EVALUATOR and evaluator.reuse_prehensile
+        self._tabled = evaluator is not ORACLE_EVALUATOR and evaluator.prehensile.reuse
         self._search_evaluator = tabled_evaluator(evaluator) if self._tabled else evaluator
         self._search = _compiled_search(self._search_evaluator, _traced_threshold(config.search))
 
@@ -280,16 +281,17 @@ class Planner:
         valid = (valid & ~rem) | (np.arange(s) == int(target))
         return valid, rem
 
-    def _data(self, cloud: Cloud | None, scene: SceneSpec | None) -> dict:
+    def _data(self, cloud: Cloud | None, scene: SceneSpec | None) -> OracleData | CloudData:
         s = self.config.num_slots
         if self.evaluator is ORACLE_EVALUATOR:
-            return {"table": jnp.asarray(_pad_pairs(oracle.pair_table(scene, self.angles, self.gripper), s,
-                                                    np.float32))}
+            return OracleData(table=jnp.asarray(_pad_pairs(oracle.pair_table(scene, self.angles, self.gripper), s,
+                                                           np.float32)))
         # Always [samples, M, ...], so that a batch of clouds stacks and one compiled search serves any scene.
         lead = (lambda x: x) if np.ndim(cloud.obj) == 2 else (lambda x: x[None])
-        return {"cloud": Cloud(xyz=lead(jnp.asarray(cloud.xyz, jnp.float32)),
-                               obj=lead(jnp.asarray(cloud.obj, jnp.int32)), valid=lead(jnp.asarray(cloud.valid, bool))),
-                "vq": self._vq, "front": self._front, "views": self._views, "pessimism": jnp.float32(0.0)}
+        return CloudData(cloud=Cloud(xyz=lead(jnp.asarray(cloud.xyz, jnp.float32)),
+                                     obj=lead(jnp.asarray(cloud.obj, jnp.int32)),
+                                     valid=lead(jnp.asarray(cloud.valid, bool))),
+                         vq=self._vq, front=self._front, views=self._views, pessimism=jnp.float32(0.0))
 
     # -- planning -----------------------------------------------------------------------------------------------
 
@@ -331,21 +333,23 @@ class Planner:
                                     None if removed is None else removed[k]) for k in range(b)]
         masks = None if allowed is None or all(a is None for a in allowed) else jnp.asarray(
             np.stack([self._allowed_table(a) for a in _padded(list(allowed), batch_bucket(b))]))  # as psi_tables
-        if masks is not None and "table" in inputs[0].data:  # the oracle: its pair table at every node
-            inputs = [dataclasses.replace(x, data=dict(x.data, table=jnp.where(masks[k], x.data["table"], 0.0)))
+        oracle_data = isinstance(inputs[0].data, OracleData)
+        if masks is not None and oracle_data:  # the oracle: its pair table at every node
+            inputs = [dataclasses.replace(x, data=OracleData(table=jnp.where(masks[k], x.data.table, 0.0)))
                       for k, x in enumerate(inputs)]
-        samples = {int(x.data["cloud"].obj.shape[0]) for x in inputs if "cloud" in x.data}
+        samples = {int(x.data.cloud.obj.shape[0]) for x in inputs if isinstance(x.data, CloudData)}
         if len(samples) > 1:
             raise ValueError(f"the clouds of one batch must hold the same number of samplings, got {sorted(samples)}")
         readings = samples.pop() if samples else 1
-        if masks is not None and "cloud" in inputs[0].data and not self._tabled:
+        if masks is not None and not oracle_data and not self._tabled:
             raise ValueError("allowed needs ψ scored once at the root (PlannerConfig.reuse_prehensile=True)")
         if self._tabled:
             tables = self.psi_tables(_padded(inputs, batch_bucket(b)))  # the scenes past b are dropped below
             if masks is not None:
                 tables = jnp.where(masks[:, None], tables, 0.0)
             readings = tables.shape[1]  # samplings x ψ members x (plain, mirrored)
-            inputs = [dataclasses.replace(x, data=dict(x.data, psi=tables[k])) for k, x in enumerate(inputs)]
+            inputs = [dataclasses.replace(x, data=TabledData(scene=x.data, psi=tables[k]))
+                      for k, x in enumerate(inputs)]
         keys = jax.random.split(jax.random.key(seed), b)
         shard_over = local_devices(devices)
         ladder = self.config.ladder(readings)
@@ -387,7 +391,7 @@ class Planner:
         score = psi_table(self.evaluator, self.config.search.eval_states)
         if psi_readings.in_use(self.config, len(self.psi_members)):  # ensembles, mirror, view support
             tables = psi_readings.tables(score, self.params, self.psi_members, stacked.data, stacked.removed,
-                                         self.config)
+                                         config=self.config)
         else:
             tables = score(self.params, stacked.data, stacked.removed)
         if self.config.psi_veto is not None:
@@ -400,8 +404,7 @@ class Planner:
                     shard_over: tuple) -> list[PlanResult]:
         b = len(inputs)
         inputs = [dataclasses.replace(x, threshold=jnp.float32(threshold),
-                                      data=dict(x.data, pessimism=jnp.float32(pessimism)) if "cloud" in x.data
-                                      else x.data) for x in inputs]
+                                      data=x.data.with_pessimism(jnp.float32(pessimism))) for x in inputs]
         batched, single = self._search
         if b == 1 and not shard_over:
             return _to_results(single(self.params, inputs[0], keys[0]), self.evaluator, threshold, pessimism)

@@ -32,6 +32,7 @@ from gp3jax.perception.sensing import DepthNoise
 from gp3jax.planning import observed_plan, planner
 from gp3jax.planning.config import PlannerConfig, SearchConfig
 from gp3jax.planning.decision import decide_all
+from gp3jax.planning.scoring.inputs import TabledData
 from gp3jax.types import Cloud, ObjectSpec, Observation, SceneSpec
 from gp3jax.viewer.scene import (Camera, Frame, Readout, ViewerScene, cameras, cloud_to_world, corridor,
                                  file_cameras)
@@ -76,7 +77,7 @@ def make_planner(oracle: bool, scene: SceneSpec, angles: Sequence[float], simula
 
 @functools.lru_cache(maxsize=8)
 def _compiled(ev) -> tuple[Callable, Callable]:
-    return jax.jit(ev.prehensile), jax.jit(ev.priority)
+    return jax.jit(ev.prehensile.score), jax.jit(ev.priority.score)
 
 
 def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, threshold: float | None = None,
@@ -91,14 +92,14 @@ def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, thres
         inp = p.search_input(cloud, truth.target, removed=removed)
     ev, data = p.evaluator, inp.data
     if getattr(p, "_tabled", False):  # scored once at the root, as the planner does before its search
-        data = dict(data, psi=p.psi_tables([inp])[0], pessimism=jnp.float32(pessimism))
+        data = TabledData(scene=data.with_pessimism(jnp.float32(pessimism)), psi=p.psi_tables([inp])[0])
         ev = p._search_evaluator
     psi_fn, phi_fn = _compiled(ev)
     scores = psi_fn(p.params, data, inp.removed)
     live = inp.valid & ~inp.removed
     thr = float(p.config.search.threshold if threshold is None else threshold)
     ok, views, _ = decide_all(scores, live, p.config.search.decision, thr)
-    phi = phi_fn(p.params, data, inp.removed, scores, live, inp.target)
+    phi = phi_fn(p.params, data, removed=inp.removed, scores=scores, present=live, target=inp.target)
     return Readout(psi=np.asarray(scores, np.float32)[:n, :n], threshold=thr, prehensile=np.asarray(ok)[:n],
                    free_views=np.asarray(views)[:n], phi=np.asarray(phi, np.float32)[:n],
                    source="oracle" if p.needs_scene else "network")

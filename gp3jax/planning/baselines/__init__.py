@@ -24,6 +24,7 @@ from gp3jax.planning.baselines import rots, vfh
 from gp3jax.planning.baselines.estimate import MIN_POINTS, estimate_cylinders
 from gp3jax.planning.planner import PlanResult
 from gp3jax.planning.scoring.evaluators import network_evaluator
+from gp3jax.planning.scoring.inputs import CloudData
 from gp3jax.types import Cloud, SceneSpec, ShelfSpec
 from gp3jax.world import oracle
 from gp3jax.world.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, viewpoint_xy
@@ -66,7 +67,7 @@ class NetworkPsi:
     def __init__(self, psi: tuple[Any, Any], viewpoints: sensing.Viewpoints, shelf: ShelfSpec, num_slots: int
                  ) -> None:
         params, cfg = psi
-        self._ev = network_evaluator(cfg, cfg, num_slots, len(viewpoints.angles), "pair", True)
+        self._ev = network_evaluator(cfg, cfg, num_slots, len(viewpoints.angles), context="pair", reuse=True)
         pos, quat = viewpoints.poses(shelf)
         poses = jnp.asarray(np.concatenate([pos, quat], -1), jnp.float32)
         self._vq = pointcloud.viewpoint_transforms(poses, viewpoints.front_index)
@@ -76,7 +77,7 @@ class NetworkPsi:
     def __call__(self, cloud: Cloud, removed: np.ndarray, rows: Sequence[int] | None = None) -> np.ndarray:
         """Scores [S, S, K]; with rows (slots j), only those rows are scored (the others are NaN): a baseline
         needs ψ only for the objects it chose, 1/S of the states each."""
-        data = {"cloud": cloud, "vq": self._vq}
+        data = CloudData(cloud=cloud, vq=self._vq)
         rem = np.zeros(self._num_slots, bool)
         rem[: len(removed)] = removed
         rem = jnp.asarray(rem)
@@ -92,7 +93,7 @@ class NetworkPsi:
 @functools.lru_cache(maxsize=8)
 def _compiled_prehensile(ev: Any) -> Callable:
     """The evaluator's ψ scoring, compiled once per evaluator (run eagerly, a plan takes many times as long)."""
-    return jax.jit(ev.prehensile)
+    return jax.jit(ev.prehensile.score)
 
 
 def psi_view(scores: np.ndarray, present: np.ndarray, j: int, threshold: float = 0.5) -> int:

@@ -2,7 +2,7 @@
 
 A pruned scoring runs the live units of a list (pair-viewpoints, piece-rows or node slots) in passes of a fixed
 number of units, as many passes as the live units fill; the constants below set those sizes as fractions of the
-units, and `pair_call_states` gives the largest call one ψ scoring makes (`Evaluator.root_states`).
+units, and `pair_call_states` gives the largest call one ψ scoring makes (`PrehensileScorer.root_states`).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def pass_scenes(group: int, s: int, k: int, scene_states: int) -> int:
 
 
 def priority_share(num_slots: int) -> int:
-    """φ states a node adds to a pooled pass (`Evaluator.priority_states` of the group scorer)."""
+    """φ states a node adds to a pooled pass (`PriorityScorer.states` of the group scorer)."""
     return pass_units(PRIORITY_SHARE, num_slots)
 
 
@@ -93,9 +93,9 @@ def score_live(unit: Any, live: jax.Array, per_pass: int, width: int) -> jax.Arr
     return out[:units]
 
 
-def pair_call_states(num_slots: int, num_views: int, chunk: int | None, pruned: bool,
+def pair_call_states(num_slots: int, num_views: int, *, chunk: int | None, pruned: bool,
                      split: PieceConfig | None, pooled: bool = False) -> int:
-    """The network states of the largest batched call of one pair-context ψ scoring (`Evaluator.root_states`):
+    """The network states of the largest batched call of one pair-context ψ scoring (`PrehensileScorer.root_states`):
     the ordered pairs from every viewpoint (in chunks, or in passes of PRUNE_CAPACITY units when pruned), the
     objects alone, and the (piece, row) units of a split object (in passes of PIECE_CAPACITY when pruned).
     pooled: what one scene adds to the calls of a group pruned together (`network_prehensile_group`): its

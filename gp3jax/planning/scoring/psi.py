@@ -7,6 +7,7 @@ observation combined (`aggregate_samples`). Objects scored as pieces: `gp3jax.pl
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 from typing import Any
 
 import jax
@@ -19,6 +20,7 @@ from gp3jax.nets.pointnet2 import (NetConfig, apply_batched, regressor_frames, r
 from gp3jax.perception import pointcloud, states
 from gp3jax.planning import pruning
 from gp3jax.planning.config import PieceConfig
+from gp3jax.planning.scoring.inputs import CloudData, pessimism_of
 from gp3jax.planning.scoring.passes import pair_pass_units, pass_scenes, score_live
 from gp3jax.planning.scoring.psi_pieces import pooled_split_logits, split_logits
 from gp3jax.types import Cloud
@@ -31,7 +33,7 @@ def aggregate_samples(scores: jax.Array, pessimism: jax.Array | float) -> jax.Ar
     return (1.0 - pessimism) * scores.mean(axis=0) + pessimism * scores.min(axis=0)
 
 
-def network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
+def network_prehensile(params: Any, data: CloudData, removed: jax.Array, *, cfg: NetConfig, context: str,
                        chunk: int | None, rows: jax.Array | None = None, prune: float | None = None,
                        split: PieceConfig | None = None) -> jax.Array:
     """ψ(P_{j,i}^{X_{q_k}}) [S, S, K] for every (j, i, k) of a node in one batched call; with rows ([R] int
@@ -40,17 +42,17 @@ def network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfi
     context "scene": the paper's states, every other object of the node at feature -1; "pair": only j, i and the
     background, so the answer does not depend on the node and is exactly reusable across the tree.
     A cloud with a leading samples axis ([N, M, ...]: several samplings of one observation) is scored per sampling
-    and the scores combined by `aggregate_samples` with data["pessimism"] (0 when absent).
+    and the scores combined by `aggregate_samples` with data.pessimism (0 when None).
     prune (context "pair", all rows): a corridor margin in metres; pairs whose other object lies outside every
-    corridor of theirs widened by it score 1 without the network (`pruning`; needs data["front"], data["views"]).
+    corridor of theirs widened by it score 1 without the network (`pruning`; reads data.front, data.views).
     split (context "pair", all rows): score the widest objects as pieces where they are the other object
-    (`pieces`; needs data["front"])."""
-    cloud = data["cloud"]
+    (`pieces`; reads data.front)."""
+    cloud = data.cloud
     if cloud.xyz.ndim == 3:
-        one = lambda c: network_prehensile(params, dict(data, cloud=c), removed, cfg, context, chunk, rows, prune,
-                                           split)
-        return aggregate_samples(jax.vmap(one)(cloud), data.get("pessimism", 0.0))
-    vq = data["vq"]
+        one = lambda c: network_prehensile(params, replace(data, cloud=c), removed, cfg=cfg, context=context,
+                                           chunk=chunk, rows=rows, prune=prune, split=split)
+        return aggregate_samples(jax.vmap(one)(cloud), pessimism_of(data))
+    vq = data.vq
     s = removed.shape[0]
     slots = jnp.arange(s)
 
@@ -71,37 +73,38 @@ def network_prehensile(params: Any, data: Any, removed: jax.Array, cfg: NetConfi
                                             points, valid, chunk))
     if prune is not None:  # a group of one
         one = lambda x: x[None]
-        return network_prehensile_group(params, jax.tree.map(one, data), removed[None], cfg, context, chunk,
-                                        prune, split)[0]
-    logits = pair_logits(params["psi"], cloud, vq, s, cfg, chunk)
+        return network_prehensile_group(params, jax.tree.map(one, data), removed[None], cfg=cfg, context=context,
+                                        chunk=chunk, prune=prune, split=split)[0]
+    logits = pair_logits(params["psi"], cloud, vq, s=s, cfg=cfg, chunk=chunk)
     if split is not None:
-        logits = split_logits(params["psi"], cloud, vq, data["front"], s, cfg, chunk, split, logits)
+        logits = split_logits(params["psi"], cloud, vq, data.front, s=s, cfg=cfg, chunk=chunk, split=split,
+                              logits=logits)
     return jax.nn.sigmoid(logits)
 
 
-def network_prehensile_group(params: Any, data: Any, removed: jax.Array, cfg: NetConfig, context: str,
+def network_prehensile_group(params: Any, data: CloudData, removed: jax.Array, *, cfg: NetConfig, context: str,
                              chunk: int | None, prune: float | None = None,
                              split: PieceConfig | None = None) -> jax.Array:
     """`network_prehensile` of a group of G scenes (data fields [G, ...], removed [G, S]) -> [G, S, S, K]. With
     pruning, the live (pair, viewpoint) units of all G scenes are scored as one list (`pruned_pair_logits`), and
     so are their pieces' units (`pooled_split_logits`); otherwise, and for clouds with a samples axis, each scene
     is scored as by itself."""
-    cloud = data["cloud"]
+    cloud = data.cloud
     if prune is None or cloud.xyz.ndim == 4:
-        return jax.vmap(lambda d, r: network_prehensile(params, d, r, cfg, context, chunk, prune=prune,
-                                                        split=split))(data, removed)
+        return jax.vmap(lambda d, r: network_prehensile(params, d, r, cfg=cfg, context=context, chunk=chunk,
+                                                        prune=prune, split=split))(data, removed)
     s = removed.shape[-1]
     half_width, overshoot = pruning.corridor_reach(margin=prune)
-    relevant = jax.vmap(lambda d: pruning.relevant_pairs(d["cloud"], d["front"], d["views"], s, half_width,
+    relevant = jax.vmap(lambda d: pruning.relevant_pairs(d.cloud, d.front, d.views, s, half_width,
                                                          overshoot))(data)
-    logits = pruned_pair_logits(params["psi"], cloud, data["vq"], s, cfg, relevant)
+    logits = pruned_pair_logits(params["psi"], cloud, data.vq, s=s, cfg=cfg, relevant=relevant)
     if split is not None:
-        logits = pooled_split_logits(params["psi"], cloud, data["vq"], data["front"], s, cfg, split, logits,
-                                     relevant)
+        logits = pooled_split_logits(params["psi"], cloud, data.vq, data.front, s=s, cfg=cfg, split=split,
+                                     logits=logits, relevant=relevant)
     return jax.nn.sigmoid(logits)
 
 
-def pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, chunk: int | None) -> jax.Array:
+def pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, *, s: int, cfg: NetConfig, chunk: int | None) -> jax.Array:
     """ψ logits [S, S, K] of every pair-context state. P_{j,i} and P_{i,j} show the same points (j, i and the
     background) with swapped features, in K frames that differ by rigid transforms, so each unordered pair's FPS
     and ball query run once for both orders and all viewpoints (`pointnet2.regressor_frames`).
@@ -114,7 +117,7 @@ def pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, c
         xyz, valid, feats = states.shared_prehensile_geometry(cloud, ~keep, jnp.stack([j, i]))
         return regressor_frames(psi, xyz, valid, jnp.stack([feats[0, i], feats[1, j]]), vq, cfg)
 
-    alone = functools.partial(alone_logits, psi, cloud, vq, s, cfg)
+    alone = lambda j: alone_logits(psi, cloud, vq, s=s, cfg=cfg, j=j)
     a, b = (jnp.asarray(v) for v in np.triu_indices(s, 1))
     per_call = None if chunk is None else max(1, chunk // (2 * vq.shape[0]))
     if per_call is None:
@@ -126,7 +129,7 @@ def pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, c
     return out.at[slots, slots].set(diag)
 
 
-def alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig, j: jax.Array) -> jax.Array:
+def alone_logits(psi: Any, cloud: Cloud, vq: jax.Array, *, s: int, cfg: NetConfig, j: jax.Array) -> jax.Array:
     """ψ logits [K] of P_{j,j}: object j alone with the background, from every viewpoint (one FPS and ball query
     for all of them, `pointnet2.regressor_frames`)."""
     xyz, valid, feats = states.shared_prehensile_geometry(cloud, jnp.arange(s) != j, j[None])
@@ -141,7 +144,7 @@ def live_pair_states(relevant: jax.Array) -> jax.Array:
     return jnp.stack([relevant[..., a, b, :], relevant[..., b, a, :]], axis=-1)
 
 
-def pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetConfig,
+def pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, *, s: int, cfg: NetConfig,
                        relevant: jax.Array) -> jax.Array:
     """`pair_logits` on the relevant ordered pair states only (see there), for a group of G scenes at once (cloud
     fields [G, M, ...], vq [G, K, 7], relevant [G, S, S, K]) -> [G, S, S, K]; the others get PRUNED_LOGIT. A
@@ -174,18 +177,18 @@ def pruned_pair_logits(psi: Any, cloud: Cloud, vq: jax.Array, s: int, cfg: NetCo
 
     def scene(x: tuple) -> jax.Array:
         c, q, o = x
-        diag = jax.vmap(lambda j: alone_logits(psi, c, q, s, cfg, j))(slots)
+        diag = jax.vmap(lambda j: alone_logits(psi, c, q, s=s, cfg=cfg, j=j))(slots)
         full = jnp.zeros((s, s, k_n), jnp.float32).at[a, b].set(o[..., 0]).at[b, a].set(o[..., 1])
         return full.at[slots, slots].set(diag)
 
     return jax.lax.map(scene, (cloud, vq, off), batch_size=pass_scenes(g, s, k_n, s * k_n))
 
 
-def pruned_root_cost(data: Any, num_slots: int, margin: float) -> jax.Array:
+def pruned_root_cost(data: CloudData, num_slots: int, margin: float) -> jax.Array:
     """The ordered pair states that ψ pair pruning scores for one scene's cloud (summed over its samplings,
-    if it has a leading samples axis): what its number of passes grows with (`Evaluator.root_cost`)."""
-    cloud = data["cloud"]
+    if it has a leading samples axis): what its number of passes grows with (`PrehensileScorer.root_cost`)."""
+    cloud = data.cloud
     if cloud.xyz.ndim == 3:
-        return jax.vmap(lambda c: pruned_root_cost(dict(data, cloud=c), num_slots, margin))(cloud).sum()
-    rel = pruning.relevant_pairs(cloud, data["front"], data["views"], num_slots, *pruning.corridor_reach(margin=margin))
+        return jax.vmap(lambda c: pruned_root_cost(replace(data, cloud=c), num_slots, margin))(cloud).sum()
+    rel = pruning.relevant_pairs(cloud, data.front, data.views, num_slots, *pruning.corridor_reach(margin=margin))
     return live_pair_states(rel).sum().astype(jnp.int32)

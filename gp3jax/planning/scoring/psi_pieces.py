@@ -18,7 +18,7 @@ from gp3jax.planning.scoring.passes import piece_pass_units, score_live
 from gp3jax.types import Cloud
 
 
-def split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
+def split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, *, s: int, cfg: NetConfig,
                  chunk: int | None, split: PieceConfig, logits: jax.Array) -> jax.Array:
     """`logits` [S, S, K] with the column of each object that `pieces.split_slots` picks, rows j != that object,
     replaced by the smallest logit over its pieces: ψ(P_{j,i_p}) for the state that shows j, piece p of i and
@@ -31,14 +31,14 @@ def split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int
     for z in range(split_at.shape[0]):  # a few objects, each its own column
         big = split_at[z]
         piece = pieces.piece_index(cloud, xy, big, split.num)
-        unit = lambda u: piece_logits(psi, cloud, piece, u // s, u % s, big, vq, s, cfg)
+        unit = lambda u: piece_logits(psi, cloud, piece, p=u // s, j=u % s, big=big, vq=vq, s=s, cfg=cfg)
         out = jax.vmap(unit)(units) if per_call is None else jax.lax.map(unit, units, batch_size=per_call)
         col = out.reshape(split.num, s, -1).min(0)  # [S(j), K]: min over pieces of (j, piece of big)
         logits = logits.at[:, big].set(jnp.where(piece_units(None, big, live[z], s), col, logits[:, big]))
     return logits
 
 
-def piece_logits(psi: Any, cloud: Cloud, piece: jax.Array, p: jax.Array, j: jax.Array, big: jax.Array,
+def piece_logits(psi: Any, cloud: Cloud, piece: jax.Array, *, p: jax.Array, j: jax.Array, big: jax.Array,
                  vq: jax.Array, s: int, cfg: NetConfig) -> jax.Array:
     """ψ logits [K] of P_{j,big_p}: object j, piece p of object `big` (`piece` [M], `pieces.piece_index`) and the
     background, from every viewpoint (one FPS and ball query for all of them)."""
@@ -48,7 +48,7 @@ def piece_logits(psi: Any, cloud: Cloud, piece: jax.Array, p: jax.Array, j: jax.
     return regressor_frames(psi, xyz, valid, feats[0, big][None], vq, cfg)[:, 0]
 
 
-def pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, s: int, cfg: NetConfig,
+def pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array, *, s: int, cfg: NetConfig,
                         split: PieceConfig, logits: jax.Array, relevant: jax.Array) -> jax.Array:
     """`split_logits` of a pruned group of G scenes (cloud fields [G, M, ...], vq [G, K, 7], front [G, 7], logits
     and `relevant` [G, S, S, K], `pruning.relevant_pairs`) -> [G, S, S, K]. The units that pruning left unscored
@@ -66,8 +66,8 @@ def pooled_split_logits(psi: Any, cloud: Cloud, vq: jax.Array, front: jax.Array,
 
         def unit(u: jax.Array) -> jax.Array:  # [K]: ψ of row j against piece p of scene n's split object
             n = u // (num * s)
-            return piece_logits(psi, jax.tree.map(lambda x: x[n], cloud), piece[n], (u // s) % num, u % s,
-                                big[n], vq[n], s, cfg)
+            return piece_logits(psi, jax.tree.map(lambda x: x[n], cloud), piece[n], p=(u // s) % num, j=u % s,
+                                big=big[n], vq=vq[n], s=s, cfg=cfg)
 
         rows = jnp.repeat(use.any(-1)[:, None], num, axis=1).reshape(-1)  # unit u: scene, piece, row
         out = score_live(unit, rows, piece_pass_units(g, num * s), k).reshape(g, num, s, k).min(1)

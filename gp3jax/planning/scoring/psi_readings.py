@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from typing import Any, Callable, Sequence
 
 import jax
@@ -22,6 +23,7 @@ from gp3jax.nets.io import load_params
 from gp3jax.nets.pointnet2 import NetConfig
 from gp3jax.perception import pointcloud, sensing
 from gp3jax.planning.config import PlannerConfig
+from gp3jax.planning.scoring.inputs import CloudData
 
 Network = tuple[Any, NetConfig]
 
@@ -78,7 +80,7 @@ def view_support(scores: jax.Array) -> jax.Array:
     return jnp.minimum(scores, jnp.maximum(left, right))
 
 
-def tables(score: Callable, params: Any, psi_members: Sequence[Any], data: dict, removed: jax.Array,
+def tables(score: Callable, params: Any, psi_members: Sequence[Any], data: CloudData, removed: jax.Array, *,
            config: PlannerConfig) -> jax.Array:
     """Root ψ tables [B, E * N (x 2 mirrored), S, S, K] of a batch (`score` = `scoring.evaluators.psi_table`):
     for each of the E members in turn its N samplings, then, with psi_mirror, the mirrored scene's from the
@@ -88,7 +90,7 @@ def tables(score: Callable, params: Any, psi_members: Sequence[Any], data: dict,
         member = dict(params, psi=p)
         out.append(score(member, data, removed))
         if config.psi_mirror:  # the mirrored scene from the mirrored viewpoints: viewpoint axis reversed
-            mirrored = dict(data, cloud=pointcloud.mirrored(data["cloud"]))
+            mirrored = replace(data, cloud=pointcloud.mirrored(data.cloud))
             out.append(score(member, mirrored, removed)[..., ::-1])
     out = jnp.concatenate(out, axis=1)
     return view_support(out) if config.psi_view_support else out

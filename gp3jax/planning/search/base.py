@@ -1,5 +1,6 @@
-"""The search's types: how a node is scored (`Evaluator`), one scene's input (`SearchInput`), a node's evaluation
-(`NodeEval`) and a plan (`Plan`). Their settings, `SearchConfig`, live in `gp3jax.planning.config` (no JAX there).
+"""The search's types: how a node is scored (`Evaluator` of a `PrehensileScorer` and a `PriorityScorer`), one
+scene's input (`SearchInput`), a node's evaluation (`NodeEval`) and a plan (`Plan`). Their settings,
+`SearchConfig`, live in `gp3jax.planning.config` (no JAX there).
 """
 
 from __future__ import annotations
@@ -12,48 +13,68 @@ import jax.numpy as jnp
 
 
 @dataclass(frozen=True)
-class Evaluator:
-    """How a node is scored. Both functions are pure JAX and see one scene (the search vmaps them).
+class PrehensileScorer:
+    """ψ of a node, pure JAX on one scene (the search vmaps it).
 
-    prehensile(params, data, removed [S]) -> scores [S, S, K]: ψ(P_{j,i}^{X_{q_k}}) for every j, i, k.
-    priority(params, data, removed [S], scores [S, S, K], present [S], target) -> values [S]: φ(Q_{t,i}^X).
-    reuse_prehensile: score pairs once at the root and reuse them in every node. Exact when a pair's state does
-        not depend on the other objects (the oracle, or ψ on pair-only states); an approximation otherwise.
-    prehensile_states / priority_states: how many network states one call evaluates (for statistics).
-    root_states: the network states of the largest batched call that one `prehensile` call makes, when less than
-        prehensile_states (a scorer that runs its states in several calls, such as passes over the pairs that
-        matter): memory bounds how many of those are in flight at once, so `root_group` sets how many scenes'
-        roots are scored together by it. 0: prehensile_states.
+    score(params, data, removed [S]) -> scores [S, S, K]: ψ(P_{j,i}^{X_{q_k}}) for every j, i, k.
+    reuse: score pairs once at the root and reuse them in every node. Exact when a pair's state does not depend
+        on the other objects (the oracle, or ψ on pair-only states); an approximation otherwise.
+    states: how many network states one `score` call evaluates (for statistics).
+    root_states: the network states of the largest batched call that one `score` call makes, when less than
+        states (a scorer that runs its states in several calls, such as passes over the pairs that matter):
+        memory bounds how many of those are in flight at once, so `root_group` sets how many scenes' roots are
+        scored together by it. 0: states.
     root_cost(data) -> int32 scalar, or None: how many of those calls one scene's scoring runs, or any measure
         that orders scenes by it. Scenes scored together run as many calls as the costliest of them needs, so
         `map_roots` groups scenes of similar cost.
-    prehensile_group(params, data [G, ...], removed [G, S]) -> scores [G, S, S, K], or None: the roots of a group
-        of scenes scored together by a scorer that does better than a vmap of `prehensile` (one list of the
-        group's units instead of each scene's passes); it must equal `prehensile` on each scene, and root_states
-        is then what one scene adds to the group's largest call. None: the vmap.
-    priority_group(params, data [W, ...], removed [W, S], scores [W, S, S, K], present [W, S], target [W],
-        live [W, S]) -> values [W, S], or None: `priority` of W nodes scored together, on their live slots only
-        (the others are read as 0). A node's φ is read only on its movable slots (present, prehensile, not the
-        target) and not at all at a success node, so the search asks for those alone (`evaluate_group`);
-        priority_states is then one node's share of the call. None: `priority` on every slot of each node.
+    group(params, data [G, ...], removed [G, S]) -> scores [G, S, S, K], or None: the roots of a group of scenes
+        scored together by a scorer that does better than a vmap of `score` (one list of the group's units
+        instead of each scene's passes); it must equal `score` on each scene, and root_states is then what one
+        scene adds to the group's largest call. None: the vmap.
     """
 
-    prehensile: Callable[..., jax.Array]
-    priority: Callable[..., jax.Array]
-    reuse_prehensile: bool = True
-    prehensile_states: int = 0
-    priority_states: int = 0
+    score: Callable[..., jax.Array]
+    states: int = 0
+    reuse: bool = True
     root_states: int = 0
     root_cost: Callable[..., jax.Array] | None = None
-    prehensile_group: Callable[..., jax.Array] | None = None
-    priority_group: Callable[..., jax.Array] | None = None
+    group: Callable[..., jax.Array] | None = None
+
+
+@dataclass(frozen=True)
+class PriorityScorer:
+    """φ of a node, pure JAX on one scene (the search vmaps it).
+
+    score(params, data, *, removed [S], scores [S, S, K], present [S], target) -> values [S]: φ(Q_{t,i}^X).
+    states: how many network states one call evaluates (for statistics): one node's share of a `group` call
+        where there is one.
+    group(params, data [W, ...], *, removed [W, S], scores [W, S, S, K], present [W, S], target [W],
+        live [W, S]) -> values [W, S], or None: `score` of W nodes scored together, on their live slots only (the
+        others are read as 0). A node's φ is read only on its movable slots (present, prehensile, not the target)
+        and not at all at a success node, so the search asks for those alone (`evaluate_group`). None: `score` on
+        every slot of each node.
+    """
+
+    score: Callable[..., jax.Array]
+    states: int = 0
+    group: Callable[..., jax.Array] | None = None
+
+
+@dataclass(frozen=True)
+class Evaluator:
+    """How a node is scored: ψ (`PrehensileScorer`) and φ (`PriorityScorer`). Both see the scene's
+    `SearchInput.data`, whose type is the evaluator's own."""
+
+    prehensile: PrehensileScorer
+    priority: PriorityScorer
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class SearchInput:
     """One scene's input to the search. valid: [S] bool object slots in use; target: int slot;
-    removed: [S] bool slots already gone at the root; data: whatever the evaluator reads (cloud, tables);
+    removed: [S] bool slots already gone at the root; data: what the evaluator reads, a pytree of the evaluator's
+    own type (the planner's: `gp3jax.planning.scoring.inputs`), which the search only passes on;
     threshold: this scene's ψ pass mark (float32 scalar), or None for `SearchConfig.threshold`. As an input it is
     traced, so one compiled search serves every threshold (a fallback ladder costs no recompilation)."""
 

@@ -20,7 +20,7 @@ def _decide(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, *, 
             root_scores: jax.Array, is_root: bool) -> tuple:
     """A node's pair scores [S, S, K], present [S], eq. (2)'s prehensile objects [S] with their viewpoints [S],
     and its movable slots [S]: present, prehensile and not the target, the only ones whose φ the search reads."""
-    scores = root_scores if (ev.reuse_prehensile or is_root) else ev.prehensile(params, inp.data, removed)
+    scores = root_scores if (ev.prehensile.reuse or is_root) else ev.prehensile.score(params, inp.data, removed)
     present = inp.valid & ~removed
     threshold = cfg.threshold if inp.threshold is None else inp.threshold
     ok, _, best = decide_all(scores, present, cfg.decision, threshold)
@@ -44,23 +44,25 @@ def evaluate(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, *,
     when the evaluator reuses them, every other node."""
     scores, present, ok, best, movable = _decide(ev, cfg, params, inp, removed=removed, root_scores=root_scores,
                                                  is_root=is_root)
-    prio = ev.priority(params, inp.data, removed, scores, present, inp.target)
-    # `priority` scores every slot, whatever share of a group call priority_states gives; 0 means no network.
+    prio = ev.priority.score(params, inp.data, removed=removed, scores=scores, present=present, target=inp.target)
+    # `score` scores every slot, whatever share of a group call priority.states gives; 0 means no network.
     return _node_eval(cfg, ok=ok, best=best, movable=movable, prio=prio, target=inp.target,
-                      scored=removed.shape[0] if ev.priority_states else 0)
+                      scored=removed.shape[0] if ev.priority.states else 0)
 
 
 def evaluate_group(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInput, *, removed: jax.Array,
                    root_scores: jax.Array, real: jax.Array, is_root: bool = False) -> NodeEval:
     """`evaluate` of W nodes (inp fields, removed and root_scores with a leading axis W) with the evaluator's
-    priority_group: φ is scored only on the live slots (movable, at a node that is not a success node) of the
-    nodes where real [W], in one call. Slots that are not live get φ 0; the search never reads them."""
+    group φ scorer (`PriorityScorer.group`): φ is scored only on the live slots (movable, at a node that is not a
+    success node) of the nodes where real [W], in one call. Slots that are not live get φ 0; the search never
+    reads them."""
     scores, present, ok, best, movable = jax.vmap(
         lambda i, r, sc: _decide(ev, cfg, params, i, removed=r, root_scores=sc, is_root=is_root))(
         inp, removed, root_scores)
     target_ok = jnp.take_along_axis(ok, inp.target[:, None], axis=1)
     live = movable & ~target_ok & real[:, None]
-    prio = jnp.where(live, ev.priority_group(params, inp.data, removed, scores, present, inp.target, live), 0.0)
+    prio = jnp.where(live, ev.priority.group(params, inp.data, removed=removed, scores=scores, present=present,
+                                             target=inp.target, live=live), 0.0)
     return jax.vmap(functools.partial(_node_eval, cfg))(ok=ok, best=best, movable=movable, prio=prio,
                                                         target=inp.target, scored=live.sum(-1))
 
@@ -74,29 +76,30 @@ def group_size(budget: int, per_item: int, items: int) -> int:
 
 
 def root_group(ev: Evaluator, budget: int, items: int) -> int:
-    """Scenes whose roots one `ev.prehensile` call scores together (vmapped) at `budget` states in flight:
-    `group_size` at the evaluator's largest call (root_states), all of them for an evaluator without network
-    states."""
-    per_call = (ev.root_states or ev.prehensile_states) if ev.prehensile_states else 0
+    """Scenes whose roots one `ev.prehensile.score` call scores together (vmapped) at `budget` states in flight:
+    `group_size` at the scorer's largest call (root_states), all of them for a scorer without network states."""
+    psi = ev.prehensile
+    per_call = (psi.root_states or psi.states) if psi.states else 0
     return group_size(budget, per_call, items)
 
 
 def map_roots(ev: Evaluator, budget: int, params: Any, data: Any, removed: jax.Array) -> jax.Array:
     """The evaluator's pair scores [N, S, S, K] of N roots (data: a pytree with leading axis N; removed [N, S]),
-    `root_group` roots at a time at `budget` states. Where the evaluator gives a root_cost, the roots are grouped
+    `root_group` roots at a time at `budget` states. Where its ψ scorer gives a root_cost, the roots are grouped
     in order of cost, so that a group's roots need about as many calls each; the scores come back in the roots'
-    order. Where it gives a prehensile_group, each group is scored by it in one call, and the roots left over
-    after whole groups form one smaller group; otherwise a group is a vmap of `prehensile`."""
+    order. Where it gives a group scorer, each group is scored by it in one call, and the roots left over after
+    whole groups form one smaller group; otherwise a group is a vmap of `score`."""
+    psi = ev.prehensile
     items = removed.shape[0]
     group = root_group(ev, budget, items)
     order = None
-    if 1 < group < items and ev.root_cost is not None:
-        order = jnp.argsort(jax.vmap(ev.root_cost)(data), stable=True)
+    if 1 < group < items and psi.root_cost is not None:
+        order = jnp.argsort(jax.vmap(psi.root_cost)(data), stable=True)
         data, removed = jax.tree.map(lambda x: x[order], (data, removed))
-    if ev.prehensile_group is None or group == 1:
-        out = jax.lax.map(lambda x: ev.prehensile(params, *x), (data, removed), batch_size=group)
+    if psi.group is None or group == 1:
+        out = jax.lax.map(lambda x: psi.score(params, *x), (data, removed), batch_size=group)
     else:
-        score = lambda x: ev.prehensile_group(params, *x)
+        score = lambda x: psi.group(params, *x)
         whole = items // group * group
         head = jax.tree.map(lambda x: x[:whole].reshape((whole // group, group) + x.shape[1:]), (data, removed))
         out = jax.lax.map(score, head)
@@ -108,7 +111,7 @@ def map_roots(ev: Evaluator, budget: int, params: Any, data: Any, removed: jax.A
 
 def packing_width(ev: Evaluator, cfg: SearchConfig, batch: int) -> int:
     """Scenes per node-evaluation call, at most: `group_size` at `SearchConfig.eval_states` states."""
-    return group_size(cfg.eval_states, ev.priority_states + (0 if ev.reuse_prehensile else ev.prehensile_states),
+    return group_size(cfg.eval_states, ev.priority.states + (0 if ev.prehensile.reuse else ev.prehensile.states),
                       batch)
 
 
@@ -146,7 +149,7 @@ def evaluate_many(ev: Evaluator, cfg: SearchConfig, params: Any, inp: SearchInpu
     def call(width: int, start: jax.Array, out: NodeEval) -> NodeEval:
         idx = jax.lax.dynamic_slice(order, (start,), (width,))
         take = lambda x: x[jnp.minimum(idx, b - 1)]
-        if ev.priority_group is None:
+        if ev.priority.group is None:
             e = one(jax.tree.map(take, inp), take(removed), take(root_scores))
         else:
             e = evaluate_group(ev, cfg, params, jax.tree.map(take, inp), removed=take(removed),
