@@ -7,8 +7,10 @@ import pytest
 
 from gp3jax import cli
 from gp3jax.evaluation import worker
-from gp3jax.evaluation.harness import PLANNERS, EvalConfig, add_evaluate_parser, evaluate, resolve_planners
+from gp3jax.evaluation.executors import EXECUTORS, executor_spec
+from gp3jax.evaluation.harness import EvalConfig, add_evaluate_parser, evaluate, resolve_planners
 from gp3jax.evaluation.summary import summarise, wilson_interval
+from gp3jax.planning.planners import PLANNERS, planner_spec
 
 ALL = ("gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
 
@@ -95,6 +97,26 @@ def test_bad_input(tmp_path):
         evaluate(EvalConfig(scenarios=(1,), episodes=1, planners=("gp3-oracle",), fallback=(0.8,)), str(tmp_path),
                  log=None)
     assert set(ALL) < set(PLANNERS)
+    with pytest.raises(ValueError, match="unknown executor"):
+        evaluate(EvalConfig(scenarios=(1,), episodes=1, planners=("lee",), executor="arm"), str(tmp_path), log=None)
+
+
+def test_registries_name_their_planners_and_executors():
+    """Planners and executors by name (`planners.PLANNERS`, `executors.EXECUTORS`): an unknown name is refused
+    with the known ones listed; each name gives its factory and default config (gripper)."""
+    assert tuple(PLANNERS) == ("gp3", "gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
+    with pytest.raises(ValueError, match="unknown planner 'astar': expected one of gp3, gp3-oracle, lee, rots, "
+                                         "lee-psi, rots-psi"):
+        planner_spec("astar")
+    with pytest.raises(ValueError, match="unknown executor 'arm': expected one of physical, kinematic, robosuite"):
+        executor_spec("arm")
+    assert [n for n, s in PLANNERS.items() if s.search] == ["gp3", "gp3-oracle"]
+    assert [n for n, s in PLANNERS.items() if s.networks] == ["gp3"]
+    assert [n for n, s in PLANNERS.items() if s.psi_source] == ["lee-psi", "rots-psi"]
+    assert PLANNERS["gp3"].default_config().search.num_simulations == 32
+    assert PLANNERS["lee"].default_config().num_slots == 12
+    assert {n: s.gripper for n, s in EXECUTORS.items()} == {"physical": "box", "kinematic": None,
+                                                            "robosuite": "robotiq"}
 
 
 def test_cli_errors(tmp_path, capsys):

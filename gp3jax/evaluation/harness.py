@@ -3,9 +3,9 @@ in the paper (success rate; pick-and-places and collisions averaged over success
 
     gp3 evaluate --scenario 1 2 3 --episodes 100 --planners gp3,gp3-oracle,lee,rots,lee-psi,rots-psi --out DIR
 
-Planner names (`resolve_planner`): "gp3" is GP3 on trained ψ/φ weights (`--weights DIR` with prehensile.npz and
-priority.npz; refused when they are missing), "gp3-oracle" GP3's search on the geometric oracle
-(`Planner.with_oracle()`, a perfect ψ); "lee", "rots" the TAMP baselines on cylinder
+Planner names (`planners.PLANNERS`, checked by `resolve_planners`): "gp3" is GP3 on trained ψ/φ weights
+(`--weights DIR` with prehensile.npz and priority.npz; refused when they are missing), "gp3-oracle" GP3's search on
+the geometric oracle (`Planner.with_oracle()`, a perfect ψ); "lee", "rots" the TAMP baselines on cylinder
 estimates; "lee-psi", "rots-psi" the same with ψ choosing the approach angle, ψ from `--psi oracle` (exact
 answers from the scene, until weights ship) or `--psi network` (the ψ weights). Episode e of a scenario is the
 scene `scenes.sample(scenario, seed + e)` (or `scenes.real_setting` with `--setting real`), the same for every
@@ -25,12 +25,11 @@ import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+from gp3jax.evaluation.executors import EXECUTORS, executor_spec
 from gp3jax.evaluation.summary import format_table, save_plot, summarise
 from gp3jax.planning.config import (AGGREGATES, DECISION_MODES, ROBOTIQ_WEIGHTS_DIR, WEIGHTS_DIR, PlannerConfig,
                                     SearchConfig, add_arguments, default_fallback, default_of, from_args, from_count)
-
-PLANNERS = ("gp3", "gp3-oracle", "lee", "rots", "lee-psi", "rots-psi")
-EXECUTORS = ("physical", "kinematic", "robosuite")
+from gp3jax.planning.planners import PLANNERS, planner_spec
 SETTINGS = ("paper", "real")
 SEGMENTATIONS = ("ids", "depth")
 PSI_SOURCES = ("oracle", "network")
@@ -181,19 +180,20 @@ def resolve_planners(names: Sequence[str] | str, weights: str = DEFAULT_WEIGHTS,
     if isinstance(names, str):
         names = [n.strip() for n in names.split(",") if n.strip()]
     if not names:
-        raise ValueError(f"no planner given: expected some of {PLANNERS}")
+        raise ValueError(f"no planner given: expected some of {tuple(PLANNERS)}")
     bad = [n for n in names if n not in PLANNERS]
     if bad:
-        raise ValueError(f"unknown planner(s) {bad}: expected some of {PLANNERS}")
+        raise ValueError(f"unknown planner(s) {bad}: expected some of {tuple(PLANNERS)}")
     if len(set(names)) != len(names):
         raise ValueError(f"planner names repeat: {list(names)}")
-    if "gp3" in names and not weights_available(weights):
-        raise ValueError(f"planner 'gp3' runs the trained ψ/φ networks, but no weights are in {weights!r} "
+    networked = [n for n in names if PLANNERS[n].networks]
+    if networked and not weights_available(weights):
+        raise ValueError(f"planner {networked[0]!r} runs the trained ψ/φ networks, but no weights are in {weights!r} "
                          "(prehensile.npz, priority.npz): ask for 'gp3-oracle' (GP3's search on the geometric "
                          "oracle) until they ship, or pass --weights DIR")
     if psi not in PSI_SOURCES:
         raise ValueError(f"unknown ψ source {psi!r}: expected one of {PSI_SOURCES}")
-    if psi == "network" and any(n.endswith("-psi") for n in names) and not weights_available(weights):
+    if psi == "network" and any(PLANNERS[n].psi_source for n in names) and not weights_available(weights):
         raise ValueError(f"--psi network needs ψ weights in {weights!r}; use --psi oracle until they ship")
     return tuple(names)
 
@@ -211,8 +211,7 @@ def check_config(cfg: EvalConfig) -> None:
     bad = [s for s in cfg.scenarios if s not in SCENARIOS]
     if bad:
         raise ValueError(f"unknown scenario(s) {bad}: the planners handle scenarios {SCENARIOS}")
-    if cfg.executor not in EXECUTORS:
-        raise ValueError(f"unknown executor {cfg.executor!r}: expected one of {EXECUTORS}")
+    executor_spec(cfg.executor)  # ValueError naming the known executors
     if cfg.gripper not in ("robotiq", "box"):
         raise ValueError(f"unknown gripper {cfg.gripper!r}: expected robotiq or box")
     if cfg.setting not in SETTINGS:
@@ -260,14 +259,15 @@ def planner_identity(cfg: EvalConfig, name: str) -> dict[str, Any]:
     # JAX and MuJoCo load only when a run needs them: `gp3 --help` imports this module.
     from gp3jax.evaluation import worker
 
-    keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if name.startswith("gp3") else ()) + (
-        _NETWORK_SEARCH_SETTINGS if name == "gp3" else ()) + (("psi",) if name.endswith("-psi") else ()) + (
-        ("robot_limits",) if name.startswith("gp3") and cfg.executor == "robosuite" else ())
+    spec = planner_spec(name)
+    keys = _EPISODE_SETTINGS + (_SEARCH_SETTINGS if spec.search else ()) + (
+        _NETWORK_SEARCH_SETTINGS if spec.networks else ()) + (("psi",) if spec.psi_source else ()) + (
+        ("robot_limits",) if spec.search and cfg.executor == "robosuite" else ())
     ident = {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.settings().items() if k in keys}
     if "fallback" in ident:
         ident["fallback"] = list(fallback_of(cfg))
-    nets = ("prehensile", "priority") if name == "gp3" else ("prehensile",) if (
-        name.endswith("-psi") and cfg.psi == "network") else ()
+    nets = ("prehensile", "priority") if spec.networks else ("prehensile",) if (
+        spec.psi_source and cfg.psi == "network") else ()
     if nets:
         ident["weights_sha256"] = {n: _digest(os.path.join(cfg.weights, f"{n}.npz")) for n in nets}
     if worker.planning_gripper(cfg).half_widths:
@@ -448,7 +448,7 @@ def add_psi_reading_arguments(p: argparse.ArgumentParser) -> None:
 # Flags derived from the dataclasses (`config.add_arguments`): field -> argparse keywords; defaults are the fields'.
 _RUN_FLAGS = {  # EvalConfig
     "seed": dict(help="episode e uses scene seed SEED + e"),
-    "executor": dict(choices=EXECUTORS, help="physical: CPU MuJoCo pick-and-place with a floating gripper "
+    "executor": dict(choices=tuple(EXECUTORS), help="physical: CPU MuJoCo pick-and-place with a floating gripper "
                      "(default); robosuite: the UR5e of the LateralShelf environment with its 2F-85; kinematic: "
                      "geometric execution"),
     "gripper": dict(choices=("robotiq", "box"), help="physical and robosuite executors' gripper: robosuite's "
@@ -486,7 +486,7 @@ PLANNER_FLAGS = {  # PlannerConfig
     "psi_prune": dict(type=float, metavar="METRES", help="score ψ only on pairs near an approach corridor widened "
                       "by this margin, e.g. 0.03 (PlannerConfig.psi_prune; an approximation); default: every pair"),
 }
-DEFAULT_PLANNERS = "gp3,gp3-oracle,lee,rots,lee-psi,rots-psi"
+DEFAULT_PLANNERS = ",".join(PLANNERS)
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:

@@ -5,17 +5,16 @@ of which a worker reads the settings of `RunSettings` (the harness imports this 
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from typing import TYPE_CHECKING, Any, Protocol, Sequence
 
-from gp3jax.evaluation.episode import run_episode
+from gp3jax.evaluation.episode import LiveExecutor, run_episode
+from gp3jax.evaluation.executors import make_executor
 from gp3jax.execution import gripper_2f85
-from gp3jax.execution.physical import CAUSES, PhysicalExecutor
+from gp3jax.execution.physical import CAUSES
 from gp3jax.perception import sensing
-from gp3jax.planning import baselines, planner
-from gp3jax.planning.planner import load_weights
+from gp3jax.planning.planners import PlannerRequest, planner_spec
 from gp3jax.planning.segmented_planner import SegmentingPlanner
 from gp3jax.world import model as world_mod, scenes
 from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
@@ -57,10 +56,6 @@ def angles_of(cfg: RunSettings) -> tuple[float, ...]:
     return REAL_ANGLES if cfg.setting == "real" else PAPER_ANGLES
 
 
-def _load_nets(weights: str):
-    return load_weights(weights)
-
-
 def planning_gripper(cfg: RunSettings):
     """The footprint the oracle plans for (`gripper_2f85.gripper_spec`): the executor's gripper, or the box
     gripper's thin-finger one for the kinematic executor."""
@@ -68,45 +63,30 @@ def planning_gripper(cfg: RunSettings):
 
 
 def make_planner(cfg: RunSettings, name: str, scene, current=None):
-    """The planner object of `name` for one scene (GP3 planners are cached per process: they compile once)."""
+    """The planner object of `name` (`planners.PLANNERS`) for one scene; GP3's planners are cached per process:
+    they compile once."""
+    spec = planner_spec(name)
     angles = angles_of(cfg)
     footprint = planning_gripper(cfg)
     # Depth segmentation can split an object in two: room for a few more segments than objects.
     slots = max(16 if cfg.segmentation == "depth" else 12, scene.num_objects)
-    if name in ("gp3", "gp3-oracle"):
-        key = (name, angles, slots, scene.shelf, cfg.gp3, footprint if name == "gp3-oracle" else None)
-        if key not in _GP3_CACHE:
-            oracle = name == "gp3-oracle"
-            pc = dataclasses.replace(cfg.gp3, num_slots=slots, psi_prune=None if oracle else cfg.gp3.psi_prune,
-                                     psi_veto=None if oracle else cfg.gp3.psi_veto,
-                                     psi_pieces=None if oracle else cfg.gp3.piece_config)
-            if oracle:
-                _GP3_CACHE[key] = planner.Planner.with_oracle(pc, angles, footprint)
-            else:
-                psi, phi = _load_nets(cfg.weights)
-                _GP3_CACHE[key] = planner.Planner(psi, phi, pc, sensing.Viewpoints(angles), scene.shelf)
-        return _GP3_CACHE[key]
-    method = name.split("-")[0]
-    psi = None
-    if name.endswith("-psi"):
-        if cfg.psi == "oracle":
-            psi = baselines.OraclePsi(scene, angles, slots, current=current, gripper=footprint)
-        else:
-            psi = baselines.NetworkPsi(_load_nets(cfg.weights)[0], sensing.Viewpoints(angles), scene.shelf, slots)
-    return baselines.BaselinePlanner(method, scene.shelf, angles, psi, baselines.BaselineConfig(num_slots=slots))
+    request = PlannerRequest(scene=scene, angles=angles, num_slots=slots, gripper=footprint,
+                             config=cfg.gp3 if spec.search else spec.default_config(), weights=cfg.weights,
+                             psi=cfg.psi, current=current)
+    if not spec.search:
+        return spec.make(request)
+    key = (name, angles, slots, scene.shelf, cfg.gp3, None if spec.networks else footprint)
+    if key not in _GP3_CACHE:
+        _GP3_CACHE[key] = spec.make(request)
+    return _GP3_CACHE[key]
 
 
 def run_one(cfg: RunSettings, name: str, scenario: int, episode: int) -> dict[str, Any]:
     """One episode of planner `name` on scene (scenario, episode) -> its JSON record."""
     scene = make_scene(cfg, scenario, episode)
-    executor: Any = None
-    if cfg.executor == "physical":
-        executor = PhysicalExecutor(scene, gripper=cfg.gripper)
-    elif cfg.executor == "robosuite":
-        from gp3jax.execution.arm import ArmExecutor  # robosuite loads only for the arm's runs
-
-        executor = ArmExecutor(scene, gripper=cfg.gripper, seed=cfg.seed + episode)
-    p = make_planner(cfg, name, scene, current=None if executor is None else executor.current_scene)
+    executor = make_executor(cfg.executor, scene, cfg.gripper, cfg.seed + episode)
+    live = isinstance(executor, LiveExecutor)  # a simulated world, and its record of every move
+    p = make_planner(cfg, name, scene, current=executor.current_scene if live else None)
     on_move = None
     if cfg.render:
         on_move = _move_renderer(os.path.join(cfg.render, f"{name}_s{scenario}_e{episode:03d}"),
@@ -128,7 +108,7 @@ def run_one(cfg: RunSettings, name: str, scenario: int, episode: int) -> dict[st
               "collisions": result.collisions, "reason": result.reason, "moves": [list(m) for m in result.moves],
               "plan_seconds": [round(t, 4) for t in result.plan_seconds],
               "episode_seconds": round(time.perf_counter() - t0, 3)}
-    if executor is not None:
+    if live:
         record["move_records"] = [r.to_dict() for r in executor.records]
         causes = [c for r in executor.records for c in r.causes]
         record["collision_causes"] = {c: causes.count(c) for c in CAUSES if c in causes}

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from gp3jax.evaluation import episode as episode_mod
-from gp3jax.execution.physical import PhysicalExecutor
+from gp3jax.evaluation.executors import make_executor
 from gp3jax.perception import observation_file, pointcloud, sensing
 from gp3jax.perception.sensing import DepthNoise
 from gp3jax.planning import observed_plan, planner
@@ -40,6 +40,8 @@ from gp3jax.world import model as world_mod, scenes
 from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
 
 DEFAULT_NUM_POINTS = 1024  # episode.run_episode's and EvalConfig's cloud size
+VIEWER_EXECUTORS = ("kinematic", "physical")
+"""The executors (`executors.EXECUTORS`) an episode is planned and carried out with here: the arm's is not."""
 
 
 @dataclass(frozen=True)
@@ -176,15 +178,12 @@ def from_scenario(scenario: int, seed: int, setting: str = "paper", oracle: bool
     """Sample scene (scenario, seed), run a closed-loop episode (`episode.run_episode`) with the oracle or the
     shipped networks, moves carried out by geometry ("kinematic") or by CPU MuJoCo ("physical"), and keep every
     move: what the planner saw, the plan and the outcome."""
-    if executor not in ("kinematic", "physical"):
-        raise ValueError(f"unknown executor {executor!r}: expected kinematic or physical")
+    if executor not in VIEWER_EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}: expected one of {', '.join(VIEWER_EXECUTORS)}")
     scene = _sample(scenario, seed, setting)
     angles = _angles(setting)
     p = make_planner(oracle, scene, angles, simulations)
-    if executor == "physical":
-        run = _Recording(PhysicalExecutor(scene))
-    else:
-        run = _Recording(episode_mod.kinematic_executor)
+    run = _Recording(make_executor(executor, scene))
     views = []
     noise = None
     if setting == "real":

@@ -21,7 +21,7 @@ import numpy as np
 
 from gp3jax.perception import pointcloud, sensing
 from gp3jax.planning.baselines import rots, vfh
-from gp3jax.planning.baselines.estimate import MIN_POINTS, estimate_cylinders
+from gp3jax.planning.baselines.estimate import MIN_POINTS, Cylinders, estimate_cylinders
 from gp3jax.planning.planner import PlanResult
 from gp3jax.planning.scoring.evaluators import network_evaluator
 from gp3jax.planning.scoring.inputs import CloudData
@@ -29,7 +29,6 @@ from gp3jax.types import Cloud, SceneSpec, ShelfSpec
 from gp3jax.world import oracle
 from gp3jax.world.geometry import PAPER_ANGLES, ROBOTIQ_2F85, VIEW_RADIUS, GripperSpec, viewpoint_xy
 
-METHODS = ("lee", "rots")
 PsiSource = Callable[..., np.ndarray]
 """psi(cloud, removed [S] bool, rows=None) -> scores [S, S, K] in [0, 1]: ψ(P_{j,i}^{X_{q_k}}) for every (j, i, k),
 or at least for the rows j named in `rows`."""
@@ -118,6 +117,23 @@ class BaselineConfig:
     cloud_samples: int = 1
 
 
+def _lee(cyl: Cylinders, target: int, present: np.ndarray, views_xy: np.ndarray, shelf: ShelfSpec
+         ) -> tuple[list[tuple[int, int]], dict[str, int]]:
+    moves = vfh.relocation_chain(cyl, target, present, views_xy, shelf)
+    return moves, {"chain": len(moves)}
+
+
+def _rots(cyl: Cylinders, target: int, present: np.ndarray, views_xy: np.ndarray, shelf: ShelfSpec
+          ) -> tuple[list[tuple[int, int]] | None, dict[str, int]]:
+    moves, expansions, nodes = rots.search(cyl, target, present, views_xy, shelf)
+    return moves, {"expansions": expansions, "nodes": nodes}
+
+
+METHODS: dict[str, Callable[..., tuple[list[tuple[int, int]] | None, dict[str, int]]]] = {"lee": _lee, "rots": _rots}
+"""Baseline name -> its method: (cylinders, target, present [S], viewpoints' xy, shelf) -> (the moves (object,
+viewpoint), the target's last, or None where it finds none; its statistics)."""
+
+
 class BaselinePlanner:
     """[5] ("lee") or ROTS ("rots") on cylinder estimates, optionally with ψ choosing the approach angles.
 
@@ -129,7 +145,7 @@ class BaselinePlanner:
                  psi: PsiSource | None = None, config: BaselineConfig = BaselineConfig(),
                  radius: float = VIEW_RADIUS) -> None:
         if method not in METHODS:
-            raise ValueError(f"unknown baseline {method!r}: expected one of {METHODS}")
+            raise ValueError(f"unknown baseline {method!r}: expected one of {', '.join(METHODS)}")
         self.method = method
         self.shelf = shelf
         self.angles = tuple(float(a) for a in angles)
@@ -159,14 +175,10 @@ class BaselinePlanner:
         stats = {"seen": int(present.sum())}
         if not present[target]:
             return PlanResult([], [], -1, False, 0.0, {**stats, "reason_target_unseen": 1})
-        if self.method == "lee":
-            moves = vfh.relocation_chain(cyl, int(target), present, self._views_xy, self.shelf)
-            stats["chain"] = len(moves)
-        else:
-            moves, expansions, nodes = rots.search(cyl, int(target), present, self._views_xy, self.shelf)
-            stats.update(expansions=expansions, nodes=nodes)
-            if moves is None:
-                return PlanResult([], [], -1, False, 0.0, stats)
+        moves, more = METHODS[self.method](cyl, int(target), present, self._views_xy, self.shelf)
+        stats.update(more)
+        if moves is None:
+            return PlanResult([], [], -1, False, 0.0, stats)
         if self.psi is not None:
             scores = np.asarray(self.psi(cloud, rem, rows=[o for o, _ in moves]))
             now = present.copy()
