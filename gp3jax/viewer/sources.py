@@ -26,12 +26,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from gp3jax.evaluation import episode as episode_mod
-from gp3jax.execution.physical import PhysicalExecutor
+from gp3jax.evaluation.executors import make_executor
 from gp3jax.perception import observation_file, pointcloud, sensing
 from gp3jax.perception.sensing import DepthNoise
 from gp3jax.planning import observed_plan, planner
 from gp3jax.planning.config import PlannerConfig, SearchConfig
 from gp3jax.planning.decision import decide_all
+from gp3jax.planning.scoring.inputs import TabledData
 from gp3jax.types import Cloud, ObjectSpec, Observation, SceneSpec
 from gp3jax.viewer.scene import (Camera, Frame, Readout, ViewerScene, cameras, cloud_to_world, corridor,
                                  file_cameras)
@@ -39,6 +40,8 @@ from gp3jax.world import model as world_mod, scenes
 from gp3jax.world.geometry import PAPER_ANGLES, REAL_ANGLES
 
 DEFAULT_NUM_POINTS = 1024  # episode.run_episode's and EvalConfig's cloud size
+VIEWER_EXECUTORS = ("kinematic", "physical")
+"""The executors (`executors.EXECUTORS`) an episode is planned and carried out with here: the arm's is not."""
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,7 @@ def make_planner(oracle: bool, scene: SceneSpec, angles: Sequence[float], simula
 
 @functools.lru_cache(maxsize=8)
 def _compiled(ev) -> tuple[Callable, Callable]:
-    return jax.jit(ev.prehensile), jax.jit(ev.priority)
+    return jax.jit(ev.prehensile.score), jax.jit(ev.priority.score)
 
 
 def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, threshold: float | None = None,
@@ -91,14 +94,14 @@ def readout(p, truth: SceneSpec, present: np.ndarray, cloud: Cloud | None, thres
         inp = p.search_input(cloud, truth.target, removed=removed)
     ev, data = p.evaluator, inp.data
     if getattr(p, "_tabled", False):  # scored once at the root, as the planner does before its search
-        data = dict(data, psi=p.psi_tables([inp])[0], pessimism=jnp.float32(pessimism))
+        data = TabledData(scene=data.with_pessimism(jnp.float32(pessimism)), psi=p.psi_tables([inp])[0])
         ev = p._search_evaluator
     psi_fn, phi_fn = _compiled(ev)
     scores = psi_fn(p.params, data, inp.removed)
     live = inp.valid & ~inp.removed
     thr = float(p.config.search.threshold if threshold is None else threshold)
     ok, views, _ = decide_all(scores, live, p.config.search.decision, thr)
-    phi = phi_fn(p.params, data, inp.removed, scores, live, inp.target)
+    phi = phi_fn(p.params, data, removed=inp.removed, scores=scores, present=live, target=inp.target)
     return Readout(psi=np.asarray(scores, np.float32)[:n, :n], threshold=thr, prehensile=np.asarray(ok)[:n],
                    free_views=np.asarray(views)[:n], phi=np.asarray(phi, np.float32)[:n],
                    source="oracle" if p.needs_scene else "network")
@@ -175,15 +178,12 @@ def from_scenario(scenario: int, seed: int, setting: str = "paper", oracle: bool
     """Sample scene (scenario, seed), run a closed-loop episode (`episode.run_episode`) with the oracle or the
     shipped networks, moves carried out by geometry ("kinematic") or by CPU MuJoCo ("physical"), and keep every
     move: what the planner saw, the plan and the outcome."""
-    if executor not in ("kinematic", "physical"):
-        raise ValueError(f"unknown executor {executor!r}: expected kinematic or physical")
+    if executor not in VIEWER_EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}: expected one of {', '.join(VIEWER_EXECUTORS)}")
     scene = _sample(scenario, seed, setting)
     angles = _angles(setting)
     p = make_planner(oracle, scene, angles, simulations)
-    if executor == "physical":
-        run = _Recording(PhysicalExecutor(scene))
-    else:
-        run = _Recording(episode_mod.kinematic_executor)
+    run = _Recording(make_executor(executor, scene))
     views = []
     noise = None
     if setting == "real":
