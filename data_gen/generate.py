@@ -28,16 +28,11 @@ DEFAULT_MJX_SCENES = 256
 """Scenes per MJX call: 256 scenes of 84 rollouts fill several 4096-world batches of the common structures."""
 
 
-def scene_seed(seed: int, index: int) -> int:
-    """Seed of everything random about scene `index` besides its layout (cloud sampling, pair choice)."""
-    return int(np.random.default_rng([int(seed), int(index), 3]).integers(2**31))
-
-
 def scene_record(kind: str, seed: int, index: int, cfg: SceneConfig, neighbourhood: Any = None) -> dict[str, Any]:
     """Clouds and sample arrays of one scene (CPU backend; ψ approaches in neighbourhood worlds with a
     `neighbourhood.Neighbourhood`). Top-level so worker processes can run it."""
     scene = samples.scene_for_index(seed, index, cfg)
-    s = scene_seed(seed, index)
+    s = samples.scene_seed(seed, index)
     if kind == "prehensile":
         cloud, arrays = samples.prehensile_scene(scene, cfg, s, neighbourhood=neighbourhood)
         clouds = [cloud]

@@ -537,10 +537,8 @@ def scene_inputs(seed: int, index: int, cfg: SceneConfig,
     as the CPU backend chooses them), its cloud and, given `worlds` (an MjxRollouts' `host_settings()`), every
     world its rollouts can need (`prepare_scene`). Top-level so that worker processes can make them while the
     GPU steps the previous batch."""
-    from data_gen.generate import scene_seed
-
     scene = samples.scene_for_index(seed, index, cfg)
-    s = scene_seed(seed, index)
+    s = samples.scene_seed(seed, index)
     pairs = samples.choose_pairs(scene, len(sensing.PAPER_VIEWPOINTS.angles), cfg.pairs_per_scene,
                                  np.random.default_rng([int(s), 11]))
     cloud = samples.observe_cloud(scene, np.ones(scene.num_objects, bool), cfg, s)

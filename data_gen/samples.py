@@ -81,6 +81,11 @@ class SceneCloud:
     valid: np.ndarray
 
 
+def scene_seed(seed: int, index: int) -> int:
+    """Seed of everything random about scene `index` besides its layout (cloud sampling, pair choice)."""
+    return int(np.random.default_rng([int(seed), int(index), 3]).integers(2**31))
+
+
 def scene_for_index(seed: int, index: int, cfg: SceneConfig) -> SceneSpec:
     """The index-th scene of a run: a random training scenario and object count, reproducible from (seed, index).
     Layouts the sampler cannot make are skipped deterministically."""

@@ -134,11 +134,7 @@ FLOORS = {
 floor; stages on one floor are independent of each other. The viewer stands above evaluation: it replays episodes
 with the closed loop."""
 
-KNOWN_CYCLES = {
-    frozenset({"data_gen.generate", "data_gen.mjx_backend"}):
-        "generate's MJX path calls mjx_backend, which reads generate's world settings; to be cut by splitting "
-        "world preparation out of generate",
-}
+KNOWN_CYCLES: dict[frozenset, str] = {}
 """Cycles left to cut, each with why it is still there."""
 
 
