@@ -14,7 +14,10 @@ Steps (`segment`):
    least `min_voxel_points` points are joined with their 26 neighbours (Euclidean clustering at the voxel
    size), in the top view or in 3-D (`SegmentConfig.mode`). Shelf objects stand upright, so the top view joins
    an object's faces seen from different heights; separate objects stay apart where their gap is wider than a
-   voxel. Clusters of fewer than `min_points` points are background.
+   voxel. In the top view two neighbour cells stay apart where their heights (the highest point of each cell's
+   3 x 3 neighbourhood) differ by more than `height_step`: touching objects of different heights; two clusters
+   so parted whose highest points agree within `height_step` join again (one object's sparsely seen rim).
+   Clusters of fewer than `min_points` points are background.
 5. Clustering the views' points in one frame associates them across views: every pixel takes the label of its
    point. Labels are numbered 0.. by the clusters' centroid x (left to right), -1 background.
 """
@@ -24,7 +27,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace as dataclasses_replace
 
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
 
 from gp3jax.types import Intrinsics, ShelfSpec
 
@@ -41,7 +45,8 @@ class SegmentConfig:
     wall_margin: points this close to a fitted shelf face are shelf (metres); fit_band: points this close to
     where the box puts a face are used to re-fit it; smooth_band: the depth median's neighbourhood (metres),
     0 for no smoothing. radius, link, min_density: the "density" mode's (`_density_cluster`), a top-view
-    density clustering kept for comparison."""
+    density clustering kept for comparison. height_step: top-view neighbour cells whose heights differ by more
+    stay apart (metres, 0: never; module docstring, step 4)."""
 
     voxel: float = 0.005
     mode: str = "topview"
@@ -54,12 +59,14 @@ class SegmentConfig:
     radius: float = 0.005
     link: float = 0.004
     min_density: float = 10.0
+    height_step: float = 0.008
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"unknown segmentation mode {self.mode!r}: expected one of {MODES}")
-        if self.voxel <= 0 or self.wall_margin < 0 or self.fit_band <= 0 or self.smooth_band < 0:
-            raise ValueError("voxel and fit_band must be positive, wall_margin and smooth_band >= 0")
+        if self.voxel <= 0 or self.wall_margin < 0 or self.fit_band <= 0 or self.smooth_band < 0 \
+                or self.height_step < 0:
+            raise ValueError("voxel and fit_band must be positive, wall_margin, smooth_band and height_step >= 0")
         if self.min_voxel_points < 1 or self.min_points < 1 or self.split_levels < 0:
             raise ValueError("min_voxel_points and min_points must be at least 1, split_levels >= 0")
 
@@ -222,6 +229,48 @@ def _density_cluster(points: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
     return lab.ravel()[flat].astype(np.int32) - 1
 
 
+def _height_components(points: np.ndarray, flat: np.ndarray, count: np.ndarray, occ: np.ndarray, step: float
+                       ) -> tuple[np.ndarray, int]:
+    """Top-view components (as `ndimage.label`: grid-shaped labels 1..n on the occupied cells `occ`, 0 elsewhere)
+    of occupied cells joined with their 8 neighbours unless their heights differ by more than `step` metres. A
+    cell's height is the highest point of the cells with points in its 3 x 3 neighbourhood, so that a cell whose
+    few points all lie low takes its object's height from a neighbour. Two components parted only by such cuts
+    join again where their highest points lie within `step` of each other: what parted them was a low-sampled rim
+    of one object, not a step between two objects."""
+    shape = count.shape
+    top = np.full(count.size, -np.inf)
+    np.maximum.at(top, flat, points[:, 2])
+    top = top.reshape(shape)
+    height = ndimage.grey_dilation(np.where(count > 0, top, -1.0), size=(3, 3), mode="constant", cval=-1.0)
+    ids = np.arange(count.size).reshape(shape)
+    keep, cut = [], []
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = (slice(0, shape[0] - di), slice(max(0, -dj), shape[1] - max(0, dj)))
+        b = (slice(di, shape[0]), slice(max(0, dj), shape[1] + min(0, dj)))
+        both = occ[a] & occ[b]
+        near = both & (np.abs(height[a] - height[b]) <= step)
+        keep.append((ids[a][near], ids[b][near]))
+        cut.append((ids[a][both & ~near], ids[b][both & ~near]))
+
+    def components(pairs: list[tuple[np.ndarray, np.ndarray]], size: int) -> np.ndarray:
+        r = np.concatenate([p[0] for p in pairs])
+        c = np.concatenate([p[1] for p in pairs])
+        graph = sparse.coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(size, size))
+        return csgraph.connected_components(graph, directed=False)[1]
+
+    comp = components(keep, count.size)
+    highest = np.full(int(comp.max()) + 1, -np.inf)
+    np.maximum.at(highest, comp[occ.ravel()], top.ravel()[occ.ravel()])
+    ca, cb = comp[np.concatenate([p[0] for p in cut])], comp[np.concatenate([p[1] for p in cut])]
+    same = (ca != cb) & (np.abs(highest[ca] - highest[cb]) <= step)
+    comp = components([(ca[same], cb[same])], len(highest))[comp]
+    _, number = np.unique(np.where(occ.ravel(), comp, -1), return_inverse=True)
+    number = number.reshape(shape)
+    if occ.all():  # no unoccupied cell (-1, sorted first) took number 0
+        number = number + 1
+    return number, int(number.max())
+
+
 def cluster(points: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
     """Cluster labels [P] (0.., -1 noise) of points [P, 3] by connected occupied cells (module docstring)."""
     if len(points) == 0:
@@ -230,7 +279,10 @@ def cluster(points: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
         return _density_cluster(points, cfg)
     flat, count = _grid(points, cfg)
     occ = count >= cfg.min_voxel_points
-    grid, n = ndimage.label(occ, structure=np.ones((3,) * count.ndim))
+    if cfg.mode == "topview" and cfg.height_step > 0:
+        grid, n = _height_components(points, flat, count, occ, cfg.height_step)
+    else:
+        grid, n = ndimage.label(occ, structure=np.ones((3,) * count.ndim))
     # Points of sparse cells take the label of an occupied cell next to theirs, where one is.
     near = ndimage.grey_dilation(grid, size=(3,) * count.ndim)
     grid = np.where(occ, grid, np.where(count > 0, near, 0))

@@ -144,6 +144,38 @@ def test_the_fitted_box_absorbs_a_shelf_pose_error(scene_obs):
     assert m["recall"] >= 0.9 and m["precision"] >= 0.75
 
 
+def _touching_pair(gap: float, heights: tuple[float, float]) -> "scenes.SceneSpec":
+    """Two 5 cm square pillars at different yaws, `gap` metres apart (their footprints' distance)."""
+    from gp3jax.geometry import footprints, separation
+    from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
+
+    a = ObjectSpec("square", -0.035, 0.15, 0.3, (0.05, 0.05), heights[0])
+    lo, hi = a.x, 0.10
+    for _ in range(60):  # B's x by bisection on the gap
+        b = ObjectSpec("square", (lo + hi) / 2, 0.16, -0.4, (0.05, 0.05), heights[1])
+        p = footprints((a, b), 20)
+        lo, hi = (b.x, hi) if separation(p[0][None], p[1][None])[0] < gap else (lo, b.x)
+    assert abs(float(separation(p[0][None], p[1][None])[0]) - gap) < 1e-4
+    return SceneSpec(shelf=ShelfSpec(), objects=(a, b), target=0)
+
+
+def test_touching_objects_of_different_heights_part_in_the_top_view():
+    scene = _touching_pair(0.001, (0.15, 0.18))
+    obs = sensing.observe(scene, noise=sensing.DepthNoise(), seed=4)
+    pts, ok = segmentation.shelf_points(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat)
+    on = ok & (obs.ids >= 0)  # the objects' points, as a cloud without views
+
+    def clusters(cfg: segmentation.SegmentConfig) -> list[np.ndarray]:
+        lab = segmentation.cluster(pts[on], cfg)
+        return [lab == c for c in range(lab.max() + 1) if (lab == c).sum() >= 30]
+
+    parts = clusters(segmentation.SegmentConfig())
+    assert len(parts) == 2
+    for part in parts:  # each cluster is one object's
+        assert np.bincount(obs.ids[on][part]).max() >= 0.95 * part.sum()
+    assert len(clusters(segmentation.SegmentConfig(height_step=0.0))) == 1
+
+
 def test_scores_of_a_perfect_and_a_merged_segmentation():
     truth = np.array([[0, 0, 1, 1, 1, -1, 2]])
     perfect = segmentation.match(truth, truth, 3)
