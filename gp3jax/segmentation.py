@@ -18,7 +18,9 @@ Steps (`segment`):
    3 x 3 neighbourhood) differ by more than `height_step`: touching objects of different heights; two clusters
    so parted whose highest points agree within `height_step` join again (one object's sparsely seen rim).
    Clusters of fewer than `min_points` points are background.
-5. Clustering the views' points in one frame associates them across views: every pixel takes the label of its
+5. Top-view clusters of touching objects are split along the depth views' edges (`segmentation_edges.split`,
+   `SegmentConfig.edges`): steps and concave creases in each view, and valleys of each view's front profile.
+6. Clustering the views' points in one frame associates them across views: every pixel takes the label of its
    point. Labels are numbered 0.. by the clusters' centroid x (left to right), -1 background.
 """
 
@@ -30,6 +32,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
+from gp3jax.segmentation_edges import EdgeConfig, split as split_edges
 from gp3jax.types import Intrinsics, ShelfSpec
 
 MODES = ("density", "topview", "voxel")
@@ -46,7 +49,8 @@ class SegmentConfig:
     where the box puts a face are used to re-fit it; smooth_band: the depth median's neighbourhood (metres),
     0 for no smoothing. radius, link, min_density: the "density" mode's (`_density_cluster`), a top-view
     density clustering kept for comparison. height_step: top-view neighbour cells whose heights differ by more
-    stay apart (metres, 0: never; module docstring, step 4)."""
+    stay apart (metres, 0: never; module docstring, step 4); edges: the split of touching objects along the
+    views' edges ("topview" mode; None: no split)."""
 
     voxel: float = 0.005
     mode: str = "topview"
@@ -60,6 +64,7 @@ class SegmentConfig:
     link: float = 0.004
     min_density: float = 10.0
     height_step: float = 0.008
+    edges: EdgeConfig | None = EdgeConfig()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -308,7 +313,8 @@ def segment(depth: np.ndarray, intrinsics: tuple[Intrinsics, ...] | Intrinsics, 
     """Instance labels of every pixel of depth [K, H, W] (metres, NaN = no return) seen from camera-to-shelf
     poses cam_pos [K, 3], cam_quat [K, 4] (module docstring)."""
     depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
-    pts, ok = shelf_points(smooth_depth(depth, cfg.smooth_band), intrinsics, cam_pos, cam_quat)
+    smoothed = smooth_depth(depth, cfg.smooth_band)
+    pts, ok = shelf_points(smoothed, intrinsics, cam_pos, cam_quat)
     flat, okf = pts.reshape(-1, 3), ok.reshape(-1)
     idx = np.flatnonzero(okf)
     p = flat[idx]
@@ -318,6 +324,11 @@ def segment(depth: np.ndarray, intrinsics: tuple[Intrinsics, ...] | Intrinsics, 
     keep = rough & inside_box(p, faces, cfg.wall_margin) & (p[:, 1] > 0.0)
     lab = np.full(len(p), -1, np.int32)
     lab[keep] = cluster(p[keep], cfg)
+    if cfg.edges is not None and cfg.mode == "topview" and (lab >= 0).any():
+        image = np.full(len(flat), -1, np.int64)
+        image[idx] = lab
+        image = split_edges(image.reshape(depth.shape), smoothed, pts, intrinsics, cam_pos, cfg.edges)
+        lab = image.reshape(-1)[idx].astype(np.int32)
     n = int(lab.max()) + 1
     counts = np.bincount(lab[lab >= 0], minlength=n)
     big = np.flatnonzero(counts >= cfg.min_points)

@@ -159,6 +159,34 @@ def _touching_pair(gap: float, heights: tuple[float, float]) -> "scenes.SceneSpe
     return SceneSpec(shelf=ShelfSpec(), objects=(a, b), target=0)
 
 
+def test_depth_edges_cut_steps_and_creases_but_not_planes_or_ridges():
+    from gp3jax.segmentation_edges import EdgeConfig, link_cuts
+
+    q = np.concatenate([2.0 + 0.01 * np.arange(15),   # inverse depth: a slanted plane,
+                        2.14 - 0.06 * np.arange(15),  # a convex ridge (nearest at its start, pixel 15),
+                        1.30 + 0.06 * np.arange(15),  # a concave crease (farthest, between pixels 29 and 30)
+                        np.full(15, 2.6)])            # and a step nearer, between pixels 44 and 45
+    cut = link_cuts(np.broadcast_to(1.0 / q, (1, 6, 60)).copy(), EdgeConfig(), axis=2)
+    assert cut.shape == (1, 6, 59) and (cut == cut[:, :1]).all()  # every row alike
+    got = set(np.flatnonzero(cut[0, 0]).tolist())
+    assert {29, 44} <= got <= {28, 29, 30, 44}  # links i | i + 1
+    columns = np.broadcast_to((1.0 / q)[:, None], (1, 60, 6)).copy()  # the same down every column
+    assert not link_cuts(columns, EdgeConfig(), axis=2).any()
+    assert set(np.flatnonzero(link_cuts(columns, EdgeConfig(), axis=1)[0, :, 0]).tolist()) == got
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.002])
+def test_two_touching_boxes_become_two_segments(gap):
+    scene = _touching_pair(gap, (0.16, 0.16))  # equal heights: only the views' edges tell them apart
+    obs = sensing.observe(scene, noise=sensing.DepthNoise(), seed=3)
+    seg = segmentation.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, scene.shelf)
+    m = segmentation.match(seg.labels, obs.ids, 2)
+    assert seg.num_segments == 2 and m["tp"] == 2 and m["iou_best"].min() > 0.7
+    plain = segmentation.SegmentConfig(height_step=0.0, edges=None)  # the top view alone joins them
+    assert segmentation.segment(obs.depth, obs.intrinsics, obs.cam_pos, obs.cam_quat, scene.shelf,
+                                plain).num_segments == 1
+
+
 def test_touching_objects_of_different_heights_part_in_the_top_view():
     scene = _touching_pair(0.001, (0.15, 0.18))
     obs = sensing.observe(scene, noise=sensing.DepthNoise(), seed=4)
