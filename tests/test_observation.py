@@ -12,6 +12,7 @@ from gp3jax.evaluation import episode
 from gp3jax.nets import prehensile, priority
 from gp3jax.perception import observation_file, pointcloud, segmentation, sensing
 from gp3jax.perception.observation_fields import ObservationFileError, mat_to_quat
+from gp3jax.perception.segmentation_edges import EdgeConfig, link_cuts
 from gp3jax.planning import observed_plan, planner
 from gp3jax.planning.config import PlannerConfig, SearchConfig
 from gp3jax.world import scenes
@@ -150,7 +151,7 @@ def test_the_fitted_box_absorbs_a_shelf_pose_error(scene_obs):
 
 def _touching_pair(gap: float, heights: tuple[float, float]) -> "scenes.SceneSpec":
     """Two 5 cm square pillars at different yaws, `gap` metres apart (their footprints' distance)."""
-    from gp3jax.geometry import footprints, separation
+    from gp3jax.world.geometry import footprints, separation
     from gp3jax.types import ObjectSpec, SceneSpec, ShelfSpec
 
     a = ObjectSpec("square", -0.035, 0.15, 0.3, (0.05, 0.05), heights[0])
@@ -164,8 +165,6 @@ def _touching_pair(gap: float, heights: tuple[float, float]) -> "scenes.SceneSpe
 
 
 def test_depth_edges_cut_steps_and_creases_but_not_planes_or_ridges():
-    from gp3jax.segmentation_edges import EdgeConfig, link_cuts
-
     q = np.concatenate([2.0 + 0.01 * np.arange(15),   # inverse depth: a slanted plane,
                         2.14 - 0.06 * np.arange(15),  # a convex ridge (nearest at its start, pixel 15),
                         1.30 + 0.06 * np.arange(15),  # a concave crease (farthest, between pixels 29 and 30)

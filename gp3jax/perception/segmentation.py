@@ -32,7 +32,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-from gp3jax.segmentation_edges import EdgeConfig, split as split_edges
+from gp3jax.perception.segmentation_edges import EdgeConfig, split as split_edges
 from gp3jax.types import Intrinsics, ShelfSpec
 
 MODES = ("density", "topview", "voxel")
