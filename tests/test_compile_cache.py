@@ -16,7 +16,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # and the cache's hits and misses (JAX's monitoring events).
 CHILD = """
 import os, jax, jax.numpy as jnp
-from gp3jax import compile_cache
+from gp3jax.runtime import compile_cache
 events = []
 jax.monitoring.register_event_listener(lambda name, **kw: events.append(name))
 folder = compile_cache.enable()

@@ -31,7 +31,7 @@ def test_environment_is_read_and_checked():
 
 WORKER = textwrap.dedent("""
     import json, sys
-    from gp3jax import distributed
+    from gp3jax.runtime import distributed
     from data_gen import generate
     from data_gen.samples import SceneConfig
     rank, count = distributed.initialize()

@@ -18,7 +18,8 @@ SCRIPT = textwrap.dedent("""
     import json, os
     os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
     import jax
-    from gp3jax import planner, scenes
+    from gp3jax.planning import planner
+    from gp3jax.world import scenes
     p = planner.Planner.with_oracle()
     specs = [scenes.sample(sc, s) for sc in (1, 2, 3) for s in range(2)]
     targets = [s.target for s in specs]
